@@ -1,0 +1,29 @@
+# Two entry points: `make demo` and `make test`. Both build .venv from scratch if needed.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test lint bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	# CPU torch first: this exact version lies on local disk; anything else pulls a CUDA build.
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e '.[rl,test]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/headway simulate braess-paper --headway uniform --out runs/demo/uniform --plot
+	$(BIN)/headway simulate braess-paper --headway minimum --out runs/demo/minimum --plot
+
+test: $(STAMP)
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/python -m pytest -q -n 2 tests
+
+bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_dynamics.py
+
+clean:
+	rm -rf $(VENV) runs

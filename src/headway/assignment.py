@@ -1,0 +1,536 @@
+"""Static user-equilibrium assignment with the paper's exponential-weights route choice.
+
+This is the "static mode" of the design notes: the route-choice update of paper eqs. 6–7,
+
+    x_p(k+1) = x_p(k) exp(-mu ell_p(k)) / sum_{p' in P_w} x_p'(k) exp(-mu ell_p'(k)),
+
+driven by static BPR link costs ``t_l = t0_l (1 + b_l (x_l / cap_l)^power_l)`` instead of the dynamic
+network loading. Here ``x_p`` is the share of OD pair ``w``'s demand ``d_w`` [veh/h] on path ``p``
+and ``ell_p = sum_{l in p} t_l`` the path cost (in the TNTP file's time unit, minutes). A fixed
+point with every cheapest path in the path set is a Wardrop user equilibrium; convergence is
+measured by the relative gap ``(TSTT - SPTT) / TSTT`` with ``TSTT = sum_l x_l t_l`` and
+``SPTT = sum_w d_w * (shortest-path cost of w)``.
+
+Algorithm (one iteration)
+-------------------------
+1. **Shortest paths.** One ``scipy.sparse.csgraph.dijkstra`` call from every origin at the current
+   link costs gives ``pi_w`` (for SPTT and the gap) and predecessor trees. Zones (nodes numbered
+   below ``<FIRST THRU NODE>``) may not be passed through: every link *into* a zone is redirected
+   to a separate sink copy of that zone which has no outgoing link, so a path can end at a zone
+   but never leave it again.
+2. **Column generation.** For each OD pair whose cheapest path in its set costs more than
+   ``pi_w``, the shortest path is traced from the predecessor tree (vectorised over OD pairs) and
+   added to the set. It enters with share ``lambda * theta_w`` taken proportionally from the other
+   paths; ``theta_w`` is the Newton step of the Beckmann potential along that shift (the "shift
+   toward the shortest path" needed because eq. 6 can never give weight to a path whose weight is
+   zero).
+3. **Exponential weights (eqs. 6–7).** Log-shares are updated as
+   ``log x_p <- log x_p - lambda * eta_w * (ell_p - min_P_w ell)`` and renormalised per OD with a
+   log-sum-exp, i.e. eq. 6 with rationality ``mu_w = lambda * eta_w``. Subtracting the OD's minimum
+   cost changes nothing after normalisation but keeps the exponents ``<= 0``.
+4. **Step size.** ``eta_w`` normalises the step by the OD's own cost scale: it is the Newton step
+   of the Beckmann potential along the OD's exponential-weights direction,
+   ``eta_w = d_w Var_w(ell) / sum_l t'_l (sum_{p in w} delta_lp v_p)^2`` with
+   ``v_p = -d_w x_p (ell_p - mean_w ell)`` (``1/min`` units; capped so that no share shrinks by more
+   than ``exp(-50)`` in one step). It treats the other OD pairs as fixed, so taking all steps
+   at once can overshoot on shared links; the global factor ``lambda in (0, 1]`` corrects that by
+   backtracking (halving) until the Armijo condition
+   ``Phi(lambda) <= Phi(0) + 1e-4 * lambda * Phi'(0)`` holds for the Beckmann potential
+   ``Phi(x) = sum_l int_0^{x_l} t_l(s) ds``. Each iteration starts from twice the last accepted
+   ``lambda`` (capped at 1), so the factor adapts both ways. Potential differences are computed link
+   by link with Simpson's rule on ``t`` — exact enough and free of the cancellation that
+   ``Phi(x') - Phi(x)`` would suffer near convergence.
+
+Why it converges
+----------------
+``d Phi / d x_p = ell_p`` (Beckmann), so on each OD's simplex eq. 6 is exactly an entropic
+mirror-descent step on ``Phi`` with step ``mu_w / d_w``. Its directional derivative is
+``-sum_w mu_w d_w Var_w(ell) <= 0`` (variance under the OD's current shares), zero only when every
+used path of every OD has the same cost; the seeding move has derivative
+``sum_w theta_w d_w (pi_w - mean_w ell) < 0`` because it moves flow to a strictly cheaper path.
+The Armijo backtracking therefore decreases the convex, bounded-below ``Phi`` by a sufficient
+amount every iteration; since BPR costs are smooth on the bounded feasible set the accepted
+``lambda`` stays bounded away from zero, so the directional derivatives tend to zero: used paths
+of an OD equalise their costs. Eq. 6 never decreases the share of the OD's cheapest path (its
+factor ``1 / sum_p x_p exp(-mu delta_p) >= 1``), and column generation keeps a cheapest path in
+every set with positive share, so at a limit point the common cost of the used paths is the
+shortest-path cost: a Wardrop equilibrium, relative gap 0. There are finitely many simple paths,
+so column generation stops adding paths. The curvature scaling of ``eta_w`` is what makes it fast:
+with one fixed ``mu`` eq. 6 converges only like ``O(1/k)``, because paths whose cost is just above
+the minimum are emptied at a rate proportional to their excess cost; a Newton-scaled ``mu_w`` takes
+as large a step as the link-cost functions allow, and grows as the OD's residual paths empty.
+
+Paths whose share falls below ``exp(-40)`` are dropped from the set when it is rebuilt (their flow
+is below 1e-17 of the OD demand). OD pairs with origin == destination carry no link flow and are
+ignored (Chicago-Sketch has 378 of them).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import dijkstra
+
+from headway.tntp import TntpNetwork, TntpTrips
+
+__all__ = [
+    "AssignmentResult",
+    "IterationRecord",
+    "bpr_cost",
+    "bpr_derivative",
+    "relative_gap",
+    "user_equilibrium",
+]
+
+# Armijo constant and backtracking limits for the global step factor lambda.
+_ARMIJO_C = 1e-4
+_MAX_BACKTRACKS = 40
+# No share may shrink by more than exp(-_MAX_EXPONENT) in one exponential-weights step; this only
+# binds where links are (nearly) flow independent and the Newton step is unbounded.
+_MAX_EXPONENT = 50.0
+# Largest share a new shortest path can take from the others in one iteration (before lambda).
+_MAX_SEED = 0.5
+# Paths with log-share below this are dropped when the path set is rebuilt.
+_PRUNE_LOG_SHARE = -40.0
+# A shortest path is "new" if it is cheaper than every path in the set by this relative margin.
+_NEW_PATH_RTOL = 1e-12
+
+
+def bpr_cost(
+    flow_veh_h: np.ndarray,
+    free_flow_time: np.ndarray,
+    capacity_veh_h: np.ndarray,
+    b: np.ndarray,
+    power: np.ndarray,
+) -> np.ndarray:
+    """BPR link travel time ``t0 (1 + b (x/cap)^power)``, in the unit of ``free_flow_time``."""
+    return free_flow_time * (1.0 + b * (flow_veh_h / capacity_veh_h) ** power)
+
+
+def bpr_derivative(
+    flow_veh_h: np.ndarray,
+    free_flow_time: np.ndarray,
+    capacity_veh_h: np.ndarray,
+    b: np.ndarray,
+    power: np.ndarray,
+) -> np.ndarray:
+    """``dt/dx = t0 b power (x/cap)^(power-1) / cap`` [time unit per veh/h]; 0 where undefined."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d = free_flow_time * b * power * (flow_veh_h / capacity_veh_h) ** (power - 1.0)
+        d = d / capacity_veh_h
+    # power < 1 at zero flow gives inf: the step cap (_MAX_EXPONENT) takes over there.
+    return np.where(np.isfinite(d), d, 0.0)
+
+
+def relative_gap(tstt: float, sptt: float) -> float:
+    """``(TSTT - SPTT) / TSTT``; 0 when TSTT is 0 (every path costs nothing)."""
+    return 0.0 if tstt <= 0.0 else (tstt - sptt) / tstt
+
+
+@dataclass(frozen=True)
+class IterationRecord:
+    """Convergence state after an iteration (iteration 0 = all-or-nothing at free-flow costs).
+
+    Attributes:
+        iteration: number of route-choice updates performed so far.
+        elapsed_s: wall-clock seconds since the solver started (setup included).
+        relative_gap: ``(TSTT - SPTT) / TSTT`` at this state (dimensionless).
+        tstt: total system travel time ``sum_l x_l t_l`` [veh/h x time unit, i.e. veh·min per
+            hour of demand for minute costs].
+        num_paths: paths in all OD path sets.
+        step: the accepted global step factor ``lambda`` of the update that produced this state
+            (0 for iteration 0).
+    """
+
+    iteration: int
+    elapsed_s: float
+    relative_gap: float
+    tstt: float
+    num_paths: int
+    step: float
+
+
+@dataclass(frozen=True, eq=False)
+class AssignmentResult:
+    """Outcome of :func:`user_equilibrium`.
+
+    Attributes:
+        link_flow: equilibrium flow per link [veh/h], in the network file's link order.
+        link_cost: BPR travel time per link at ``link_flow`` [network file's time unit, minutes].
+        iterations: route-choice updates performed.
+        relative_gap: final ``(TSTT - SPTT) / TSTT``.
+        tstt: final total system travel time ``sum_l x_l t_l`` [veh/h x time unit]; divide by 60
+            for veh·h when costs are in minutes.
+        sptt: ``sum_w d_w pi_w`` at the final costs [veh/h x time unit].
+        converged: ``relative_gap <= gap`` was reached (rather than a time or iteration limit).
+        history: one record per iteration, starting with iteration 0.
+        elapsed_s: wall-clock seconds, setup included.
+        num_paths: paths in all OD path sets at the end.
+    """
+
+    link_flow: np.ndarray
+    link_cost: np.ndarray
+    iterations: int
+    relative_gap: float
+    tstt: float
+    sptt: float
+    converged: bool
+    history: tuple[IterationRecord, ...]
+    elapsed_s: float
+    num_paths: int
+
+
+class _Graph:
+    """Shortest-path graph with zone sink copies, and the link lookup used to trace paths."""
+
+    def __init__(self, network: TntpNetwork) -> None:
+        n = network.num_nodes
+        tail = network.init_node - 1
+        head = network.term_node - 1
+        num_zone_nodes = max(network.first_thru_node - 1, 0)
+        # Links into zone z end at the sink copy n + z, which has no outgoing links: no path can
+        # pass through a zone, but any path can end at one.
+        into_zone = head < num_zone_nodes
+        head = np.where(into_zone, n + head, head)
+        self.num_nodes = n + num_zone_nodes
+        self.num_zone_nodes = num_zone_nodes
+        self.n_orig = n
+        keys = tail * self.num_nodes + head
+        uniq, inverse = np.unique(keys, return_inverse=True)
+        self.pair_keys = uniq
+        self.link_pair = inverse  # link -> index of its (tail, head) pair
+        self.has_parallel = uniq.shape[0] < keys.shape[0]
+        self.pair_link = np.empty(uniq.shape[0], dtype=np.int64)
+        self.pair_link[inverse] = np.arange(keys.shape[0])  # valid when there are no parallels
+        rows = uniq // self.num_nodes
+        indptr = np.searchsorted(rows, np.arange(self.num_nodes + 1)).astype(np.int32)
+        indices = (uniq % self.num_nodes).astype(np.int32)
+        # csgraph treats explicitly stored zeros of a sparse matrix as edges, so zero-cost links
+        # (Chicago-Sketch connectors) stay in the graph.
+        self._indptr = indptr
+        self._indices = indices
+
+    def node_index(self, node_id: np.ndarray, *, as_destination: bool) -> np.ndarray:
+        """0-based graph index of 1-based node ids; destinations that are zones use the sink."""
+        idx = node_id - 1
+        if as_destination:
+            idx = np.where(idx < self.num_zone_nodes, self.n_orig + idx, idx)
+        return idx
+
+    def shortest(
+        self, link_cost: np.ndarray, sources: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Distances and predecessors from each source at the given link costs."""
+        if self.has_parallel:
+            # Keep the cheapest of parallel links: sort by (pair, cost), first of each pair wins.
+            order = np.lexsort((link_cost, self.link_pair))
+            first = np.ones(order.shape[0], dtype=bool)
+            first[1:] = self.link_pair[order[1:]] != self.link_pair[order[:-1]]
+            self.pair_link = order[first]
+        data = link_cost[self.pair_link]
+        graph = sp.csr_matrix(
+            (data, self._indices, self._indptr), shape=(self.num_nodes, self.num_nodes)
+        )
+        dist, pred = dijkstra(graph, directed=True, indices=sources, return_predecessors=True)
+        return dist, pred
+
+    def trace(
+        self, pred: np.ndarray, rows: np.ndarray, sources: np.ndarray, targets: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Trace paths in the predecessor trees, all at once.
+
+        Returns ``(which, link)``: incidence entries, ``which[i]`` indexing ``targets``.
+        """
+        cur = targets.copy()
+        which_parts: list[np.ndarray] = []
+        link_parts: list[np.ndarray] = []
+        active = np.flatnonzero(cur != sources)
+        while active.size:
+            prev = pred[rows[active], cur[active]].astype(np.int64)
+            if np.any(prev < 0):
+                raise RuntimeError("broken predecessor tree (unreachable destination)")
+            pair = np.searchsorted(self.pair_keys, prev * self.num_nodes + cur[active])
+            which_parts.append(active)
+            link_parts.append(self.pair_link[pair])
+            cur[active] = prev
+            active = active[prev != sources[active]]
+        if not which_parts:
+            return np.empty(0, np.int64), np.empty(0, np.int64)
+        return np.concatenate(which_parts), np.concatenate(link_parts)
+
+
+def _segment_logsumexp(values: np.ndarray, group: np.ndarray, num_groups: int) -> np.ndarray:
+    """Per-group ``log(sum(exp(values)))``, stabilised by the group maximum."""
+    top = np.full(num_groups, -np.inf)
+    np.maximum.at(top, group, values)
+    top = np.where(np.isfinite(top), top, 0.0)
+    total = np.bincount(group, weights=np.exp(values - top[group]), minlength=num_groups)
+    with np.errstate(divide="ignore"):
+        return top + np.log(total)
+
+
+def _segment_min(values: np.ndarray, group: np.ndarray, num_groups: int) -> np.ndarray:
+    out = np.full(num_groups, np.inf)
+    np.minimum.at(out, group, values)
+    return out
+
+
+class _PathSet:
+    """All OD path sets: path -> OD, log-shares, and the path-link incidence (scipy.sparse)."""
+
+    def __init__(self, num_links: int, num_od: int) -> None:
+        self.num_links = num_links
+        self.num_od = num_od
+        self.path_od = np.empty(0, np.int64)
+        self.log_share = np.empty(0, np.float64)
+        self.ent_path = np.empty(0, np.int64)
+        self.ent_link = np.empty(0, np.int64)
+
+    @property
+    def num_paths(self) -> int:
+        return int(self.path_od.shape[0])
+
+    def add(
+        self, od: np.ndarray, log_share: np.ndarray, which: np.ndarray, link: np.ndarray
+    ) -> None:
+        """Append paths (``which`` indexes ``od``), prune negligible ones, rebuild the matrices."""
+        keep = self.log_share >= _PRUNE_LOG_SHARE
+        if not keep.all():
+            new_id = np.cumsum(keep) - 1
+            ent_keep = keep[self.ent_path]
+            self.ent_path = new_id[self.ent_path[ent_keep]]
+            self.ent_link = self.ent_link[ent_keep]
+            self.path_od = self.path_od[keep]
+            self.log_share = self.log_share[keep]
+        base = self.num_paths
+        self.path_od = np.concatenate([self.path_od, od])
+        self.log_share = np.concatenate([self.log_share, log_share])
+        self.ent_path = np.concatenate([self.ent_path, base + which])
+        self.ent_link = np.concatenate([self.ent_link, link])
+        ones = np.ones(self.ent_path.shape[0])
+        shape = (self.num_paths, self.num_links)
+        self.incidence = sp.csr_matrix((ones, (self.ent_path, self.ent_link)), shape=shape)
+        self.incidence_t = self.incidence.T.tocsr()
+        # Groups of incidence entries with the same (OD, link): the per-OD Newton curvature needs
+        # each OD's link-flow change, i.e. path changes summed within (OD, link).
+        key = self.path_od[self.ent_path] * self.num_links + self.ent_link
+        uniq, self.ent_group = np.unique(key, return_inverse=True)
+        self.group_od = uniq // self.num_links
+        self.group_link = uniq % self.num_links
+
+    def od_link_quadratic(self, path_change: np.ndarray, link_weight: np.ndarray) -> np.ndarray:
+        """Per OD: ``sum_l link_weight_l (sum_{p in w} delta_lp path_change_p)^2``."""
+        per_group = np.bincount(
+            self.ent_group, weights=path_change[self.ent_path], minlength=self.group_od.shape[0]
+        )
+        return np.bincount(
+            self.group_od,
+            weights=link_weight[self.group_link] * per_group**2,
+            minlength=self.num_od,
+        )
+
+
+def user_equilibrium(
+    network: TntpNetwork,
+    trips: TntpTrips,
+    *,
+    gap: float = 1e-4,
+    max_seconds: float = 600.0,
+    max_iterations: int = 100_000,
+    progress: Callable[[IterationRecord], None] | None = None,
+) -> AssignmentResult:
+    """Static user equilibrium by the exponential-weights route choice of paper eqs. 6–7.
+
+    See the module docstring for the algorithm, the step-size rule and why it converges.
+
+    Args:
+        network: links with BPR parameters (capacity [veh/h], free-flow time [min]).
+        trips: OD demand [veh/h]; pairs with origin == destination are ignored.
+        gap: stop when the relative gap ``(TSTT - SPTT)/TSTT`` is at or below this.
+        max_seconds: stop after this much wall-clock time [s] (checked once per iteration).
+        max_iterations: stop after this many route-choice updates.
+        progress: called with an :class:`IterationRecord` after every iteration (and for the
+            initial all-or-nothing state).
+
+    Returns:
+        The final state; ``converged`` tells whether ``gap`` was reached.
+
+    Raises:
+        ValueError: a trip node is outside the network, or a destination is unreachable.
+    """
+    start = time.perf_counter()
+    if not gap >= 0:
+        raise ValueError(f"gap must be >= 0, got {gap}")
+    t0, cap = network.free_flow_time, network.capacity
+    b, power = network.b, network.power
+    m = network.num_links
+
+    def cost(x: np.ndarray) -> np.ndarray:
+        return bpr_cost(x, t0, cap, b, power)
+
+    for name, ids in (("origin", trips.origin), ("destination", trips.destination)):
+        bad = (ids < 1) | (ids > network.num_nodes)
+        if bad.any():
+            raise ValueError(
+                f"{trips.path}: {name} {int(ids[bad][0])} is not a node of {network.path} "
+                f"(1..{network.num_nodes})"
+            )
+    real = trips.origin != trips.destination
+    demand = trips.flow[real].astype(np.float64)
+    od_origin = trips.origin[real]
+    od_dest = trips.destination[real]
+    num_od = int(demand.shape[0])
+
+    graph = _Graph(network)
+    sources, od_row = np.unique(graph.node_index(od_origin, as_destination=False),
+                                return_inverse=True)
+    od_source = sources[od_row]
+    od_target = graph.node_index(od_dest, as_destination=True)
+
+    def shortest(link_cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        dist, pred = graph.shortest(link_cost, sources)
+        pi = dist[od_row, od_target]
+        if not np.all(np.isfinite(pi)):
+            w = int(np.flatnonzero(~np.isfinite(pi))[0])
+            raise ValueError(
+                f"{network.path}: no path from node {int(od_origin[w])} to node {int(od_dest[w])}"
+                " (zones may not be passed through)"
+            )
+        return pi, pred
+
+    paths = _PathSet(m, num_od)
+
+    def flows_of(log_share: np.ndarray) -> np.ndarray:
+        return paths.incidence_t @ (demand[paths.path_od] * np.exp(log_share))
+
+    # Iteration 0: all-or-nothing at free-flow costs, one path per OD with share 1.
+    link_cost = cost(np.zeros(m))
+    pi, pred = shortest(link_cost)
+    all_od = np.arange(num_od)
+    which, link = graph.trace(pred, od_row, od_source, od_target)
+    paths.add(all_od, np.zeros(num_od), which, link)
+    x = flows_of(paths.log_share)
+    link_cost = cost(x)
+
+    history: list[IterationRecord] = []
+    iteration = 0
+    step = 0.0
+    last_step = 1.0
+    while True:
+        path_cost = paths.incidence @ link_cost
+        pi, pred = shortest(link_cost)
+        tstt = float(x @ link_cost)
+        sptt = float(demand @ pi)
+        rgap = relative_gap(tstt, sptt)
+        record = IterationRecord(
+            iteration=iteration,
+            elapsed_s=time.perf_counter() - start,
+            relative_gap=rgap,
+            tstt=tstt,
+            num_paths=paths.num_paths,
+            step=step,
+        )
+        history.append(record)
+        if progress is not None:
+            progress(record)
+        if (
+            rgap <= gap
+            or iteration >= max_iterations
+            or record.elapsed_s >= max_seconds
+        ):
+            break
+
+        # --- column generation: add each OD's shortest path if it is strictly cheaper.
+        best_in_set = _segment_min(path_cost, paths.path_od, num_od)
+        needs = np.flatnonzero(best_in_set - pi > _NEW_PATH_RTOL * np.maximum(np.abs(pi), 1e-300))
+        if needs.size:
+            which, link = graph.trace(pred, od_row[needs], od_source[needs], od_target[needs])
+            paths.add(needs, np.full(needs.size, -np.inf), which, link)
+            path_cost = paths.incidence @ link_cost
+        is_new = ~np.isfinite(paths.log_share)  # new paths are the ones with share 0 (log -inf)
+        od = paths.path_od
+        share = np.exp(paths.log_share)
+        d_path = demand[od]
+        slope = bpr_derivative(x, t0, cap, b, power)
+
+        # --- exponential-weights direction and its per-OD Newton step eta_w [1/min].
+        min_cost = _segment_min(path_cost, od, num_od)
+        excess = path_cost - min_cost[od]  # ell_p - min ell >= 0
+        mean_excess = np.bincount(od, weights=share * excess, minlength=num_od)
+        centred = np.where(is_new, 0.0, excess - mean_excess[od])
+        var = np.bincount(od, weights=share * centred**2, minlength=num_od)
+        curv = paths.od_link_quadratic(-d_path * share * centred, slope)
+        max_excess = np.zeros(num_od)
+        np.maximum.at(max_excess, od, np.where(is_new, 0.0, excess))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            eta = demand * var / curv
+            eta_cap = _MAX_EXPONENT / max_excess
+        eta = np.where(np.isfinite(eta) & (curv > 0), np.minimum(eta, eta_cap), eta_cap)
+        eta = np.where(var > 0, eta, 0.0)
+
+        # --- seeding of new paths: Newton step theta_w of the shift toward the new path.
+        theta = np.zeros(num_od)
+        if needs.size:
+            seed_dir = np.where(is_new, 1.0, -share)
+            seed_curv = paths.od_link_quadratic(seed_dir, slope) * demand**2
+            mean_cost = np.bincount(od, weights=share * path_cost, minlength=num_od)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                th = demand[needs] * (mean_cost[needs] - pi[needs]) / seed_curv[needs]
+            theta[needs] = np.clip(np.where(np.isfinite(th), th, _MAX_SEED), 0.0, _MAX_SEED)
+            mean_cost_gain = demand * theta * (pi - mean_cost)
+        else:
+            mean_cost_gain = np.zeros(num_od)
+
+        # Phi'(0) along the combined move, per unit lambda (< 0 away from equilibrium).
+        slope_phi = float(np.sum(-eta * demand * var) + np.sum(mean_cost_gain))
+        if not slope_phi < 0:
+            break  # no descent direction left: converged to round-off
+
+        # --- Armijo backtracking on lambda.
+        lam = min(1.0, 2.0 * last_step)
+        accepted = False
+        t_old = link_cost
+        for _ in range(_MAX_BACKTRACKS):
+            # Seeding: new paths take lam*theta_w of the OD's demand from the others ...
+            log_share = paths.log_share + np.log1p(-lam * theta[od])
+            log_share[is_new] = np.log(lam * theta[od[is_new]])
+            # ... then eq. 6 with mu_w = lam * eta_w (costs measured from the OD's minimum).
+            log_share = log_share - lam * eta[od] * excess
+            log_share = log_share - _segment_logsumexp(log_share, od, num_od)[od]
+            x_new = flows_of(log_share)
+            t_new = cost(x_new)
+            t_mid = cost(0.5 * (x + x_new))
+            terms = (x_new - x) * (t_old + 4.0 * t_mid + t_new) / 6.0
+            d_phi = float(np.sum(terms))
+            # Round-off in the sum: near equilibrium the terms cancel to below what float64 can
+            # resolve, and a decrease "hidden in the noise" must not stall the line search.
+            noise = 64.0 * np.finfo(np.float64).eps * float(np.sum(np.abs(terms)) + np.sum(
+                np.abs(x) * t_old))
+            if d_phi <= _ARMIJO_C * lam * slope_phi + noise:
+                accepted = True
+                break
+            lam *= 0.5
+        if not accepted:
+            break  # the potential cannot be decreased any further in floating point
+        paths.log_share = log_share
+        x, link_cost = x_new, t_new
+        step = last_step = lam
+        iteration += 1
+
+    final = history[-1]
+    return AssignmentResult(
+        link_flow=x,
+        link_cost=link_cost,
+        iterations=iteration,
+        relative_gap=final.relative_gap,
+        tstt=final.tstt,
+        sptt=sptt,
+        converged=final.relative_gap <= gap,
+        history=tuple(history),
+        elapsed_s=time.perf_counter() - start,
+        num_paths=paths.num_paths,
+    )

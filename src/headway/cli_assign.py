@@ -1,0 +1,138 @@
+"""``headway assign``: static user equilibrium of a TNTP network (see :mod:`headway.assignment`).
+
+The lead registers :func:`assign` on the main typer app; typer and rich are imported here only, so
+``import headway`` stays light.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import tempfile
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from headway.assignment import AssignmentResult, IterationRecord, user_equilibrium
+from headway.tntp import TntpNetwork, read_tntp_network, read_tntp_trips
+
+__all__ = ["assign", "write_flows_csv"]
+
+# TNTP link times are in minutes; TSTT = sum_l x_l [veh/h] * t_l [min] is veh·min per hour of
+# demand, shown to people in veh·h.
+_MINUTES_PER_HOUR = 60.0
+
+
+def _fail(message: str) -> typer.Exit:
+    """Print one ``error: ...`` line to stderr and return the exit to raise (status 2)."""
+    print(f"error: {message}", file=sys.stderr)
+    return typer.Exit(2)
+
+
+def write_flows_csv(path: Path, network: TntpNetwork, result: AssignmentResult) -> None:
+    """Write ``from,to,volume,cost`` (veh/h, minutes) atomically: temp file in the same dir, then
+    ``os.replace``, so a reader never sees a half-written file."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            fh.write("from,to,volume,cost\n")
+            # repr of a float round-trips exactly, so the CSV loses nothing.
+            for a, b, v, c in zip(
+                network.init_node.tolist(),
+                network.term_node.tolist(),
+                result.link_flow.tolist(),
+                result.link_cost.tolist(),
+                strict=True,
+            ):
+                fh.write(f"{a},{b},{v!r},{c!r}\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def assign(
+    net: Annotated[Path, typer.Argument(help="TNTP link file (*_net.tntp).")],
+    trips: Annotated[Path, typer.Argument(help="TNTP demand file (*_trips.tntp).")],
+    gap: Annotated[
+        float, typer.Option("--gap", min=0.0, help="Stop at this relative gap (TSTT-SPTT)/TSTT.")
+    ] = 1e-4,
+    max_seconds: Annotated[
+        float, typer.Option("--max-seconds", min=0.0, help="Wall-clock limit, in seconds.")
+    ] = 600,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Write link flows as CSV from,to,volume,cost.")
+    ] = None,
+) -> None:
+    """Static user equilibrium (BPR costs) by the paper's exponential-weights route choice."""
+    try:
+        network = read_tntp_network(net)
+        demand = read_tntp_trips(trips)
+    except ValueError as exc:
+        raise _fail(str(exc)) from None
+    if out is not None and not Path(out).parent.is_dir():
+        raise _fail(f"{out}: output directory does not exist")
+
+    console = Console(stderr=True)
+    progress = Progress(
+        TextColumn("[bold]assign[/bold]"),
+        BarColumn(),
+        TextColumn("iter {task.fields[iteration]:>6}  gap {task.fields[gap]:.3e}"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=False,
+    )
+    task = progress.add_task("assign", total=1.0, iteration=0, gap=float("nan"))
+    first_gap: list[float] = []
+
+    def on_iteration(rec: IterationRecord) -> None:
+        # The bar shows progress in log(gap) from the first gap to the target.
+        if not first_gap:
+            first_gap.append(max(rec.relative_gap, gap * 10.0, 1e-300))
+        done = 1.0
+        if rec.relative_gap > gap > 0:
+            done = math.log(first_gap[0] / rec.relative_gap) / math.log(first_gap[0] / gap)
+        progress.update(
+            task, completed=min(max(done, 0.0), 1.0), iteration=rec.iteration,
+            gap=rec.relative_gap,
+        )
+
+    try:
+        with progress:
+            result = user_equilibrium(
+                network, demand, gap=gap, max_seconds=max_seconds, progress=on_iteration
+            )
+    except ValueError as exc:  # e.g. a destination that cannot be reached
+        raise _fail(str(exc)) from None
+
+    if not np.all(np.isfinite(result.link_flow)):  # defensive: never report NaN as a result
+        raise _fail(f"{net}: assignment produced non-finite flows")
+
+    status = "reached" if result.converged else "NOT reached (time or iteration limit)"
+    tstt_min = result.tstt
+    print(f"network: {net.name} ({network.num_links} links, {demand.num_pairs} OD pairs)")
+    print(f"iterations: {result.iterations}")
+    print(f"relative gap: {result.relative_gap:.6e} (target {gap:g} {status})")
+    print(
+        f"total system travel time: {tstt_min / _MINUTES_PER_HOUR:,.4f} veh·h "
+        f"({tstt_min:,.2f} veh·min)"
+    )
+    print(
+        "  = sum over links of flow [veh/h] x time [min], i.e. one hour of demand; "
+        "TNTP link times are minutes, veh·h = veh·min / 60"
+    )
+    print(f"paths: {result.num_paths}   elapsed: {result.elapsed_s:.2f} s")
+    if out is not None:
+        try:
+            write_flows_csv(Path(out), network, result)
+        except OSError as exc:
+            raise _fail(f"{out}: cannot write: {exc.strerror or exc}") from None
+        print(f"link flows written to {out}")

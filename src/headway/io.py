@@ -1,0 +1,127 @@
+"""File output helpers: atomic writes and headway-schedule CSV files.
+
+Schedule CSV (``headway simulate --headway schedule.csv``, written by ``headway optimize``):
+rows ``step,link,av_headway_m``; a row sets the AV headway [m] of ``link`` from ``step`` on,
+held until the next row for that link. Links without a row at step 0 start at the human headway.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from headway.dynamics import Params
+
+
+def atomic_write_text(path: Path | str, text: str) -> None:
+    """Write ``text`` to ``path`` via a temporary file in the same folder and a rename, so that
+    readers never see a half-written file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_bytes(path: Path | str, data: bytes) -> None:
+    """Binary twin of :func:`atomic_write_text`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_json(path: Path | str, obj: Any) -> None:
+    """Write ``obj`` as indented JSON, atomically."""
+    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
+
+
+def csv_text(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
+    """CSV text with a header row."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    w.writerows(rows)
+    return buf.getvalue()
+
+
+SCHEDULE_HEADER = ("step", "link", "av_headway_m")
+
+
+def schedule_to_csv(schedule_m: np.ndarray, params: Params) -> str:
+    """CSV text of a (T, L) headway schedule [m]: one row per link whenever its value changes."""
+    sched = np.asarray(schedule_m, dtype=float)
+    ids = params.network.link_ids
+    rows = []
+    for li, lid in enumerate(ids):
+        prev = None
+        for k in range(sched.shape[0]):
+            v = float(sched[k, li])
+            if prev is None or v != prev:
+                rows.append((k, lid, repr(v)))
+                prev = v
+    rows.sort(key=lambda r: (r[0], ids.index(r[1])))
+    return csv_text(SCHEDULE_HEADER, rows)
+
+
+class ScheduleError(ValueError):
+    """A schedule CSV that cannot be used; the message names the file, the row and the reason."""
+
+
+def read_schedule_csv(path: Path | str, params: Params) -> np.ndarray:
+    """Read a schedule CSV into a (T, L) array of AV headways [m].
+
+    Raises:
+        ScheduleError: unknown link, step outside the horizon, non-numeric or non-finite value,
+            missing columns.
+    """
+    path = Path(path)
+    net = params.network
+    T = params.horizon_steps
+    lidx = {lid: i for i, lid in enumerate(net.link_ids)}
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ScheduleError(f"{path}: {exc.strerror or exc}") from None
+    reader = csv.DictReader(io.StringIO(text))
+    if reader.fieldnames is None or any(c not in reader.fieldnames for c in SCHEDULE_HEADER):
+        raise ScheduleError(f"{path}: header must contain {','.join(SCHEDULE_HEADER)}")
+    changes: list[tuple[int, int, float]] = []
+    for n, row in enumerate(reader, start=2):
+        try:
+            k = int(row["step"])
+            v = float(row["av_headway_m"])
+        except (TypeError, ValueError):
+            raise ScheduleError(f"{path}: line {n}: step must be an integer and av_headway_m a number") from None
+        if row["link"] not in lidx:
+            raise ScheduleError(f"{path}: line {n}: unknown link {row['link']!r}")
+        if not 0 <= k < T:
+            raise ScheduleError(f"{path}: line {n}: step {k} outside the horizon 0..{T - 1}")
+        if not np.isfinite(v) or v <= 0:
+            raise ScheduleError(f"{path}: line {n}: av_headway_m must be a positive number, got {v}")
+        changes.append((k, lidx[row["link"]], v))
+    sched = np.empty((T, net.num_links))
+    sched[:] = net.link_human_headway_m
+    for li in range(net.num_links):
+        for k, _, v in sorted(c for c in changes if c[1] == li):
+            sched[k:, li] = v
+    return sched

@@ -1,0 +1,277 @@
+"""The compiled, immutable network: links, cells, paths and the path-slot index arrays.
+
+State layout ("path slots", DESIGN §1): every path is a contiguous run of slots, one per cell
+it crosses. Vehicles keep the path they entered on, so moving forward is a shift along the run,
+and cell totals are a sum over the slots that sit in the cell. All index arrays are built once
+here; the dynamics only gathers and sums with them (through :mod:`headway.ops`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import islice
+
+import networkx as nx
+import numpy as np
+
+from headway.scenario import DemandSpec, Scenario
+
+IntArray = np.ndarray
+FloatArray = np.ndarray
+
+
+def _graph(s: Scenario) -> nx.MultiDiGraph:
+    g = nx.MultiDiGraph()
+    g.add_nodes_from(n.id for n in s.nodes)
+    for lk in s.links:
+        g.add_edge(
+            lk.from_node, lk.to_node, key=lk.id,
+            free_flow_time_s=lk.length_m / lk.free_flow_speed_mps,
+        )
+    return g
+
+
+def enumerate_paths(s: Scenario, d: DemandSpec) -> list[tuple[str, ...]]:
+    """Paths of one OD pair as tuples of link ids.
+
+    Explicit ``paths`` are returned as given. With ``paths = "auto"``: all simple paths when
+    there are at most ``route_choice.max_paths_per_od`` of them, otherwise that many shortest
+    paths by free-flow time (Yen's algorithm via networkx). Parallel links give distinct paths.
+    """
+    if d.paths is not None:
+        return [tuple(p) for p in d.paths]
+    g = _graph(s)
+    limit = s.route_choice.max_paths_per_od
+    if d.origin not in g or d.destination not in g or not nx.has_path(g, d.origin, d.destination):
+        return []
+    simple = list(islice(nx.all_simple_edge_paths(g, d.origin, d.destination), limit + 1))
+    if len(simple) <= limit:
+        paths = [tuple(key for _, _, key in p) for p in simple]
+    else:
+        # k shortest simple node paths on the simple digraph of the fastest parallel links.
+        simple_g = nx.DiGraph()
+        for u, v, key, data in g.edges(keys=True, data=True):
+            w = data["free_flow_time_s"]
+            if not simple_g.has_edge(u, v) or simple_g[u][v]["weight"] > w:
+                simple_g.add_edge(u, v, weight=w, key=key)
+        gen = nx.shortest_simple_paths(simple_g, d.origin, d.destination, weight="weight")
+        paths = [
+            tuple(simple_g[a][b]["key"] for a, b in zip(p[:-1], p[1:], strict=True))
+            for p in islice(gen, limit)
+        ]
+    # Deterministic order: by free-flow time, then by link ids.
+    fft = {lk.id: lk.length_m / lk.free_flow_speed_mps for lk in s.links}
+    return sorted(paths, key=lambda p: (sum(fft[x] for x in p), p))
+
+
+@dataclass(frozen=True, eq=False)
+class Network:
+    """Index arrays of a scenario's network. Build with :meth:`from_scenario`.
+
+    Shapes: L links, K cells, P paths, W OD pairs, S path slots. Arrays are read-only.
+    """
+
+    link_ids: tuple[str, ...]
+    node_ids: tuple[str, ...]
+    od_names: tuple[str, ...]
+    paths: tuple[tuple[int, ...], ...]
+    """Each path as a tuple of link indices."""
+    # links
+    link_length_m: FloatArray
+    link_lanes: FloatArray
+    link_free_flow_speed_mps: FloatArray
+    link_jam_density_vpm: FloatArray
+    link_human_headway_m: FloatArray
+    link_av_headway_min_m: FloatArray
+    link_av_headway_max_m: FloatArray
+    link_controllable: np.ndarray
+    link_cells: IntArray
+    link_from: IntArray
+    link_to: IntArray
+    # cells
+    cell_link: IntArray
+    cell_length_m: FloatArray
+    cell_index_in_link: IntArray
+    # paths and ODs
+    path_od: IntArray
+    od_path_start: IntArray
+    """First path index of each OD (paths of an OD are contiguous)."""
+    od_av_share: FloatArray
+    # slots
+    slot_path: IntArray
+    slot_cell: IntArray
+    slot_link: IntArray
+    slot_src: IntArray
+    """Where a slot's inflow comes from: index into ``concat(slot_outflow, queue_outflow)``."""
+    slot_next_cell: IntArray
+    """Cell a slot's outflow enters; ``K`` (the sink) at a path's end."""
+    path_first_slot: IntArray
+    path_last_slot: IntArray
+    path_first_cell: IntArray
+    cell_default_av_share: FloatArray
+    """AV share assumed on an empty cell: demand-weighted share of the ODs whose paths use it."""
+    # dense incidence matrices (small networks) used by ops.segment_sum
+    slot_to_cell: FloatArray
+    """(S, K) 0/1: which cell a slot sits in."""
+    slot_to_next_cell: FloatArray
+    """(S, K) 0/1: which cell a slot's outflow enters (zero row at a path's end)."""
+    path_to_first_cell: FloatArray
+    """(P, K) 0/1: the first cell of each path."""
+    cell_to_path: FloatArray
+    """(K, P) 0/1: the cells a path crosses (path latency = sum of its cells', eq. 5)."""
+    path_to_od: FloatArray
+    """(P, W) 0/1."""
+    cell_sort: IntArray
+    """Slots sorted by cell, and the start of each used cell's run, for segment minima."""
+    cell_sort_starts: IntArray
+    used_cells: IntArray
+
+    @property
+    def num_links(self) -> int:
+        return len(self.link_ids)
+
+    @property
+    def num_cells(self) -> int:
+        return int(self.cell_link.shape[0])
+
+    @property
+    def num_paths(self) -> int:
+        return len(self.paths)
+
+    @property
+    def num_ods(self) -> int:
+        return len(self.od_names)
+
+    @property
+    def num_slots(self) -> int:
+        return int(self.slot_path.shape[0])
+
+    def path_names(self) -> list[str]:
+        """Readable path labels, e.g. ``"0-4-3"`` (link ids joined by dashes)."""
+        return ["-".join(self.link_ids[i] for i in p) for p in self.paths]
+
+    @classmethod
+    def from_scenario(cls, s: Scenario) -> Network:
+        """Compile the index arrays of a validated scenario."""
+        lidx = s.link_index
+        nidx = {n.id: i for i, n in enumerate(s.nodes)}
+        L = len(s.links)
+        arr = lambda f: np.array([f(lk) for lk in s.links], dtype=float)  # noqa: E731
+        link_cells = np.array([lk.cells for lk in s.links], dtype=np.int64)
+        first_cell = np.concatenate([[0], np.cumsum(link_cells)[:-1]]).astype(np.int64)
+        K = int(link_cells.sum())
+        cell_link = np.repeat(np.arange(L), link_cells)
+        cell_index_in_link = np.arange(K) - first_cell[cell_link]
+        length = arr(lambda lk: lk.length_m)
+        cell_length = length[cell_link] / link_cells[cell_link]
+
+        paths: list[tuple[int, ...]] = []
+        path_od: list[int] = []
+        od_start: list[int] = []
+        od_names: list[str] = []
+        for w, d in enumerate(s.demand):
+            od_start.append(len(paths))
+            od_names.append(f"{d.origin}->{d.destination}")
+            for p in enumerate_paths(s, d):
+                paths.append(tuple(lidx[x] for x in p))
+                path_od.append(w)
+        P, W = len(paths), len(s.demand)
+
+        slot_path, slot_cell = [], []
+        path_first_slot, path_last_slot, path_first_cell = [], [], []
+        for pi, p in enumerate(paths):
+            path_first_slot.append(len(slot_path))
+            for li in p:
+                for c in range(int(link_cells[li])):
+                    slot_path.append(pi)
+                    slot_cell.append(int(first_cell[li]) + c)
+            path_last_slot.append(len(slot_path) - 1)
+            path_first_cell.append(int(first_cell[p[0]]))
+        S = len(slot_path)
+        slot_path_a = np.array(slot_path, dtype=np.int64)
+        slot_cell_a = np.array(slot_cell, dtype=np.int64)
+        first_slot = np.array(path_first_slot, dtype=np.int64)
+        last_slot = np.array(path_last_slot, dtype=np.int64)
+        is_first = np.zeros(S, dtype=bool)
+        is_first[first_slot] = True
+        is_last = np.zeros(S, dtype=bool)
+        is_last[last_slot] = True
+        slot_src = np.where(is_first, S + slot_path_a, np.arange(S) - 1)
+        slot_next_cell = np.where(is_last, K, np.roll(slot_cell_a, -1))
+
+        slot_to_cell = np.zeros((S, K))
+        slot_to_cell[np.arange(S), slot_cell_a] = 1.0
+        slot_to_next = np.zeros((S, K))
+        inner = ~is_last
+        slot_to_next[np.arange(S)[inner], slot_next_cell[inner]] = 1.0
+        path_to_first = np.zeros((P, K))
+        path_to_first[np.arange(P), np.array(path_first_cell, dtype=np.int64)] = 1.0
+        cell_to_path = np.zeros((K, P))
+        cell_to_path[slot_cell_a, slot_path_a] = 1.0
+        path_od_a = np.array(path_od, dtype=np.int64)
+        path_to_od = np.zeros((P, W))
+        path_to_od[np.arange(P), path_od_a] = 1.0
+
+        order = np.argsort(slot_cell_a, kind="stable")
+        used_cells, starts = np.unique(slot_cell_a[order], return_index=True)
+
+        # Empty-cell AV share: demand-weighted over the ODs using the cell.
+        od_share = np.array([d.av_share for d in s.demand], dtype=float)
+        od_weight = np.array(
+            [max(sum(d.rates_vps), 1e-12) for d in s.demand], dtype=float
+        )
+        num = np.zeros(K)
+        den = np.zeros(K)
+        for pi, p in enumerate(paths):
+            w = path_od[pi]
+            for ci in np.nonzero(cell_to_path[:, pi])[0]:
+                num[ci] += od_weight[w] * od_share[w]
+                den[ci] += od_weight[w]
+        fallback = float(np.average(od_share, weights=od_weight))
+        default_share = np.where(den > 0, num / np.maximum(den, 1e-300), fallback)
+
+        def ro(a: np.ndarray) -> np.ndarray:
+            a = np.ascontiguousarray(a)
+            a.setflags(write=False)
+            return a
+
+        return cls(
+            link_ids=tuple(lk.id for lk in s.links),
+            node_ids=tuple(n.id for n in s.nodes),
+            od_names=tuple(od_names),
+            paths=tuple(paths),
+            link_length_m=ro(length),
+            link_lanes=ro(arr(lambda lk: lk.lanes)),
+            link_free_flow_speed_mps=ro(arr(lambda lk: lk.free_flow_speed_mps)),
+            link_jam_density_vpm=ro(arr(lambda lk: lk.jam_density_vpm)),
+            link_human_headway_m=ro(arr(lambda lk: lk.human_headway_m)),
+            link_av_headway_min_m=ro(arr(lambda lk: lk.av_headway_min_m)),
+            link_av_headway_max_m=ro(arr(lambda lk: lk.av_headway_max_m)),
+            link_controllable=ro(np.array([lk.controllable for lk in s.links], dtype=bool)),
+            link_cells=ro(link_cells),
+            link_from=ro(np.array([nidx[lk.from_node] for lk in s.links], dtype=np.int64)),
+            link_to=ro(np.array([nidx[lk.to_node] for lk in s.links], dtype=np.int64)),
+            cell_link=ro(cell_link),
+            cell_length_m=ro(cell_length),
+            cell_index_in_link=ro(cell_index_in_link),
+            path_od=ro(path_od_a),
+            od_path_start=ro(np.array(od_start, dtype=np.int64)),
+            od_av_share=ro(od_share),
+            slot_path=ro(slot_path_a),
+            slot_cell=ro(slot_cell_a),
+            slot_link=ro(cell_link[slot_cell_a]),
+            slot_src=ro(slot_src),
+            slot_next_cell=ro(slot_next_cell),
+            path_first_slot=ro(first_slot),
+            path_last_slot=ro(last_slot),
+            path_first_cell=ro(np.array(path_first_cell, dtype=np.int64)),
+            cell_default_av_share=ro(default_share),
+            slot_to_cell=ro(slot_to_cell),
+            slot_to_next_cell=ro(slot_to_next),
+            path_to_first_cell=ro(path_to_first),
+            cell_to_path=ro(cell_to_path),
+            path_to_od=ro(path_to_od),
+            cell_sort=ro(order),
+            cell_sort_starts=ro(starts),
+            used_cells=ro(used_cells),
+        )
