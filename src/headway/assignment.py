@@ -89,6 +89,9 @@ __all__ = [
 # Armijo constant and backtracking limits for the global step factor lambda.
 _ARMIJO_C = 1e-4
 _MAX_BACKTRACKS = 40
+_EPS = float(np.finfo(np.float64).eps)
+import os
+_QUAD = os.environ.get('QUAD','0')=='1'
 # No share may shrink by more than exp(-_MAX_EXPONENT) in one exponential-weights step; this only
 # binds where links are (nearly) flow independent and the Newton step is unbounded.
 _MAX_EXPONENT = 50.0
@@ -322,11 +325,15 @@ class _PathSet:
         self.group_od = uniq // self.num_links
         self.group_link = uniq % self.num_links
 
-    def od_link_quadratic(self, path_change: np.ndarray, link_weight: np.ndarray) -> np.ndarray:
-        """Per OD: ``sum_l link_weight_l (sum_{p in w} delta_lp path_change_p)^2``."""
-        per_group = np.bincount(
+    def od_link_change(self, path_change: np.ndarray) -> np.ndarray:
+        """Per (OD, link) group: ``sum_{p in w} delta_lp path_change_p`` (see ``group_*``)."""
+        return np.bincount(
             self.ent_group, weights=path_change[self.ent_path], minlength=self.group_od.shape[0]
         )
+
+    def od_link_quadratic(self, path_change: np.ndarray, link_weight: np.ndarray) -> np.ndarray:
+        """Per OD: ``sum_l link_weight_l (sum_{p in w} delta_lp path_change_p)^2``."""
+        per_group = self.od_link_change(path_change)
         return np.bincount(
             self.group_od,
             weights=link_weight[self.group_link] * per_group**2,
@@ -463,7 +470,13 @@ def user_equilibrium(
         mean_excess = np.bincount(od, weights=share * excess, minlength=num_od)
         centred = np.where(is_new, 0.0, excess - mean_excess[od])
         var = np.bincount(od, weights=share * centred**2, minlength=num_od)
-        curv = paths.od_link_quadratic(-d_path * share * centred, slope)
+        own_dir = -d_path * share * centred  # dx_p / d eta_w [veh/h per 1/min]
+        own_link_change = paths.od_link_change(own_dir)
+        curv = np.bincount(
+            paths.group_od,
+            weights=slope[paths.group_link] * own_link_change**2,
+            minlength=num_od,
+        )
         max_excess = np.zeros(num_od)
         np.maximum.at(max_excess, od, np.where(is_new, 0.0, excess))
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -471,6 +484,23 @@ def user_equilibrium(
             eta_cap = _MAX_EXPONENT / max_excess
         eta = np.where(np.isfinite(eta) & (curv > 0), np.minimum(eta, eta_cap), eta_cap)
         eta = np.where(var > 0, eta, 0.0)
+        # Coupling damping rho_w in (0, 1]: eta_w is Newton for OD w alone, but all ODs move at
+        # once, and on a shared link the others' changes add to w's. rho_w rescales w's step by
+        # (own curvature) / (curvature seen along the joint move) where the others push the same
+        # way; where they push against w's move it stays 1.
+        joint_link_change = np.bincount(
+            paths.group_link, weights=eta[paths.group_od] * own_link_change, minlength=m
+        )
+        joint_curv = np.bincount(
+            paths.group_od,
+            weights=slope[paths.group_link] * own_link_change
+            * joint_link_change[paths.group_link],
+            minlength=num_od,
+        )
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rho = eta * curv / joint_curv
+        rho = np.where(np.isfinite(rho) & (joint_curv > 0), np.minimum(rho, 1.0), 1.0)
+        eta = eta * rho
 
         # --- seeding of new paths: Newton step theta_w of the shift toward the new path.
         theta = np.zeros(num_od)
@@ -491,31 +521,46 @@ def user_equilibrium(
             break  # no descent direction left: converged to round-off
 
         # --- Armijo backtracking on lambda.
-        lam = min(1.0, 2.0 * last_step)
-        accepted = False
         t_old = link_cost
-        for _ in range(_MAX_BACKTRACKS):
+        base_log_share = paths.log_share
+
+        def trial(lam: float) -> tuple[float, float, np.ndarray, np.ndarray, np.ndarray]:
+            """Potential change, its round-off size, log-shares, flows and costs at ``lam``."""
             # Seeding: new paths take lam*theta_w of the OD's demand from the others ...
-            log_share = paths.log_share + np.log1p(-lam * theta[od])
-            log_share[is_new] = np.log(lam * theta[od[is_new]])
+            ls = base_log_share + np.log1p(-lam * theta[od])
+            ls[is_new] = np.log(lam * theta[od[is_new]])
             # ... then eq. 6 with mu_w = lam * eta_w (costs measured from the OD's minimum).
-            log_share = log_share - lam * eta[od] * excess
-            log_share = log_share - _segment_logsumexp(log_share, od, num_od)[od]
-            x_new = flows_of(log_share)
-            t_new = cost(x_new)
-            t_mid = cost(0.5 * (x + x_new))
-            terms = (x_new - x) * (t_old + 4.0 * t_mid + t_new) / 6.0
-            d_phi = float(np.sum(terms))
+            ls = ls - lam * eta[od] * excess
+            ls = ls - _segment_logsumexp(ls, od, num_od)[od]
+            xn = flows_of(ls)
+            tn = cost(xn)
+            terms = (xn - x) * (t_old + 4.0 * cost(0.5 * (x + xn)) + tn) / 6.0
             # Round-off in the sum: near equilibrium the terms cancel to below what float64 can
             # resolve, and a decrease "hidden in the noise" must not stall the line search.
-            noise = 64.0 * np.finfo(np.float64).eps * float(np.sum(np.abs(terms)) + np.sum(
-                np.abs(x) * t_old))
+            noise = 64.0 * _EPS * float(np.sum(np.abs(terms)) + tstt)
+            return float(np.sum(terms)), noise, ls, xn, tn
+
+        lam = min(1.0, 2.0 * last_step)
+        accepted = False
+        for _ in range(_MAX_BACKTRACKS):
+            d_phi, noise, log_share, x_new, t_new = trial(lam)
             if d_phi <= _ARMIJO_C * lam * slope_phi + noise:
                 accepted = True
                 break
             lam *= 0.5
         if not accepted:
             break  # the potential cannot be decreased any further in floating point
+        if _QUAD:
+            # Quadratic model through Phi(0), Phi'(0) and Phi(lam): its minimiser is a better step
+            # when lam overshot or undershot; keep whichever of the two decreases Phi more.
+            denom = 2.0 * (d_phi - slope_phi * lam)
+            if denom > 0:
+                lam_q = min(1.0, -slope_phi * lam * lam / denom)
+                if abs(lam_q - lam) > 0.2 * lam:
+                    cand = trial(lam_q)
+                    if cand[0] < d_phi:
+                        d_phi, noise, log_share, x_new, t_new = cand
+                        lam = lam_q
         paths.log_share = log_share
         x, link_cost = x_new, t_new
         step = last_step = lam

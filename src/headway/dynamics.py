@@ -15,7 +15,6 @@ from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
-
 from numba import njit, prange
 
 from headway import ops
@@ -471,7 +470,8 @@ def _step_chunk(
 
 # One source, two builds: serial for small batches (no threading overhead), threaded for large.
 _step_kernel = njit(cache=True, error_model="numpy")(_step_kernel_py)
-_step_kernel_parallel = njit(cache=True, error_model="numpy", parallel=True)(_step_kernel_py)
+# Not cached: numba keys its cache by function, and both builds share one Python function.
+_step_kernel_parallel = njit(error_model="numpy", parallel=True)(_step_kernel_py)
 #: Batch size from which the threaded kernel is used.
 PARALLEL_MIN_BATCH = 256
 

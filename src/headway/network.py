@@ -222,7 +222,7 @@ class Network:
         )
         num = np.zeros(K)
         den = np.zeros(K)
-        for pi, p in enumerate(paths):
+        for pi in range(P):
             w = path_od[pi]
             for ci in np.nonzero(cell_to_path[:, pi])[0]:
                 num[ci] += od_weight[w] * od_share[w]

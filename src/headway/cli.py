@@ -1,0 +1,144 @@
+"""The ``headway`` command line.
+
+Errors in the user's input (a scenario, a schedule, an option) print one line ``error: ...`` to
+stderr and exit with code 2, without a traceback and without writing any file.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+
+from headway.cli_assign import assign
+from headway.dynamics import Params, Rollout, make_params, rollout
+from headway.io import (
+    ScheduleError,
+    atomic_write_json,
+    atomic_write_text,
+    read_schedule_csv,
+)
+from headway.scenario import ScenarioError, builtin_descriptions, load_scenario
+
+app = typer.Typer(
+    name="headway",
+    help="Mixed-autonomy traffic networks: simulate, assign, optimise and learn AV headways.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+app.command("assign", help="Static user-equilibrium assignment of a TNTP network.")(assign)
+
+
+def fail(message: str) -> typer.Exit:
+    """Print ``error: message`` on stderr; return the exit to raise (code 2)."""
+    typer.echo(f"error: {message}", err=True)
+    return typer.Exit(2)
+
+
+@app.command("scenarios")
+def scenarios() -> None:
+    """List the built-in scenarios with a one-line description."""
+    for name, desc in builtin_descriptions().items():
+        typer.echo(f"{name:16s} {desc}")
+
+
+def resolve_headway(spec: str, params: Params) -> tuple[np.ndarray, str]:
+    """A (T, L) AV-headway schedule [m] from a CLI spec: ``uniform`` (AV = human headway),
+    ``minimum`` (``av_headway_min_m``), a number of metres, or a schedule CSV path."""
+    net = params.network
+    T = params.horizon_steps
+    if spec == "uniform":
+        return np.broadcast_to(net.link_human_headway_m, (T, net.num_links)), "uniform"
+    if spec == "minimum":
+        return np.broadcast_to(net.link_av_headway_min_m, (T, net.num_links)), "minimum"
+    try:
+        metres = float(spec)
+    except ValueError:
+        path = Path(spec)
+        if not path.exists():
+            raise ScheduleError(
+                f"--headway: {spec!r} is not uniform, minimum, a number of metres or an existing "
+                "schedule CSV"
+            ) from None
+        return read_schedule_csv(path, params), path.name
+    if not np.isfinite(metres) or metres <= 0:
+        raise ScheduleError(f"--headway: a headway must be a positive number of metres, got {spec}")
+    return np.full((T, net.num_links), metres), f"{metres:g} m"
+
+
+def links_csv(result: Rollout, index: int = 0) -> str:
+    """Long-format per-step, per-cell series (the ``links.csv`` of ``headway simulate``)."""
+    p = result.params
+    net = p.network
+    T, K = p.horizon_steps, net.num_cells
+    cols = {
+        "av_veh": result.cell_av_veh[:, index],
+        "human_veh": result.cell_human_veh[:, index],
+        "density_vpm": result.cell_density_vpm[:, index],
+        "critical_density_vpm": result.cell_critical_density_vpm[:, index],
+        "flow_vps": result.cell_outflow_vps[:, index],
+        "latency_s": result.cell_latency_s[:, index],
+    }
+    steps = np.repeat(np.arange(T), K)
+    cells = np.tile(np.arange(K), T)
+    link_names = np.array(net.link_ids, dtype=object)[net.cell_link][cells]
+    cell_in_link = net.cell_index_in_link[cells]
+    lines = ["step,time_s,link,cell," + ",".join(cols)]
+    flat = [c.reshape(-1) for c in cols.values()]
+    for r in range(T * K):
+        vals = ",".join(f"{c[r]:.10g}" for c in flat)
+        lines.append(f"{steps[r]},{steps[r] * p.dt_s:g},{link_names[r]},{cell_in_link[r]},{vals}")
+    return "\n".join(lines) + "\n"
+
+
+@app.command("simulate")
+def simulate(
+    scenario: Annotated[str, typer.Argument(help="Built-in scenario name or TOML path.")],
+    headway: Annotated[
+        str, typer.Option(help="uniform | minimum | <metres> | schedule.csv (step,link,av_headway_m)")
+    ] = "uniform",
+    out: Annotated[Path | None, typer.Option(help="Write summary.json, links.csv here.")] = None,
+    plot: Annotated[bool, typer.Option(help="Also write DIR/heatmap.png.")] = False,
+) -> None:
+    """Simulate a scenario under a headway schedule; print TTT and vehicle counts."""
+    try:
+        sc = load_scenario(scenario)
+        params = make_params(sc)
+        schedule, label = resolve_headway(headway, params)
+    except (ScenarioError, ScheduleError) as exc:
+        raise fail(str(exc)) from None
+    if plot and out is None:
+        raise fail("--plot needs --out DIR to write heatmap.png into")
+    result = rollout(params, schedule)
+    summary = result.summary().as_dict()
+    typer.echo(f"scenario {sc.name}, AV headway {label}, {params.horizon_steps} steps of "
+               f"{params.dt_s:g} s ({params.horizon_s / 3600.0:.2f} h)")
+    typer.echo(f"  total travel time   {summary['ttt_veh_h']:12.2f} veh·h")
+    typer.echo(f"  density sum (eq. 8) {summary['density_sum']:12.2f} veh/m·steps")
+    typer.echo(f"  vehicles initial    {summary['vehicles_initial']:12.1f} veh")
+    typer.echo(f"  vehicles entered    {summary['vehicles_entered']:12.1f} veh")
+    typer.echo(f"  vehicles exited     {summary['vehicles_exited']:12.1f} veh")
+    typer.echo(f"  still in network    {summary['vehicles_in_network']:12.1f} veh")
+    typer.echo(f"  queued at origins   {summary['vehicles_queued']:12.1f} veh")
+    if out is not None:
+        atomic_write_json(out / "summary.json", summary)
+        atomic_write_text(out / "links.csv", links_csv(result))
+        written = ["summary.json", "links.csv"]
+        if plot:
+            from headway.plots import plot_heatmap
+
+            plot_heatmap(result, out / "heatmap.png", f"{sc.name}: AV headway {label}")
+            written.append("heatmap.png")
+        typer.echo(f"  wrote {', '.join(written)} to {out}")
+
+
+def main() -> None:  # pragma: no cover - console entry
+    app(prog_name="headway")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
