@@ -4,9 +4,10 @@ Strategies (importable as ``from conftest import ...``; pytest puts ``tests/`` o
 
 - :func:`scenario_dicts`: random small *valid* scenario documents (the dict form of a TOML
   file, for :func:`headway.scenario.parse_scenario`): 2-5 nodes in a layered DAG, 2-7 links,
-  both link models (CTM cells and ``dt_s`` chosen to satisfy CFL), 1-2 OD pairs, random
-  piecewise-linear demand up to rates that saturate every link, initial vehicles up to storage,
-  rationality mu from 0 to 5, degenerate (jam-spacing) minimum AV headways included.
+  both link models (CTM cells and ``dt_s`` chosen to satisfy CFL for the free-flow and the
+  backward wave speeds), 1-2 OD pairs, random piecewise-linear demand up to rates that saturate
+  every link, initial vehicles up to storage, rationality mu from 0 to 5, degenerate
+  (jam-spacing) minimum AV headways included.
 - :func:`random_scenario`: the same, parsed into a :class:`headway.scenario.Scenario`.
 - :func:`headway_schedule`: a (T, B, L) AV-headway schedule [m] for a scenario, different per
   batch member and per step, with values outside the bounds (which the dynamics clips).
@@ -16,6 +17,8 @@ Strategies (importable as ``from conftest import ...``; pytest puts ``tests/`` o
 from __future__ import annotations
 
 import copy
+import json
+import math
 import tomllib
 from dataclasses import dataclass
 from importlib import resources
@@ -26,7 +29,7 @@ import numpy as np
 import pytest
 from hypothesis import strategies as st
 
-from headway.scenario import Scenario, parse_scenario
+from headway.scenario import CRITICAL_DENSITY_MARGIN, Scenario, parse_scenario
 
 HYPOTHESIS_SOURCE = "<hypothesis>"
 
@@ -77,6 +80,53 @@ def minimal_scenario_dict() -> dict[str, Any]:
     }
 
 
+def to_toml(doc: dict[str, Any]) -> str:
+    """A minimal TOML writer for scenario documents (scalars, arrays, tables, arrays of tables)."""
+
+    def val(x: Any) -> str:
+        if isinstance(x, bool):
+            return "true" if x else "false"
+        if isinstance(x, str):
+            return json.dumps(x)
+        if isinstance(x, float):
+            if math.isnan(x):
+                return "nan"
+            if math.isinf(x):
+                return "inf" if x > 0 else "-inf"
+            return repr(x)
+        if isinstance(x, int):
+            return str(x)
+        if isinstance(x, list | tuple):
+            return "[" + ", ".join(val(v) for v in x) + "]"
+        raise TypeError(x)
+
+    def body(d: dict[str, Any]) -> list[str]:
+        return [f"{k} = {val(v)}" for k, v in d.items()]
+
+    lines = body({k: v for k, v in doc.items() if not isinstance(v, dict | list)
+                  or (isinstance(v, list) and not (v and isinstance(v[0], dict)))})
+    for k, v in doc.items():
+        if isinstance(v, dict):
+            lines += ["", f"[{k}]", *body(v)]
+    for k, v in doc.items():
+        if isinstance(v, list) and v and isinstance(v[0], dict):
+            for item in v:
+                lines += ["", f"[[{k}]]", *body(item)]
+    return "\n".join(lines) + "\n"
+
+
+
+def max_wave_speed_mps(link: dict[str, Any]) -> float:
+    """max(v, w_max) [m/s] of a link document: the free-flow speed, or the backward wave speed
+    w = v n_c / (jam - n_c) at the largest critical density the link can reach (all AVs at the
+    minimum headway, or humans only), clamped as the dynamics does."""
+    v = link["free_flow_speed_mps"]
+    jam = link["jam_density_vpm"]
+    nc = link["lanes"] / min(link["av_headway_min_m"], link["human_headway_m"])
+    nc = min(nc, jam * (1.0 - CRITICAL_DENSITY_MARGIN))
+    return max(v, v * nc / (jam - nc))
+
+
 @st.composite
 def scenario_dicts(
     draw: st.DrawFn,
@@ -101,9 +151,17 @@ def scenario_dicts(
         lanes = draw(_LANES)
         jpl = draw(_JAM_PER_LANE_VPM)
         jam_spacing = 1.0 / jpl  # [m]: the smallest headway with n_c <= jam
-        av_min = jam_spacing * draw(st.one_of(st.just(1.0), st.floats(1.0, 3.0)))
+        if model == "ctm":
+            # Mostly n_c <= jam / 2 (backward wave no faster than v); sometimes up to the
+            # degenerate point, which forces a small dt through the CFL condition on w.
+            av_min = jam_spacing * draw(st.one_of(
+                st.floats(2.0, 4.0), st.floats(2.0, 4.0), st.floats(1.0, 2.0), st.just(1.0)))
+            human = jam_spacing * draw(st.one_of(
+                st.floats(2.0, 5.0), st.floats(2.0, 5.0), st.floats(1.02, 2.0)))
+        else:
+            av_min = jam_spacing * draw(st.one_of(st.just(1.0), st.floats(1.0, 3.0)))
+            human = jam_spacing * draw(st.floats(1.02, 5.0))
         av_max = av_min * draw(st.one_of(st.just(1.0), st.floats(1.0, 4.0)))
-        human = jam_spacing * draw(st.floats(1.02, 5.0))
         length = draw(_LENGTH_M)
         jam = lanes * jpl
         storage = jam * length
@@ -128,9 +186,12 @@ def scenario_dicts(
             }
         )
     if model == "ctm":
-        # CFL: v dt <= cell length on every link; Courant number 1 included.
-        dt_max = min(lk["length_m"] / lk["cells"] / lk["free_flow_speed_mps"] for lk in links)
-        dt = dt_max * draw(st.one_of(st.just(1.0), st.floats(0.2, 1.0)))
+        # CFL on every link for both characteristic speeds, max(v, w) dt <= cell length, where
+        # w = C / (jam - n_c) is largest at the largest critical density (clamped below jam as
+        # in the dynamics); Courant number 1 included.
+        dt = draw(st.one_of(st.just(1.0), st.floats(0.2, 1.0))) * min(
+            lk["length_m"] / lk["cells"] / max_wave_speed_mps(lk) for lk in links
+        )
     else:
         dt = draw(st.floats(0.5, 10.0))
     horizon = draw(st.integers(3, max_horizon))

@@ -17,6 +17,7 @@ from headway.dynamics import (
     rollout,
     step,
 )
+from headway.env import make_env, register_envs
 from headway.network import Network, enumerate_paths
 from headway.scenario import Scenario, ScenarioError, builtin_names, load_scenario
 
@@ -35,7 +36,11 @@ __all__ = [
     "enumerate_paths",
     "initial_state",
     "load_scenario",
+    "make_env",
     "make_params",
+    "register_envs",
     "rollout",
     "step",
 ]
+
+register_envs()

@@ -28,37 +28,47 @@ Algorithm (one iteration)
    ``log x_p <- log x_p - lambda * eta_w * (ell_p - min_P_w ell)`` and renormalised per OD with a
    log-sum-exp, i.e. eq. 6 with rationality ``mu_w = lambda * eta_w``. Subtracting the OD's minimum
    cost changes nothing after normalisation but keeps the exponents ``<= 0``.
-4. **Step size.** ``eta_w`` normalises the step by the OD's own cost scale: it is the Newton step
-   of the Beckmann potential along the OD's exponential-weights direction,
-   ``eta_w = d_w Var_w(ell) / sum_l t'_l (sum_{p in w} delta_lp v_p)^2`` with
-   ``v_p = -d_w x_p (ell_p - mean_w ell)`` (``1/min`` units; capped so that no share shrinks by more
-   than ``exp(-50)`` in one step). It treats the other OD pairs as fixed, so taking all steps
-   at once can overshoot on shared links; the global factor ``lambda in (0, 1]`` corrects that by
-   backtracking (halving) until the Armijo condition
-   ``Phi(lambda) <= Phi(0) + 1e-4 * lambda * Phi'(0)`` holds for the Beckmann potential
-   ``Phi(x) = sum_l int_0^{x_l} t_l(s) ds``. Each iteration starts from twice the last accepted
-   ``lambda`` (capped at 1), so the factor adapts both ways. Potential differences are computed link
-   by link with Simpson's rule on ``t`` — exact enough and free of the cancellation that
-   ``Phi(x') - Phi(x)`` would suffer near convergence.
+4. **Step size.** The rationality of OD ``w`` in iteration ``k`` is
+   ``mu_w = lambda_k * rho_w * eta_w`` [1/min]:
 
-Why it converges
-----------------
+   * ``eta_w`` normalises the step by the OD's own cost scale and curvature: it is the Newton step
+     of the Beckmann potential ``Phi(x) = sum_l int_0^{x_l} t_l(s) ds`` along the OD's
+     exponential-weights direction, ``eta_w = d_w Var_w(ell) / sum_l t'_l (sum_{p in w}
+     delta_lp v_p)^2`` with ``v_p = -d_w x_p (ell_p - mean_w ell)`` (the flow change per unit
+     ``mu``), capped so that no share shrinks by more than ``exp(-50)`` in one step;
+   * ``rho_w in (0, 1]`` damps it for the other OD pairs moving at the same time: it is the ratio
+     of OD ``w``'s own curvature to the curvature along the joint move of all OD pairs, where the
+     others push the same links the same way (a one-shot Jacobi correction);
+   * ``lambda_k in (0, 1]`` is a global factor found by backtracking (halving) until the Armijo
+     condition ``Phi(lambda) <= Phi(0) + 1e-4 * lambda * Phi'(0)`` holds. Each iteration starts
+     from twice the last accepted ``lambda`` (capped at 1), so it adapts both ways.
+
+   Potential differences are computed link by link with Simpson's rule on ``t`` — free of the
+   cancellation that ``Phi(x') - Phi(x)`` would suffer near convergence — and a decrease smaller
+   than the float64 round-off of that sum counts as a decrease, so the search does not stall at
+   round-off level.
+
+Why it converges (a sketch)
+---------------------------
 ``d Phi / d x_p = ell_p`` (Beckmann), so on each OD's simplex eq. 6 is exactly an entropic
 mirror-descent step on ``Phi`` with step ``mu_w / d_w``. Its directional derivative is
 ``-sum_w mu_w d_w Var_w(ell) <= 0`` (variance under the OD's current shares), zero only when every
 used path of every OD has the same cost; the seeding move has derivative
 ``sum_w theta_w d_w (pi_w - mean_w ell) < 0`` because it moves flow to a strictly cheaper path.
 The Armijo backtracking therefore decreases the convex, bounded-below ``Phi`` by a sufficient
-amount every iteration; since BPR costs are smooth on the bounded feasible set the accepted
-``lambda`` stays bounded away from zero, so the directional derivatives tend to zero: used paths
-of an OD equalise their costs. Eq. 6 never decreases the share of the OD's cheapest path (its
-factor ``1 / sum_p x_p exp(-mu delta_p) >= 1``), and column generation keeps a cheapest path in
-every set with positive share, so at a limit point the common cost of the used paths is the
-shortest-path cost: a Wardrop equilibrium, relative gap 0. There are finitely many simple paths,
-so column generation stops adding paths. The curvature scaling of ``eta_w`` is what makes it fast:
-with one fixed ``mu`` eq. 6 converges only like ``O(1/k)``, because paths whose cost is just above
-the minimum are emptied at a rate proportional to their excess cost; a Newton-scaled ``mu_w`` takes
-as large a step as the link-cost functions allow, and grows as the OD's residual paths empty.
+amount every iteration; BPR costs are smooth on the bounded feasible set, so the accepted
+``lambda`` stays bounded away from zero and the directional derivatives tend to zero: the used
+paths of each OD equalise their costs. Eq. 6 never decreases the share of the OD's cheapest path
+(its factor ``1 / sum_p x_p exp(-mu delta_p) >= 1``), and column generation keeps a cheapest path
+in every set with positive share, so at a limit point the common cost of the used paths is the
+shortest-path cost: a Wardrop equilibrium, relative gap 0. There are finitely many simple paths, so
+column generation stops adding paths.
+
+The adaptive ``mu_w`` is what makes it fast. With one fixed cost-normalised rationality
+(``mu_w = c / pi_w``) eq. 6 converges sublinearly, because paths whose cost is just above the
+minimum empty at a rate proportional to their excess cost; measured on SiouxFalls (``c = 1``,
+same column generation) the gap is 5e-6 after 1000 iterations and 5e-8 after 10000, against
+1e-6 after 100, 7e-9 after 200 and 1e-12 after 365 with the rule above (docs/assignment.md).
 
 Paths whose share falls below ``exp(-40)`` are dropped from the set when it is rebuilt (their flow
 is below 1e-17 of the OD demand). OD pairs with origin == destination carry no link flow and are
@@ -90,8 +100,6 @@ __all__ = [
 _ARMIJO_C = 1e-4
 _MAX_BACKTRACKS = 40
 _EPS = float(np.finfo(np.float64).eps)
-import os
-_QUAD = os.environ.get('QUAD','0')=='1'
 # No share may shrink by more than exp(-_MAX_EXPONENT) in one exponential-weights step; this only
 # binds where links are (nearly) flow independent and the Newton step is unbounded.
 _MAX_EXPONENT = 50.0
@@ -283,7 +291,14 @@ def _segment_min(values: np.ndarray, group: np.ndarray, num_groups: int) -> np.n
 
 
 class _PathSet:
-    """All OD path sets: path -> OD, log-shares, and the path-link incidence (scipy.sparse)."""
+    """All OD path sets: path -> OD, log-shares, and the path-link incidence (scipy.sparse).
+
+    Incidence entries ``(ent_path, ent_link)`` are kept sorted by path, so the CSR matrix is built
+    without a sort. The per-OD Newton curvature needs each OD's link-flow change, i.e. path
+    changes summed within (OD, link) groups; the entries' (OD, link) keys are kept in sorted order
+    too (``_order``, ``_sorted_key``) and merged with each iteration's new entries in linear time,
+    instead of sorting all entries again (that sort dominated on Chicago-Sketch).
+    """
 
     def __init__(self, num_links: int, num_od: int) -> None:
         self.num_links = num_links
@@ -292,6 +307,8 @@ class _PathSet:
         self.log_share = np.empty(0, np.float64)
         self.ent_path = np.empty(0, np.int64)
         self.ent_link = np.empty(0, np.int64)
+        self._order = np.empty(0, np.int64)  # entry ids in increasing (OD, link) key order
+        self._sorted_key = np.empty(0, np.int64)
 
     @property
     def num_paths(self) -> int:
@@ -305,25 +322,42 @@ class _PathSet:
         if not keep.all():
             new_id = np.cumsum(keep) - 1
             ent_keep = keep[self.ent_path]
+            new_ent_id = np.cumsum(ent_keep) - 1
+            kept_sorted = ent_keep[self._order]
+            self._order = new_ent_id[self._order[kept_sorted]]
+            self._sorted_key = self._sorted_key[kept_sorted]
             self.ent_path = new_id[self.ent_path[ent_keep]]
             self.ent_link = self.ent_link[ent_keep]
             self.path_od = self.path_od[keep]
             self.log_share = self.log_share[keep]
-        base = self.num_paths
+        base_path, base_ent = self.num_paths, self.ent_path.shape[0]
+        by_path = np.argsort(which, kind="stable")
+        which, link = which[by_path], link[by_path]
         self.path_od = np.concatenate([self.path_od, od])
         self.log_share = np.concatenate([self.log_share, log_share])
-        self.ent_path = np.concatenate([self.ent_path, base + which])
+        self.ent_path = np.concatenate([self.ent_path, base_path + which])
         self.ent_link = np.concatenate([self.ent_link, link])
+
+        counts = np.bincount(self.ent_path, minlength=self.num_paths)
+        indptr = np.concatenate([[0], np.cumsum(counts)])
         ones = np.ones(self.ent_path.shape[0])
         shape = (self.num_paths, self.num_links)
-        self.incidence = sp.csr_matrix((ones, (self.ent_path, self.ent_link)), shape=shape)
+        self.incidence = sp.csr_matrix((ones, self.ent_link, indptr), shape=shape)
         self.incidence_t = self.incidence.T.tocsr()
-        # Groups of incidence entries with the same (OD, link): the per-OD Newton curvature needs
-        # each OD's link-flow change, i.e. path changes summed within (OD, link).
-        key = self.path_od[self.ent_path] * self.num_links + self.ent_link
-        uniq, self.ent_group = np.unique(key, return_inverse=True)
-        self.group_od = uniq // self.num_links
-        self.group_link = uniq % self.num_links
+
+        new_key = od[which] * self.num_links + link
+        by_key = np.argsort(new_key, kind="stable")
+        at = np.searchsorted(self._sorted_key, new_key[by_key], side="right")
+        self._sorted_key = np.insert(self._sorted_key, at, new_key[by_key])
+        self._order = np.insert(self._order, at, base_ent + by_key)
+        starts = np.empty(self._sorted_key.shape[0], dtype=bool)
+        starts[:1] = True
+        starts[1:] = self._sorted_key[1:] != self._sorted_key[:-1]
+        self.ent_group = np.empty(self._order.shape[0], dtype=np.int64)
+        self.ent_group[self._order] = np.cumsum(starts) - 1
+        group_key = self._sorted_key[starts]
+        self.group_od = group_key // self.num_links
+        self.group_link = group_key % self.num_links
 
     def od_link_change(self, path_change: np.ndarray) -> np.ndarray:
         """Per (OD, link) group: ``sum_{p in w} delta_lp path_change_p`` (see ``group_*``)."""
@@ -339,6 +373,153 @@ class _PathSet:
             weights=link_weight[self.group_link] * per_group**2,
             minlength=self.num_od,
         )
+
+
+class _Problem:
+    """The validated instance: BPR parameters, OD demand, shortest-path graph and OD endpoints."""
+
+    def __init__(self, network: TntpNetwork, trips: TntpTrips) -> None:
+        for name, ids in (("origin", trips.origin), ("destination", trips.destination)):
+            bad = (ids < 1) | (ids > network.num_nodes)
+            if bad.any():
+                raise ValueError(
+                    f"{trips.path}: {name} {int(ids[bad][0])} is not a node of {network.path} "
+                    f"(1..{network.num_nodes})"
+                )
+        self.network = network
+        self.num_links = network.num_links
+        real = trips.origin != trips.destination  # intra-zonal trips use no link
+        self.demand = trips.flow[real].astype(np.float64)  # [veh/h]
+        self.od_origin = trips.origin[real]
+        self.od_dest = trips.destination[real]
+        self.num_od = int(self.demand.shape[0])
+        self.graph = _Graph(network)
+        sources = self.graph.node_index(self.od_origin, as_destination=False)
+        self.sources, self.od_row = np.unique(sources, return_inverse=True)
+        self.od_source = self.sources[self.od_row]
+        self.od_target = self.graph.node_index(self.od_dest, as_destination=True)
+
+    def cost(self, x: np.ndarray) -> np.ndarray:
+        """BPR link times [min] at link flows ``x`` [veh/h]."""
+        n = self.network
+        return bpr_cost(x, n.free_flow_time, n.capacity, n.b, n.power)
+
+    def slope(self, x: np.ndarray) -> np.ndarray:
+        """BPR ``dt/dx`` [min per veh/h] at link flows ``x``."""
+        n = self.network
+        return bpr_derivative(x, n.free_flow_time, n.capacity, n.b, n.power)
+
+    def shortest(self, link_cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Shortest-path cost per OD [min] and the predecessor trees (one row per origin)."""
+        dist, pred = self.graph.shortest(link_cost, self.sources)
+        pi = dist[self.od_row, self.od_target]
+        if not np.all(np.isfinite(pi)):
+            w = int(np.flatnonzero(~np.isfinite(pi))[0])
+            raise ValueError(
+                f"{self.network.path}: no path from node {int(self.od_origin[w])} to node "
+                f"{int(self.od_dest[w])} (zones may not be passed through)"
+            )
+        return pi, pred
+
+    def trace(self, pred: np.ndarray, ods: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Incidence entries ``(which, link)`` of the shortest paths of OD pairs ``ods``."""
+        return self.graph.trace(
+            pred, self.od_row[ods], self.od_source[ods], self.od_target[ods]
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class _Move:
+    """One iteration's update, as a function of the global step factor ``lam`` (module doc).
+
+    Attributes:
+        log_share: log path shares before the move (``-inf`` for paths just added).
+        excess: ``ell_p - min_{P_w} ell`` per path [min].
+        eta: per-OD exponential-weights step ``eta_w`` (Newton step times ``rho_w``) [1/min].
+        theta: per-OD share given to the new shortest path at ``lam = 1`` (0 if none).
+        slope: ``d Phi / d lam`` at ``lam = 0`` [veh/h x min]; negative away from equilibrium.
+    """
+
+    log_share: np.ndarray
+    excess: np.ndarray
+    eta: np.ndarray
+    theta: np.ndarray
+    slope: float
+
+
+def _plan_move(
+    prob: _Problem, paths: _PathSet, x: np.ndarray, path_cost: np.ndarray, pi: np.ndarray,
+    has_new: bool,
+) -> _Move:
+    """Per-OD step sizes ``eta_w`` (Newton x coupling damping) and seeds ``theta_w``."""
+    num_od, demand = prob.num_od, prob.demand
+    od = paths.path_od
+    is_new = ~np.isfinite(paths.log_share)  # paths added this iteration have share 0
+    share = np.exp(paths.log_share)
+    slope = prob.slope(x)
+
+    # Exponential-weights direction dx_p/d eta_w = -d_w x_p (delta_p - mean_w delta) and the
+    # Newton step along it, eta_w = d_w Var_w / (sum_l t'_l (OD w's link change)^2).
+    min_cost = _segment_min(path_cost, od, num_od)
+    excess = path_cost - min_cost[od]
+    mean_excess = np.bincount(od, weights=share * excess, minlength=num_od)
+    centred = np.where(is_new, 0.0, excess - mean_excess[od])
+    var = np.bincount(od, weights=share * centred**2, minlength=num_od)
+    own_dir = -demand[od] * share * centred  # [veh/h per 1/min]
+    own_link_change = paths.od_link_change(own_dir)
+    curv = np.bincount(
+        paths.group_od, weights=slope[paths.group_link] * own_link_change**2, minlength=num_od
+    )
+    max_excess = np.zeros(num_od)
+    np.maximum.at(max_excess, od, np.where(is_new, 0.0, excess))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        eta = demand * var / curv
+        eta_cap = _MAX_EXPONENT / max_excess
+    eta = np.where(np.isfinite(eta) & (curv > 0), np.minimum(eta, eta_cap), eta_cap)
+    eta = np.where(var > 0, eta, 0.0)
+
+    # Coupling damping rho_w in (0, 1]: eta_w is Newton for OD w alone, but all ODs move at once
+    # and on a shared link the others' changes add to w's. rho_w rescales w's step by (own
+    # curvature) / (curvature along the joint move) where the others push the same way; where
+    # they push against w's move it stays 1. Without it the global lam has to shrink to the
+    # most crowded link's needs and convergence slows several-fold (module doc).
+    joint_link_change = np.bincount(
+        paths.group_link, weights=eta[paths.group_od] * own_link_change, minlength=prob.num_links
+    )
+    joint_curv = np.bincount(
+        paths.group_od,
+        weights=slope[paths.group_link] * own_link_change * joint_link_change[paths.group_link],
+        minlength=num_od,
+    )
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rho = eta * curv / joint_curv
+    eta = eta * np.where(np.isfinite(rho) & (joint_curv > 0), np.minimum(rho, 1.0), 1.0)
+    d_phi = float(np.sum(-eta * demand * var))
+
+    # Seeds: Newton step theta_w of the shift of OD demand toward its new shortest path.
+    theta = np.zeros(num_od)
+    if has_new:
+        gets_new = np.zeros(num_od, dtype=bool)
+        gets_new[od[is_new]] = True
+        seed_curv = paths.od_link_quadratic(np.where(is_new, 1.0, -share), slope) * demand**2
+        mean_cost = np.bincount(od, weights=share * path_cost, minlength=num_od)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            th = demand * (mean_cost - pi) / seed_curv
+        th = np.clip(np.where(np.isfinite(th), th, _MAX_SEED), 0.0, _MAX_SEED)
+        theta = np.where(gets_new, th, 0.0)
+        d_phi += float(np.sum(demand * theta * (pi - mean_cost)))
+    return _Move(log_share=paths.log_share, excess=excess, eta=eta, theta=theta, slope=d_phi)
+
+
+def _moved_log_share(move: _Move, od: np.ndarray, num_od: int, lam: float) -> np.ndarray:
+    """Log-shares after the move with factor ``lam``: seeding, then eq. 6, then normalisation."""
+    is_new = ~np.isfinite(move.log_share)
+    # Seeding: new paths take lam*theta_w of the OD's demand from the others in proportion ...
+    ls = move.log_share + np.log1p(-lam * move.theta[od])
+    ls[is_new] = np.log(lam * move.theta[od[is_new]])
+    # ... then eq. 6 with mu_w = lam * eta_w, costs measured from the OD's cheapest path.
+    ls = ls - lam * move.eta[od] * move.excess
+    return ls - _segment_logsumexp(ls, od, num_od)[od]
 
 
 def user_equilibrium(
@@ -360,83 +541,47 @@ def user_equilibrium(
         gap: stop when the relative gap ``(TSTT - SPTT)/TSTT`` is at or below this.
         max_seconds: stop after this much wall-clock time [s] (checked once per iteration).
         max_iterations: stop after this many route-choice updates.
-        progress: called with an :class:`IterationRecord` after every iteration (and for the
-            initial all-or-nothing state).
+        progress: called with an :class:`IterationRecord` for the initial all-or-nothing state
+            and after every iteration.
 
     Returns:
-        The final state; ``converged`` tells whether ``gap`` was reached.
+        The final state; ``converged`` tells whether ``gap`` was reached. Besides the three
+        limits, the solver also stops when no step can decrease the Beckmann potential any
+        further in float64 (round-off level, far below any practical gap).
 
     Raises:
-        ValueError: a trip node is outside the network, or a destination is unreachable.
+        ValueError: a bad argument, a trip node outside the network, or an unreachable
+            destination.
     """
     start = time.perf_counter()
     if not gap >= 0:
         raise ValueError(f"gap must be >= 0, got {gap}")
-    t0, cap = network.free_flow_time, network.capacity
-    b, power = network.b, network.power
-    m = network.num_links
-
-    def cost(x: np.ndarray) -> np.ndarray:
-        return bpr_cost(x, t0, cap, b, power)
-
-    for name, ids in (("origin", trips.origin), ("destination", trips.destination)):
-        bad = (ids < 1) | (ids > network.num_nodes)
-        if bad.any():
-            raise ValueError(
-                f"{trips.path}: {name} {int(ids[bad][0])} is not a node of {network.path} "
-                f"(1..{network.num_nodes})"
-            )
-    real = trips.origin != trips.destination
-    demand = trips.flow[real].astype(np.float64)
-    od_origin = trips.origin[real]
-    od_dest = trips.destination[real]
-    num_od = int(demand.shape[0])
-
-    graph = _Graph(network)
-    sources, od_row = np.unique(graph.node_index(od_origin, as_destination=False),
-                                return_inverse=True)
-    od_source = sources[od_row]
-    od_target = graph.node_index(od_dest, as_destination=True)
-
-    def shortest(link_cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        dist, pred = graph.shortest(link_cost, sources)
-        pi = dist[od_row, od_target]
-        if not np.all(np.isfinite(pi)):
-            w = int(np.flatnonzero(~np.isfinite(pi))[0])
-            raise ValueError(
-                f"{network.path}: no path from node {int(od_origin[w])} to node {int(od_dest[w])}"
-                " (zones may not be passed through)"
-            )
-        return pi, pred
-
-    paths = _PathSet(m, num_od)
+    prob = _Problem(network, trips)
+    paths = _PathSet(prob.num_links, prob.num_od)
+    demand, num_od = prob.demand, prob.num_od
 
     def flows_of(log_share: np.ndarray) -> np.ndarray:
         return paths.incidence_t @ (demand[paths.path_od] * np.exp(log_share))
 
     # Iteration 0: all-or-nothing at free-flow costs, one path per OD with share 1.
-    link_cost = cost(np.zeros(m))
-    pi, pred = shortest(link_cost)
+    _, pred = prob.shortest(prob.cost(np.zeros(prob.num_links)))
     all_od = np.arange(num_od)
-    which, link = graph.trace(pred, od_row, od_source, od_target)
-    paths.add(all_od, np.zeros(num_od), which, link)
+    paths.add(all_od, np.zeros(num_od), *prob.trace(pred, all_od))
     x = flows_of(paths.log_share)
-    link_cost = cost(x)
+    link_cost = prob.cost(x)
 
     history: list[IterationRecord] = []
     iteration = 0
     step = 0.0
     last_step = 1.0
     while True:
-        path_cost = paths.incidence @ link_cost
-        pi, pred = shortest(link_cost)
+        pi, pred = prob.shortest(link_cost)
         tstt = float(x @ link_cost)
         sptt = float(demand @ pi)
-        rgap = relative_gap(tstt, sptt)
         record = IterationRecord(
             iteration=iteration,
             elapsed_s=time.perf_counter() - start,
-            relative_gap=rgap,
+            relative_gap=relative_gap(tstt, sptt),
             tstt=tstt,
             num_paths=paths.num_paths,
             step=step,
@@ -445,122 +590,41 @@ def user_equilibrium(
         if progress is not None:
             progress(record)
         if (
-            rgap <= gap
+            record.relative_gap <= gap
             or iteration >= max_iterations
             or record.elapsed_s >= max_seconds
         ):
             break
 
-        # --- column generation: add each OD's shortest path if it is strictly cheaper.
+        # Column generation: add each OD's shortest path where it beats every path in the set.
+        path_cost = paths.incidence @ link_cost
         best_in_set = _segment_min(path_cost, paths.path_od, num_od)
         needs = np.flatnonzero(best_in_set - pi > _NEW_PATH_RTOL * np.maximum(np.abs(pi), 1e-300))
         if needs.size:
-            which, link = graph.trace(pred, od_row[needs], od_source[needs], od_target[needs])
-            paths.add(needs, np.full(needs.size, -np.inf), which, link)
+            paths.add(needs, np.full(needs.size, -np.inf), *prob.trace(pred, needs))
             path_cost = paths.incidence @ link_cost
-        is_new = ~np.isfinite(paths.log_share)  # new paths are the ones with share 0 (log -inf)
-        od = paths.path_od
-        share = np.exp(paths.log_share)
-        d_path = demand[od]
-        slope = bpr_derivative(x, t0, cap, b, power)
-
-        # --- exponential-weights direction and its per-OD Newton step eta_w [1/min].
-        min_cost = _segment_min(path_cost, od, num_od)
-        excess = path_cost - min_cost[od]  # ell_p - min ell >= 0
-        mean_excess = np.bincount(od, weights=share * excess, minlength=num_od)
-        centred = np.where(is_new, 0.0, excess - mean_excess[od])
-        var = np.bincount(od, weights=share * centred**2, minlength=num_od)
-        own_dir = -d_path * share * centred  # dx_p / d eta_w [veh/h per 1/min]
-        own_link_change = paths.od_link_change(own_dir)
-        curv = np.bincount(
-            paths.group_od,
-            weights=slope[paths.group_link] * own_link_change**2,
-            minlength=num_od,
-        )
-        max_excess = np.zeros(num_od)
-        np.maximum.at(max_excess, od, np.where(is_new, 0.0, excess))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            eta = demand * var / curv
-            eta_cap = _MAX_EXPONENT / max_excess
-        eta = np.where(np.isfinite(eta) & (curv > 0), np.minimum(eta, eta_cap), eta_cap)
-        eta = np.where(var > 0, eta, 0.0)
-        # Coupling damping rho_w in (0, 1]: eta_w is Newton for OD w alone, but all ODs move at
-        # once, and on a shared link the others' changes add to w's. rho_w rescales w's step by
-        # (own curvature) / (curvature seen along the joint move) where the others push the same
-        # way; where they push against w's move it stays 1.
-        joint_link_change = np.bincount(
-            paths.group_link, weights=eta[paths.group_od] * own_link_change, minlength=m
-        )
-        joint_curv = np.bincount(
-            paths.group_od,
-            weights=slope[paths.group_link] * own_link_change
-            * joint_link_change[paths.group_link],
-            minlength=num_od,
-        )
-        with np.errstate(divide="ignore", invalid="ignore"):
-            rho = eta * curv / joint_curv
-        rho = np.where(np.isfinite(rho) & (joint_curv > 0), np.minimum(rho, 1.0), 1.0)
-        eta = eta * rho
-
-        # --- seeding of new paths: Newton step theta_w of the shift toward the new path.
-        theta = np.zeros(num_od)
-        if needs.size:
-            seed_dir = np.where(is_new, 1.0, -share)
-            seed_curv = paths.od_link_quadratic(seed_dir, slope) * demand**2
-            mean_cost = np.bincount(od, weights=share * path_cost, minlength=num_od)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                th = demand[needs] * (mean_cost[needs] - pi[needs]) / seed_curv[needs]
-            theta[needs] = np.clip(np.where(np.isfinite(th), th, _MAX_SEED), 0.0, _MAX_SEED)
-            mean_cost_gain = demand * theta * (pi - mean_cost)
-        else:
-            mean_cost_gain = np.zeros(num_od)
-
-        # Phi'(0) along the combined move, per unit lambda (< 0 away from equilibrium).
-        slope_phi = float(np.sum(-eta * demand * var) + np.sum(mean_cost_gain))
-        if not slope_phi < 0:
+        move = _plan_move(prob, paths, x, path_cost, pi, has_new=needs.size > 0)
+        if not move.slope < 0:
             break  # no descent direction left: converged to round-off
 
-        # --- Armijo backtracking on lambda.
-        t_old = link_cost
-        base_log_share = paths.log_share
-
-        def trial(lam: float) -> tuple[float, float, np.ndarray, np.ndarray, np.ndarray]:
-            """Potential change, its round-off size, log-shares, flows and costs at ``lam``."""
-            # Seeding: new paths take lam*theta_w of the OD's demand from the others ...
-            ls = base_log_share + np.log1p(-lam * theta[od])
-            ls[is_new] = np.log(lam * theta[od[is_new]])
-            # ... then eq. 6 with mu_w = lam * eta_w (costs measured from the OD's minimum).
-            ls = ls - lam * eta[od] * excess
-            ls = ls - _segment_logsumexp(ls, od, num_od)[od]
-            xn = flows_of(ls)
-            tn = cost(xn)
-            terms = (xn - x) * (t_old + 4.0 * cost(0.5 * (x + xn)) + tn) / 6.0
-            # Round-off in the sum: near equilibrium the terms cancel to below what float64 can
-            # resolve, and a decrease "hidden in the noise" must not stall the line search.
-            noise = 64.0 * _EPS * float(np.sum(np.abs(terms)) + tstt)
-            return float(np.sum(terms)), noise, ls, xn, tn
-
+        # Armijo backtracking on lam, starting from twice the last accepted value.
         lam = min(1.0, 2.0 * last_step)
-        accepted = False
         for _ in range(_MAX_BACKTRACKS):
-            d_phi, noise, log_share, x_new, t_new = trial(lam)
-            if d_phi <= _ARMIJO_C * lam * slope_phi + noise:
-                accepted = True
+            log_share = _moved_log_share(move, paths.path_od, num_od, lam)
+            x_new = flows_of(log_share)
+            t_new = prob.cost(x_new)
+            # Phi(x_new) - Phi(x) link by link with Simpson's rule: no cancellation of two
+            # large potentials, and exact for BPR powers up to 3.
+            terms = (x_new - x) * (link_cost + 4.0 * prob.cost(0.5 * (x + x_new)) + t_new) / 6.0
+            d_phi = float(np.sum(terms))
+            # Near equilibrium the terms cancel below what float64 resolves; a decrease hidden
+            # in that round-off must not stall the search.
+            noise = 64.0 * _EPS * (float(np.sum(np.abs(terms))) + tstt)
+            if d_phi <= _ARMIJO_C * lam * move.slope + noise:
                 break
             lam *= 0.5
-        if not accepted:
+        else:
             break  # the potential cannot be decreased any further in floating point
-        if _QUAD:
-            # Quadratic model through Phi(0), Phi'(0) and Phi(lam): its minimiser is a better step
-            # when lam overshot or undershot; keep whichever of the two decreases Phi more.
-            denom = 2.0 * (d_phi - slope_phi * lam)
-            if denom > 0:
-                lam_q = min(1.0, -slope_phi * lam * lam / denom)
-                if abs(lam_q - lam) > 0.2 * lam:
-                    cand = trial(lam_q)
-                    if cand[0] < d_phi:
-                        d_phi, noise, log_share, x_new, t_new = cand
-                        lam = lam_q
         paths.log_share = log_share
         x, link_cost = x_new, t_new
         step = last_step = lam

@@ -136,6 +136,67 @@ def simulate(
         typer.echo(f"  wrote {', '.join(written)} to {out}")
 
 
+@app.command("paradox")
+def paradox(
+    samples: Annotated[int, typer.Option(help="Random variants of braess-paper to simulate.")] = 3000,
+    seed: Annotated[int, typer.Option(help="Random seed of the search.")] = 0,
+    link_model: Annotated[str, typer.Option(help="paper | ctm")] = "paper",
+    out: Annotated[Path, typer.Option(help="Write candidates.csv, search.json, the scenario.")] = Path(
+        "runs/paradox"
+    ),
+) -> None:
+    """Search variants of braess-paper where the minimum AV headway raises TTT above uniform."""
+    from rich.progress import Progress
+
+    from headway.io import csv_text
+    from headway.paradox import SearchSpace, build_scenario, search
+    from headway.scenario import scenario_to_toml
+
+    if samples < 1:
+        raise fail(f"--samples must be >= 1, got {samples}")
+    if link_model not in ("paper", "ctm"):
+        raise fail(f"--link-model must be paper or ctm, got {link_model!r}")
+    space = SearchSpace(link_model=link_model)
+    with Progress(transient=True) as bar:
+        task = bar.add_task("simulating variants", total=samples)
+        result = search(samples, seed, space, progress=lambda i, n: bar.update(task, completed=i))
+    base = load_scenario("braess-paper")
+    best = result.best
+    typer.echo(f"{samples} variants in {result.seconds:.1f} s ({result.invalid} invalid)")
+    typer.echo(f"largest TTT increase of minimum over uniform: "
+               f"{result.simplified_from.increase_pct:+.2f}%")
+    typer.echo(f"after simplification: {best.increase_pct:+.2f}% (uniform "
+               f"{best.ttt_uniform_veh_h:.2f} veh·h, minimum {best.ttt_minimum_veh_h:.2f} veh·h)")
+    rows = [
+        [f"{c.increase_pct:.4f}", f"{c.ttt_uniform_veh_h:.4f}", f"{c.ttt_minimum_veh_h:.4f}",
+         " ".join(f"{x:g}" for x in c.variant.lanes),
+         " ".join(f"{x:g}" for x in c.variant.lengths_m), c.variant.demand_scale,
+         f"{c.variant.mu:.5g}", c.variant.initial_load]
+        for c in result.ranked
+    ]
+    atomic_write_text(out / "candidates.csv", csv_text(
+        ["increase_pct", "ttt_uniform_veh_h", "ttt_minimum_veh_h", "lanes", "lengths_m",
+         "demand_scale", "mu", "initial_load"], rows))
+    atomic_write_json(out / "search.json", {
+        "samples": samples, "seed": seed, "link_model": link_model, "seconds": result.seconds,
+        "invalid": result.invalid, "best_raw": result.simplified_from.as_dict(),
+        "best": best.as_dict(),
+    })
+    if best.increase_pct > 0:
+        sc = build_scenario(base, best.variant, space, "braess-paradox")
+        sc = sc.with_changes(description=(
+            "Braess-like loss: the minimum AV headway raises TTT above uniform "
+            "(found by `headway paradox`)"))
+        note = (f"Found by: headway paradox --samples {samples} --seed {seed} "
+                f"--link-model {link_model}\nTTT uniform {best.ttt_uniform_veh_h:.2f} veh·h, "
+                f"minimum {best.ttt_minimum_veh_h:.2f} veh·h ({best.increase_pct:+.2f}%).\n"
+                "See docs/paradox.md for the search and the mechanism.")
+        atomic_write_text(out / "braess-paradox.toml", scenario_to_toml(sc, note))
+        typer.echo(f"wrote candidates.csv, search.json, braess-paradox.toml to {out}")
+    else:
+        typer.echo(f"no variant where minimum is worse; wrote candidates.csv, search.json to {out}")
+
+
 def main() -> None:  # pragma: no cover - console entry
     app(prog_name="headway")
 

@@ -21,7 +21,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from headway.assignment import AssignmentResult, IterationRecord, user_equilibrium
 from headway.tntp import TntpNetwork, read_tntp_network, read_tntp_trips
 
-__all__ = ["assign", "write_flows_csv"]
+__all__ = ["assign", "main", "write_flows_csv"]
 
 # TNTP link times are in minutes; TSTT = sum_l x_l [veh/h] * t_l [min] is veh·min per hour of
 # demand, shown to people in veh·h.
@@ -116,7 +116,7 @@ def assign(
     if not np.all(np.isfinite(result.link_flow)):  # defensive: never report NaN as a result
         raise _fail(f"{net}: assignment produced non-finite flows")
 
-    status = "reached" if result.converged else "NOT reached (time or iteration limit)"
+    status = "reached" if result.converged else "NOT reached: time or iteration limit, or round-off"
     tstt_min = result.tstt
     print(f"network: {net.name} ({network.num_links} links, {demand.num_pairs} OD pairs)")
     print(f"iterations: {result.iterations}")
@@ -136,3 +136,14 @@ def assign(
         except OSError as exc:
             raise _fail(f"{out}: cannot write: {exc.strerror or exc}") from None
         print(f"link flows written to {out}")
+
+
+def main() -> None:
+    """Run :func:`assign` as a stand-alone command (``python -m headway.cli_assign``)."""
+    app = typer.Typer(add_completion=False)
+    app.command()(assign)
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -41,7 +41,15 @@ from typing import Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
 
-from headway.dynamics import Params, Rollout, State, initial_state, make_params, rollout
+from headway.dynamics import (
+    PARALLEL_MIN_BATCH,
+    Params,
+    Rollout,
+    State,
+    initial_state,
+    make_params,
+    rollout,
+)
 from headway.io import atomic_write_bytes, read_schedule_csv
 from headway.scenario import Scenario
 
@@ -73,8 +81,10 @@ __all__ = [
 Objective = Literal["ttt", "density_sum"]
 #: Objectives an optimiser can minimise: TTT [veh·h] or the paper's eq. 8 density sum.
 OBJECTIVES: tuple[str, ...] = ("ttt", "density_sum")
-#: Candidates evaluated per batched rollout at most (bounds memory on long horizons).
-MAX_BATCH = 1024
+#: Candidates per batched rollout at most. Kept below ``dynamics.PARALLEL_MIN_BATCH`` (256): on
+#: the 2-core development machine the threaded kernel ran 3x slower than the serial one (see
+#: docs/optimize.md), and it is not cached (a 3 s compile per process).
+MAX_BATCH = max(1, min(255, PARALLEL_MIN_BATCH - 1))
 #: SB3 algorithms tried, in this order, when a model has no ``config.json`` naming its algorithm.
 SB3_ALGORITHMS: tuple[str, ...] = ("PPO", "SAC", "TD3", "A2C", "DDPG")
 
@@ -269,22 +279,27 @@ class LearnedController(BaseController):
     """A learned policy: a Stable-Baselines3 model file (``model.zip``) [needs the ``rl`` extra].
 
     At each decision step (``step % params.control_interval_steps == 0``) the policy maps the RL
-    observation of :mod:`headway.env` to an action in [-1, 1] per controllable link, which
-    :mod:`headway.env` maps to AV headways [m]; the headway is held until the next decision.
+    observation (:func:`headway.env.observe`) to an action in [-1, 1] per controlled link, which
+    :func:`headway.env.action_to_headway` maps to AV headways [m]; the headway is held until the
+    next decision, as in the environment it was trained in.
 
-    The algorithm is read from ``config.json`` beside the model (key ``algorithm`` or ``algo``);
-    without one, the loaders in :data:`SB3_ALGORITHMS` are tried in turn.
+    ``config.json`` beside the model, when present, gives the algorithm (key ``algorithm`` or
+    ``algo``) and the environment options (key ``env``, ``env_config`` or ``env_options``: an
+    :class:`headway.env.EnvConfig` dict; only ``controlled_links`` and ``demand_scale_range``
+    change the observation or the action). Without an algorithm, the loaders in
+    :data:`SB3_ALGORITHMS` are tried in turn.
 
     Args:
         model_path: path of the ``.zip`` (or of a folder holding ``model.zip``).
         algorithm: SB3 class name (``"PPO"``, ...) to skip the look-up.
+        env_config: environment options (an ``EnvConfig`` or its dict), overriding config.json.
         deterministic: use the policy's mean action (True) or sample it.
         device: torch device for inference.
         name: label for tables; default the path.
     """
 
     def __init__(self, model_path: str | Path, algorithm: str | None = None,
-                 deterministic: bool = True, device: str = "cpu",
+                 env_config: Any = None, deterministic: bool = True, device: str = "cpu",
                  name: str | None = None) -> None:
         path = Path(model_path)
         if path.is_dir():
@@ -293,28 +308,48 @@ class LearnedController(BaseController):
             raise TypeError("algorithm must be an SB3 class name such as 'PPO'")
         self.model_path = path
         self.algorithm = algorithm
+        self.env_config = env_config
         self.deterministic = bool(deterministic)
         self.device = device
         self.name = name if name is not None else str(model_path)
 
     # --- loading
-    def _algorithm_names(self) -> list[str]:
+    def _config_json(self) -> dict[str, Any]:
+        cfg = self.model_path.parent / "config.json"
+        if not cfg.is_file():
+            return {}
+        try:
+            data = json.loads(cfg.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"{cfg}: not readable JSON ({exc})") from None
+        return data if isinstance(data, dict) else {}
+
+    def _algorithm_names(self, cfg: dict[str, Any]) -> list[str]:
         if self.algorithm is not None:
             return [self.algorithm.upper()]
-        cfg = self.model_path.parent / "config.json"
         names: list[str] = []
-        if cfg.is_file():
-            try:
-                data = json.loads(cfg.read_text(encoding="utf-8"))
-            except (OSError, ValueError):
-                data = {}
-            if isinstance(data, dict):
-                for key in ("algorithm", "algo"):
-                    v = data.get(key)
-                    if isinstance(v, str):
-                        names.append(v.upper())
-                        break
+        for key in ("algorithm", "algo"):
+            v = cfg.get(key)
+            if isinstance(v, str):
+                names.append(v.upper())
+                break
         return names + [a for a in SB3_ALGORITHMS if a not in names]
+
+    def _env_config(self, cfg: dict[str, Any]) -> Any:
+        from headway.env import EnvConfig
+
+        c = self.env_config
+        if c is None:
+            for key in ("env", "env_config", "env_options"):
+                if isinstance(cfg.get(key), dict):
+                    c = cfg[key]
+                    break
+        if c is None:
+            return EnvConfig()
+        if isinstance(c, EnvConfig):
+            return c
+        known = {k: v for k, v in dict(c).items() if k in EnvConfig.__dataclass_fields__}
+        return EnvConfig.from_dict(known)
 
     def load(self) -> Any:
         """Load (once) and return the SB3 model. Raises ValueError if no loader can read it."""
@@ -322,53 +357,55 @@ class LearnedController(BaseController):
             return self.model_
         if not self.model_path.is_file():
             raise ValueError(f"{self.model_path}: model file not found")
+        cfg = self._config_json()
+        self.env_config_ = self._env_config(cfg)
         import stable_baselines3 as sb3  # lazy: torch is heavy
 
         errors = []
-        for algo in self._algorithm_names():
+        for algo in self._algorithm_names(cfg):
             cls = getattr(sb3, algo, None)
             if cls is None:
                 errors.append(f"{algo}: not an SB3 algorithm")
                 continue
             try:
                 self.model_ = cls.load(str(self.model_path), device=self.device)
-                self.algorithm_ = algo
-                return self.model_
             except Exception as exc:  # noqa: BLE001 - any loader failure means "try the next"
                 errors.append(f"{algo}: {type(exc).__name__}")
+                continue
+            self.algorithm_ = algo
+            return self.model_
         raise ValueError(f"{self.model_path}: no SB3 loader could read it ({'; '.join(errors)})")
 
     def reset(self, params: Params, batch_size: int = 1) -> None:
-        from headway import env as henv  # lazy: layering (env sits beside control)
+        from headway import env as henv  # lazy: gymnasium is only needed here
 
         super().reset(params, batch_size)
         model = self.load()
         self.env_ = henv
         n_obs = int(np.prod(model.observation_space.shape))
-        probe = self._observe(initial_state(params, 1))
-        if probe.shape[-1] != n_obs:
+        n_act = int(np.prod(model.action_space.shape))
+        want_obs = int(np.prod(henv.observation_space(params, self.env_config_).shape))
+        want_act = int(np.prod(henv.action_space(params, self.env_config_).shape))
+        if (n_obs, n_act) != (want_obs, want_act):
             raise ValueError(
-                f"{self.model_path}: the model expects {n_obs} observations, the scenario gives "
-                f"{probe.shape[-1]} (trained on another scenario?)"
+                f"{self.model_path}: the model has {n_obs} observations and {n_act} actions, the "
+                f"scenario {want_obs} and {want_act} (trained on another scenario?)"
             )
         self.held_m_: np.ndarray | None = None
-
-    def _observe(self, state: State) -> np.ndarray:
-        return np.asarray(self.env_.observation(state, self.params_), dtype=np.float32)
 
     def headway_m(self, state: State, step: int) -> np.ndarray:
         p = self._params()
         B = state.batch_size
-        if self.held_m_ is None or self.held_m_.shape[0] != B or (
-            int(step) % p.control_interval_steps == 0
-        ):
-            obs = self._observe(state).reshape(B, -1)
+        held = self.held_m_
+        if held is None or held.shape[0] != B or int(step) % p.control_interval_steps == 0:
+            obs = self.env_.observe(state, p, self.env_config_)
             action, _ = self.model_.predict(obs, deterministic=self.deterministic)
             action = np.asarray(action, dtype=float).reshape(B, -1)
-            self.held_m_ = np.ascontiguousarray(
-                self.env_.action_to_headway(action, p), dtype=float
-            ).reshape(B, p.network.num_links)
-        return self.held_m_.copy()
+            held = np.ascontiguousarray(
+                self.env_.action_to_headway(action, p, self.env_config_), dtype=float
+            )
+            self.held_m_ = held
+        return held.copy()
 
 
 # ----------------------------------------------------------------------------- specs
@@ -655,7 +692,8 @@ class _Search:
 
     def decisions(self, z: np.ndarray) -> np.ndarray:
         """(N, n) -> (N, D, L) headways [m]."""
-        z = np.clip(np.asarray(z, dtype=float).reshape(-1, self.D, self.free.size), -1.0, 1.0)
+        z = np.atleast_2d(np.asarray(z, dtype=float))
+        z = np.clip(z.reshape(z.shape[0], self.D, self.free.size), -1.0, 1.0)
         out = np.broadcast_to(self.base, (z.shape[0], self.D, self.base.size)).copy()
         lo, hi = self.lo[self.free], self.hi[self.free]
         out[:, :, self.free] = lo + 0.5 * (z + 1.0) * (hi - lo)
@@ -671,6 +709,8 @@ class _Search:
     def to_z(self, headway_m: np.ndarray) -> np.ndarray:
         """(L,) or (D, L) headways [m] -> (n,) parameters in [-1, 1] (clipped to the box)."""
         h = np.asarray(headway_m, dtype=float)
+        if h.ndim == 2 and h.shape[0] == 1:
+            h = h[0]
         if h.ndim == 1:
             h = np.broadcast_to(h, (self.D, h.size))
         if h.shape != (self.D, self.base.size):
@@ -683,7 +723,9 @@ class _Search:
     def evaluate(self, z: np.ndarray, stage: str, sigma: float = math.nan,
                  restart: int = 0) -> np.ndarray:
         """Simulate the candidates (one batched rollout); update the best; return the values."""
-        z = np.asarray(z, dtype=float).reshape(-1, self.n)
+        z = np.atleast_2d(np.asarray(z, dtype=float))
+        if z.shape[1] != self.n:
+            raise ValueError(f"candidates must have {self.n} parameters, got {z.shape[1]}")
         sched = self.per_step(self.decisions(z))
         ttt, dsum = evaluate_schedules(self.params, sched)
         values = ttt if self.objective == "ttt" else dsum
@@ -717,7 +759,7 @@ class _Search:
         )
 
     def cma(self, x0: np.ndarray, sigma0: float, budget: int, seed: int,
-            popsize: int | None, max_restarts: int) -> None:
+            popsize: int | None, max_restarts: int, diagonal: bool = False) -> None:
         """CMA-ES in [-1, 1]^n from ``x0`` until ``budget`` more evaluations are used; restarts
         (population doubled, IPOP) when CMA-ES stops early. Candidates are ``es.ask()``ed in
         the box (``cma``'s BoundTransform), each population is one batched rollout."""
@@ -743,6 +785,8 @@ class _Search:
                 "maxfevals": remaining,
                 "tolflatfitness": 3,
             }
+            if diagonal:  # separable CMA-ES: O(n) per sample, learns faster in high dimension
+                opts["CMA_diagonal"] = True
             if lam is not None:
                 opts["popsize"] = int(lam)
             es = cma.CMAEvolutionStrategy(mean, sigma0, opts)
@@ -819,7 +863,7 @@ class ConstantOptimizer:
             # (1) baselines and the common grid.
             starts = [s.to_z(net.link_human_headway_m), s.to_z(s.lo), s.to_z(s.hi)]
             grid = np.linspace(-1.0, 1.0, self.grid_points)
-            cand = np.array(starts + [np.full(n, g) for g in grid])[: self.budget]
+            cand = np.array(starts + [np.full(n, g) for g in grid])[: self.budget if n else 1]
             values = s.evaluate(cand, "grid")
             start_value = float(values[0])
             # (2) coordinate sweeps from the best.
@@ -876,16 +920,20 @@ class ScheduleOptimizer:
         budget: schedule simulations allowed for CMA-ES [evaluations] (the best-constant
             search's are counted separately, in ``result.initial.evaluations``).
         objective: ``"ttt"`` (TTT [veh·h]) or ``"density_sum"`` (paper eq. 8).
-        popsize: CMA-ES population (None: cma's default 4 + 3 ln(D n)).
-        sigma0: initial step in [-1, 1] units (0.3 = 15% of each link's range).
+        popsize: CMA-ES population (None: cma's default 4 + 3 ln(D n); 32 measured as good and
+            cheap: a bigger batch amortises the per-step Python overhead of a rollout).
+        sigma0: initial step in [-1, 1] units (0.25 = 12.5% of each link's range).
+        diagonal: separable (diagonal-covariance) CMA-ES. With D n ~ 100-160 parameters and a
+            few thousand evaluations a full covariance is never learnt; the diagonal variant
+            reached better schedules on braess8-paper and costs 3x less per generation.
         constant_budget: evaluations of the best-constant search that gives the initial mean.
         max_restarts: CMA-ES restarts allowed.
         seed: random seed (CMA-ES sampling and the best-constant search).
     """
 
     def __init__(self, budget: int = 3000, objective: Objective = "ttt",
-                 popsize: int | None = None, sigma0: float = 0.3, constant_budget: int = 300,
-                 max_restarts: int = 4, seed: int = 0) -> None:
+                 popsize: int | None = 32, sigma0: float = 0.25, diagonal: bool = True,
+                 constant_budget: int = 300, max_restarts: int = 4, seed: int = 0) -> None:
         _check_common(budget, objective, seed)
         if popsize is not None and (not isinstance(popsize, int) or popsize < 2):
             raise ValueError(f"popsize must be an integer >= 2, got {popsize!r}")
@@ -899,6 +947,7 @@ class ScheduleOptimizer:
         self.objective = objective
         self.popsize = popsize
         self.sigma0 = float(sigma0)
+        self.diagonal = bool(diagonal)
         self.constant_budget = constant_budget
         self.max_restarts = max_restarts
         self.seed = int(seed)
@@ -923,20 +972,21 @@ class ScheduleOptimizer:
                                         seed=self.seed).optimize(p, constant_progress)
             initial_m = initial.decisions_m
             t0 = time.perf_counter()
+        stopped = initial is not None and initial.interrupted
         s = _Search(p, num_decisions(p), self.objective, progress)
         x0 = s.to_z(initial_m)
         interrupted = False
         start_value = math.nan
         try:
             start_value = float(s.evaluate(x0[None], "start")[0])
-            if s.n >= 2 and self.budget > 1:
+            if s.n >= 2 and self.budget > 1 and not stopped:
                 s.cma(x0, self.sigma0, self.budget - 1, self.seed, self.popsize,
-                      self.max_restarts)
+                      self.max_restarts, self.diagonal)
         except KeyboardInterrupt:
             interrupted = True
             if s.best_z is None:
                 raise
-        return s.result("cma-es", start_value, t0, self.seed, interrupted, initial)
+        return s.result("cma-es", start_value, t0, self.seed, interrupted or stopped, initial)
 
 
 # ---------------------------------------------------------------------------- plotting

@@ -1,0 +1,233 @@
+"""``headway train``: train a headway policy with Stable-Baselines3 (see :mod:`headway.train`).
+
+The lead registers :func:`train` on the main typer app. typer and rich are imported here, torch
+and SB3 only once training starts, so ``headway --help`` stays fast.
+
+Exit status: 0 when the run completes, 130 after Ctrl-C (a checkpoint is saved; continue with
+``--resume DIR``), 2 on bad input (one ``error: ...`` line on stderr, no traceback).
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from headway.env import EnvConfig
+from headway.scenario import ScenarioError, load_scenario
+
+__all__ = ["train"]
+
+
+def _fail(message: str) -> typer.Exit:
+    """Print one ``error: ...`` line to stderr and return the exit to raise (status 2)."""
+    print(f"error: {message}", file=sys.stderr)
+    return typer.Exit(2)
+
+
+def _pair(name: str, text: str | None) -> tuple[float, float] | None:
+    if text is None:
+        return None
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        lo, hi = (float(p) for p in parts)
+    except ValueError:
+        raise _fail(f"{name} must be LOW,HIGH (two numbers), got {text!r}") from None
+    return (lo, hi)
+
+
+def _default_out(scenario: str, algo: str, hp: str, seed: int) -> Path:
+    stem = Path(scenario).stem if scenario.endswith(".toml") else scenario
+    return Path("runs") / f"{stem}-{algo}-{hp}-s{seed}"
+
+
+def train(
+    scenario: Annotated[
+        str | None,
+        typer.Argument(help="Built-in scenario name or TOML file (omit with --resume)."),
+    ] = None,
+    algo: Annotated[
+        str | None, typer.Option("--algo", help="ppo | sac | td3 | a2c  [default: ppo]")
+    ] = None,
+    timesteps: Annotated[
+        int | None,
+        typer.Option("--timesteps", help="Total environment steps (decisions) [default: the "
+                     "preset's: fast 300000 for PPO, paper 4000000]."),
+    ] = None,
+    n_envs: Annotated[
+        int | None,
+        typer.Option("--n-envs", help="Batched environments [default: preset's, fast 16]."),
+    ] = None,
+    seed: Annotated[int | None, typer.Option("--seed", help="Random seed [default: 0].")] = None,
+    hp: Annotated[
+        str | None,
+        typer.Option("--hp", help="Hyper-parameters: fast (tuned for wall-clock) or paper "
+                     "(the paper's PPO settings)  [default: fast]"),
+    ] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", help="Run directory [default: runs/SCENARIO-ALGO-HP-sSEED]."),
+    ] = None,
+    resume: Annotated[
+        Path | None,
+        typer.Option("--resume", help="Continue the run in this directory from its last "
+                     "checkpoint (a larger --timesteps trains longer)."),
+    ] = None,
+    eval_freq: Annotated[
+        int | None,
+        typer.Option("--eval-freq", help="Evaluate on the nominal scenario every N steps "
+                     "[default: 10000; 0 = only at the end]."),
+    ] = None,
+    checkpoint_freq: Annotated[
+        int | None,
+        typer.Option("--checkpoint-freq", help="Checkpoint every N steps [default: 50000]."),
+    ] = None,
+    reward: Annotated[
+        str | None, typer.Option("--reward", help="ttt | density_sum  [default: ttt]")
+    ] = None,
+    controlled_links: Annotated[
+        str | None,
+        typer.Option("--controlled-links", help="Comma-separated link ids the agent controls "
+                     "[default: every controllable link]."),
+    ] = None,
+    demand_scale_range: Annotated[
+        str | None,
+        typer.Option("--demand-scale-range", help="LOW,HIGH: randomise the demand scale per "
+                     "episode (seeded) [default: off]."),
+    ] = None,
+    vehicles_scale_range: Annotated[
+        str | None,
+        typer.Option("--vehicles-scale-range", help="LOW,HIGH: randomise the initial "
+                     "vehicles per episode (seeded) [default: off]."),
+    ] = None,
+    tensorboard: Annotated[
+        bool, typer.Option("--tensorboard/--no-tensorboard", help="Write TensorBoard logs.")
+    ] = False,
+    progress: Annotated[
+        bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")
+    ] = True,
+) -> None:
+    """Train a policy that sets the AV headway (PPO by default), evaluating it periodically
+    on the nominal scenario. Writes DIR/model.zip, config.json, eval.csv and evaluation.json."""
+    from headway import train as tr
+
+    console = Console(stderr=True)
+    env_given = {
+        "reward": reward,
+        "controlled_links": (
+            None if controlled_links is None
+            else tuple(x.strip() for x in controlled_links.split(",") if x.strip())
+        ),
+        "demand_scale_range": _pair("--demand-scale-range", demand_scale_range),
+        "vehicles_scale_range": _pair("--vehicles-scale-range", vehicles_scale_range),
+    }
+    try:
+        if resume is not None:
+            if out is not None and Path(out) != Path(resume):
+                raise _fail("give either --out or --resume, not both")
+            try:
+                cfg = tr.load_run_config(resume)
+            except (FileNotFoundError, ValueError, KeyError) as exc:
+                raise _fail(f"cannot resume from {resume}: {exc}") from None
+            fixed = {
+                "scenario": (scenario, cfg.scenario), "--algo": (algo, cfg.algo),
+                "--hp": (hp, cfg.hp), "--seed": (seed, cfg.seed),
+                "--n-envs": (n_envs, cfg.training.n_envs),
+                "--reward": (reward, cfg.env.reward),
+            }
+            for name, (given, saved) in fixed.items():
+                if given is not None and given != saved:
+                    raise _fail(f"{name} {given!r} differs from the run's {saved!r} "
+                                f"(see {Path(resume) / 'config.json'})")
+            if any(v is not None for k, v in env_given.items() if k != "reward"):
+                raise _fail("environment options cannot change on --resume")
+            if timesteps is not None:
+                if timesteps < cfg.timesteps:
+                    raise _fail(f"--timesteps {timesteps} is below the run's {cfg.timesteps}")
+                cfg = replace(cfg, timesteps=timesteps)
+            for name, val in (("eval_freq", eval_freq), ("checkpoint_freq", checkpoint_freq)):
+                if val is not None:
+                    cfg = replace(cfg, **{name: val})
+            if tensorboard:
+                cfg = replace(cfg, tensorboard=True)
+            run_dir = Path(resume)
+        else:
+            if scenario is None:
+                raise _fail("give a SCENARIO (built-in name or TOML file), or --resume DIR")
+            try:
+                load_scenario(scenario)
+            except ScenarioError as exc:
+                raise _fail(str(exc)) from None
+            a = algo or "ppo"
+            h = hp or "fast"
+            if a not in tr.ALGOS:
+                raise _fail(f"unknown --algo {a!r} (choose from {', '.join(tr.ALGOS)})")
+            if h not in tr.PRESETS:
+                raise _fail(f"unknown --hp {h!r} (choose paper or fast)")
+            for name, val in (("--timesteps", timesteps), ("--n-envs", n_envs)):
+                if val is not None and val < 1:
+                    raise _fail(f"{name} must be a positive integer, got {val}")
+            for name, val in (("--seed", seed), ("--eval-freq", eval_freq),
+                              ("--checkpoint-freq", checkpoint_freq)):
+                if val is not None and val < 0:
+                    raise _fail(f"{name} must be >= 0, got {val}")
+            try:
+                env_cfg = EnvConfig(**{k: v for k, v in env_given.items() if v is not None})
+                kwargs = {k: v for k, v in (("eval_freq", eval_freq),
+                                            ("checkpoint_freq", checkpoint_freq))
+                          if v is not None}
+                cfg = tr.TrainConfig.create(
+                    scenario, a, h, timesteps=timesteps, n_envs=n_envs, seed=seed or 0,
+                    tensorboard=tensorboard, env=env_cfg, **kwargs,
+                )
+                # Check the env options against the scenario now (link ids etc.).
+                from headway.env import make_env
+
+                make_env(scenario, **{k: v for k, v in env_given.items() if v is not None})
+            except ValueError as exc:
+                raise _fail(str(exc)) from None
+            run_dir = Path(out) if out is not None else _default_out(scenario, a, h, cfg.seed)
+        console.print(
+            f"[bold]headway train[/] {cfg.scenario}: {cfg.algo}/{cfg.hp}, "
+            f"{cfg.timesteps:,} steps, {cfg.training.n_envs} envs, seed {cfg.seed} -> {run_dir}"
+        )
+        try:
+            result = tr.train(cfg, run_dir, resume=resume is not None, progress=progress)
+        except (FileExistsError, FileNotFoundError) as exc:
+            raise _fail(str(exc)) from None
+    except KeyboardInterrupt:
+        # A second Ctrl-C while saving: leave without a traceback.
+        print("error: interrupted twice; the last checkpoint is kept", file=sys.stderr)
+        raise typer.Exit(130) from None
+    _report(console, result)
+    if result.interrupted:
+        console.print(
+            f"[yellow]interrupted[/] at {result.timesteps_done:,} steps; checkpoint saved. "
+            f"Continue with: headway train --resume {run_dir}"
+        )
+        raise typer.Exit(130)
+
+
+def _report(console: Console, result: object) -> None:
+    from headway.train import TrainResult
+
+    assert isinstance(result, TrainResult)
+    u = result.baselines["uniform"]["ttt_veh_h"]
+    m = result.baselines["minimum"]["ttt_veh_h"]
+    table = Table(title=f"{result.run_dir} ({result.timesteps_done:,} steps, "
+                        f"{result.wall_s:.0f} s, {result.steps_per_s:,.0f} steps/s)")
+    table.add_column("policy")
+    table.add_column("TTT [veh·h]", justify="right")
+    table.add_column("vs uniform", justify="right")
+    table.add_column("vs minimum", justify="right")
+    for name, ttt in (("learned (last)", result.final.ttt_veh_h),
+                      ("learned (best eval)", result.best_ttt_veh_h),
+                      ("uniform headway", u), ("minimum headway", m)):
+        table.add_row(name, f"{ttt:.2f}", f"{100 * (u - ttt) / u:+.2f}%",
+                      f"{100 * (m - ttt) / m:+.2f}%")
+    console.print(table)

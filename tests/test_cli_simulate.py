@@ -1,0 +1,278 @@
+"""``headway scenarios`` and ``headway simulate`` end to end (typer's CliRunner): the files
+written and their contents, agreement with :func:`headway.dynamics.rollout`, and user errors
+reported as one ``error: ...`` line on stderr with exit code 2, no traceback, nothing written."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import minimal_scenario_dict, to_toml
+from typer.testing import CliRunner
+
+from headway.cli import app
+from headway.dynamics import make_params, rollout
+from headway.io import read_schedule_csv, schedule_to_csv
+from headway.scenario import builtin_names, load_scenario
+
+SUMMARY_KEYS = {"ttt_veh_h", "density_sum", "vehicles_initial", "vehicles_entered",
+                "vehicles_exited", "vehicles_in_network", "vehicles_queued"}
+LINKS_COLUMNS = ["step", "time_s", "link", "cell", "av_veh", "human_veh", "density_vpm",
+                 "critical_density_vpm", "flow_vps", "latency_s"]
+
+
+@pytest.fixture
+def runner() -> CliRunner:
+    return CliRunner()
+
+
+def _invoke(runner: CliRunner, *args: str):
+    return runner.invoke(app, list(args), catch_exceptions=False)
+
+
+def test_scenarios_lists_builtins(runner) -> None:
+    res = _invoke(runner, "scenarios")
+    assert res.exit_code == 0, res.output
+    lines = res.stdout.strip().splitlines()
+    assert [ln.split()[0] for ln in lines] == builtin_names()
+    two = next(ln for ln in lines if ln.startswith("two-route"))
+    assert "two parallel routes" in two
+
+
+def test_simulate_two_route_writes_outputs(runner, tmp_path) -> None:
+    out = tmp_path / "run" / "uniform"
+    res = _invoke(runner, "simulate", "two-route", "--out", str(out), "--plot")
+    assert res.exit_code == 0, res.output
+    assert res.stderr == ""
+    assert "total travel time" in res.stdout
+    assert sorted(p.name for p in out.iterdir()) == ["heatmap.png", "links.csv", "summary.json"]
+    # summary.json: exactly the documented keys, equal to rollout's summary (uniform headway).
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary) == SUMMARY_KEYS
+    sc = load_scenario("two-route")
+    p = make_params(sc)
+    r = rollout(p, p.network.link_human_headway_m)
+    expect = r.summary(0).as_dict()
+    assert summary == pytest.approx(expect, rel=1e-12, abs=1e-12)
+    assert summary["vehicles_entered"] > 0 and summary["ttt_veh_h"] > 0
+    # links.csv: long format, T x K rows, the documented columns, values of the rollout.
+    with (out / "links.csv").open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    with (out / "links.csv").open(newline="") as fh:
+        header = next(csv.reader(fh))
+    assert header == LINKS_COLUMNS
+    T, K = p.horizon_steps, p.network.num_cells
+    assert len(rows) == T * K
+    steps = np.array([int(rw["step"]) for rw in rows])
+    np.testing.assert_array_equal(steps, np.repeat(np.arange(T), K))
+    np.testing.assert_allclose([float(rw["time_s"]) for rw in rows], steps * p.dt_s)
+    assert [rw["link"] for rw in rows[:K]] == list(p.network.link_ids)
+    assert {rw["cell"] for rw in rows} == {"0"}
+    for col, arr in (("av_veh", r.cell_av_veh), ("human_veh", r.cell_human_veh),
+                     ("density_vpm", r.cell_density_vpm),
+                     ("critical_density_vpm", r.cell_critical_density_vpm),
+                     ("flow_vps", r.cell_outflow_vps), ("latency_s", r.cell_latency_s)):
+        got = np.array([float(rw[col]) for rw in rows]).reshape(T, K)
+        np.testing.assert_allclose(got, arr[:, 0], rtol=1e-9, atol=1e-300, err_msg=col)
+    # heatmap.png: a PNG file.
+    assert (out / "heatmap.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # No temporary files left behind by the atomic writes.
+    assert not [q for q in out.iterdir() if q.name.startswith(".")]
+
+
+def test_simulate_ctm_builtin_cells_in_links_csv(runner, tmp_path) -> None:
+    """A CTM scenario: one row per cell, cell index within its link."""
+    src = tmp_path / "ctm.toml"
+    doc = minimal_scenario_dict()
+    doc["simulation"].update(link_model="ctm", dt_s=5.0, horizon_steps=7)
+    doc["defaults"]["av_headway_min_m"] = 4.0  # n_c <= jam / 2: backward waves no faster than v
+    doc["links"][0]["cells"] = 3
+    doc["links"][2]["cells"] = 2
+    src.write_text(to_toml(doc), encoding="utf-8")
+    out = tmp_path / "o"
+    res = _invoke(runner, "simulate", str(src), "--out", str(out), "--headway", "minimum")
+    assert res.exit_code == 0, res.output
+    assert not (out / "heatmap.png").exists()
+    rows = list(csv.DictReader(io.StringIO((out / "links.csv").read_text())))
+    assert len(rows) == 7 * 6
+    assert [(rw["link"], rw["cell"]) for rw in rows[:6]] == [
+        ("ab", "0"), ("ab", "1"), ("ab", "2"), ("bc", "0"), ("ac", "0"), ("ac", "1")]
+    assert [float(rw["time_s"]) for rw in rows[::6]] == [5.0 * k for k in range(7)]
+
+
+@pytest.mark.parametrize("spec", ["minimum", "2.5", "schedule"])
+def test_simulate_headway_options_match_rollout(runner, tmp_path, spec) -> None:
+    sc = load_scenario("two-route")
+    p = make_params(sc)
+    net = p.network
+    T = p.horizon_steps
+    if spec == "minimum":
+        sched = np.broadcast_to(net.link_av_headway_min_m, (T, net.num_links))
+        arg = spec
+    elif spec == "2.5":
+        sched = np.full((T, net.num_links), 2.5)
+        arg = spec
+    else:
+        rng = np.random.default_rng(0)
+        sched = np.repeat(rng.uniform(1.0, 9.0, (T // 10 + 1, net.num_links)), 10, axis=0)[:T]
+        path = tmp_path / "sched.csv"
+        path.write_text(schedule_to_csv(sched, p), encoding="utf-8")
+        np.testing.assert_array_equal(read_schedule_csv(path, p), sched)
+        arg = str(path)
+    out = tmp_path / "o"
+    res = _invoke(runner, "simulate", "two-route", "--headway", arg, "--out", str(out))
+    assert res.exit_code == 0, res.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary == pytest.approx(rollout(p, sched).summary().as_dict(), rel=1e-12,
+                                    abs=1e-12)
+
+
+def test_simulate_without_out_writes_nothing(runner, tmp_path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    res = _invoke(runner, "simulate", "two-route")
+    assert res.exit_code == 0, res.output
+    assert "total travel time" in res.stdout
+    assert list(tmp_path.iterdir()) == []
+
+
+# ---------------------------------------------------------------------------- user errors
+
+
+def _bad_scenarios() -> list:
+    """(id, document mutation, expected field) for scenario files that fail validation."""
+
+    def unknown_node(d):
+        d["links"][1]["from"] = "Z"
+
+    def zero_lanes(d):
+        d["links"][2]["lanes"] = 0
+
+    def negative_length(d):
+        d["links"][0]["length_m"] = -10.0
+
+    def zero_speed(d):
+        d["links"][1]["free_flow_speed_mps"] = 0.0
+
+    def no_path(d):
+        d["demand"][0].update(origin="C", destination="A")
+
+    def unequal(d):
+        d["demand"][0]["rates_vps"] = [1.0]
+
+    def nc_jam(d):
+        d["links"][1]["av_headway_min_m"] = 1.0
+
+    def cfl(d):
+        d["simulation"].update(link_model="ctm", dt_s=2.0)
+        d["links"][0]["cells"] = 60
+
+    return [
+        pytest.param(unknown_node, "links[1].from", id="unknown-node"),
+        pytest.param(zero_lanes, "links[2].lanes", id="zero-lanes"),
+        pytest.param(negative_length, "links[0].length_m", id="negative-length"),
+        pytest.param(zero_speed, "links[1].free_flow_speed_mps", id="zero-speed"),
+        pytest.param(no_path, "demand[0]", id="no-path"),
+        pytest.param(unequal, "demand[0].rates_vps", id="unequal-times-rates"),
+        pytest.param(nc_jam, "links[1].av_headway_min_m", id="critical-density"),
+        pytest.param(cfl, "links[0].cells", id="cfl"),
+    ]
+
+
+def _assert_user_error(res, *parts: str) -> str:
+    assert res.exit_code == 2, (res.exit_code, res.output)
+    assert "Traceback" not in res.output and "Traceback" not in res.stderr
+    assert res.stdout == ""
+    lines = res.stderr.splitlines()
+    assert len(lines) == 1, res.stderr
+    line = lines[0]
+    assert line.startswith("error: ")
+    for part in parts:
+        assert part in line, (part, line)
+    return line
+
+
+@pytest.mark.parametrize(("mutate", "field"), _bad_scenarios())
+@pytest.mark.parametrize("plot", [False, True])
+def test_simulate_invalid_scenario(runner, tmp_path, mutate, field, plot) -> None:
+    doc = minimal_scenario_dict()
+    mutate(doc)
+    src = tmp_path / "bad.toml"
+    src.write_text(to_toml(doc), encoding="utf-8")
+    out = tmp_path / "out"
+    args = ["simulate", str(src), "--out", str(out)] + (["--plot"] if plot else [])
+    res = runner.invoke(app, args)
+    assert res.exception is None or isinstance(res.exception, SystemExit)
+    line = _assert_user_error(res, f"error: {src}: {field}: ")
+    assert len(line) > len(f"error: {src}: {field}: ")  # a reason follows
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "parts"),
+    [
+        (["simulate", "no-such-scenario"], ["no-such-scenario", "file", "two-route"]),
+        (["simulate", "two-route", "--headway", "fast"], ["--headway", "'fast'"]),
+        (["simulate", "two-route", "--headway", "-3"], ["positive"]),
+        (["simulate", "two-route", "--headway", "0"], ["positive"]),
+        (["simulate", "two-route", "--headway", "nan"], ["positive"]),
+        (["simulate", "two-route", "--plot"], ["--plot", "--out"]),
+    ],
+    ids=["unknown-scenario", "bad-headway", "negative-headway", "zero-headway", "nan-headway",
+         "plot-without-out"],
+)
+def test_simulate_option_errors(runner, tmp_path, args, parts) -> None:
+    out = tmp_path / "out"
+    full = args if "--plot" in args else [*args, "--out", str(out)]
+    res = runner.invoke(app, full)
+    _assert_user_error(res, *parts)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("content", "part"),
+    [
+        ("step,link,av_headway_m\n0,nope,3.0\n", "unknown link 'nope'"),
+        ("step,link,av_headway_m\n9999,fast,3.0\n", "outside the horizon"),
+        ("step,link,av_headway_m\n0,fast,abc\n", "line 2"),
+        ("step,link,av_headway_m\n0,fast,-1\n", "positive"),
+        ("step,link,av_headway_m\n0,fast,inf\n", "positive"),
+        ("step,headway\n0,3\n", "header"),
+    ],
+    ids=["unknown-link", "step-outside", "not-a-number", "negative", "inf", "header"],
+)
+def test_simulate_bad_schedule_csv(runner, tmp_path, content, part) -> None:
+    path = tmp_path / "s.csv"
+    path.write_text(content, encoding="utf-8")
+    out = tmp_path / "out"
+    res = runner.invoke(app, ["simulate", "two-route", "--headway", str(path), "--out",
+                              str(out)])
+    _assert_user_error(res, str(path), part)
+    assert not out.exists()
+
+
+def test_simulate_bad_toml_syntax(runner, tmp_path) -> None:
+    src = tmp_path / "broken.toml"
+    src.write_text("name = \n", encoding="utf-8")
+    out = tmp_path / "out"
+    res = runner.invoke(app, ["simulate", str(src), "--out", str(out)])
+    _assert_user_error(res, f"error: {src}: toml: ")
+    assert not out.exists()
+
+
+def test_simulate_directory_as_scenario(runner, tmp_path) -> None:
+    """A path that exists but is not a readable file is a user error, not a traceback."""
+    folder = tmp_path / "dir.toml"
+    folder.mkdir()
+    out = tmp_path / "out"
+    res = runner.invoke(app, ["simulate", str(folder), "--out", str(out)])
+    _assert_user_error(res, str(folder), "file")
+    assert not out.exists()
+
+
+def test_console_script_is_declared() -> None:
+    text = (Path(__file__).resolve().parents[1] / "pyproject.toml").read_text()
+    assert 'headway = "headway.cli:app"' in text
