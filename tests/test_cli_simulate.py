@@ -131,6 +131,25 @@ def test_simulate_headway_options_match_rollout(runner, tmp_path, spec) -> None:
                                     abs=1e-12)
 
 
+def test_links_csv_quotes_link_ids(runner, tmp_path) -> None:
+    """links.csv is CSV: a link id with a comma or a quote (any TOML string is a valid id) is
+    quoted, so that every row parses to the 10 columns."""
+    doc = minimal_scenario_dict()
+    doc["simulation"]["horizon_steps"] = 3
+    doc["links"][0]["id"] = "A,B"
+    doc["links"][2]["id"] = 'the "direct" road'
+    src = tmp_path / "ids.toml"
+    src.write_text(to_toml(doc), encoding="utf-8")
+    out = tmp_path / "o"
+    res = _invoke(runner, "simulate", str(src), "--out", str(out))
+    assert res.exit_code == 0, res.output
+    with (out / "links.csv").open(newline="") as fh:
+        rows = list(csv.reader(fh))
+    assert rows[0] == LINKS_COLUMNS
+    assert all(len(rw) == len(LINKS_COLUMNS) for rw in rows), [rw for rw in rows if len(rw) != 10]
+    assert [rw[2] for rw in rows[1:4]] == ["A,B", "bc", 'the "direct" road']
+
+
 def test_simulate_without_out_writes_nothing(runner, tmp_path, monkeypatch) -> None:
     monkeypatch.chdir(tmp_path)
     res = _invoke(runner, "simulate", "two-route")
@@ -261,6 +280,35 @@ def test_simulate_bad_toml_syntax(runner, tmp_path) -> None:
     res = runner.invoke(app, ["simulate", str(src), "--out", str(out)])
     _assert_user_error(res, f"error: {src}: toml: ")
     assert not out.exists()
+
+
+def test_simulate_non_utf8_inputs(runner, tmp_path) -> None:
+    """Input files that are not UTF-8 text are user errors (exit 2, one line), for the scenario
+    and for the schedule CSV."""
+    src = tmp_path / "latin1.toml"
+    src.write_bytes('name = "Stra\xdfe"\n'.encode("latin-1"))
+    out = tmp_path / "out"
+    res = runner.invoke(app, ["simulate", str(src), "--out", str(out)])
+    _assert_user_error(res, str(src))
+    sched = tmp_path / "latin1.csv"
+    sched.write_bytes("step,link,av_headway_m\n0,fast,3\xdf\n".encode("latin-1"))
+    res = runner.invoke(app, ["simulate", "two-route", "--headway", str(sched), "--out",
+                              str(out)])
+    _assert_user_error(res, str(sched))
+    assert not out.exists()
+
+
+def test_simulate_out_is_an_existing_file(runner, tmp_path) -> None:
+    """--out naming an existing file (not a directory) is an option error: exit 2, one line on
+    stderr, no traceback, and the file is left alone."""
+    target = tmp_path / "results"
+    target.write_text("keep me", encoding="utf-8")
+    res = runner.invoke(app, ["simulate", "two-route", "--out", str(target)])
+    assert res.exit_code == 2, (res.exit_code, res.output, repr(res.exception))
+    assert "Traceback" not in res.stderr
+    lines = res.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), res.stderr
+    assert target.read_text(encoding="utf-8") == "keep me"
 
 
 def test_simulate_directory_as_scenario(runner, tmp_path) -> None:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -269,6 +270,17 @@ def test_missing_file_and_bad_toml(tmp_path) -> None:
         load_scenario("no-such-builtin")
 
 
+def test_non_utf8_file_is_a_scenario_error(tmp_path) -> None:
+    """A file that is not UTF-8 text is an unreadable scenario: a ScenarioError naming the file,
+    not a UnicodeDecodeError."""
+    bad = tmp_path / "latin1.toml"
+    bad.write_bytes('name = "Stra\xdfe"\n'.encode("latin-1"))
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(bad)
+    assert info.value.source == str(bad)
+    assert info.value.field_name in ("file", "toml")
+
+
 def test_file_roundtrip(tmp_path, minimal_dict) -> None:
     path = tmp_path / "ok.toml"
     path.write_text(to_toml(minimal_dict), encoding="utf-8")
@@ -313,6 +325,35 @@ def test_path_order_is_by_free_flow_time(minimal_dict) -> None:
     times = [sum(fft[x] for x in p) for p in paths]
     assert times == sorted(times)
     assert paths == [("ab", "bc"), ("ac",)]
+
+
+@pytest.mark.parametrize("limit", [3, 8])
+def test_auto_paths_k_shortest_keeps_parallel_links(minimal_dict, limit) -> None:
+    """With more simple paths than max_paths_per_od, ``paths = "auto"`` uses the max_paths_per_od
+    shortest by free-flow time, and parallel links are distinct paths: 9 parallel links A -> C of
+    1000, 1100, ... m give the ``limit`` shortest of them."""
+    minimal_dict["nodes"] = [{"id": "A"}, {"id": "C"}]
+    minimal_dict["links"] = [
+        {"id": f"p{i}", "from": "A", "to": "C", "length_m": 1000.0 + 100.0 * i, "lanes": 1}
+        for i in range(9)
+    ]
+    minimal_dict["route_choice"]["max_paths_per_od"] = limit
+    sc = parse_scenario(minimal_dict, SRC)
+    assert enumerate_paths(sc, sc.demand[0]) == [(f"p{i}",) for i in range(limit)]
+
+
+def test_auto_paths_k_shortest_in_a_braess_graph(braess_paper) -> None:
+    """Without parallel links: the k shortest simple paths by free-flow time."""
+    d = replace(braess_paper.demand[0], paths=None)
+
+    def limited(k: int):  # not re-validated: link 4's initial vehicles need path 0-4-3
+        rc = replace(braess_paper.route_choice, max_paths_per_od=k)
+        return replace(braess_paper, demand=(d,), route_choice=rc, link_index={})
+
+    # Free-flow times: 0-2 and 1-3 take 8000 / 30 s, 0-4-3 takes 9000 / 30 s.
+    assert enumerate_paths(limited(2), d) == [("0", "2"), ("1", "3")]
+    assert enumerate_paths(limited(1), d) == [("0", "2")]
+    assert enumerate_paths(limited(3), d) == [("0", "2"), ("1", "3"), ("0", "4", "3")]
 
 
 def test_demand_profile_is_piecewise_linear() -> None:

@@ -14,6 +14,8 @@ import numpy as np
 import typer
 
 from headway.cli_assign import assign
+from headway.cli_control import evaluate, optimize
+from headway.cli_train import train
 from headway.dynamics import Params, Rollout, make_params, rollout
 from headway.io import (
     ScheduleError,
@@ -31,6 +33,9 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 app.command("assign", help="Static user-equilibrium assignment of a TNTP network.")(assign)
+app.command("optimize")(optimize)
+app.command("evaluate")(evaluate)
+app.command("train")(train)
 
 
 def fail(message: str) -> typer.Exit:
@@ -195,6 +200,55 @@ def paradox(
         typer.echo(f"wrote candidates.csv, search.json, braess-paradox.toml to {out}")
     else:
         typer.echo(f"no variant where minimum is worse; wrote candidates.csv, search.json to {out}")
+
+
+@app.command("reproduce")
+def reproduce(
+    budget: Annotated[str, typer.Option(help="smoke | quick | paper")] = "quick",
+    jobs: Annotated[int, typer.Option(help="Parallel worker processes.")] = 0,
+    out: Annotated[Path, typer.Option(help="Output folder (rerun to resume).")] = Path(
+        "runs/reproduce"
+    ),
+    backend: Annotated[str, typer.Option(help="local | ray")] = "local",
+    address: Annotated[str | None, typer.Option(help="Ray cluster address.")] = None,
+) -> None:
+    """Reproduce the paper's results: Table 1, the mu and alpha sweeps, heat maps, report."""
+    import time
+
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from headway.experiments import Reproduction, default_jobs, execute
+    from headway.report import build_report
+    from headway.runner import run_all
+
+    if backend not in ("local", "ray"):
+        raise fail(f"--backend must be local or ray, got {backend!r}")
+    if jobs < 0:
+        raise fail(f"--jobs must be >= 0 (0 = one per core), got {jobs}")
+    try:
+        rep = Reproduction.create(budget, out)
+    except ValueError as exc:
+        raise fail(str(exc)) from None
+    n_jobs = jobs or default_jobs()
+    command = "headway reproduce " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else (
+        f"headway reproduce --budget {budget}")
+    t0 = time.perf_counter()
+    with Progress(
+        TextColumn("[bold]reproduce[/bold] {task.description}"), BarColumn(),
+        TextColumn("{task.completed}/{task.total} runs"), TimeRemainingColumn(),
+    ) as bar:
+        task = bar.add_task(f"({budget}, {n_jobs} jobs)", total=len(rep.specs))
+
+        def on_progress(done: int, total: int, spec: object, elapsed: float) -> None:
+            bar.update(task, completed=done)
+
+        results = run_all(rep.specs, execute, out, n_jobs, backend, address, on_progress)
+    summary = build_report(rep.budget, out, rep.specs, results, command,
+                           time.perf_counter() - t0)
+    for name, e in summary["table1"].items():
+        typer.echo(f"{name:16s} uniform {e['uniform']:9.2f}  minimum {e['minimum']:9.2f}  "
+                   f"CMA-ES {e['cmaes']:9.2f}  learned {e['learned_mean']:9.2f} veh·h")
+    typer.echo(f"wrote {out / 'report.md'}, {out / 'report.html'}, {out / 'results.json'}")
 
 
 def main() -> None:  # pragma: no cover - console entry

@@ -287,7 +287,10 @@ class LearnedController(BaseController):
     ``algo``) and the environment options (key ``env``, ``env_config`` or ``env_options``: an
     :class:`headway.env.EnvConfig` dict; only ``controlled_links`` and ``demand_scale_range``
     change the observation or the action). Without an algorithm, the loaders in
-    :data:`SB3_ALGORITHMS` are tried in turn.
+    :data:`SB3_ALGORITHMS` are tried in turn. Observation statistics saved by SB3's
+    ``VecNormalize`` beside the model (``model.zip`` -> ``vecnormalize.pkl``, ``best_model.zip``
+    -> ``best_vecnormalize.pkl``, the layout of :mod:`headway.train` run folders) are applied
+    to the observation as in training: ``clip((obs - mean) / sqrt(var + eps), -clip, clip)``.
 
     Args:
         model_path: path of the ``.zip`` (or of a folder holding ``model.zip``).
@@ -373,8 +376,38 @@ class LearnedController(BaseController):
                 errors.append(f"{algo}: {type(exc).__name__}")
                 continue
             self.algorithm_ = algo
+            self.obs_norm_ = self._load_normalizer()
             return self.model_
         raise ValueError(f"{self.model_path}: no SB3 loader could read it ({'; '.join(errors)})")
+
+    def normalizer_path(self) -> Path:
+        """Where SB3 ``VecNormalize`` statistics for this model would be."""
+        stem = self.model_path.stem
+        prefix = stem[: -len("model")] if stem.endswith("model") else f"{stem}_"
+        return self.model_path.with_name(f"{prefix}vecnormalize.pkl")
+
+    def _load_normalizer(self) -> tuple[np.ndarray, np.ndarray, float] | None:
+        path = self.normalizer_path()
+        if not path.is_file():
+            return None
+        import pickle
+
+        try:
+            vn = pickle.loads(path.read_bytes())  # noqa: S301 - the user's own training output
+        except Exception as exc:  # noqa: BLE001
+            raise ValueError(f"{path}: cannot read VecNormalize statistics ({exc})") from None
+        if not getattr(vn, "norm_obs", False):
+            return None
+        rms = vn.obs_rms
+        std = np.sqrt(np.asarray(rms.var, dtype=float) + float(vn.epsilon))
+        return np.asarray(rms.mean, dtype=float), std, float(vn.clip_obs)
+
+    def _policy_input(self, obs: np.ndarray) -> np.ndarray:
+        norm = self.obs_norm_
+        if norm is None:
+            return np.asarray(obs, dtype=np.float32)
+        mean, std, clip = norm
+        return np.clip((obs - mean) / std, -clip, clip).astype(np.float32)
 
     def reset(self, params: Params, batch_size: int = 1) -> None:
         from headway import env as henv  # lazy: gymnasium is only needed here
@@ -398,7 +431,7 @@ class LearnedController(BaseController):
         B = state.batch_size
         held = self.held_m_
         if held is None or held.shape[0] != B or int(step) % p.control_interval_steps == 0:
-            obs = self.env_.observe(state, p, self.env_config_)
+            obs = self._policy_input(self.env_.observe(state, p, self.env_config_))
             action, _ = self.model_.predict(obs, deterministic=self.deterministic)
             action = np.asarray(action, dtype=float).reshape(B, -1)
             held = np.ascontiguousarray(
@@ -831,11 +864,12 @@ class ConstantOptimizer:
         objective: ``"ttt"`` (TTT [veh·h]) or ``"density_sum"`` (paper eq. 8).
         grid_points: values per link in the grid and the sweeps, >= 2.
         sigma0: initial CMA-ES step in [-1, 1] units.
+        popsize: CMA-ES population (16: a batch big enough to amortise the rollout overhead).
         seed: random seed of CMA-ES.
     """
 
     def __init__(self, budget: int = 300, objective: Objective = "ttt", grid_points: int = 10,
-                 sigma0: float = 0.2, seed: int = 0) -> None:
+                 sigma0: float = 0.2, popsize: int = 16, seed: int = 0) -> None:
         _check_common(budget, objective, seed)
         if budget < 3:
             raise ValueError(f"budget must be >= 3 (uniform, minimum, maximum), got {budget}")
@@ -843,9 +877,12 @@ class ConstantOptimizer:
             raise ValueError(f"grid_points must be an integer >= 2, got {grid_points!r}")
         if not (isinstance(sigma0, int | float) and 0 < sigma0 <= 2):
             raise ValueError(f"sigma0 must be in (0, 2], got {sigma0!r}")
+        if not isinstance(popsize, int) or popsize < 2:
+            raise ValueError(f"popsize must be an integer >= 2, got {popsize!r}")
         self.budget = int(budget)
         self.objective = objective
         self.grid_points = grid_points
+        self.popsize = popsize
         self.sigma0 = float(sigma0)
         self.seed = int(seed)
 
@@ -897,7 +934,8 @@ class ConstantOptimizer:
                     break
             # (3) CMA-ES polish over the n links.
             if n >= 2 and s.evaluations < self.budget:
-                s.cma(s.best_z, self.sigma0, self.budget - s.evaluations, self.seed, None, 2)
+                s.cma(s.best_z, self.sigma0, self.budget - s.evaluations, self.seed,
+                      self.popsize, 2)
         except KeyboardInterrupt:
             interrupted = True
             if s.best_z is None:
@@ -1003,7 +1041,8 @@ def plot_convergence(result: OptimizeResult, path: Path | str,
 
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
     offset = 0
-    for res, label in ((result.initial, "best constant search"), (result, result.method)):
+    for res, label in ((result.initial, "best constant search"),
+                       (result, "CMA-ES schedule" if result.method == "cma-es" else "best constant")):
         if res is None or not res.history:
             continue
         ev = np.array([offset] + [h.evaluations + offset for h in res.history])

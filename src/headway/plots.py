@@ -41,18 +41,19 @@ def link_density_ratio(result: Rollout, index: int = 0) -> np.ndarray:
     return (link_veh / (net.link_jam_density_vpm * net.link_length_m)).T
 
 
-def heatmap_axes(ax: Any, result: Rollout, index: int = 0, title: str = "") -> Any:
-    """Draw the paper-style density heat map (links x time, green free flow to red jam)."""
-    ratio = link_density_ratio(result, index)
-    p = result.params
+def heatmap_axes(
+    ax: Any, ratio: np.ndarray, link_ids: Sequence[str], dt_s: float, title: str = ""
+) -> Any:
+    """Draw the paper-style density heat map of ``ratio`` (L, T) = link density / jam density:
+    links x time, green free flow to red jam."""
     T = ratio.shape[1]
-    extent = (0.0, T * p.dt_s / 60.0, ratio.shape[0] - 0.5, -0.5)
+    extent = (0.0, T * dt_s / 60.0, ratio.shape[0] - 0.5, -0.5)
     im = ax.imshow(
         ratio, aspect="auto", cmap="RdYlGn_r", vmin=0.0, vmax=1.0, extent=extent,
         interpolation="nearest",
     )
-    ax.set_yticks(range(p.network.num_links))
-    ax.set_yticklabels([f"link {lid}" for lid in p.network.link_ids])
+    ax.set_yticks(range(len(link_ids)))
+    ax.set_yticklabels([f"link {lid}" for lid in link_ids])
     ax.set_xlabel("time [min]")
     if title:
         ax.set_title(title)
@@ -61,41 +62,42 @@ def heatmap_axes(ax: Any, result: Rollout, index: int = 0, title: str = "") -> A
 
 def plot_heatmap(result: Rollout, path: Path | str, title: str = "", index: int = 0) -> None:
     """Write a density heat map PNG: link density / jam density over time."""
-    plt = _pyplot()
-    n_links = result.params.network.num_links
-    fig, ax = plt.subplots(figsize=(8, 0.45 * n_links + 1.6))
-    im = heatmap_axes(ax, result, index, title)
-    fig.colorbar(im, ax=ax, label="density / jam density")
-    _save(fig, path)
+    p = result.params
+    plot_heatmaps([link_density_ratio(result, index)], [title], p.network.link_ids, p.dt_s, path)
 
 
-def plot_heatmap_comparison(
-    results: Sequence[Rollout], labels: Sequence[str], path: Path | str, title: str = ""
+def plot_heatmaps(
+    ratios: Sequence[np.ndarray], labels: Sequence[str], link_ids: Sequence[str], dt_s: float,
+    path: Path | str, title: str = "",
 ) -> None:
-    """Stack several heat maps (e.g. constant vs learned headway, the paper's Fig. 5)."""
+    """Stack heat maps of (L, T) density ratios (e.g. constant vs learned headway, the
+    paper's Fig. 5) with one colour bar."""
     plt = _pyplot()
-    n_links = results[0].params.network.num_links
+    n_links = len(link_ids)
     fig, axes = plt.subplots(
-        len(results), 1, figsize=(8, (0.45 * n_links + 1.2) * len(results)), squeeze=False,
+        len(ratios), 1, figsize=(8, (0.45 * n_links + 1.2) * len(ratios)), squeeze=False,
         sharex=True,
     )
     im = None
-    for ax, res, label in zip(axes[:, 0], results, labels, strict=True):
-        im = heatmap_axes(ax, res, 0, label)
+    for ax, ratio, label in zip(axes[:, 0], ratios, labels, strict=True):
+        im = heatmap_axes(ax, np.asarray(ratio), link_ids, dt_s, label)
     fig.colorbar(im, ax=axes[:, 0].tolist(), label="density / jam density")
     if title:
         fig.suptitle(title)
     _save(fig, path)
 
 
-def plot_headways(result: Rollout, path: Path | str, title: str = "", index: int = 0) -> None:
-    """AV headway [m] applied per link over time."""
+def plot_headways(
+    headway_m: np.ndarray, link_ids: Sequence[str], dt_s: float, path: Path | str,
+    title: str = "",
+) -> None:
+    """AV headway [m] applied per link over time, from a (T, L) array."""
     plt = _pyplot()
-    p = result.params
-    t_min = np.arange(p.horizon_steps) * p.dt_s / 60.0
+    h = np.asarray(headway_m)
+    t_min = np.arange(h.shape[0]) * dt_s / 60.0
     fig, ax = plt.subplots(figsize=(8, 3.5))
-    for li, lid in enumerate(p.network.link_ids):
-        ax.step(t_min, result.headway_m[:, index, li], where="post", label=f"link {lid}")
+    for li, lid in enumerate(link_ids):
+        ax.step(t_min, h[:, li], where="post", label=f"link {lid}")
     ax.set_xlabel("time [min]")
     ax.set_ylabel("AV headway [m]")
     ax.legend(ncol=4, fontsize=8)
@@ -182,13 +184,13 @@ def plot_network(scenario: Any, network: Any, path: Path | str) -> None:
 
 
 def animate_densities(
-    scenario: Any, result: Rollout, path: Path | str, frames: int = 40, index: int = 0
+    scenario: Any, ratio: np.ndarray, dt_s: float, path: Path | str, frames: int = 40,
 ) -> None:
-    """Animated GIF of link density / jam density on the network drawing over the episode."""
+    """Animated GIF of link density / jam density, ``ratio`` (L, T), on the network drawing."""
     plt = _pyplot()
     from matplotlib.animation import FuncAnimation, PillowWriter
 
-    ratio = link_density_ratio(result, index)  # (L, T)
+    ratio = np.asarray(ratio)
     T = ratio.shape[1]
     picks = np.unique(np.linspace(0, T - 1, min(frames, T)).astype(int))
     import matplotlib
@@ -204,7 +206,7 @@ def animate_densities(
         # Only colours change between frames; redrawing the patches would cost 10x more.
         for arrow, value in zip(arrows, ratio[:, k], strict=True):
             arrow.set_color(colormap(float(np.clip(value, 0.0, 1.0))))
-        minutes = k * result.params.dt_s / 60.0
+        minutes = k * dt_s / 60.0
         ax.set_title(f"{scenario.name}: t = {minutes:.1f} min")
 
     anim = FuncAnimation(fig, draw, frames=list(picks), interval=150)

@@ -433,6 +433,10 @@ class TrainConfig:
         tp = preset(algo, hp)
         if n_envs is not None:
             tp = replace(tp, n_envs=int(n_envs))
+            p = tp.params
+            if isinstance(p, PPOHyperParams) and p.batch_size > p.n_steps * tp.n_envs:
+                # Fewer environments than the preset's: one minibatch per rollout at most.
+                tp = replace(tp, params=replace(p, batch_size=p.n_steps * tp.n_envs))
         return cls(scenario=str(scenario), algo=algo, hp=hp,
                    timesteps=int(timesteps if timesteps is not None else tp.timesteps),
                    training=tp, **kwargs)

@@ -1,0 +1,364 @@
+"""The reproduction report: results.json, figures, report.md and a self-contained report.html.
+
+Built only from the per-run result files of :mod:`headway.experiments`, so it can be rebuilt
+without rerunning anything. Every comparison with the paper states whether we agree and why not.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import importlib.metadata
+import os
+import platform
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from headway import plots
+from headway.control import improvement_pct
+from headway.dynamics import make_params
+from headway.experiments import (
+    PAPER_TABLE1,
+    SWEEP_SCENARIO,
+    TABLE_SCENARIOS,
+    Budget,
+    mean_std,
+)
+from headway.io import atomic_write_json, atomic_write_text
+from headway.runner import RunSpec
+from headway.scenario import load_scenario
+
+
+@dataclass
+class Block:
+    """One piece of the report: heading, paragraph, table or figure."""
+
+    kind: str  # "h1" | "h2" | "p" | "table" | "img"
+    text: str = ""
+    header: tuple[str, ...] = ()
+    rows: tuple[tuple[str, ...], ...] = ()
+    path: str = ""
+
+
+def _fmt(x: float, nd: int = 2) -> str:
+    return "n/a" if x is None or not np.isfinite(x) else f"{x:.{nd}f}"
+
+
+def _pm(mean: float, std: float, nd: int = 2) -> str:
+    return f"{_fmt(mean, nd)} ± {_fmt(std, nd)}"
+
+
+def versions() -> dict[str, str]:
+    out = {}
+    for pkg in ("headway", "numpy", "numba", "scipy", "gymnasium", "stable_baselines3", "torch",
+                "cma"):
+        try:
+            out[pkg] = importlib.metadata.version(pkg.replace("_", "-"))
+        except importlib.metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+class _Results:
+    """Look-up of finished runs by (kind, scenario, mu, alpha)."""
+
+    def __init__(self, specs: list[RunSpec], results: dict[str, dict[str, Any]]) -> None:
+        self.by_key: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
+        for s in specs:
+            r = results.get(s.run_id)
+            if r is not None:
+                self.by_key.setdefault((s.kind, s.scenario, s.mu, s.av_share), []).append(r)
+
+    def get(self, kind: str, scenario: str, mu: float | None = None,
+            alpha: float | None = None) -> list[dict[str, Any]]:
+        return self.by_key.get((kind, scenario, mu, alpha), [])
+
+    def entry(self, scenario: str, mu: float | None = None,
+              alpha: float | None = None) -> dict[str, Any]:
+        """TTT [veh·h] of every controller on one scenario variant."""
+        base = self.get("baselines", scenario, mu, alpha)
+        const = self.get("best_constant", scenario, mu, alpha)
+        cma = self.get("cmaes", scenario, mu, alpha)
+        learned = [r["ttt_veh_h"] for r in self.get("train", scenario, mu, alpha)]
+        e: dict[str, Any] = {
+            "uniform": base[0]["uniform"]["ttt_veh_h"] if base else float("nan"),
+            "minimum": base[0]["minimum"]["ttt_veh_h"] if base else float("nan"),
+            "best_constant": const[0]["ttt_veh_h"] if const else float("nan"),
+            "cmaes": cma[0]["ttt_veh_h"] if cma else float("nan"),
+            "learned": learned,
+        }
+        e["learned_mean"], e["learned_std"] = mean_std(learned)
+        for ref in ("uniform", "minimum"):
+            imps = [improvement_pct(x, e[ref]) for x in learned]
+            e[f"learned_vs_{ref}_pct"] = mean_std(imps)
+            e[f"cmaes_vs_{ref}_pct"] = improvement_pct(e["cmaes"], e[ref])
+        return e
+
+
+def _agreement_table1(name: str, e: dict[str, Any]) -> str:
+    """Plain statement of agreement with the paper's Table 1 row."""
+    ours_u = e["learned_vs_uniform_pct"][0]
+    ours_m = e["learned_vs_minimum_pct"][0]
+    bound_u, bound_m = e["cmaes_vs_uniform_pct"], e["cmaes_vs_minimum_pct"]
+    minimum_better = e["minimum"] < e["uniform"]
+    parts = []
+    if name in PAPER_TABLE1:
+        pu, pm = PAPER_TABLE1[name]
+        agree_u = np.sign(ours_u) == np.sign(pu)
+        agree_m = np.sign(ours_m) == np.sign(pm)
+        parts.append(
+            f"Paper: {pu:+.2f}% vs uniform, {pm:+.2f}% vs minimum. Ours: {ours_u:+.2f}% and "
+            f"{ours_m:+.2f}%. Direction vs uniform: {'agrees' if agree_u else 'disagrees'}; "
+            f"vs minimum: {'agrees' if agree_m else 'disagrees'}."
+        )
+    parts.append(
+        f"The CMA-ES open-loop schedule, which bounds what a policy can reach on this "
+        f"deterministic scenario, improves {bound_u:+.2f}% on uniform and {bound_m:+.2f}% on "
+        f"minimum."
+    )
+    if name == "braess-paper" and minimum_better:
+        parts.append(
+            "Why we differ from the paper: in our implementation of the paper's equations (and in "
+            "the authors' notebook, DESIGN §3) the minimum headway is better than uniform on this "
+            "network, so there is no Braess-like loss for the policy to avoid; the paper's 11.16% "
+            "over minimum cannot appear when the best schedule itself is only "
+            f"{bound_m:+.2f}% better than minimum."
+        )
+    if name == "braess8-paper":
+        parts.append("The 8-link network is our reconstruction (its figure is missing from the "
+                     "paper's source), so only the qualitative comparison is meaningful.")
+    if name == "braess-paradox":
+        parts.append("Our Braess-like case (docs/paradox.md): minimum headway is "
+                     f"{-improvement_pct(e['minimum'], e['uniform']):+.2f}% worse than uniform.")
+    return " ".join(parts)
+
+
+def _trend(values: list[float]) -> float:
+    """Spearman-like sign of a trend: correlation of ranks with position (-1..1)."""
+    v = np.asarray(values, dtype=float)
+    ok = np.isfinite(v)
+    if ok.sum() < 3:
+        return float("nan")
+    r = np.argsort(np.argsort(v[ok]))
+    pos = np.arange(ok.sum())
+    return float(np.corrcoef(r, pos)[0, 1])
+
+
+def build_report(
+    budget: Budget, out_dir: Path, specs: list[RunSpec], results: dict[str, dict[str, Any]],
+    command: str, wall_s: float,
+) -> dict[str, Any]:
+    """Write figures, results.json, report.md and report.html; return the results summary."""
+    fig_dir = out_dir / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    res = _Results(specs, results)
+    blocks: list[Block] = [
+        Block("h1", "headway: reproduction of Ma & Mehr (ICRA 2023)"),
+        Block("p", f"Command: `{command}`. Budget: **{budget.name}** ({budget.notes}). "
+                   f"Wall time: {wall_s / 60:.1f} min on {platform.machine()} with "
+                   f"{os.cpu_count()} cores, Python {platform.python_version()}. Training: PPO, "
+                   f"`--hp {budget.hp}`, {budget.seeds} seed(s) per entry, "
+                   f"{budget.timesteps('*')} decisions per run by default."),
+        Block("p", "Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items()) + "."),
+        Block("p", "TTT is the total travel time including origin queues [veh·h]; improvements "
+                   "are (baseline − controller) / baseline × 100. Learned policies are evaluated "
+                   "deterministically on the nominal scenario; mean ± std over seeds."),
+    ]
+    summary: dict[str, Any] = {"budget": budget.name, "command": command, "wall_s": wall_s,
+                               "versions": versions(), "table1": {}, "mu_sweep": {},
+                               "alpha_sweep": {}}
+
+    # ---- Table 1
+    blocks.append(Block("h2", "Table 1: TTT under each controller"))
+    rows = []
+    for name in TABLE_SCENARIOS:
+        e = res.entry(name)
+        summary["table1"][name] = e
+        pu, pm = PAPER_TABLE1.get(name, (float("nan"), float("nan")))
+        rows.append((
+            name, _fmt(e["uniform"]), _fmt(e["minimum"]), _fmt(e["best_constant"]),
+            _fmt(e["cmaes"]), _pm(e["learned_mean"], e["learned_std"]),
+            _pm(*e["learned_vs_uniform_pct"]), _fmt(pu), _pm(*e["learned_vs_minimum_pct"]),
+            _fmt(pm),
+        ))
+    blocks.append(Block("table", header=(
+        "network", "uniform", "minimum", "best constant", "CMA-ES schedule", "learned",
+        "learned vs uniform [%]", "paper [%]", "learned vs minimum [%]", "paper [%]"),
+        rows=tuple(rows)))
+    for name in TABLE_SCENARIOS:
+        blocks.append(Block("p", f"**{name}.** " + _agreement_table1(name, summary["table1"][name])))
+
+    # ---- sweeps
+    for key, label, values, xlabel, logx in (
+        ("mu_sweep", "TTT vs driver rationality μ (μ^a = μ^h)", budget.mu_values, "μ [1/s]", True),
+        ("alpha_sweep", "TTT vs autonomy share α_OD", budget.alpha_values, "α_OD", False),
+    ):
+        blocks.append(Block("h2", label))
+        entries = [
+            res.entry(SWEEP_SCENARIO, mu=v) if key == "mu_sweep"
+            else res.entry(SWEEP_SCENARIO, alpha=v) for v in values
+        ]
+        summary[key] = {f"{v:g}": e for v, e in zip(values, entries, strict=True)}
+        path = fig_dir / f"{key}.png"
+        plots.plot_sweep(
+            list(values), [e["learned_mean"] for e in entries], [e["learned_std"] for e in entries],
+            {"uniform": [e["uniform"] for e in entries], "minimum": [e["minimum"] for e in entries]},
+            path, xlabel, f"{SWEEP_SCENARIO}: {label}", logx=logx,
+            extra={"CMA-ES schedule": [e["cmaes"] for e in entries]},
+        )
+        blocks.append(Block("img", label, path=str(path.relative_to(out_dir))))
+        blocks.append(Block("table", header=(
+            xlabel, "uniform", "minimum", "CMA-ES", "learned", "learned vs uniform [%]"),
+            rows=tuple((f"{v:g}", _fmt(e["uniform"]), _fmt(e["minimum"]), _fmt(e["cmaes"]),
+                        _pm(e["learned_mean"], e["learned_std"]),
+                        _pm(*e["learned_vs_uniform_pct"])) for v, e in zip(values, entries,
+                                                                           strict=True))))
+        gains = [e["learned_vs_uniform_pct"][0] for e in entries]
+        ttts = [e["learned_mean"] for e in entries]
+        if key == "mu_sweep":
+            t, g = _trend(ttts), _trend(gains)
+            blocks.append(Block("p", (
+                "Paper: TTT decreases and the improvement grows as μ increases. Ours: rank "
+                f"correlation of learned TTT with μ = {t:+.2f} ({'agrees' if t < 0 else 'disagrees'}"
+                f"), of the improvement over uniform with μ = {g:+.2f} "
+                f"({'agrees' if g > 0 else 'disagrees'}). With larger μ drivers switch routes "
+                "faster, which changes which links congest; see the table for the baselines.")))
+        else:
+            g = _trend(gains)
+            stds = [e["learned_std"] for e in entries]
+            blocks.append(Block("p", (
+                "Paper: the savings grow with the autonomy share, with more variance at low α. "
+                f"Ours: rank correlation of the improvement over uniform with α = {g:+.2f} "
+                f"({'agrees' if g > 0 else 'disagrees'}); std over seeds at the lowest α "
+                f"{_fmt(stds[0])} vs the highest {_fmt(stds[-1])} veh·h.")))
+
+    # ---- heat maps, headways, network drawings, demand, GIF
+    blocks.append(Block("h2", "Density heat maps: constant vs learned headway (paper Fig. 5)"))
+    for name in TABLE_SCENARIOS:
+        sc = load_scenario(name)
+        params = make_params(sc)
+        base = res.get("baselines", name)
+        learned = sorted(res.get("train", name), key=lambda r: r["spec"]["seed"])
+        if not base or not learned:
+            continue
+        path = fig_dir / f"heatmap-{name}.png"
+        plots.plot_heatmaps(
+            [base[0]["uniform"]["density_ratio"], learned[0]["density_ratio"]],
+            ["uniform constant headway", f"learned headway (seed {learned[0]['spec']['seed']})"],
+            params.network.link_ids, params.dt_s, path, name)
+        blocks.append(Block("img", f"{name}: density / jam density", path=str(
+            path.relative_to(out_dir))))
+        hpath = fig_dir / f"headways-{name}.png"
+        plots.plot_headways(np.asarray(learned[0]["headway_m"]), params.network.link_ids,
+                            params.dt_s, hpath, f"{name}: AV headway chosen by the policy")
+        blocks.append(Block("img", f"{name}: headway per link", path=str(
+            hpath.relative_to(out_dir))))
+
+    blocks.append(Block("h2", "Networks and demand"))
+    for name in TABLE_SCENARIOS:
+        sc = load_scenario(name)
+        params = make_params(sc)
+        npath = fig_dir / f"network-{name}.png"
+        plots.plot_network(sc, params.network, npath)
+        blocks.append(Block("img", f"{name}: links and paths", path=str(npath.relative_to(out_dir))))
+    sc = load_scenario(SWEEP_SCENARIO)
+    params = make_params(sc)
+    dpath = fig_dir / "demand.png"
+    plots.plot_demand(params, dpath, "demand at O (braess-paper, braess8-paper)")
+    blocks.append(Block("img", "demand profile (paper Fig. 4)", path=str(dpath.relative_to(out_dir))))
+    learned = sorted(res.get("train", SWEEP_SCENARIO), key=lambda r: r["spec"]["seed"])
+    if learned:
+        gpath = fig_dir / f"densities-{SWEEP_SCENARIO}.gif"
+        plots.animate_densities(sc, np.asarray(learned[0]["density_ratio"]), params.dt_s, gpath,
+                                frames=budget.gif_frames)
+        blocks.append(Block("img", f"{SWEEP_SCENARIO}: densities over the episode under the "
+                                   "learned policy", path=str(gpath.relative_to(out_dir))))
+
+    blocks.append(Block("h2", "The Braess-like effect"))
+    pe = summary["table1"].get("braess-paradox")
+    if pe:
+        blocks.append(Block("p", (
+            f"On `braess-paradox` the minimum headway gives {_fmt(pe['minimum'])} veh·h against "
+            f"{_fmt(pe['uniform'])} with uniform headway: more AV capacity raises TTT by "
+            f"{-improvement_pct(pe['minimum'], pe['uniform']):.1f}%. The scenario was found by a "
+            "systematic search (`headway paradox`, docs/paradox.md); the same search under the CTM "
+            "link model found no such case, because the loss relies on the paper model's "
+            "storage-limited inflow and zero outflow at jam density.")))
+
+    atomic_write_json(out_dir / "results.json", _jsonable(summary))
+    atomic_write_text(out_dir / "report.md", render_markdown(blocks))
+    atomic_write_text(out_dir / "report.html", render_html(blocks, out_dir))
+    return summary
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def render_markdown(blocks: list[Block]) -> str:
+    out = []
+    for b in blocks:
+        if b.kind == "h1":
+            out.append(f"# {b.text}\n")
+        elif b.kind == "h2":
+            out.append(f"## {b.text}\n")
+        elif b.kind == "p":
+            out.append(b.text + "\n")
+        elif b.kind == "table":
+            out.append("| " + " | ".join(b.header) + " |")
+            out.append("|" + "---|" * len(b.header))
+            out += ["| " + " | ".join(r) + " |" for r in b.rows]
+            out.append("")
+        elif b.kind == "img":
+            out.append(f"![{b.text}]({b.path})\n")
+    return "\n".join(out)
+
+
+def _inline_md(text: str) -> str:
+    """The little inline markdown the report uses: **bold** and `code`."""
+    t = html.escape(text)
+    parts = t.split("**")
+    t = "".join(f"<b>{p}</b>" if i % 2 else p for i, p in enumerate(parts))
+    parts = t.split("`")
+    return "".join(f"<code>{p}</code>" if i % 2 else p for i, p in enumerate(parts))
+
+
+def render_html(blocks: list[Block], out_dir: Path) -> str:
+    """A self-contained HTML page: figures embedded as data URIs."""
+    body = []
+    for b in blocks:
+        if b.kind in ("h1", "h2"):
+            body.append(f"<{b.kind}>{_inline_md(b.text)}</{b.kind}>")
+        elif b.kind == "p":
+            body.append(f"<p>{_inline_md(b.text)}</p>")
+        elif b.kind == "table":
+            head = "".join(f"<th>{html.escape(h)}</th>" for h in b.header)
+            rows = "".join(
+                "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in b.rows
+            )
+            body.append(f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>")
+        elif b.kind == "img":
+            data = (out_dir / b.path).read_bytes()
+            mime = "image/gif" if b.path.endswith(".gif") else "image/png"
+            uri = f"data:{mime};base64,{base64.b64encode(data).decode('ascii')}"
+            body.append(f'<figure><img src="{uri}" alt="{html.escape(b.text)}">'
+                        f"<figcaption>{html.escape(b.text)}</figcaption></figure>")
+    style = ("body{font-family:sans-serif;max-width:1000px;margin:2em auto;line-height:1.4}"
+             "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;"
+             "padding:3px 6px;font-size:90%}img{max-width:100%}code{background:#f3f3f3}")
+    return (f"<!doctype html><html><head><meta charset='utf-8'><title>headway report</title>"
+            f"<style>{style}</style></head><body>{''.join(body)}</body></html>\n")
+
+
+__all__ = ["Block", "build_report", "render_html", "render_markdown"]

@@ -1,0 +1,257 @@
+"""Training behaviour (headway.train, headway.cli_train): files, presets, resume, Ctrl-C, CLI.
+
+Runs are tiny (a few hundred steps); quality is the benchmark's job
+(benchmarks/bench_training.py).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import signal
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from headway import train as tr  # noqa: E402
+from headway.dynamics import make_params, rollout  # noqa: E402
+from headway.scenario import load_scenario  # noqa: E402
+
+EXPECTED_FILES = {"model.zip", "config.json", "eval.csv", "evaluation.json", "best_model.zip",
+                  "vecnormalize.pkl", "best_vecnormalize.pkl"}
+
+
+def _tiny_ppo(timesteps: int = 160, **kwargs) -> tr.TrainConfig:
+    """PPO, 2 envs x 16 steps per update (32-step rollouts), linear learning-rate decay."""
+    params = tr.PPOHyperParams(learning_rate=1e-3, lr_schedule="linear", n_steps=16,
+                               batch_size=16, n_epochs=2, net_arch=(16, 16))
+    tp = tr.TrainingPreset("ppo", "fast", 2, True, True, timesteps, params)
+    base = {"eval_freq": 32, "checkpoint_freq": 64, "seed": 3}
+    base.update(kwargs)
+    return tr.TrainConfig(scenario="braess-paper", algo="ppo", hp="fast", timesteps=timesteps,
+                          training=tp, **base)
+
+
+def _eval_rows(run: Path) -> list[dict[str, str]]:
+    with open(run / "eval.csv", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _weights(run: Path, name: str = "model.zip") -> dict[str, np.ndarray]:
+    from stable_baselines3 import PPO
+
+    model = PPO.load(run / name, device="cpu")
+    return {k: v.detach().numpy().copy() for k, v in model.policy.state_dict().items()}
+
+
+def _assert_same_run(a: Path, b: Path) -> None:
+    wa, wb = _weights(a), _weights(b)
+    assert wa.keys() == wb.keys()
+    for k in wa:
+        np.testing.assert_array_equal(wa[k], wb[k], err_msg=k)
+    ra, rb = _eval_rows(a), _eval_rows(b)
+    assert [r["timesteps"] for r in ra] == [r["timesteps"] for r in rb]
+    for x, y in zip(ra, rb, strict=True):
+        for col in ("ttt_veh_h", "density_sum", "episode_return"):
+            assert x[col] == y[col], (col, x, y)
+
+
+# ------------------------------------------------------------------------------ presets
+
+
+def test_paper_preset_is_the_papers_ppo() -> None:
+    p = tr.preset("ppo", "paper")
+    assert p.n_envs == 1 and not p.normalize_obs and not p.normalize_reward
+    hp = p.params
+    assert isinstance(hp, tr.PPOHyperParams)
+    assert (hp.learning_rate, hp.n_steps, hp.batch_size, hp.clip_range) == (2e-4, 2048, 64, 0.2)
+    # Everything else at SB3's defaults.
+    import inspect
+
+    from stable_baselines3 import PPO
+
+    sig = inspect.signature(PPO.__init__).parameters
+    for name in ("n_epochs", "gamma", "gae_lambda", "ent_coef", "vf_coef", "max_grad_norm"):
+        assert getattr(hp, name) == sig[name].default, name
+
+
+@pytest.mark.parametrize("algo", tr.ALGOS)
+@pytest.mark.parametrize("name", tr.PRESETS)
+def test_every_preset_resolves_and_roundtrips(algo: str, name: str) -> None:
+    cfg = tr.TrainConfig.create("braess-paper", algo, name)
+    again = tr.TrainConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
+    assert again == cfg
+
+
+def test_bad_presets_and_configs_raise() -> None:
+    with pytest.raises(ValueError, match="unknown algorithm"):
+        tr.preset("dqn")
+    with pytest.raises(ValueError, match="preset"):
+        tr.preset("ppo", "slow")
+    with pytest.raises(ValueError, match="timesteps"):
+        tr.TrainConfig.create("braess-paper", timesteps=0)
+    with pytest.raises(ValueError, match="learning_rate"):
+        tr.PPOHyperParams(learning_rate=-1.0)
+
+
+# ------------------------------------------------------------------------------ runs
+
+
+def test_tiny_run_writes_expected_files(tmp_path: Path) -> None:
+    cfg = _tiny_ppo(timesteps=96)
+    res = tr.train(cfg, tmp_path / "run", progress=False)
+    run = tmp_path / "run"
+    assert EXPECTED_FILES <= {p.name for p in run.iterdir()}
+    assert not res.interrupted and res.timesteps_done == 96
+    assert tr.load_run_config(run) == cfg
+    rows = _eval_rows(run)
+    assert [int(r["timesteps"]) for r in rows] == [0, 32, 64, 96]
+    ev = json.loads((run / "evaluation.json").read_text())
+    assert ev["final"]["ttt_veh_h"] == pytest.approx(res.final.ttt_veh_h)
+    assert float(rows[-1]["ttt_veh_h"]) == pytest.approx(res.final.ttt_veh_h)
+    assert set(ev["baselines"]) == {"uniform", "minimum"}
+    assert ev["baselines"]["uniform"]["ttt_veh_h"] == pytest.approx(704.78, abs=0.01)
+    assert ev["steps_per_s"] > 0
+    assert json.loads((run / "checkpoints" / "latest.json").read_text())["timesteps"] == 96
+    # The best model is the one with the lowest evaluated TTT.
+    best = min(float(r["ttt_veh_h"]) for r in rows)
+    assert ev["best_ttt_veh_h"] == pytest.approx(best)
+    # A second run into the same directory is refused.
+    with pytest.raises(FileExistsError, match="--resume"):
+        tr.train(cfg, run, progress=False)
+
+
+def test_learned_policy_controller_matches_training_evaluation(tmp_path: Path) -> None:
+    cfg = _tiny_ppo(timesteps=64)
+    res = tr.train(cfg, tmp_path / "run", progress=False)
+    pol = tr.load_policy(tmp_path / "run", which="last")
+    params = make_params(load_scenario("braess-paper"))
+    r = rollout(params, pol.controller(params), record_cells=False).summary()
+    assert r.ttt_veh_h == pytest.approx(res.final.ttt_veh_h, rel=1e-12)
+    obs = np.zeros((3, 12), dtype=np.float32)
+    a = pol.act(obs)
+    assert a.shape == (3, 5) and np.all(np.abs(a) <= 1)
+
+
+def test_interrupt_and_resume_reproduce_uninterrupted_run(tmp_path: Path) -> None:
+    cfg = _tiny_ppo(timesteps=160)
+    full = tmp_path / "full"
+    tr.train(cfg, full, progress=False)
+    part = tmp_path / "part"
+    # Stop in the middle of the third rollout (rollouts end at 32, 64, 96, ...).
+    res = tr.train(cfg, part, progress=False, stop_at_timesteps=80)
+    assert res.interrupted and res.timesteps_done == 64
+    assert json.loads((part / "checkpoints" / "latest.json").read_text())["timesteps"] == 64
+    assert (part / "model.zip").exists() and (part / "evaluation.json").exists()
+    res2 = tr.train(tr.load_run_config(part), part, resume=True, progress=False)
+    assert not res2.interrupted and res2.timesteps_done == 160
+    _assert_same_run(full, part)
+
+
+def test_sigint_saves_and_stops_cleanly(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    original = tr._Run.on_step
+    sent = []
+
+    def on_step(self: tr._Run) -> None:
+        if self.model.num_timesteps >= 40 and not sent:
+            sent.append(True)
+            signal.raise_signal(signal.SIGINT)  # as from Ctrl-C; handled by the run
+        original(self)
+
+    monkeypatch.setattr(tr._Run, "on_step", on_step)
+    cfg = _tiny_ppo(timesteps=160)
+    res = tr.train(cfg, tmp_path / "run", progress=False)
+    assert sent and res.interrupted and res.timesteps_done == 32
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    monkeypatch.setattr(tr._Run, "on_step", original)
+    res2 = tr.train(cfg, tmp_path / "run", resume=True, progress=False)
+    assert res2.timesteps_done == 160
+
+
+def test_resume_can_extend_a_finished_run(tmp_path: Path) -> None:
+    cfg = replace(_tiny_ppo(timesteps=64), training=replace(
+        _tiny_ppo().training, params=replace(_tiny_ppo().training.params,
+                                             lr_schedule="constant")))
+    long_cfg = replace(cfg, timesteps=128)
+    tr.train(long_cfg, tmp_path / "long", progress=False)
+    tr.train(cfg, tmp_path / "short", progress=False)
+    tr.train(long_cfg, tmp_path / "short", resume=True, progress=False)
+    _assert_same_run(tmp_path / "long", tmp_path / "short")
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3", "a2c"])
+def test_other_algorithms_tiny_run_and_resume(algo: str, tmp_path: Path) -> None:
+    tp = tr.preset(algo, "fast")
+    p = tp.params
+    if algo in ("sac", "td3"):
+        p = replace(p, learning_starts=16, batch_size=16, buffer_size=1000, net_arch=(16, 16))
+    else:
+        p = replace(p, net_arch=(16, 16))
+    tp = replace(tp, n_envs=2, params=p)
+    cfg = tr.TrainConfig(scenario="braess-paper", algo=algo, hp="fast", timesteps=60,
+                         eval_freq=20, checkpoint_freq=20, training=tp, seed=1)
+    res = tr.train(cfg, tmp_path / "run", progress=False, stop_at_timesteps=30)
+    assert res.interrupted
+    if algo != "a2c":
+        ck = json.loads((tmp_path / "run" / "checkpoints" / "latest.json").read_text())
+        assert (tmp_path / "run" / "checkpoints" / ck["path"] / "replay_buffer.pkl").exists()
+    res = tr.train(cfg, tmp_path / "run", resume=True, progress=False)
+    assert res.timesteps_done >= 60 and np.isfinite(res.final.ttt_veh_h)
+
+
+# ------------------------------------------------------------------------------ CLI
+
+
+def _cli():
+    import typer
+    from typer.testing import CliRunner
+
+    from headway.cli_train import train
+
+    app = typer.Typer()
+    app.command()(train)
+    return app, CliRunner()
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["no-such-scenario"], "no such file"),
+        (["braess-paper", "--algo", "dqn"], "unknown --algo"),
+        (["braess-paper", "--hp", "slow"], "unknown --hp"),
+        (["braess-paper", "--controlled-links", "9"], "unknown link"),
+        (["braess-paper", "--demand-scale-range", "1.5"], "LOW,HIGH"),
+        (["braess-paper", "--demand-scale-range", "1.5,0.5"], "low <= high"),
+        (["braess-paper", "--timesteps", "0"], "positive"),
+        ([], "give a SCENARIO"),
+        (["--resume", "/nonexistent/run"], "cannot resume"),
+    ],
+)
+def test_cli_bad_input_is_one_error_line(args: list[str], message: str) -> None:
+    app, runner = _cli()
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2, result.output
+    lines = [ln for ln in result.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0], lines
+    assert "Traceback" not in result.output
+
+
+def test_cli_tiny_run_and_resume_checks(tmp_path: Path) -> None:
+    app, runner = _cli()
+    out = tmp_path / "cli"
+    args = ["braess-paper", "--timesteps", "64", "--n-envs", "2", "--out", str(out),
+            "--no-progress", "--eval-freq", "0", "--seed", "2"]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert {"model.zip", "config.json", "eval.csv", "evaluation.json"} <= {
+        p.name for p in out.iterdir()}
+    cfg = tr.load_run_config(out)
+    assert cfg.training.n_envs == 2 and cfg.seed == 2 and cfg.hp == "fast"
+    again = runner.invoke(app, args)
+    assert again.exit_code == 2 and "already holds a training run" in again.stderr
+    bad = runner.invoke(app, ["--resume", str(out), "--algo", "sac"])
+    assert bad.exit_code == 2 and "differs" in bad.stderr
