@@ -322,5 +322,11 @@ def test_simulate_directory_as_scenario(runner, tmp_path) -> None:
 
 
 def test_console_script_is_declared() -> None:
-    text = (Path(__file__).resolve().parents[1] / "pyproject.toml").read_text()
-    assert 'headway = "headway.cli:app"' in text
+    """The ``headway`` console script points at a callable in headway.cli."""
+    import importlib
+    import tomllib
+
+    meta = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())
+    module, _, attr = meta["project"]["scripts"]["headway"].partition(":")
+    assert module == "headway.cli"
+    assert callable(getattr(importlib.import_module(module), attr))

@@ -21,6 +21,7 @@ from headway.io import (
     ScheduleError,
     atomic_write_json,
     atomic_write_text,
+    csv_text,
     read_schedule_csv,
 )
 from headway.scenario import ScenarioError, builtin_descriptions, load_scenario
@@ -90,7 +91,9 @@ def links_csv(result: Rollout, index: int = 0) -> str:
     }
     steps = np.repeat(np.arange(T), K)
     cells = np.tile(np.arange(K), T)
-    link_names = np.array(net.link_ids, dtype=object)[net.cell_link][cells]
+    # Link ids are free text: quote them as the csv module would.
+    quoted = [csv_text([lid], []).rstrip("\n") for lid in net.link_ids]
+    link_names = np.array(quoted, dtype=object)[net.cell_link][cells]
     cell_in_link = net.cell_index_in_link[cells]
     lines = ["step,time_s,link,cell," + ",".join(cols)]
     flat = [c.reshape(-1) for c in cols.values()]
@@ -118,6 +121,8 @@ def simulate(
         raise fail(str(exc)) from None
     if plot and out is None:
         raise fail("--plot needs --out DIR to write heatmap.png into")
+    if out is not None and out.exists() and not out.is_dir():
+        raise fail(f"--out: {out} exists and is not a directory")
     result = rollout(params, schedule)
     summary = result.summary().as_dict()
     typer.echo(f"scenario {sc.name}, AV headway {label}, {params.horizon_steps} steps of "
@@ -153,7 +158,6 @@ def paradox(
     """Search variants of braess-paper where the minimum AV headway raises TTT above uniform."""
     from rich.progress import Progress
 
-    from headway.io import csv_text
     from headway.paradox import SearchSpace, build_scenario, search
     from headway.scenario import scenario_to_toml
 
@@ -251,8 +255,27 @@ def reproduce(
     typer.echo(f"wrote {out / 'report.md'}, {out / 'report.html'}, {out / 'results.json'}")
 
 
-def main() -> None:  # pragma: no cover - console entry
-    app(prog_name="headway")
+#: click's UsageError (typer vendors click; BadParameter is its public subclass).
+UsageError: type[Exception] = typer.BadParameter.__mro__[1]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console entry point: like ``app()``, but a malformed command line (unknown option,
+    missing or ill-typed value) prints one ``error: ...`` line too, and exits with code 2."""
+    command = typer.main.get_command(app)
+    try:
+        code = command.main(args=argv, prog_name="headway", standalone_mode=False)
+    except UsageError as exc:
+        typer.echo(f"error: {exc.format_message()}", err=True)  # type: ignore[attr-defined]
+        return 2
+    except (typer.Abort, KeyboardInterrupt):
+        typer.echo("aborted", err=True)
+        return 130
+    return code if isinstance(code, int) else 0
+
+
+def _console() -> None:  # pragma: no cover - the installed `headway` script
+    sys.exit(main())
 
 
 if __name__ == "__main__":  # pragma: no cover

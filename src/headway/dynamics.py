@@ -490,7 +490,8 @@ def step(state: State, headway_m: np.ndarray, params: Params) -> tuple[State, St
         fundamental diagram from the current state (eqs. 1, 3), latencies (eqs. 4-5), new
         demand joins the origin queues with the current route shares, flows are moved with the
         FIFO node model (eq. 2), then the route shares are updated (eqs. 6-7). Inputs are not
-        modified; every output array is new.
+        modified; every output array is new, except ``demand_scale``, an episode constant that
+        the new state shares with the old.
     """
     p = params
     net = p.network

@@ -102,6 +102,8 @@ def read_schedule_csv(path: Path | str, params: Params) -> np.ndarray:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScheduleError(f"{path}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise ScheduleError(f"{path}: not UTF-8 text") from None
     reader = csv.DictReader(io.StringIO(text))
     if reader.fieldnames is None or any(c not in reader.fieldnames for c in SCHEDULE_HEADER):
         raise ScheduleError(f"{path}: header must contain {','.join(SCHEDULE_HEADER)}")

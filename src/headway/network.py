@@ -48,15 +48,16 @@ def enumerate_paths(s: Scenario, d: DemandSpec) -> list[tuple[str, ...]]:
     if len(simple) <= limit:
         paths = [tuple(key for _, _, key in p) for p in simple]
     else:
-        # k shortest simple node paths on the simple digraph of the fastest parallel links.
-        simple_g = nx.DiGraph()
+        # k shortest simple paths (Yen, via networkx) on a graph with one extra node per link,
+        # so that parallel links stay distinct paths.
+        split = nx.DiGraph()
         for u, v, key, data in g.edges(keys=True, data=True):
-            w = data["free_flow_time_s"]
-            if not simple_g.has_edge(u, v) or simple_g[u][v]["weight"] > w:
-                simple_g.add_edge(u, v, weight=w, key=key)
-        gen = nx.shortest_simple_paths(simple_g, d.origin, d.destination, weight="weight")
+            mid = ("link", key)
+            split.add_edge(u, mid, weight=data["free_flow_time_s"])
+            split.add_edge(mid, v, weight=0.0)
+        gen = nx.shortest_simple_paths(split, d.origin, d.destination, weight="weight")
         paths = [
-            tuple(simple_g[a][b]["key"] for a, b in zip(p[:-1], p[1:], strict=True))
+            tuple(n[1] for n in p if isinstance(n, tuple) and n[:1] == ("link",))
             for p in islice(gen, limit)
         ]
     # Deterministic order: by free-flow time, then by link ids.

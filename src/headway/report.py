@@ -246,8 +246,10 @@ def build_report(
             continue
         path = fig_dir / f"heatmap-{name}.png"
         plots.plot_heatmaps(
-            [base[0]["uniform"]["density_ratio"], learned[0]["density_ratio"]],
-            ["uniform constant headway", f"learned headway (seed {learned[0]['spec']['seed']})"],
+            [base[0]["uniform"]["density_ratio"], base[0]["minimum"]["density_ratio"],
+             learned[0]["density_ratio"]],
+            ["uniform constant headway", "minimum constant headway",
+             f"learned headway (seed {learned[0]['spec']['seed']})"],
             params.network.link_ids, params.dt_s, path, name)
         blocks.append(Block("img", f"{name}: density / jam density", path=str(
             path.relative_to(out_dir))))

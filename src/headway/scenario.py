@@ -502,12 +502,19 @@ def validate(s: Scenario) -> None:
 
     Checks: headway bounds ordered; the critical density (paper eq. 1) stays at or below jam
     density for every autonomy fraction and headway in bounds; human-only critical density
-    strictly below jam; CTM cells satisfy the CFL condition ``v dt <= cell length``; the paper
+    strictly below jam; CTM cells satisfy the CFL condition ``max(v, w) dt <= cell length``
+    (w the backward wave speed at the largest reachable critical density); the paper
     link model uses one cell per link; every OD has a path; every path is connected; initial
     vehicles sit on links that some path uses.
     """
     src = s.source
     dt = s.simulation.dt_s
+    if s.simulation.max_latency_factor < 1.0:
+        raise ScenarioError(
+            src, "simulation.max_latency_factor",
+            f"must be >= 1 (the cap is a multiple of the free-flow time), got "
+            f"{s.simulation.max_latency_factor:g}",
+        )
     for i, lk in enumerate(s.links):
         where = f"links[{i}]"
         if lk.av_headway_min_m > lk.av_headway_max_m:
@@ -566,6 +573,7 @@ def validate(s: Scenario) -> None:
     from headway.network import enumerate_paths  # local import: network imports this module
 
     used: set[str] = set()
+    av_reachable: set[str] = {lk.id for lk in s.links if lk.initial_av > 0}
     for i, d in enumerate(s.demand):
         paths = enumerate_paths(s, d)
         if not paths:
@@ -574,6 +582,29 @@ def validate(s: Scenario) -> None:
             )
         for p in paths:
             used.update(p)
+            if d.av_share > 0:
+                av_reachable.update(p)
+    if s.simulation.link_model == "ctm":
+        for i, lk in enumerate(s.links):
+            # The congested branch needs the backward wave speed w = C / (jam - n_c) within
+            # the CFL bound too. w is largest at the largest critical density the link can
+            # reach: all AVs at the minimum headway (clamped below jam as in the kernel) if AVs
+            # can be on it, else the human-only value.
+            where = f"links[{i}]"
+            cell_len = lk.length_m / lk.cells
+            nc = lk.max_critical_density_vpm if lk.id in av_reachable else (
+                lk.lanes / lk.human_headway_m)
+            nc = min(nc, lk.jam_density_vpm * (1 - CRITICAL_DENSITY_MARGIN))
+            wave = lk.free_flow_speed_mps * nc / (lk.jam_density_vpm - nc)
+            if wave * dt > cell_len * (1 + 1e-12):
+                raise ScenarioError(
+                    src, f"{where}.cells",
+                    f"link {lk.id!r}: CFL condition broken for the backward wave: at its largest "
+                    f"critical density {nc:.4g} veh/m the wave speed is {wave:.4g} m/s, and "
+                    f"{wave:.4g} m/s * {dt:g} s = {wave * dt:.4g} m exceeds the cell length "
+                    f"{cell_len:g} m; use fewer cells, a smaller dt_s or a larger "
+                    "av_headway_min_m",
+                )
     for i, lk in enumerate(s.links):
         if lk.initial_av + lk.initial_human > 0 and lk.id not in used:
             raise ScenarioError(
@@ -624,6 +655,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(source, "toml", str(exc)) from None
+    except UnicodeDecodeError:
+        raise ScenarioError(source, "file", "not UTF-8 text (a TOML file must be UTF-8)") from None
     except OSError as exc:
         raise ScenarioError(source, "file", exc.strerror or str(exc)) from None
     return parse_scenario(data, source)

@@ -833,7 +833,8 @@ class _Run:
         if self.vecnorm is not None:
             v = self.vecnorm
             snap["vecnorm"] = {
-                "obs_rms": copy.deepcopy(v.obs_rms), "ret_rms": copy.deepcopy(v.ret_rms),
+                "obs_rms": copy.deepcopy(getattr(v, "obs_rms", None)),
+                "ret_rms": copy.deepcopy(getattr(v, "ret_rms", None)),
                 "returns": v.returns.copy(), "old_obs": copy.deepcopy(v.old_obs),
                 "old_reward": copy.deepcopy(v.old_reward),
             }
@@ -862,7 +863,9 @@ class _Run:
         self.monitor.episode_count = mon["episode_count"]
         if self.vecnorm is not None and snap["vecnorm"] is not None:
             v, s = self.vecnorm, snap["vecnorm"]
-            v.obs_rms, v.ret_rms = copy.deepcopy(s["obs_rms"]), copy.deepcopy(s["ret_rms"])
+            for k in ("obs_rms", "ret_rms"):
+                if s[k] is not None:
+                    setattr(v, k, copy.deepcopy(s[k]))
             v.returns = s["returns"].copy()
             v.old_obs, v.old_reward = copy.deepcopy(s["old_obs"]), copy.deepcopy(s["old_reward"])
         self.eval_rows = list(snap["eval_rows"])
