@@ -11,12 +11,11 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet --upgrade pip
 	# CPU torch first: this exact version lies on local disk; anything else pulls a CUDA build.
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[rl,test]'
+	$(BIN)/pip install --quiet -e '.[rl,test,ray]'
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/headway simulate braess-paper --headway uniform --out runs/demo/uniform --plot
-	$(BIN)/headway simulate braess-paper --headway minimum --out runs/demo/minimum --plot
+	$(BIN)/headway reproduce --budget quick --out runs/reproduce
 
 test: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks

@@ -1,0 +1,197 @@
+"""The reproduction pipeline: runner (parallel, resumable, Ray), paradox search, report."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from headway.cli import main
+from headway.experiments import BUDGETS, TABLE_SCENARIOS, execute, plan
+from headway.paradox import SearchSpace, Variant, base_variant, build_scenario, search, simplify
+from headway.runner import RunSpec, load_result, result_path, run_all
+from headway.scenario import load_scenario
+
+
+def _baseline_specs() -> list[RunSpec]:
+    return [RunSpec("baselines", "two-route", 0, mu=mu) for mu in (0.01, 0.05, 0.2)]
+
+
+def test_run_ids_are_stable_and_distinct() -> None:
+    specs = plan(BUDGETS["quick"])
+    ids = [s.run_id for s in specs]
+    assert len(ids) == len(set(ids)), "two runs would share a result file"
+    assert RunSpec("train", "braess-paper", 3, mu=0.1).run_id == "train-braess-paper-mu0.1-seed3"
+
+
+def test_plan_covers_the_paper_experiments() -> None:
+    b = BUDGETS["quick"]
+    specs = plan(b)
+    mus = {s.mu for s in specs if s.mu is not None}
+    alphas = {s.av_share for s in specs if s.av_share is not None}
+    assert len(mus) >= 6 and min(mus) <= 1e-3 and max(mus) >= 1.0
+    assert len(alphas) >= 5 and min(alphas) <= 0.1 and max(alphas) >= 1.0
+    for sc in TABLE_SCENARIOS:
+        kinds = [s.kind for s in specs if s.scenario == sc and s.mu is None and s.av_share is None]
+        assert kinds.count("train") == b.seeds
+        assert {"baselines", "best_constant", "cmaes"} <= set(kinds)
+    assert BUDGETS["paper"].seeds == 5
+
+
+def test_runner_writes_each_result_and_skips_finished_runs(tmp_path: Path) -> None:
+    specs = _baseline_specs()
+    calls: list[str] = []
+    seen: list[int] = []
+
+    def progress(done: int, total: int, spec: object, elapsed: float) -> None:
+        seen.append(done)
+        if spec is not None:
+            calls.append(spec.run_id)  # type: ignore[attr-defined]
+
+    first = run_all(specs, execute, tmp_path, jobs=1, progress=progress)
+    assert sorted(calls) == sorted(s.run_id for s in specs)
+    assert seen[-1] == len(specs)
+    for s in specs:
+        on_disk = load_result(tmp_path, s)
+        assert on_disk is not None and on_disk["spec"]["run_id"] == s.run_id
+        assert on_disk["uniform"]["ttt_veh_h"] == first[s.run_id]["uniform"]["ttt_veh_h"]
+    # An "interrupted" sweep: one result missing. Only that run executes again.
+    result_path(tmp_path, specs[1]).unlink()
+    calls.clear()
+    again = run_all(specs, execute, tmp_path, jobs=1, progress=progress)
+    assert calls == [specs[1].run_id]
+    assert again[specs[1].run_id]["uniform"] == first[specs[1].run_id]["uniform"]
+
+
+def test_runner_parallel_processes_give_the_same_results(tmp_path: Path) -> None:
+    specs = _baseline_specs()
+    serial = run_all(specs, execute, tmp_path / "serial", jobs=1)
+    parallel = run_all(specs, execute, tmp_path / "parallel", jobs=2)
+    for s in specs:
+        assert parallel[s.run_id]["minimum"]["ttt_veh_h"] == serial[s.run_id]["minimum"]["ttt_veh_h"]
+    # Different mu must give different results (the runs really are different).
+    ttts = {serial[s.run_id]["uniform"]["ttt_veh_h"] for s in specs}
+    assert len(ttts) == len(specs)
+
+
+def test_runner_ray_backend_with_a_local_instance(tmp_path: Path) -> None:
+    specs = _baseline_specs()[:2]
+    local = run_all(specs, execute, tmp_path / "local", jobs=1)
+    remote = run_all(specs, execute, tmp_path / "ray", jobs=2, backend="ray")
+    for s in specs:
+        assert remote[s.run_id]["uniform"]["ttt_veh_h"] == local[s.run_id]["uniform"]["ttt_veh_h"]
+        assert result_path(tmp_path / "ray", s).exists()
+
+
+def test_runner_rejects_bad_arguments(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="jobs"):
+        run_all(_baseline_specs(), execute, tmp_path, jobs=0)
+    with pytest.raises(ValueError, match="backend"):
+        run_all(_baseline_specs(), execute, tmp_path, jobs=1, backend="slurm")  # type: ignore[arg-type]
+
+
+def test_optimiser_runs_write_a_schedule_that_resimulates(tmp_path: Path) -> None:
+    spec = RunSpec("cmaes", "braess-paradox", 0, settings=(("budget", 40),))
+    out = execute(spec, str(tmp_path))
+    assert Path(out["schedule_csv"]).exists()
+    assert out["resimulated_ttt_veh_h"] == pytest.approx(out["ttt_veh_h"], rel=1e-12)
+    base = execute(RunSpec("baselines", "braess-paradox"), str(tmp_path))
+    assert out["ttt_veh_h"] <= base["uniform"]["ttt_veh_h"] + 1e-9
+
+
+# --------------------------------------------------------------------------- paradox
+
+
+def test_braess_paradox_builtin_shows_the_loss() -> None:
+    from headway import make_params, rollout
+
+    p = make_params(load_scenario("braess-paradox"))
+    net = p.network
+    uniform = rollout(p, net.link_human_headway_m).summary().ttt_veh_h
+    minimum = rollout(p, net.link_av_headway_min_m).summary().ttt_veh_h
+    assert minimum > 1.2 * uniform  # documented: +45%
+
+
+def test_base_variant_reproduces_the_base_scenario() -> None:
+    from headway import make_params, rollout
+
+    base = load_scenario("braess-paper")
+    space = SearchSpace()
+    rebuilt = build_scenario(base, base_variant(base), space)
+    for a, b in ((base, rebuilt),):
+        ra = rollout(make_params(a), make_params(a).network.link_human_headway_m).summary()
+        rb = rollout(make_params(b), make_params(b).network.link_human_headway_m).summary()
+        assert ra == rb
+
+
+def test_search_is_deterministic_and_simplification_keeps_the_loss() -> None:
+    r1 = search(samples=40, seed=3)
+    r2 = search(samples=40, seed=3)
+    assert [c.increase_pct for c in r1.ranked] == [c.increase_pct for c in r2.ranked]
+    assert r1.ranked == sorted(r1.ranked, key=lambda c: -c.increase_pct)
+    if r1.simplified_from.increase_pct > 0:
+        assert r1.best.increase_pct >= 0.8 * r1.simplified_from.increase_pct - 1e-9
+
+
+def test_simplify_reverts_irrelevant_changes() -> None:
+    base = load_scenario("braess-paper")
+    space = SearchSpace()
+    known = Variant(lanes=(10.0, 2.0, 10.0, 4.0, 10.0), lengths_m=(500.0, 500.0, 1000.0, 500.0,
+                    1000.0), demand_scale=0.5, mu=0.1, initial_load=1.0)
+    from headway.paradox import evaluate_variant
+
+    c = evaluate_variant(base, known, space)
+    assert c.increase_pct > 20
+    s = simplify(base, c, space)
+    assert s.increase_pct >= 0.8 * c.increase_pct
+    changed = sum(a != b for a, b in zip(s.variant.lanes, base_variant(base).lanes, strict=True))
+    assert changed <= sum(a != b for a, b in zip(known.lanes, base_variant(base).lanes,
+                                                 strict=True))
+
+
+# ---------------------------------------------------------------------- end to end
+
+
+def test_reproduce_smoke_end_to_end_and_resume(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "rep"
+    assert main(["reproduce", "--budget", "smoke", "--jobs", "2", "--out", str(out)]) == 0
+    for name in ("report.md", "report.html", "results.json"):
+        assert (out / name).stat().st_size > 0
+    results = json.loads((out / "results.json").read_text())
+    assert set(results["table1"]) == set(TABLE_SCENARIOS)
+    for name, e in results["table1"].items():
+        assert len(e["learned"]) == BUDGETS["smoke"].seeds, name
+        # The CMA-ES bound is never worse than the best constant, which is never worse than
+        # either paper baseline (both are among its candidates).
+        assert e["cmaes"] <= e["best_constant"] + 1e-9
+        assert e["best_constant"] <= min(e["uniform"], e["minimum"]) + 1e-9
+    assert len(results["mu_sweep"]) >= 6 and len(results["alpha_sweep"]) >= 5
+    figures = {p.name for p in (out / "figures").iterdir()}
+    for sc in TABLE_SCENARIOS:
+        assert {f"heatmap-{sc}.png", f"headways-{sc}.png", f"network-{sc}.png"} <= figures
+    assert {"mu_sweep.png", "alpha_sweep.png", "demand.png", "densities-braess-paper.gif"} <= figures
+    md = (out / "report.md").read_text()
+    assert "4.03" in md and "11.16" in md  # the paper's numbers beside ours
+    html = (out / "report.html").read_text()
+    assert "data:image/png;base64," in html and "<img src=\"figures/" not in html
+    n_runs = len(list((out / "runs").glob("*.json")))
+    assert n_runs == len(plan(BUDGETS["smoke"]))
+    # Rerunning resumes: nothing is recomputed, the table is identical.
+    stamps = {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*.json")}
+    assert main(["reproduce", "--budget", "smoke", "--jobs", "2", "--out", str(out)]) == 0
+    assert {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*.json")} == stamps
+    again = json.loads((out / "results.json").read_text())
+    assert np.allclose(
+        [again["table1"][s]["cmaes"] for s in TABLE_SCENARIOS],
+        [results["table1"][s]["cmaes"] for s in TABLE_SCENARIOS],
+    )
+
+
+def test_reproduce_rejects_bad_options(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    assert main(["reproduce", "--budget", "huge", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "budget" in err and "Traceback" not in err
+    assert not (tmp_path / "x").exists()
+    assert main(["reproduce", "--backend", "slurm", "--out", str(tmp_path / "y")]) == 2
