@@ -22,7 +22,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from headway.dynamics import (
-    PARALLEL_MIN_BATCH,
     Params,
     State,
     StepOutput,
@@ -324,15 +323,12 @@ def test_batch_independence_serial(sc, seed) -> None:
     _check_batch_independence(p, state, h, range(5))
 
 
-def test_batch_independence_threaded_kernel() -> None:
-    """B >= PARALLEL_MIN_BATCH runs the threaded kernel; every member still equals its own
-    single-state (serial kernel) step, bitwise. One test function: the threaded build is not
-    cached on disk, so it compiles once per process (~10 s)."""
+def test_batch_independence_large_batch() -> None:
+    """In a large batch every member still equals its own single-state step, bitwise."""
     from headway.scenario import load_scenario
 
     rng = np.random.default_rng(3)
-    for name, B in (("braess-paper", PARALLEL_MIN_BATCH + 44), ("braess-highway",
-                                                                PARALLEL_MIN_BATCH)):
+    for name, B in (("braess-paper", 300), ("braess-highway", 256)):
         p = make_params(load_scenario(name))
         state, h = _evolved_batch(p, B, 7)
         members = sorted({0, B - 1, *rng.choice(B, 20, replace=False).tolist()})

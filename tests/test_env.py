@@ -364,14 +364,14 @@ def test_vec_env_attribute_api() -> None:
 
 
 @pytest.mark.parametrize("scenario", ["braess-paper", "braess-highway", "braess8-paper"])
-def test_interval_fast_path_matches_dynamics_step(scenario: str) -> None:
+def test_interval_advance_matches_dynamics_step_loop(scenario: str) -> None:
     p = make_params(load_scenario(scenario))
     rng = np.random.default_rng(0)
     state = initial_state(p, 3, demand_scale=[0.8, 1.0, 1.3])
     head = rng.uniform(p.network.link_av_headway_min_m, p.network.link_av_headway_max_m,
                        (3, p.network.num_links))
     for _ in range(3):
-        s1, c1, t1, d1, o1 = henv._run_kernel(state, head, p, p.control_interval_steps, "ttt")
+        s1, c1, t1, d1, o1 = henv._advance_group(state, head, p, p.control_interval_steps, "ttt")
         s2, c2, t2, d2, o2 = henv._run_step(state, head, p, p.control_interval_steps, "ttt")
         for f in ("vehicles", "queue", "log_share", "step", "demand_scale"):
             np.testing.assert_array_equal(getattr(s1, f), getattr(s2, f))

@@ -22,7 +22,8 @@ from headway.dynamics import make_params, rollout  # noqa: E402
 from headway.scenario import load_scenario  # noqa: E402
 
 EXPECTED_FILES = {"model.zip", "config.json", "eval.csv", "evaluation.json", "best_model.zip",
-                  "vecnormalize.pkl", "best_vecnormalize.pkl"}
+                  "normalization.json", "best_normalization.json", "vecnormalize.pkl",
+                  "best_vecnormalize.pkl"}
 
 
 def _tiny_ppo(timesteps: int = 160, **kwargs) -> tr.TrainConfig:
@@ -132,9 +133,17 @@ def test_learned_policy_controller_matches_training_evaluation(tmp_path: Path) -
     params = make_params(load_scenario("braess-paper"))
     r = rollout(params, pol.controller(params), record_cells=False).summary()
     assert r.ttt_veh_h == pytest.approx(res.final.ttt_veh_h, rel=1e-12)
-    obs = np.zeros((3, 12), dtype=np.float32)
+    obs = np.random.default_rng(0).uniform(0, 1, (3, 12)).astype(np.float32)
     a = pol.act(obs)
     assert a.shape == (3, 5) and np.all(np.abs(a) <= 1)
+    # What a consumer without headway.train does: model.zip + normalization.json.
+    from stable_baselines3 import PPO
+
+    norm = json.loads((tmp_path / "run" / "normalization.json").read_text())
+    o = np.clip((obs - np.array(norm["obs_mean"])) / np.sqrt(np.array(norm["obs_var"])
+                + norm["epsilon"]), -norm["clip_obs"], norm["clip_obs"]).astype(np.float32)
+    raw, _ = PPO.load(tmp_path / "run" / "model.zip", device="cpu").predict(o, deterministic=True)
+    np.testing.assert_array_equal(raw, a)
 
 
 def test_interrupt_and_resume_reproduce_uninterrupted_run(tmp_path: Path) -> None:

@@ -42,7 +42,6 @@ from typing import Any, Literal, Protocol, runtime_checkable
 import numpy as np
 
 from headway.dynamics import (
-    PARALLEL_MIN_BATCH,
     Params,
     Rollout,
     State,
@@ -81,10 +80,8 @@ __all__ = [
 Objective = Literal["ttt", "density_sum"]
 #: Objectives an optimiser can minimise: TTT [veh·h] or the paper's eq. 8 density sum.
 OBJECTIVES: tuple[str, ...] = ("ttt", "density_sum")
-#: Candidates per batched rollout at most. Kept below ``dynamics.PARALLEL_MIN_BATCH`` (256): on
-#: the 2-core development machine the threaded kernel ran 3x slower than the serial one (see
-#: docs/optimize.md), and it is not cached (a 3 s compile per process).
-MAX_BATCH = max(1, min(255, PARALLEL_MIN_BATCH - 1))
+#: Candidates per batched rollout at most (bounds memory on long horizons).
+MAX_BATCH = 256
 #: SB3 algorithms tried, in this order, when a model has no ``config.json`` naming its algorithm.
 SB3_ALGORITHMS: tuple[str, ...] = ("PPO", "SAC", "TD3", "A2C", "DDPG")
 

@@ -12,10 +12,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from headway import ops
 from headway.network import Network
@@ -280,29 +280,9 @@ _O_AV, _O_HU, _O_RHO, _O_NC, _O_FLOW, _O_LAT = range(6)
 _M_TTT, _M_DSUM, _M_IN, _M_OUT, _M_NET, _M_QUEUE = range(6)
 
 
-def _step_kernel_py(
-    x, q, ls, tstep, dscale, headway,  # state and control
-    dt, is_ctm, horizon, mu, demand, class_share, cell_f, cell_link, link_f, link_ctrl,
-    slot_cell, slot_path, slot_next_cell, slot_src, slot_inv_link_len, path_od, path_first_cell,
-    path_last_slot, od_start,  # parameters
-    x_new, q_new, ls_new, metrics, cell_out, path_lat, headway_applied,  # outputs
-):
-    # Chunks of the batch run in parallel in the threaded build; scratch arrays are per chunk.
-    B = x.shape[0]
-    n_chunks = min(B, 8)
-    for chunk in prange(n_chunks):
-        _step_chunk(
-            chunk * B // n_chunks, (chunk + 1) * B // n_chunks,
-            x, q, ls, tstep, dscale, headway, dt, is_ctm, horizon, mu, demand, class_share,
-            cell_f, cell_link, link_f, link_ctrl, slot_cell, slot_path, slot_next_cell,
-            slot_src, slot_inv_link_len, path_od, path_first_cell, path_last_slot, od_start,
-            x_new, q_new, ls_new, metrics, cell_out, path_lat, headway_applied,
-        )
-
-
 @njit(cache=True, error_model="numpy")
-def _step_chunk(
-    lo, hi, x, q, ls, tstep, dscale, headway, dt, is_ctm, horizon, mu, demand, class_share,
+def _step_kernel(
+    x, q, ls, tstep, dscale, headway, dt, is_ctm, horizon, mu, demand, class_share,
     cell_f, cell_link, link_f, link_ctrl, slot_cell, slot_path, slot_next_cell, slot_src,
     slot_inv_link_len, path_od, path_first_cell, path_last_slot, od_start,
     x_new, q_new, ls_new, metrics, cell_out, path_lat, headway_applied,
@@ -329,7 +309,7 @@ def _step_chunk(
     lat_p = np.empty(P)
     share = np.empty(P)
     same_mu = mu[0] == mu[1]
-    for b in range(lo, hi):
+    for b in range(x.shape[0]):
         # AV headway applied: controllable links clipped, others at the human headway.
         for li in range(L):
             h = headway[b, li]
@@ -468,58 +448,33 @@ def _step_chunk(
         metrics[b, _M_QUEUE] = queued
 
 
-# One source, two builds: serial for small batches (no threading overhead), threaded for large.
-_step_kernel = njit(cache=True, error_model="numpy")(_step_kernel_py)
-# Not cached: numba keys its cache by function, and both builds share one Python function.
-_step_kernel_parallel = njit(error_model="numpy", parallel=True)(_step_kernel_py)
-#: Batch size from which the threaded kernel is used.
-PARALLEL_MIN_BATCH = 256
+def _kernel_constants(p: Params) -> tuple[Any, ...]:
+    """The kernel's parameter arguments, built once per Params (numba dispatch checks every
+    argument's type, so fewer Python look-ups per call matter at B = 1)."""
+    cached = p.__dict__.get("_kernel_constants")
+    if cached is None:
+        net = p.network
+        cached = (
+            p.dt_s, p.link_model == "ctm", p.horizon_steps, p.mu_per_class, p.demand_vps,
+            p.class_share_per_path, p.cell_table, net.cell_link, p.link_table,
+            net.link_controllable, net.slot_cell, net.slot_path, net.slot_next_cell,
+            net.slot_src, p.slot_inv_link_length_per_m, net.path_od, net.path_first_cell,
+            net.path_last_slot, p.od_start_ext,
+        )
+        p.__dict__["_kernel_constants"] = cached  # a cache, not state: Params stays frozen
+    return cached
 
 
-def step(state: State, headway_m: np.ndarray, params: Params) -> tuple[State, StepOutput]:
-    """Advance every state of the batch by one time step.
-
-    Args:
-        state: batched state (B leading).
-        headway_m: (B, L) or (L,) AV headway per link [m] (controllable links are clipped to
-            their bounds; non-controllable links use the human headway: their AVs are not controlled).
-        params: the scenario's parameters.
-
-    Returns:
-        The new state and the step's outputs. Sequence within the step: link aggregates and the
-        fundamental diagram from the current state (eqs. 1, 3), latencies (eqs. 4-5), new
-        demand joins the origin queues with the current route shares, flows are moved with the
-        FIFO node model (eq. 2), then the route shares are updated (eqs. 6-7). Inputs are not
-        modified; every output array is new, except ``demand_scale``, an episode constant that
-        the new state shares with the old.
-    """
-    p = params
-    net = p.network
-    x = state.vehicles
-    B, _, S = x.shape
-    P, K, L = net.num_paths, net.num_cells, net.num_links
+def _headway_batch(headway_m: np.ndarray, batch: int, links: int) -> np.ndarray:
     headway = np.asarray(headway_m, dtype=float)
-    if headway.shape != (B, L):
-        headway = np.ascontiguousarray(np.broadcast_to(headway, (B, L)))
-    x_new = np.empty_like(x)
-    q_new = np.empty_like(state.queue)
-    ls_new = np.empty_like(state.log_share)
-    metrics = np.empty((B, 6))
-    cell_out = np.empty((B, 6, K))
-    path_lat = np.empty((B, P))
-    applied = np.empty((B, L))
-    kernel = _step_kernel_parallel if B >= PARALLEL_MIN_BATCH else _step_kernel
-    kernel(
-        x, state.queue, state.log_share, state.step, state.demand_scale, headway,
-        p.dt_s, p.link_model == "ctm", p.horizon_steps, p.mu_per_class, p.demand_vps,
-        p.class_share_per_path, p.cell_table, net.cell_link, p.link_table, net.link_controllable,
-        net.slot_cell, net.slot_path, net.slot_next_cell, net.slot_src,
-        p.slot_inv_link_length_per_m, net.path_od, net.path_first_cell, net.path_last_slot,
-        p.od_start_ext,
-        x_new, q_new, ls_new, metrics, cell_out, path_lat, applied,
-    )
-    new_state = State(x_new, q_new, ls_new, state.step + 1, state.demand_scale)
-    out = StepOutput(
+    if headway.shape != (batch, links):
+        headway = np.ascontiguousarray(np.broadcast_to(headway, (batch, links)))
+    return headway
+
+
+def _output(metrics: np.ndarray, cell_out: np.ndarray, path_lat: np.ndarray,
+            applied: np.ndarray) -> StepOutput:
+    return StepOutput(
         ttt_veh_s=metrics[:, _M_TTT],
         density_sum_vpm=metrics[:, _M_DSUM],
         vehicles_entered=metrics[:, _M_IN],
@@ -535,7 +490,89 @@ def step(state: State, headway_m: np.ndarray, params: Params) -> tuple[State, St
         path_latency_s=path_lat,
         headway_applied_m=applied,
     )
-    return new_state, out
+
+
+def _buffers(state: State, params: Params) -> tuple[np.ndarray, ...]:
+    B = state.batch_size
+    net = params.network
+    return (
+        np.empty_like(state.vehicles), np.empty_like(state.queue),
+        np.empty_like(state.log_share), np.empty((B, 6)), np.empty((B, 6, net.num_cells)),
+        np.empty((B, net.num_paths)), np.empty((B, net.num_links)),
+    )
+
+
+def step(state: State, headway_m: np.ndarray, params: Params) -> tuple[State, StepOutput]:
+    """Advance every state of the batch by one time step.
+
+    Args:
+        state: batched state (B leading).
+        headway_m: (B, L) or (L,) AV headway per link [m] (controllable links are clipped to
+            their bounds; non-controllable links use the human headway: their AVs are not
+            controlled).
+        params: the scenario's parameters.
+
+    Returns:
+        The new state and the step's outputs. Sequence within the step: link aggregates and the
+        fundamental diagram from the current state (eqs. 1, 3), latencies (eqs. 4-5), new
+        demand joins the origin queues with the current route shares, flows are moved with the
+        FIFO node model (eq. 2), then the route shares are updated (eqs. 6-7). Inputs are not
+        modified; every output array is new, except ``demand_scale``, an episode constant that
+        the new state shares with the old.
+    """
+    headway = _headway_batch(headway_m, state.batch_size, params.network.num_links)
+    x_new, q_new, ls_new, metrics, cell_out, path_lat, applied = _buffers(state, params)
+    _step_kernel(
+        state.vehicles, state.queue, state.log_share, state.step, state.demand_scale, headway,
+        *_kernel_constants(params),
+        x_new, q_new, ls_new, metrics, cell_out, path_lat, applied,
+    )
+    new_state = State(x_new, q_new, ls_new, state.step + 1, state.demand_scale)
+    return new_state, _output(metrics, cell_out, path_lat, applied)
+
+
+@dataclass(frozen=True, eq=False)
+class IntervalTotals:
+    """Sums over the steps of :func:`advance`, each (B,)."""
+
+    ttt_veh_s: np.ndarray
+    """Vehicles in the network and queued, summed over the steps x dt [veh·s]."""
+    density_sum_vpm: np.ndarray
+    """Paper eq. 8 over the steps: sum of link densities [veh/m · steps]."""
+    vehicles_entered: np.ndarray
+    vehicles_exited: np.ndarray
+
+
+def advance(
+    state: State, headway_m: np.ndarray, params: Params, n_steps: int
+) -> tuple[State, IntervalTotals, StepOutput]:
+    """``n_steps`` calls of :func:`step` with the headway held (one control interval), without
+    the per-step Python objects: the same kernel, with two state buffers swapped in place.
+
+    Returns:
+        The state after the last step, the totals over the steps, and the last step's output.
+    """
+    if n_steps < 1:
+        raise ValueError(f"n_steps must be >= 1, got {n_steps}")
+    B = state.batch_size
+    headway = _headway_batch(headway_m, B, params.network.num_links)
+    consts = _kernel_constants(params)
+    bufs = [_buffers(state, params)[:3], _buffers(state, params)[:3]]
+    _, _, _, metrics, cell_out, path_lat, applied = _buffers(state, params)
+    x, q, ls, t = state.vehicles, state.queue, state.log_share, state.step
+    totals = np.zeros((B, 6))
+    for i in range(n_steps):
+        xo, qo, lso = bufs[i % 2]
+        _step_kernel(x, q, ls, t, state.demand_scale, headway, *consts,
+                     xo, qo, lso, metrics, cell_out, path_lat, applied)
+        totals += metrics
+        x, q, ls, t = xo, qo, lso, t + 1
+    new_state = State(x, q, ls, t, state.demand_scale)
+    return (
+        new_state,
+        IntervalTotals(totals[:, _M_TTT], totals[:, _M_DSUM], totals[:, _M_IN], totals[:, _M_OUT]),
+        _output(metrics, cell_out, path_lat, applied),
+    )
 
 
 # ------------------------------------------------------------------------------ rollouts

@@ -46,7 +46,15 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from headway.dynamics import Params, State, StepOutput, initial_state, make_params, step
+from headway.dynamics import (
+    Params,
+    State,
+    StepOutput,
+    advance,
+    initial_state,
+    make_params,
+    step,
+)
 from headway.network import Network
 from headway.scenario import Scenario, load_scenario
 
@@ -456,16 +464,18 @@ def advance_interval(
 def _advance_group(
     state: State, headway_m: np.ndarray, params: Params, n: int, reward: RewardKind
 ) -> tuple[State, np.ndarray, np.ndarray, np.ndarray, StepOutput]:
-    """``n`` dynamics steps with the headway held; see :func:`_run_kernel`."""
-    if _FAST_KERNEL:
-        return _run_kernel(state, headway_m, params, n, reward)
-    return _run_step(state, headway_m, params, n, reward)
+    """``n`` dynamics steps with the headway held: one :func:`headway.dynamics.advance` call
+    (the step kernel with reused buffers, no per-step Python objects)."""
+    state, totals, last = advance(state, np.ascontiguousarray(headway_m, dtype=float), params, n)
+    ttt, dsum = totals.ttt_veh_s, totals.density_sum_vpm
+    cost = ttt if reward == "ttt" else dsum
+    return state, cost.copy(), ttt, dsum, last
 
 
 def _run_step(
     state: State, headway_m: np.ndarray, params: Params, n: int, reward: RewardKind
 ) -> tuple[State, np.ndarray, np.ndarray, np.ndarray, StepOutput]:
-    # Reference path: the public dynamics.step, one call per step.
+    """Reference for tests: the same interval as ``n`` calls of :func:`headway.dynamics.step`."""
     B = state.batch_size
     cost, ttt, dsum = np.zeros(B), np.zeros(B), np.zeros(B)
     head = np.ascontiguousarray(headway_m, dtype=float)
@@ -477,73 +487,6 @@ def _run_step(
         cost += _interval_cost(out, reward)
     assert out is not None
     return state, cost, ttt, dsum, out
-
-
-#: Use the compiled kernel of :mod:`headway.dynamics` directly (tests check it is bit-identical
-#: to :func:`headway.dynamics.step`); ``False`` falls back to ``dynamics.step``.
-_FAST_KERNEL = True
-
-
-def _run_kernel(
-    state: State, headway_m: np.ndarray, params: Params, n: int, reward: RewardKind
-) -> tuple[State, np.ndarray, np.ndarray, np.ndarray, StepOutput]:
-    """The same as :func:`_run_step`, calling the compiled step kernel of
-    :mod:`headway.dynamics` with reused buffers: ``dynamics.step`` spends ~30 us per call in
-    Python (allocation, output objects) around a ~7 us kernel, which dominates an interval.
-    Relies on the private kernel signature of ``dynamics.step``; a test compares both paths."""
-    from headway import dynamics as dyn
-
-    p = params
-    net = p.network
-    B, _, S = state.vehicles.shape
-    P, K, L = net.num_paths, net.num_cells, net.num_links
-    head = np.ascontiguousarray(np.broadcast_to(np.asarray(headway_m, dtype=float), (B, L)))
-    x, q, ls = state.vehicles, state.queue, state.log_share
-    x_buf = [np.empty_like(x), np.empty_like(x)]
-    q_buf = [np.empty_like(q), np.empty_like(q)]
-    ls_buf = [np.empty_like(ls), np.empty_like(ls)]
-    metrics = np.empty((B, 6))
-    cell_out = np.empty((B, 6, K))
-    path_lat = np.empty((B, P))
-    applied = np.empty((B, L))
-    kernel = dyn._step_kernel_parallel if B >= dyn.PARALLEL_MIN_BATCH else dyn._step_kernel
-    tstep = state.step
-    cost, ttt, dsum = np.zeros(B), np.zeros(B), np.zeros(B)
-    use_ttt = reward == "ttt"
-    for i in range(n):
-        xo, qo, lso = x_buf[i % 2], q_buf[i % 2], ls_buf[i % 2]
-        kernel(
-            x, q, ls, tstep, state.demand_scale, head,
-            p.dt_s, p.link_model == "ctm", p.horizon_steps, p.mu_per_class, p.demand_vps,
-            p.class_share_per_path, p.cell_table, net.cell_link, p.link_table,
-            net.link_controllable, net.slot_cell, net.slot_path, net.slot_next_cell, net.slot_src,
-            p.slot_inv_link_length_per_m, net.path_od, net.path_first_cell, net.path_last_slot,
-            p.od_start_ext,
-            xo, qo, lso, metrics, cell_out, path_lat, applied,
-        )
-        ttt += metrics[:, dyn._M_TTT]
-        dsum += metrics[:, dyn._M_DSUM]
-        x, q, ls = xo, qo, lso
-        tstep = tstep + 1
-    cost[:] = ttt if use_ttt else dsum
-    new_state = State(x.copy(), q.copy(), ls.copy(), tstep, state.demand_scale)
-    out = StepOutput(
-        ttt_veh_s=metrics[:, dyn._M_TTT],
-        density_sum_vpm=metrics[:, dyn._M_DSUM],
-        vehicles_entered=metrics[:, dyn._M_IN],
-        vehicles_exited=metrics[:, dyn._M_OUT],
-        vehicles_in_network=metrics[:, dyn._M_NET],
-        vehicles_queued=metrics[:, dyn._M_QUEUE],
-        cell_av_veh=cell_out[:, dyn._O_AV],
-        cell_human_veh=cell_out[:, dyn._O_HU],
-        cell_density_vpm=cell_out[:, dyn._O_RHO],
-        cell_critical_density_vpm=cell_out[:, dyn._O_NC],
-        cell_outflow_vps=cell_out[:, dyn._O_FLOW],
-        cell_latency_s=cell_out[:, dyn._O_LAT],
-        path_latency_s=path_lat,
-        headway_applied_m=applied,
-    )
-    return new_state, cost, ttt, dsum, out
 
 
 class HeadwayBatch:

@@ -10,10 +10,13 @@ Presets (:func:`preset`):
   batches); ``docs/control.md`` records how they were measured.
 
 A run directory holds ``config.json`` (the resolved configuration), ``model.zip`` (last model),
-``best_model.zip`` (best periodic evaluation), their ``vecnormalize*.pkl`` statistics when
-normalisation is on, ``eval.csv`` (TTT of the deterministic policy on the nominal scenario vs
-environment steps), ``evaluation.json`` (final figures vs the uniform and minimum-headway
-baselines) and ``checkpoints/``. Every file is written atomically.
+``best_model.zip`` (best periodic evaluation), ``normalization.json`` /
+``best_normalization.json`` (the observation normalisation each model expects, ``null`` when
+none: the policy sees ``clip((obs - obs_mean) / sqrt(obs_var + epsilon), ±clip_obs)``), SB3's
+``vecnormalize.pkl`` / ``best_vecnormalize.pkl`` when normalisation is on, ``eval.csv`` (TTT of
+the deterministic policy on the nominal scenario vs environment steps), ``evaluation.json``
+(final figures vs the uniform and minimum-headway baselines) and ``checkpoints/``. Every file
+is written atomically. :func:`load_policy` applies the normalisation for you.
 
 Resume is exact for on-policy algorithms (PPO, A2C): checkpoints are taken at rollout
 boundaries and hold the model and optimiser, the normalisation statistics, the batched
@@ -75,6 +78,7 @@ __all__ = [
     "evaluate_policy",
     "load_policy",
     "load_run_config",
+    "normalization_dict",
     "preset",
     "train",
 ]
@@ -547,6 +551,25 @@ def _normalizer_of(vec_normalize: Any | None) -> _Normalizer | None:
                        vec_normalize.epsilon)
 
 
+def normalization_dict(vec_normalize: Any | None) -> dict[str, Any] | None:
+    """The observation normalisation of a ``VecNormalize`` as plain data (``None`` when
+    observations are not normalised): the policy sees
+    ``clip((obs - obs_mean) / sqrt(obs_var + epsilon), -clip_obs, clip_obs)``."""
+    norm = _normalizer_of(vec_normalize)
+    if norm is None:
+        return None
+    rms = vec_normalize.obs_rms
+    return {"obs_mean": rms.mean.tolist(), "obs_var": rms.var.tolist(),
+            "epsilon": float(vec_normalize.epsilon), "clip_obs": float(vec_normalize.clip_obs)}
+
+
+def _normalizer_from_dict(d: dict[str, Any] | None) -> _Normalizer | None:
+    if d is None:
+        return None
+    return _Normalizer(np.array(d["obs_mean"]), np.array(d["obs_var"]), float(d["clip_obs"]),
+                       float(d["epsilon"]))
+
+
 class LearnedPolicy:
     """A trained policy with its observation normalisation, usable without SB3 wrappers.
 
@@ -595,15 +618,19 @@ def load_policy(run_dir: Path | str, which: Literal["best", "last"] = "best") ->
     run = Path(run_dir)
     cfg = load_run_config(run)
     name = "best_model.zip" if which == "best" else "model.zip"
-    norm_name = "best_vecnormalize.pkl" if which == "best" else "vecnormalize.pkl"
     if not (run / name).exists():
         raise FileNotFoundError(f"{run / name}: no such file")
     cls = _algo_class(cfg.algo)
     model = cls.load(run / name, device="cpu")
-    vn = None
-    if (run / norm_name).exists():
-        vn = pickle.loads((run / norm_name).read_bytes())
-    return LearnedPolicy(model, _normalizer_of(vn), cfg)
+    norm_path = run / _NORM_FILES[name]
+    norm = None
+    if norm_path.exists():
+        norm = _normalizer_from_dict(json.loads(norm_path.read_text(encoding="utf-8")))
+    return LearnedPolicy(model, norm, cfg)
+
+
+#: Observation normalisation written beside each model (JSON; ``null`` when not normalised).
+_NORM_FILES = {"model.zip": "normalization.json", "best_model.zip": "best_normalization.json"}
 
 
 # ------------------------------------------------------------------------------ training
@@ -634,6 +661,16 @@ def _model_bytes(model: Any) -> bytes:
     buf = io.BytesIO()
     model.save(buf)
     return buf.getvalue()
+
+
+def _save_model(run_dir: Path, name: str, model: Any, vecnorm: Any | None) -> None:
+    """``name`` (model.zip or best_model.zip), its normalisation JSON and, when the env is
+    normalised, SB3's ``VecNormalize`` pickle (``vecnormalize.pkl``/``best_vecnormalize.pkl``)."""
+    atomic_write_json(run_dir / _NORM_FILES[name], normalization_dict(vecnorm))
+    if vecnorm is not None:
+        prefix = "best_" if name.startswith("best") else ""
+        atomic_write_bytes(run_dir / f"{prefix}vecnormalize.pkl", pickle.dumps(vecnorm))
+    atomic_write_bytes(run_dir / name, _model_bytes(model))
 
 
 _EVAL_HEADER = ("timesteps", "wall_s", "ttt_veh_h", "density_sum", "episode_return",
@@ -771,9 +808,7 @@ class _Run:
         atomic_write_text(self.dir / "eval.csv", csv_text(_EVAL_HEADER, self.eval_rows))
         if res.ttt_veh_h < self.best_ttt:
             self.best_ttt = res.ttt_veh_h
-            atomic_write_bytes(self.dir / "best_model.zip", _model_bytes(self.model))
-            if self.vecnorm is not None:
-                atomic_write_bytes(self.dir / "best_vecnormalize.pkl", pickle.dumps(self.vecnorm))
+            _save_model(self.dir, "best_model.zip", self.model, self.vecnorm)
         if self.cfg.tensorboard:
             self.model.logger.record("eval/ttt_veh_h", res.ttt_veh_h)
         self.last_eval = steps
@@ -1041,13 +1076,9 @@ def train(
         session_steps = steps_done - run.steps_at_start
         busy = learn_s - run.eval_s - run.ckpt_s
         steps_per_s = session_steps / busy if busy > 0 and session_steps > 0 else float("nan")
-        atomic_write_bytes(run_dir / "model.zip", _model_bytes(model))
-        if run.vecnorm is not None:
-            atomic_write_bytes(run_dir / "vecnormalize.pkl", pickle.dumps(run.vecnorm))
+        _save_model(run_dir, "model.zip", model, run.vecnorm)
         if not (run_dir / "best_model.zip").exists():
-            atomic_write_bytes(run_dir / "best_model.zip", _model_bytes(model))
-            if run.vecnorm is not None:
-                atomic_write_bytes(run_dir / "best_vecnormalize.pkl", pickle.dumps(run.vecnorm))
+            _save_model(run_dir, "best_model.zip", model, run.vecnorm)
         final = evaluate_policy(run.act_fn(), run.params, config.env)
         u = run.base["uniform"]["ttt_veh_h"]
         m = run.base["minimum"]["ttt_veh_h"]
