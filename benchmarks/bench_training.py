@@ -47,7 +47,7 @@ from headway.env import HeadwayEnv
 from headway.scenario import load_scenario
 
 AUTHORS_STEPS_PER_S = 430.0
-console = Console()
+console = Console(width=170)
 
 
 def _load() -> float:
@@ -101,7 +101,7 @@ def bench_env(scenarios: list[str], seconds: float = 2.0) -> list[dict[str, Any]
 
 
 def bench_throughput(scenarios: list[str], workdir: Path, rollouts: int = 10,
-                     fast_rollouts: int = 60) -> list[dict[str, Any]]:
+                     fast_rollouts: int = 30) -> list[dict[str, Any]]:
     """Steps per second inside ``learn`` for the paper and fast PPO presets."""
     rows = []
     for sc in scenarios:
@@ -147,6 +147,20 @@ def references(scenario: str, cma_budget: int) -> dict[str, Any]:
     return ref
 
 
+def polish_learned(scenario: str, rows: list[dict[str, Any]], budget: int) -> dict[str, Any]:
+    """CMA-ES started from the best learned schedule (the default start, the best constant,
+    can sit on a plateau that hides better schedules): a better estimate of the bound."""
+    try:
+        from headway.control import ScheduleOptimizer
+    except ImportError:
+        return {"cma_from_learned": None}
+    best = min(rows, key=lambda r: r["final_ttt"])
+    params = make_params(load_scenario(scenario))
+    res = ScheduleOptimizer(budget=budget, seed=0).optimize(
+        params, initial_m=np.array(best["final_headway_m"]))
+    return {"cma_from_learned": float(res.ttt_veh_h), "cma_from_learned_start": best["final_ttt"]}
+
+
 def _first(rows: list[dict[str, str]], threshold: float) -> tuple[float | None, int | None]:
     for r in rows:
         if float(r["ttt_veh_h"]) <= threshold:
@@ -188,22 +202,27 @@ def run_policy(scenario: str, seed: int, ref: dict[str, Any], workdir: Path, hp:
 
 
 def bench_policy(scenarios: list[str], seeds: list[int], workdir: Path, cma_budget: int,
-                 ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+                 timesteps: int | None = None) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     refs, rows = {}, []
     for sc in scenarios:
         refs[sc] = references(sc, cma_budget)
         for s in seeds:
-            rows.append(run_policy(sc, s, refs[sc], workdir))
+            rows.append(run_policy(sc, s, refs[sc], workdir, timesteps=timesteps))
             console.print(f"  {sc} seed {s}: final {rows[-1]['final_ttt']:.2f} veh·h in "
                           f"{rows[-1]['train_wall_s']:.0f} s", highlight=False)
+        refs[sc].update(polish_learned(sc, [r for r in rows if r["scenario"] == sc],
+                                       cma_budget))
     t = Table(title="Default `headway train SCENARIO` (PPO, --hp fast): references [veh·h]")
-    for c in ("scenario", "uniform", "minimum", "CMA-ES schedule", "90% target"):
+    for c in ("scenario", "uniform", "minimum", "CMA-ES schedule", "90% target",
+              "CMA-ES from learned"):
         t.add_column(c, justify="right")
     for sc, r in refs.items():
         best = r["cma_es"] if r.get("cma_es") is not None else min(r["uniform"], r["minimum"])
         cma = f"{r['cma_es']:.2f}" if r.get("cma_es") is not None else "n/a"
+        pol = r.get("cma_from_learned")
         t.add_row(sc, f"{r['uniform']:.2f}", f"{r['minimum']:.2f}", cma,
-                  f"{r['uniform'] - 0.9 * (r['uniform'] - best):.2f}")
+                  f"{r['uniform'] - 0.9 * (r['uniform'] - best):.2f}",
+                  f"{pol:.2f}" if pol is not None else "n/a")
     console.print(t)
     t = Table(title="Learned policy per seed (TTT of the last model, deterministic, nominal)")
     for c in ("scenario", "seed", "steps", "final TTT", "vs uniform", "vs minimum",
@@ -261,6 +280,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--paper-seconds", type=float, default=300.0)
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--workdir", type=Path, default=None, help="keep the runs here")
+    ap.add_argument("--quick", action="store_true", help="tiny sizes: check the script runs")
     args = ap.parse_args(argv)
     import torch
 
@@ -280,10 +300,14 @@ def main(argv: list[str] | None = None) -> int:
     refs: dict[str, Any] = {}
     if "env" in parts:
         out["env"] = bench_env(args.scenarios)
+    if args.quick:
+        args.cma_budget, args.paper_seconds, args.seeds = 64, 5.0, args.seeds[:1]
     if "throughput" in parts:
-        out["throughput"] = bench_throughput(args.scenarios, workdir)
+        out["throughput"] = (bench_throughput(args.scenarios, workdir, 1, 2) if args.quick
+                             else bench_throughput(args.scenarios, workdir))
     if "policy" in parts:
-        refs, out["policy"] = bench_policy(args.scenarios, args.seeds, workdir, args.cma_budget)
+        refs, out["policy"] = bench_policy(args.scenarios, args.seeds, workdir, args.cma_budget,
+                                           timesteps=8192 if args.quick else None)
         out["references"] = refs
     if "paper" in parts:
         out["paper_equal_time"] = bench_paper_equal_time(

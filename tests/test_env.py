@@ -382,6 +382,34 @@ def test_interval_advance_matches_dynamics_step_loop(scenario: str) -> None:
         state = s1
 
 
+def test_batch_members_at_different_steps_match_single_episodes() -> None:
+    sc = load_scenario("two-route")
+    sc = sc.with_changes(
+        simulation=replace(sc.simulation, horizon_steps=95, control_interval_steps=10)
+    )
+    p = make_params(sc)
+    cfg = EnvConfig()
+    rng = [np.random.default_rng(0)]
+    batch = henv.HeadwayBatch(p, cfg, 2)
+    batch.reset([0, 1], rng * 2)
+    singles = [henv.HeadwayBatch(p, cfg, 1) for _ in range(2)]
+    for b in singles:
+        b.reset([0], rng)
+    acts = np.random.default_rng(1).uniform(-1, 1, (12, 2, 2))
+    for k in range(9):  # member 0 reaches step 90
+        batch.step(acts[k])
+        singles[0].step(acts[k][:1])
+    batch.reset([1], rng)  # member 1 restarts: the members are now 90 steps apart
+    _, r, term, _ = batch.step(acts[9])  # member 0: a 5-step interval; member 1: 10 steps
+    _, r0, t0, _ = singles[0].step(acts[9][:1])
+    _, r1, t1, _ = singles[1].step(acts[9][1:])
+    np.testing.assert_array_equal(r, [r0[0], r1[0]])
+    assert list(term) == [True, False] and t0[0] and not t1[0]
+    np.testing.assert_array_equal(batch.state.step, [95, 10])
+    with pytest.raises(RuntimeError, match="end of its episode"):
+        batch.step(acts[10])
+
+
 def test_observe_is_batch_size_independent() -> None:
     p = make_params(load_scenario("braess8-paper"))
     cfg = EnvConfig()

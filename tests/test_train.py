@@ -264,3 +264,12 @@ def test_cli_tiny_run_and_resume_checks(tmp_path: Path) -> None:
     assert again.exit_code == 2 and "already holds a training run" in again.stderr
     bad = runner.invoke(app, ["--resume", str(out), "--algo", "sac"])
     assert bad.exit_code == 2 and "differs" in bad.stderr
+
+
+def test_tensorboard_logs_are_optional(tmp_path: Path) -> None:
+    pytest.importorskip("tensorboard")
+    tr.train(_tiny_ppo(timesteps=64, tensorboard=True), tmp_path / "tb", progress=False)
+    events = list((tmp_path / "tb" / "tensorboard").rglob("events.out.tfevents.*"))
+    assert events, "no TensorBoard event file written"
+    tr.train(_tiny_ppo(timesteps=64), tmp_path / "plain", progress=False)
+    assert not (tmp_path / "plain" / "tensorboard").exists()

@@ -52,26 +52,26 @@ def train(
         typer.Argument(help="Built-in scenario name or TOML file (omit with --resume)."),
     ] = None,
     algo: Annotated[
-        str | None, typer.Option("--algo", help="ppo | sac | td3 | a2c  [default: ppo]")
+        str | None, typer.Option("--algo", help="ppo | sac | td3 | a2c  \\[default: ppo]")
     ] = None,
     timesteps: Annotated[
         int | None,
-        typer.Option("--timesteps", help="Total environment steps (decisions) [default: the "
+        typer.Option("--timesteps", help="Total environment steps (decisions) \\[default: the "
                      "preset's: fast 300000 for PPO, paper 4000000]."),
     ] = None,
     n_envs: Annotated[
         int | None,
-        typer.Option("--n-envs", help="Batched environments [default: preset's, fast 16]."),
+        typer.Option("--n-envs", help="Batched environments \\[default: preset's, fast 32]."),
     ] = None,
-    seed: Annotated[int | None, typer.Option("--seed", help="Random seed [default: 0].")] = None,
+    seed: Annotated[int | None, typer.Option("--seed", help="Random seed \\[default: 0].")] = None,
     hp: Annotated[
         str | None,
         typer.Option("--hp", help="Hyper-parameters: fast (tuned for wall-clock) or paper "
-                     "(the paper's PPO settings)  [default: fast]"),
+                     "(the paper's PPO settings)  \\[default: fast]"),
     ] = None,
     out: Annotated[
         Path | None,
-        typer.Option("--out", help="Run directory [default: runs/SCENARIO-ALGO-HP-sSEED]."),
+        typer.Option("--out", help="Run directory \\[default: runs/SCENARIO-ALGO-HP-sSEED]."),
     ] = None,
     resume: Annotated[
         Path | None,
@@ -81,29 +81,29 @@ def train(
     eval_freq: Annotated[
         int | None,
         typer.Option("--eval-freq", help="Evaluate on the nominal scenario every N steps "
-                     "[default: 10000; 0 = only at the end]."),
+                     "\\[default: 10000; 0 = only at the end]."),
     ] = None,
     checkpoint_freq: Annotated[
         int | None,
-        typer.Option("--checkpoint-freq", help="Checkpoint every N steps [default: 50000]."),
+        typer.Option("--checkpoint-freq", help="Checkpoint every N steps \\[default: 50000]."),
     ] = None,
     reward: Annotated[
-        str | None, typer.Option("--reward", help="ttt | density_sum  [default: ttt]")
+        str | None, typer.Option("--reward", help="ttt | density_sum  \\[default: ttt]")
     ] = None,
     controlled_links: Annotated[
         str | None,
         typer.Option("--controlled-links", help="Comma-separated link ids the agent controls "
-                     "[default: every controllable link]."),
+                     "\\[default: every controllable link]."),
     ] = None,
     demand_scale_range: Annotated[
         str | None,
         typer.Option("--demand-scale-range", help="LOW,HIGH: randomise the demand scale per "
-                     "episode (seeded) [default: off]."),
+                     "episode (seeded) \\[default: off]."),
     ] = None,
     vehicles_scale_range: Annotated[
         str | None,
         typer.Option("--vehicles-scale-range", help="LOW,HIGH: randomise the initial "
-                     "vehicles per episode (seeded) [default: off]."),
+                     "vehicles per episode (seeded) \\[default: off]."),
     ] = None,
     tensorboard: Annotated[
         bool, typer.Option("--tensorboard/--no-tensorboard", help="Write TensorBoard logs.")
@@ -116,7 +116,7 @@ def train(
     on the nominal scenario. Writes DIR/model.zip, config.json, eval.csv and evaluation.json."""
     from headway import train as tr
 
-    console = Console(stderr=True)
+    console = Console()
     env_given = {
         "reward": reward,
         "controlled_links": (

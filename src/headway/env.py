@@ -67,6 +67,7 @@ __all__ = [
     "HeadwayEnv",
     "action_space",
     "action_to_headway",
+    "advance_interval",
     "clip_action",
     "headway_to_action",
     "make_env",
@@ -394,23 +395,13 @@ def reference_cost(params: Params, config: EnvConfig) -> float:
 def _uniform_cost_per_decision(params: Params, reward: RewardKind) -> float:
     s = initial_state(params, 1)
     head = params.network.link_human_headway_m[None].astype(float)
-    total = 0.0
-    for _ in range(params.horizon_steps):
-        s, out = step(s, head, params)
-        total += float(_interval_cost(out, reward)[0])
+    _, totals, _ = advance(s, head, params, params.horizon_steps)
+    total = float((totals.ttt_veh_s if reward == "ttt" else totals.density_sum_vpm)[0])
     c = total / num_decisions(params)
     return c if c > 0 else 1.0
 
 
 # ------------------------------------------------------------------------------ batch core
-
-
-@dataclass(frozen=True)
-class _Interval:
-    cost: np.ndarray  # (B,) reward cost over the interval
-    ttt_veh_s: np.ndarray  # (B,)
-    density_sum: np.ndarray  # (B,)
-    last: StepOutput
 
 
 def advance_interval(

@@ -86,10 +86,10 @@ BUDGETS: dict[str, Budget] = {
         notes="pipeline check only: policies are barely trained",
     ),
     "quick": Budget(
-        name="quick", seeds=2, train_timesteps={"*": 6_000}, hp="fast",
+        name="quick", seeds=5, train_timesteps={"*": 30_000}, hp="fast",
         mu_values=(1e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0), alpha_values=ALPHA_VALUES,
         cma_budget=1500, constant_budget=150, gif_frames=30,
-        notes="minutes-scale; fewer seeds and far fewer training steps than the paper",
+        notes="minutes-scale: 30k decisions per training run instead of the paper's 400k",
     ),
     "paper": Budget(
         name="paper", seeds=5,

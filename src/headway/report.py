@@ -115,10 +115,21 @@ def _agreement_table1(name: str, e: dict[str, Any]) -> str:
             f"vs minimum: {'agrees' if agree_m else 'disagrees'}."
         )
     parts.append(
-        f"The CMA-ES open-loop schedule, which bounds what a policy can reach on this "
-        f"deterministic scenario, improves {bound_u:+.2f}% on uniform and {bound_m:+.2f}% on "
-        f"minimum."
+        f"The CMA-ES open-loop schedule improves {bound_u:+.2f}% on uniform and {bound_m:+.2f}% "
+        f"on minimum."
     )
+    if np.isfinite(e["learned_mean"]) and e["learned_mean"] < e["cmaes"] - 1e-9:
+        parts.append(
+            "The learned policy beats that schedule: on a deterministic scenario a policy is "
+            "equivalent to the open-loop schedule it produces, so CMA-ES stopped at a local "
+            "optimum here and is not a bound."
+        )
+    elif np.isfinite(bound_u) and bound_u > 1e-9:
+        parts.append(
+            f"On this deterministic scenario the schedule bounds what a policy can reach (if "
+            f"CMA-ES found the optimum); the policy reaches {100 * ours_u / bound_u:.0f}% of its "
+            f"improvement over uniform."
+        )
     if name == "braess-paper" and minimum_better:
         parts.append(
             "Why we differ from the paper: in our implementation of the paper's equations (and in "
@@ -224,8 +235,11 @@ def build_report(
                 "Paper: TTT decreases and the improvement grows as μ increases. Ours: rank "
                 f"correlation of learned TTT with μ = {t:+.2f} ({'agrees' if t < 0 else 'disagrees'}"
                 f"), of the improvement over uniform with μ = {g:+.2f} "
-                f"({'agrees' if g > 0 else 'disagrees'}). With larger μ drivers switch routes "
-                "faster, which changes which links congest; see the table for the baselines.")))
+                f"({'agrees' if g > 0 else 'disagrees'}). The baselines hardly depend on μ here "
+                f"(uniform {_fmt(min(e['uniform'] for e in entries))}–"
+                f"{_fmt(max(e['uniform'] for e in entries))} veh·h), so on this network "
+                "route choice moves TTT by well under 1%, which limits what any headway policy "
+                "can gain through it.")))
         else:
             g = _trend(gains)
             stds = [e["learned_std"] for e in entries]

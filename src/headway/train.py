@@ -339,10 +339,13 @@ def _jsonable(obj: Any) -> Any:
 def preset(algo: str = "ppo", name: str = "fast") -> TrainingPreset:
     """The ``paper`` or ``fast`` hyper-parameters of an algorithm (module doc).
 
-    ``fast`` PPO was chosen by measuring wall-clock time to a policy within 1% of the
-    minimum-headway TTT on braess-paper and braess-highway (``benchmarks/bench_training.py``,
-    ``docs/control.md``): 16 batched environments, 64 steps each per update (1024 samples),
-    minibatches of 256, learning rate 1e-3, observation and reward normalisation.
+    ``fast`` PPO was chosen by measuring, on braess-paper and braess-highway, the wall-clock
+    time to 90% of the best known improvement over uniform and the final TTT after the
+    default budget (``docs/control.md`` has the sweep): 32 batched environments x 64 steps per
+    update (2048 samples), minibatches of 256, 10 epochs, learning rate 1e-3 decaying linearly
+    to 0 (a constant rate let the last model collapse on braess-highway), observation and
+    reward normalisation (without observation normalisation PPO stops at the minimum headway
+    on braess-highway), 300 000 steps.
 
     Raises:
         ValueError: unknown algorithm or preset.
@@ -361,10 +364,10 @@ def preset(algo: str = "ppo", name: str = "fast") -> TrainingPreset:
         return TrainingPreset(algo, "paper", 1, False, False, 4_000_000, params)
     if algo == "ppo":
         params = PPOHyperParams(
-            learning_rate=1e-3, n_steps=64, batch_size=256, n_epochs=10, gamma=0.99,
-            gae_lambda=0.95, clip_range=0.2, net_arch=(64, 64), log_std_init=0.0,
+            learning_rate=1e-3, lr_schedule="linear", n_steps=64, batch_size=256, n_epochs=10,
+            gamma=0.99, gae_lambda=0.95, clip_range=0.2, net_arch=(64, 64), log_std_init=0.0,
         )
-        return TrainingPreset("ppo", "fast", 16, True, True, 300_000, params)
+        return TrainingPreset("ppo", "fast", 32, True, True, 300_000, params)
     if algo == "a2c":
         params = A2CHyperParams(learning_rate=1e-3, n_steps=8, gae_lambda=0.95,
                                 normalize_advantage=True)
