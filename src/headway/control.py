@@ -63,6 +63,7 @@ __all__ = [
     "MaximumController",
     "MinimumController",
     "OBJECTIVES",
+    "ObservationNormalizer",
     "OptimizeResult",
     "ScheduleController",
     "ScheduleOptimizer",
@@ -272,6 +273,32 @@ class ScheduleController(BaseController):
         return self._tile(self.schedule_m_[k], state.batch_size)
 
 
+@dataclass(frozen=True, eq=False)
+class ObservationNormalizer:
+    """The observation normalisation a policy was trained with (SB3 ``VecNormalize``):
+    ``clip((obs - mean) / std, -clip, clip)`` as float32, with ``std = sqrt(var + eps)``."""
+
+    mean: np.ndarray
+    std: np.ndarray
+    clip: float
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return np.clip((obs - self.mean) / self.std, -self.clip, self.clip).astype(np.float32)
+
+    @classmethod
+    def from_stats(cls, mean: Any, var: Any, epsilon: float, clip: float) -> ObservationNormalizer:
+        return cls(np.asarray(mean, dtype=float).copy(),
+                   np.sqrt(np.asarray(var, dtype=float) + float(epsilon)), float(clip))
+
+    @classmethod
+    def from_vec_normalize(cls, vec_normalize: Any | None) -> ObservationNormalizer | None:
+        """From a ``VecNormalize`` wrapper; None when it does not normalise observations."""
+        if vec_normalize is None or not getattr(vec_normalize, "norm_obs", False):
+            return None
+        rms = vec_normalize.obs_rms
+        return cls.from_stats(rms.mean, rms.var, vec_normalize.epsilon, vec_normalize.clip_obs)
+
+
 class LearnedController(BaseController):
     """A learned policy: a Stable-Baselines3 model file (``model.zip``) [needs the ``rl`` extra].
 
@@ -383,7 +410,7 @@ class LearnedController(BaseController):
         prefix = stem[: -len("model")] if stem.endswith("model") else f"{stem}_"
         return self.model_path.with_name(f"{prefix}vecnormalize.pkl")
 
-    def _load_normalizer(self) -> tuple[np.ndarray, np.ndarray, float] | None:
+    def _load_normalizer(self) -> ObservationNormalizer | None:
         path = self.normalizer_path()
         if not path.is_file():
             return None
@@ -393,18 +420,22 @@ class LearnedController(BaseController):
             vn = pickle.loads(path.read_bytes())  # noqa: S301 - the user's own training output
         except Exception as exc:  # noqa: BLE001
             raise ValueError(f"{path}: cannot read VecNormalize statistics ({exc})") from None
-        if not getattr(vn, "norm_obs", False):
-            return None
-        rms = vn.obs_rms
-        std = np.sqrt(np.asarray(rms.var, dtype=float) + float(vn.epsilon))
-        return np.asarray(rms.mean, dtype=float), std, float(vn.clip_obs)
+        return ObservationNormalizer.from_vec_normalize(vn)
 
     def _policy_input(self, obs: np.ndarray) -> np.ndarray:
         norm = self.obs_norm_
-        if norm is None:
-            return np.asarray(obs, dtype=np.float32)
-        mean, std, clip = norm
-        return np.clip((obs - mean) / std, -clip, clip).astype(np.float32)
+        return np.asarray(obs, dtype=np.float32) if norm is None else norm(obs)
+
+    @classmethod
+    def from_model(cls, model: Any, normalizer: ObservationNormalizer | None, env_config: Any,
+                   name: str = "learned") -> LearnedController:
+        """A controller around an SB3 model already in memory (e.g. from
+        :func:`headway.train.load_policy`), without reading any file."""
+        ctrl = cls(Path(name), env_config=env_config, name=name)
+        ctrl.model_ = model
+        ctrl.obs_norm_ = normalizer
+        ctrl.env_config_ = ctrl._env_config({})
+        return ctrl
 
     def reset(self, params: Params, batch_size: int = 1) -> None:
         from headway import env as henv  # lazy: gymnasium is only needed here

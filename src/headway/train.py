@@ -47,12 +47,11 @@ from typing import Any, Literal
 
 import numpy as np
 
-from headway.dynamics import Params, State, make_params, rollout
+from headway.control import LearnedController, ObservationNormalizer
+from headway.dynamics import Params, make_params, rollout
 from headway.env import (
     EnvConfig,
     HeadwayBatch,
-    action_to_headway,
-    observe,
     resolve_scenario,
 )
 from headway.io import atomic_write_bytes, atomic_write_json, atomic_write_text, csv_text
@@ -535,23 +534,8 @@ def baselines(params: Params) -> dict[str, dict[str, float]]:
     return out
 
 
-class _Normalizer:
-    """Observation normalisation of a saved ``VecNormalize`` (mean, var, clip, epsilon)."""
-
-    def __init__(self, mean: np.ndarray, var: np.ndarray, clip: float, eps: float) -> None:
-        self.mean, self.std = np.asarray(mean), np.sqrt(np.asarray(var) + eps)
-        self.clip = clip
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        return np.clip((obs - self.mean) / self.std, -self.clip, self.clip).astype(np.float32)
-
-
-def _normalizer_of(vec_normalize: Any | None) -> _Normalizer | None:
-    if vec_normalize is None or not vec_normalize.norm_obs:
-        return None
-    rms = vec_normalize.obs_rms
-    return _Normalizer(rms.mean.copy(), rms.var.copy(), vec_normalize.clip_obs,
-                       vec_normalize.epsilon)
+def _normalizer_of(vec_normalize: Any | None) -> ObservationNormalizer | None:
+    return ObservationNormalizer.from_vec_normalize(vec_normalize)
 
 
 def normalization_dict(vec_normalize: Any | None) -> dict[str, Any] | None:
@@ -566,11 +550,11 @@ def normalization_dict(vec_normalize: Any | None) -> dict[str, Any] | None:
             "epsilon": float(vec_normalize.epsilon), "clip_obs": float(vec_normalize.clip_obs)}
 
 
-def _normalizer_from_dict(d: dict[str, Any] | None) -> _Normalizer | None:
+def _normalizer_from_dict(d: dict[str, Any] | None) -> ObservationNormalizer | None:
     if d is None:
         return None
-    return _Normalizer(np.array(d["obs_mean"]), np.array(d["obs_var"]), float(d["clip_obs"]),
-                       float(d["epsilon"]))
+    return ObservationNormalizer.from_stats(d["obs_mean"], d["obs_var"], d["epsilon"],
+                                            d["clip_obs"])
 
 
 class LearnedPolicy:
@@ -583,7 +567,8 @@ class LearnedPolicy:
     ``control_interval_steps`` steps and holding the headway in between, like the env.
     """
 
-    def __init__(self, model: Any, normalizer: _Normalizer | None, config: TrainConfig) -> None:
+    def __init__(self, model: Any, normalizer: ObservationNormalizer | None,
+                 config: TrainConfig) -> None:
         self.model = model
         self.normalizer = normalizer
         self.config = config
@@ -597,19 +582,13 @@ class LearnedPolicy:
         action, _ = self.model.predict(o, deterministic=True)
         return np.asarray(action, dtype=float).reshape(o.shape[0], -1)
 
-    def controller(self, params: Params) -> Callable[[State, int], np.ndarray]:
+    def controller(self, params: Params) -> LearnedController:
         """A feedback controller for :func:`headway.dynamics.rollout` (decides at steps that
-        are multiples of the control interval, holds the headways in between)."""
-        ci = params.control_interval_steps
-        held: dict[str, np.ndarray] = {}
-
-        def control(state: State, k: int) -> np.ndarray:
-            if k % ci == 0 or "h" not in held:
-                obs = observe(state, params, self.env_config)
-                held["h"] = action_to_headway(self.act(obs), params, self.env_config)
-            return held["h"]
-
-        return control
+        are multiples of the control interval, holds the headways in between), reset for
+        ``params``."""
+        ctrl = LearnedController.from_model(self.model, self.normalizer, self.env_config)
+        ctrl.reset(params)
+        return ctrl
 
 
 def load_policy(run_dir: Path | str, which: Literal["best", "last"] = "best") -> LearnedPolicy:
