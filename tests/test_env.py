@@ -363,6 +363,21 @@ def test_vec_env_attribute_api() -> None:
 # ------------------------------------------------------------------------------ fast path
 
 
+def _step_loop(state, headway_m, params, n, reward):  # noqa: ANN001 - test helper
+    """Reference: the same interval as ``n`` calls of :func:`headway.dynamics.step`."""
+    B = state.batch_size
+    cost, ttt, dsum = np.zeros(B), np.zeros(B), np.zeros(B)
+    head = np.ascontiguousarray(headway_m, dtype=float)
+    out = None
+    for _ in range(n):
+        state, out = dynamics.step(state, head, params)
+        ttt += out.ttt_veh_s
+        dsum += out.density_sum_vpm
+        cost += out.ttt_veh_s if reward == "ttt" else out.density_sum_vpm
+    assert out is not None
+    return state, cost, ttt, dsum, out
+
+
 @pytest.mark.parametrize("scenario", ["braess-paper", "braess-highway", "braess8-paper"])
 def test_interval_advance_matches_dynamics_step_loop(scenario: str) -> None:
     p = make_params(load_scenario(scenario))
@@ -372,7 +387,7 @@ def test_interval_advance_matches_dynamics_step_loop(scenario: str) -> None:
                        (3, p.network.num_links))
     for _ in range(3):
         s1, c1, t1, d1, o1 = henv._advance_group(state, head, p, p.control_interval_steps, "ttt")
-        s2, c2, t2, d2, o2 = henv._run_step(state, head, p, p.control_interval_steps, "ttt")
+        s2, c2, t2, d2, o2 = _step_loop(state, head, p, p.control_interval_steps, "ttt")
         for f in ("vehicles", "queue", "log_share", "step", "demand_scale"):
             np.testing.assert_array_equal(getattr(s1, f), getattr(s2, f))
         for x, y in ((c1, c2), (t1, t2), (d1, d2)):

@@ -53,7 +53,6 @@ from headway.dynamics import (
     advance,
     initial_state,
     make_params,
-    step,
 )
 from headway.network import Network
 from headway.scenario import Scenario, load_scenario
@@ -461,23 +460,6 @@ def _advance_group(
     ttt, dsum = totals.ttt_veh_s, totals.density_sum_vpm
     cost = ttt if reward == "ttt" else dsum
     return state, cost.copy(), ttt, dsum, last
-
-
-def _run_step(
-    state: State, headway_m: np.ndarray, params: Params, n: int, reward: RewardKind
-) -> tuple[State, np.ndarray, np.ndarray, np.ndarray, StepOutput]:
-    """Reference for tests: the same interval as ``n`` calls of :func:`headway.dynamics.step`."""
-    B = state.batch_size
-    cost, ttt, dsum = np.zeros(B), np.zeros(B), np.zeros(B)
-    head = np.ascontiguousarray(headway_m, dtype=float)
-    out: StepOutput | None = None
-    for _ in range(n):
-        state, out = step(state, head, params)
-        ttt += out.ttt_veh_s
-        dsum += out.density_sum_vpm
-        cost += _interval_cost(out, reward)
-    assert out is not None
-    return state, cost, ttt, dsum, out
 
 
 class HeadwayBatch:

@@ -93,11 +93,12 @@ BUDGETS: dict[str, Budget] = {
     ),
     "paper": Budget(
         name="paper", seeds=5,
-        train_timesteps={"*": 200_000, "braess-paper": 200_000, "braess8-paper": 500_000},
+        train_timesteps={"*": 4_000_000, "braess8-paper": 10_000_000},
         hp="paper", mu_values=MU_VALUES, alpha_values=ALPHA_VALUES, cma_budget=6000,
-        constant_budget=300, gif_frames=60, eval_freq=20_000,
-        notes=("the paper's 4M / 10M steps are simulation steps; one decision is 10 steps, so "
-               "400k / 1M decisions; we run 200k / 500k decisions, see the report"),
+        constant_budget=300, gif_frames=60, eval_freq=50_000,
+        notes=("the paper's step counts: 4M environment steps (Braess) and 10M (8-link) per "
+               "training run with its PPO settings; about 2 h per Braess run at the 610 steps/s "
+               "measured for --hp paper, so meant for --jobs on a large machine or --backend ray"),
     ),
 }
 
