@@ -16,13 +16,12 @@ import typer
 from headway.cli_assign import assign
 from headway.cli_control import evaluate, optimize
 from headway.cli_train import train
-from headway.dynamics import Params, Rollout, make_params, rollout
+from headway.control import controller_from_spec
+from headway.dynamics import Rollout, make_params, rollout
 from headway.io import (
-    ScheduleError,
     atomic_write_json,
     atomic_write_text,
     csv_text,
-    read_schedule_csv,
 )
 from headway.scenario import ScenarioError, builtin_descriptions, load_scenario
 
@@ -50,30 +49,6 @@ def scenarios() -> None:
     """List the built-in scenarios with a one-line description."""
     for name, desc in builtin_descriptions().items():
         typer.echo(f"{name:16s} {desc}")
-
-
-def resolve_headway(spec: str, params: Params) -> tuple[np.ndarray, str]:
-    """A (T, L) AV-headway schedule [m] from a CLI spec: ``uniform`` (AV = human headway),
-    ``minimum`` (``av_headway_min_m``), a number of metres, or a schedule CSV path."""
-    net = params.network
-    T = params.horizon_steps
-    if spec == "uniform":
-        return np.broadcast_to(net.link_human_headway_m, (T, net.num_links)), "uniform"
-    if spec == "minimum":
-        return np.broadcast_to(net.link_av_headway_min_m, (T, net.num_links)), "minimum"
-    try:
-        metres = float(spec)
-    except ValueError:
-        path = Path(spec)
-        if not path.exists():
-            raise ScheduleError(
-                f"--headway: {spec!r} is not uniform, minimum, a number of metres or an existing "
-                "schedule CSV"
-            ) from None
-        return read_schedule_csv(path, params), path.name
-    if not np.isfinite(metres) or metres <= 0:
-        raise ScheduleError(f"--headway: a headway must be a positive number of metres, got {spec}")
-    return np.full((T, net.num_links), metres), f"{metres:g} m"
 
 
 def links_csv(result: Rollout, index: int = 0) -> str:
@@ -107,7 +82,9 @@ def links_csv(result: Rollout, index: int = 0) -> str:
 def simulate(
     scenario: Annotated[str, typer.Argument(help="Built-in scenario name or TOML path.")],
     headway: Annotated[
-        str, typer.Option(help="uniform | minimum | <metres> | schedule.csv (step,link,av_headway_m)")
+        str, typer.Option(
+            help="uniform | minimum | <metres> | schedule.csv (step,link,av_headway_m) | model.zip"
+        )
     ] = "uniform",
     out: Annotated[Path | None, typer.Option(help="Write summary.json, links.csv here.")] = None,
     plot: Annotated[bool, typer.Option(help="Also write DIR/heatmap.png.")] = False,
@@ -116,14 +93,18 @@ def simulate(
     try:
         sc = load_scenario(scenario)
         params = make_params(sc)
-        schedule, label = resolve_headway(headway, params)
-    except (ScenarioError, ScheduleError) as exc:
+    except ScenarioError as exc:
         raise fail(str(exc)) from None
+    try:
+        controller = controller_from_spec(headway, params)
+    except ValueError as exc:  # includes ScheduleError from a bad schedule CSV
+        raise fail(f"--headway: {exc}") from None
     if plot and out is None:
         raise fail("--plot needs --out DIR to write heatmap.png into")
     if out is not None and out.exists() and not out.is_dir():
         raise fail(f"--out: {out} exists and is not a directory")
-    result = rollout(params, schedule)
+    result = rollout(params, controller)
+    label = controller.name
     summary = result.summary().as_dict()
     typer.echo(f"scenario {sc.name}, AV headway {label}, {params.horizon_steps} steps of "
                f"{params.dt_s:g} s ({params.horizon_s / 3600.0:.2f} h)")

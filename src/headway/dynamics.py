@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 
 from headway import ops
-from headway.network import Network
+from headway.network import Network, readonly_array
 from headway.scenario import CRITICAL_DENSITY_MARGIN, Scenario
 
 AV, HUMAN = 0, 1
@@ -177,8 +177,7 @@ def make_params(scenario: Scenario, network: Network | None = None) -> Params:
     link_table = np.stack([
         net.link_av_headway_min_m, net.link_av_headway_max_m, net.link_human_headway_m
     ])
-    od_start_ext = np.append(net.od_path_start, net.num_paths).astype(np.int64)
-    od_start_ext.setflags(write=False)
+    od_start_ext = readonly_array(np.append(net.od_path_start, net.num_paths), np.int64)
     return Params(
         network=net,
         dt_s=sim.dt_s,
@@ -208,9 +207,7 @@ def make_params(scenario: Scenario, network: Network | None = None) -> Params:
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
-    a = np.ascontiguousarray(a, dtype=float)
-    a.setflags(write=False)
-    return a
+    return readonly_array(a, float)
 
 
 def initial_state(

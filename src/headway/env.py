@@ -54,7 +54,7 @@ from headway.dynamics import (
     initial_state,
     make_params,
 )
-from headway.network import Network
+from headway.network import Network, readonly_array
 from headway.scenario import Scenario, load_scenario
 
 RewardKind = Literal["ttt", "density_sum"]
@@ -239,11 +239,7 @@ def _layout(params: Params, config: EnvConfig) -> _Layout:
     demand_hi = max(1.0, config.demand_scale_range[1]) if config.demand_scale_range else 1.0
     high = np.concatenate([np.ones(2 * L + 1), np.full(W, demand_hi)]).astype(np.float32)
 
-    def ro(a: np.ndarray) -> np.ndarray:
-        a = np.ascontiguousarray(a)
-        a.setflags(write=False)
-        return a
-
+    ro = readonly_array
     return _Layout(
         controlled=ro(ctrl),
         lo_m=ro(net.link_av_headway_min_m[ctrl].astype(float)),

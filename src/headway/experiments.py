@@ -113,9 +113,14 @@ def plan(budget: Budget) -> list[RunSpec]:
         specs.append(RunSpec("best_constant", scenario, 0, mu, alpha,
                              (("budget", budget.constant_budget),)))
         specs.append(RunSpec("cmaes", scenario, 0, mu, alpha, (("budget", budget.cma_budget),)))
+        train_settings = {"hp": budget.hp, "timesteps": ts}
+        if budget.eval_freq:
+            train_settings["eval_freq"] = budget.eval_freq
+        if budget.n_envs:
+            train_settings["n_envs"] = budget.n_envs
         for seed in range(budget.seeds):
             specs.append(RunSpec("train", scenario, seed, mu, alpha,
-                                 (("hp", budget.hp), ("timesteps", ts))))
+                                 tuple(sorted(train_settings.items()))))
 
     for sc in TABLE_SCENARIOS:
         entries(sc)
@@ -234,21 +239,7 @@ class Reproduction:
         if budget not in BUDGETS:
             raise ValueError(f"budget must be one of {', '.join(BUDGETS)}, got {budget!r}")
         b = BUDGETS[budget]
-        specs = plan(b)
-        if b.eval_freq or b.n_envs:
-            extra = []
-            for s in specs:
-                if s.kind == "train":
-                    settings = dict(s.settings)
-                    if b.eval_freq:
-                        settings["eval_freq"] = b.eval_freq
-                    if b.n_envs:
-                        settings["n_envs"] = b.n_envs
-                    s = RunSpec(s.kind, s.scenario, s.seed, s.mu, s.av_share,
-                                tuple(sorted(settings.items())))
-                extra.append(s)
-            specs = extra
-        return cls(b, out_dir, specs)
+        return cls(b, out_dir, plan(b))
 
 
 def default_jobs() -> int:

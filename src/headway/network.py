@@ -20,6 +20,13 @@ IntArray = np.ndarray
 FloatArray = np.ndarray
 
 
+def readonly_array(a: np.ndarray, dtype: type | None = None) -> np.ndarray:
+    """A contiguous, read-only copy or view of ``a`` (compiled tables must not change)."""
+    a = np.ascontiguousarray(a, dtype=dtype)
+    a.setflags(write=False)
+    return a
+
+
 def _graph(s: Scenario) -> nx.MultiDiGraph:
     g = nx.MultiDiGraph()
     g.add_nodes_from(n.id for n in s.nodes)
@@ -231,11 +238,7 @@ class Network:
         fallback = float(np.average(od_share, weights=od_weight))
         default_share = np.where(den > 0, num / np.maximum(den, 1e-300), fallback)
 
-        def ro(a: np.ndarray) -> np.ndarray:
-            a = np.ascontiguousarray(a)
-            a.setflags(write=False)
-            return a
-
+        ro = readonly_array
         return cls(
             link_ids=tuple(lk.id for lk in s.links),
             node_ids=tuple(n.id for n in s.nodes),
