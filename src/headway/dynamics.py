@@ -23,6 +23,7 @@ from headway.scenario import CRITICAL_DENSITY_MARGIN, Scenario
 
 AV, HUMAN = 0, 1
 _TINY = 1e-12
+_TINY_FLOW_VPS = 1e-300  # guards d n / f at jam density, where f = 0
 _LOG_SHARE_ZERO = -300.0
 
 
@@ -94,9 +95,14 @@ class State:
     def batch_size(self) -> int:
         return int(self.vehicles.shape[0])
 
+    def vehicles_in_network(self) -> np.ndarray:
+        """(B,) vehicles on links [veh], summed in the same order whatever the batch size
+        or memory layout (numpy's sum order follows the layout)."""
+        return _per_state_sum(self.vehicles)
+
     def total_vehicles(self) -> np.ndarray:
         """(B,) vehicles on links plus queued [veh]."""
-        return self.vehicles.sum(axis=(1, 2)) + self.queue.sum(axis=(1, 2))
+        return self.vehicles_in_network() + _per_state_sum(self.queue)
 
     def take(self, index: np.ndarray | slice) -> State:
         """The sub-batch ``index`` of this state."""
@@ -104,6 +110,10 @@ class State:
 
 
 _STATE_FIELDS = ("vehicles", "queue", "log_share", "step", "demand_scale")
+
+
+def _per_state_sum(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a).reshape(a.shape[0], -1).sum(axis=1)
 
 
 @dataclass(frozen=True, eq=False)
@@ -223,10 +233,11 @@ def initial_state(
     B = batch_size
     net = params.network
     vs = np.broadcast_to(np.asarray(vehicles_scale, dtype=float), (B,))
+    # Batch-last storage shown batch-first, as step() makes its states (no copy at step 1).
     return State(
-        vehicles=params.initial_vehicles[None] * vs[:, None, None],
-        queue=np.zeros((B, 2, net.num_paths)),
-        log_share=np.repeat(params.initial_log_share[None], B, axis=0),
+        vehicles=_batch_first(params.initial_vehicles[:, :, None] * vs),
+        queue=_batch_first(np.zeros((2, net.num_paths, B))),
+        log_share=_batch_first(np.repeat(params.initial_log_share[:, :, None], B, axis=2)),
         step=np.zeros(B, dtype=np.int64),
         demand_scale=np.broadcast_to(np.asarray(demand_scale, dtype=float), (B,)).copy(),
     )
@@ -245,12 +256,13 @@ def fundamental_flow_vps(
     density_vpm: float, critical_vpm: float, jam_vpm: float, free_flow_speed_mps: float
 ) -> float:
     """Paper eq. 3, the triangular fundamental diagram f(n) [veh/s]: v n up to n_c,
-    C (n_jam - n) / (n_jam - n_c) from n_c to jam (C = v n_c), 0 beyond jam."""
-    if density_vpm <= critical_vpm:
-        return free_flow_speed_mps * density_vpm
-    if density_vpm >= jam_vpm:
-        return 0.0
-    return free_flow_speed_mps * critical_vpm * (jam_vpm - density_vpm) / (jam_vpm - critical_vpm)
+    C (n_jam - n) / (n_jam - n_c) from n_c to jam (C = v n_c), 0 beyond jam.
+
+    Written as min(v n, w (n_jam - n)^+) with the backward wave speed w = C / (n_jam - n_c):
+    the two branches meet at n_c, and the branch-free form lets the kernel run SIMD over states.
+    """
+    wave_speed_mps = free_flow_speed_mps * critical_vpm / (jam_vpm - critical_vpm)
+    return min(free_flow_speed_mps * density_vpm, wave_speed_mps * max(jam_vpm - density_vpm, 0.0))
 
 
 @njit(cache=True, error_model="numpy")
@@ -261,12 +273,9 @@ def link_latency_s(
     """Paper eq. 4: d / v in free flow, else d n / f(n) (equal to the paper's closed form
     d (n_jam / f + (n_c - n_jam) / (v n_c)) on the congested branch), capped at
     ``max_latency_s`` because it diverges as f -> 0 at jam density [s]."""
-    if density_vpm <= critical_vpm:
-        return length_m / free_flow_speed_mps
     flow = fundamental_flow_vps(density_vpm, critical_vpm, jam_vpm, free_flow_speed_mps)
-    if flow * max_latency_s <= length_m * density_vpm:
-        return max_latency_s
-    return length_m * density_vpm / flow
+    congested = min(length_m * density_vpm / max(flow, _TINY_FLOW_VPS), max_latency_s)
+    return length_m / free_flow_speed_mps if density_vpm <= critical_vpm else congested
 
 
 # Rows of the packed per-cell parameter table (one numba argument instead of many).
@@ -275,174 +284,276 @@ _C_LEN, _C_V, _C_JAM, _C_LANES, _C_HH, _C_NCMAX, _C_MAXLAT, _C_ALPHA0 = range(8)
 _O_AV, _O_HU, _O_RHO, _O_NC, _O_FLOW, _O_LAT = range(6)
 # Columns of the per-step metrics table.
 _M_TTT, _M_DSUM, _M_IN, _M_OUT, _M_NET, _M_QUEUE = range(6)
+# States per lane block: the kernel's inner loops run over this many states at once (SIMD);
+# 32 keeps a braess-sized block's working set (~10 KiB) in L1.
+LANES = 32
 
 
-@njit(cache=True, error_model="numpy")
-def _step_kernel(
-    x, q, ls, tstep, dscale, headway, dt, is_ctm, horizon, mu, demand, class_share,
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
+def _advance_kernel(
+    x, q, ls, tstep, dscale, headway, n_steps, dt, is_ctm, horizon, mu, demand, class_share,
     cell_f, cell_link, link_f, link_ctrl, slot_cell, slot_path, slot_next_cell, slot_src,
     slot_inv_link_len, path_od, path_first_cell, path_last_slot, od_start,
-    x_new, q_new, ls_new, metrics, cell_out, path_lat, headway_applied,
+    x_new, q_new, ls_new, totals, metrics, cell_out, path_lat, headway_applied,
 ):
-    S = x.shape[2]
-    P = q.shape[2]
+    """``n_steps`` steps for every state with the headway held. All batched arrays are
+    batch-last (the states on the last, contiguous axis): ``x`` (2, S, B), ``q`` and ``ls``
+    (2, P, B), ``headway`` (L, B); outputs likewise: the final state, ``totals`` (6, B) the
+    metrics summed over the steps, and the last step's ``metrics`` (6, B), ``cell_out``
+    (6, K, B), ``path_lat`` (P, B) and ``headway_applied`` (L, B).
+
+    The batch is processed in lane blocks of up to LANES states, whose work arrays are
+    (rows, lanes): every inner loop runs over the states of a block (SIMD), and a block stays
+    in L1 for all its steps. Each step's arithmetic is the same whether it is taken alone or
+    within n_steps, so ``advance`` equals repeated ``step`` bit for bit.
+    """
+    B = x.shape[2]
+    S = x.shape[1]
+    P = q.shape[1]
     K = cell_f.shape[1]
     L = link_f.shape[1]
-    av = np.empty(K)
-    hu = np.empty(K)
-    send = np.empty(K)
-    receive = np.empty(K)
-    latency = np.empty(K)
-    leave = np.empty(K)
-    wanted = np.empty(K)
-    accept = np.empty(K + 1)
-    fifo = np.empty(K)
-    request = np.empty((2, S))
-    request_total = np.empty(S)
-    queue_total = np.empty(P)
-    outflow = np.empty((2, S))
-    qout = np.empty((2, P))
-    log_tmp = np.empty(P)
-    lat_p = np.empty(P)
-    share = np.empty(P)
+    C = min(B, LANES)
+    hw = np.empty((L, C))
+    cell_o = np.empty((6, K, C))
+    av, hu, rho, nc, lat = cell_o[_O_AV], cell_o[_O_HU], cell_o[_O_RHO], cell_o[_O_NC], cell_o[
+        _O_LAT]
+    cell_flow = cell_o[_O_FLOW]
+    send = np.empty((K, C))
+    receive = np.empty((K, C))
+    leave = np.empty((K, C))
+    fifo = np.empty((K, C))
+    wanted = np.empty((K + 1, C))  # row K: the sink
+    accept = np.empty((K + 1, C))
+    # The block's state, double-buffered: a step reads xs, qs, lss and writes xn, qn, lsn.
+    xs = np.empty((2, S, C))
+    xn = np.empty((2, S, C))
+    qs = np.empty((2, P, C))
+    qn = np.empty((2, P, C))
+    lss = np.empty((2, P, C))
+    lsn = np.empty((2, P, C))
+    request_total = np.empty((S, C))
+    outflow = np.empty((2, S, C))
+    qout = np.empty((2, P, C))
+    queue_total = np.empty((P, C))
+    lat_p = np.empty((P, C))
+    share = np.empty((2, P, C))
+    log_tmp = np.empty((P, C))
+    per_lane = np.empty((6, C))  # the step's metrics
+    sum_lane = np.empty((6, C))  # summed over the steps
+    base = np.empty(C)
+    scale_lane = np.empty(C)
+    t_lane = np.empty(C, np.int64)
+    tmp = np.empty((4, C))
     same_mu = mu[0] == mu[1]
-    for b in range(x.shape[0]):
-        # AV headway applied: controllable links clipped, others at the human headway.
-        for li in range(L):
-            h = headway[b, li]
-            if link_ctrl[li]:
-                h = min(max(h, link_f[0, li]), link_f[1, li])
-            else:
-                h = link_f[2, li]
-            headway_applied[b, li] = h
-        # 1. Cell aggregates.
-        av[:] = 0.0
-        hu[:] = 0.0
-        ops.scatter_add(x[b, 0], slot_cell, av)
-        ops.scatter_add(x[b, 1], slot_cell, hu)
-        for k in range(K):
-            length = cell_f[_C_LEN, k]
-            v = cell_f[_C_V, k]
-            jam = cell_f[_C_JAM, k]
-            n = av[k] + hu[k]
-            rho = n / length
-            alpha = av[k] / n if n > _TINY else cell_f[_C_ALPHA0, k]
-            # 2. Critical density (eq. 1), clamped below jam; capacity; diagram (eq. 3).
-            nc = min(
-                critical_density_vpm(cell_f[_C_LANES, k], alpha,
-                                     headway_applied[b, cell_link[k]], cell_f[_C_HH, k]),
-                cell_f[_C_NCMAX, k],
-            )
-            cap = v * nc
-            room = max(jam - rho, 0.0) * length
-            fd = fundamental_flow_vps(rho, nc, jam, v)
-            # 3. Sending and receiving [veh per step].
-            if is_ctm:
-                send[k] = min(min(v * rho, cap) * dt, n)
-                wave = cap / (jam - nc)
-                receive[k] = min(min(cap, wave * max(jam - rho, 0.0)) * dt, room)
-            else:
-                send[k] = min(fd * dt, n)
-                receive[k] = room
-            # 4. Latency (eq. 4).
-            latency[k] = link_latency_s(length, rho, nc, jam, v, cell_f[_C_MAXLAT, k])
-            leave[k] = send[k] / n if n > _TINY else 0.0
-            cell_out[b, _O_AV, k] = av[k]
-            cell_out[b, _O_HU, k] = hu[k]
-            cell_out[b, _O_RHO, k] = rho
-            cell_out[b, _O_NC, k] = nc
-            cell_out[b, _O_LAT, k] = latency[k]
-        # Path latency (eq. 5): sum of the latencies of the cells a path crosses.
-        lat_p[:] = 0.0
-        for s in range(S):
-            lat_p[slot_path[s]] += latency[slot_cell[s]]
-        # 5. New demand joins the origin queues with the current route shares.
-        t = min(tstep[b], horizon)
-        # Both classes share their route weights when their rationality and history agree
-        # (the common case): then one set of exponentials serves both.
-        same_classes = same_mu
-        if same_classes:
-            for p in range(P):
-                if ls[b, 0, p] != ls[b, 1, p]:
-                    same_classes = False
-                    break
-        entered = 0.0
-        for p in range(P):
-            base = demand[t, path_od[p]] * dscale[b] * dt
-            qt = 0.0
-            for c in range(2):
-                arrive = 0.0
-                # A share below e^-300 carries no vehicles; skipping it keeps denormal
-                # numbers (100x slower arithmetic) out of the state.
-                if base > 0.0 and ls[b, c, p] > _LOG_SHARE_ZERO:
-                    if c == 0 or not same_classes:
-                        share[p] = np.exp(ls[b, c, p])
-                    arrive = base * class_share[c, p] * share[p]
-                entered += arrive
-                q_new[b, c, p] = q[b, c, p] + arrive
-                qt += q_new[b, c, p]
-            queue_total[p] = qt
-            path_lat[b, p] = lat_p[p]
-        # 6. Node model: proportional merge, FIFO diverge, origin point queues.
-        for s in range(S):
-            f = leave[slot_cell[s]]
-            request[0, s] = x[b, 0, s] * f
-            request[1, s] = x[b, 1, s] * f
-            request_total[s] = request[0, s] + request[1, s]
-        wanted[:] = 0.0
-        ops.scatter_add(request_total, slot_next_cell, wanted)
-        ops.scatter_add(queue_total, path_first_cell, wanted)
-        for k in range(K):
-            accept[k] = min(1.0, receive[k] / max(wanted[k], _TINY))
-        accept[K] = 1.0
-        fifo[:] = 1.0
-        for s in range(S):
-            if request_total[s] > 0.0:
-                a = accept[slot_next_cell[s]]
-                if a < fifo[slot_cell[s]]:
-                    fifo[slot_cell[s]] = a
-        for k in range(K):
-            cell_out[b, _O_FLOW, k] = send[k] * fifo[k] / dt
-        for s in range(S):
-            f = fifo[slot_cell[s]]
-            outflow[0, s] = request[0, s] * f
-            outflow[1, s] = request[1, s] * f
-        queued = 0.0
-        for p in range(P):
-            a = accept[path_first_cell[p]]
-            for c in range(2):
-                qout[c, p] = q_new[b, c, p] * a
-                q_new[b, c, p] -= qout[c, p]
-                queued += q_new[b, c, p]
-        in_network = 0.0
-        density_sum = 0.0
-        for s in range(S):
-            src = slot_src[s]
-            slot_total = 0.0
-            for c in range(2):
-                inflow = outflow[c, src] if src < S else qout[c, src - S]
-                val = x[b, c, s] - outflow[c, s] + inflow
-                x_new[b, c, s] = val
-                slot_total += val
-            in_network += slot_total
-            density_sum += slot_total * slot_inv_link_len[s]
-        exited = 0.0
-        for p in range(P):
-            exited += outflow[0, path_last_slot[p]] + outflow[1, path_last_slot[p]]
-        # 7. Route choice (eqs. 6-7) in log space, normalised per OD and class.
+    inv_dt = 1.0 / dt
+    entered, exited = per_lane[_M_IN], per_lane[_M_OUT]
+    in_network, queued, density_sum = per_lane[_M_NET], per_lane[_M_QUEUE], per_lane[_M_DSUM]
+    for b0 in range(0, B, C):
+        n = min(C, B - b0)
+        # Unsigned batch offsets: numba then skips its negative-index wraparound, which
+        # would otherwise keep these loops from vectorising (3x slower here).
+        off = np.uint64(b0)
+        # Load the block; AV headway applied: controllable links clipped, others human.
         for c in range(2):
-            if c == 1 and same_classes:
-                ls_new[b, 1, :] = ls_new[b, 0, :]
-                break
+            for s in range(S):
+                for j in range(n):
+                    xs[c, s, j] = x[c, s, off + np.uint64(j)]
             for p in range(P):
-                log_tmp[p] = ls[b, c, p] - mu[c] * lat_p[p]
-            ops.segment_log_normalise(log_tmp, od_start, ls_new[b, c])
-        metrics[b, _M_TTT] = (in_network + queued) * dt
-        metrics[b, _M_DSUM] = density_sum
-        metrics[b, _M_IN] = entered
-        metrics[b, _M_OUT] = exited
-        metrics[b, _M_NET] = in_network
-        metrics[b, _M_QUEUE] = queued
+                for j in range(n):
+                    qs[c, p, j] = q[c, p, off + np.uint64(j)]
+                    lss[c, p, j] = ls[c, p, off + np.uint64(j)]
+        for li in range(L):
+            lo, hi, human = link_f[0, li], link_f[1, li], link_f[2, li]
+            if link_ctrl[li]:
+                for j in range(n):
+                    hw[li, j] = min(max(headway[li, off + np.uint64(j)], lo), hi)
+            else:
+                hw[li, :n] = human
+        for j in range(n):
+            bj = off + np.uint64(j)
+            t_lane[j] = tstep[bj]
+            scale_lane[j] = dscale[bj] * dt
+        sum_lane[:, :n] = 0.0
+        for _ in range(n_steps):
+            # 1. Cell aggregates.
+            av[:, :n] = 0.0
+            hu[:, :n] = 0.0
+            ops.scatter_add_lanes(xs[0], slot_cell, av, n)
+            ops.scatter_add_lanes(xs[1], slot_cell, hu, n)
+            for k in range(K):
+                length = cell_f[_C_LEN, k]
+                v = cell_f[_C_V, k]
+                jam = cell_f[_C_JAM, k]
+                lanes = cell_f[_C_LANES, k]
+                human_h = cell_f[_C_HH, k]
+                nc_max = cell_f[_C_NCMAX, k]
+                alpha0 = cell_f[_C_ALPHA0, k]
+                max_lat = cell_f[_C_MAXLAT, k]
+                link = cell_link[k]
+                free_time = length / v
+                inv_length = 1.0 / length
+                for j in range(n):
+                    veh = av[k, j] + hu[k, j]
+                    density = veh * inv_length
+                    alpha = av[k, j] / veh if veh > _TINY else alpha0
+                    # 2. Critical density (eq. 1), clamped below jam; diagram (eq. 3).
+                    crit = min(critical_density_vpm(lanes, alpha, hw[link, j], human_h), nc_max)
+                    flow = fundamental_flow_vps(density, crit, jam, v)
+                    # 4. Latency (eq. 4), as in link_latency_s with the flow at hand.
+                    congested = min(veh / max(flow, _TINY_FLOW_VPS), max_lat)
+                    lat[k, j] = free_time if density <= crit else congested
+                    rho[k, j] = density
+                    nc[k, j] = crit
+                    # 3. Sending and receiving [veh per step]: the paper model sends f(n) dt
+                    # and receives up to the free storage (DESIGN §1).
+                    out = min(flow * dt, veh)
+                    send[k, j] = out
+                    receive[k, j] = max(jam - density, 0.0) * length
+                    leave[k, j] = out / veh if veh > _TINY else 0.0
+                if is_ctm:
+                    # CTM: send min(demand, capacity), receive min(capacity, supply).
+                    for j in range(n):
+                        veh = av[k, j] + hu[k, j]
+                        density = rho[k, j]
+                        cap = v * nc[k, j]
+                        out = min(min(v * density, cap) * dt, veh)
+                        send[k, j] = out
+                        wave = cap / (jam - nc[k, j])
+                        receive[k, j] = min(min(cap, wave * max(jam - density, 0.0)) * dt,
+                                            receive[k, j])
+                        leave[k, j] = out / veh if veh > _TINY else 0.0
+            # Path latency (eq. 5): sum of the latencies of the cells a path crosses.
+            lat_p[:, :n] = 0.0
+            ops.gather_scatter_add_lanes(lat, slot_cell, slot_path, lat_p, n)
+            # 5. New demand joins the origin queues with the current route shares. Both
+            # classes share their route weights when their rationality and history agree
+            # (the common case): then one set of exponentials serves both.
+            same_classes = same_mu
+            if same_classes:
+                for p in range(P):
+                    for j in range(n):
+                        if lss[0, p, j] != lss[1, p, j]:
+                            same_classes = False
+            for c in range(1 if same_classes else 2):
+                for p in range(P):
+                    ops.exp_lanes(lss[c, p], share[c, p], tmp[0], n)
+            entered[:n] = 0.0
+            for p in range(P):
+                od = path_od[p]
+                for j in range(n):
+                    base[j] = demand[min(t_lane[j], horizon), od] * scale_lane[j]
+                queue_total[p, :n] = 0.0
+                for c in range(2):
+                    cs = class_share[c, p]
+                    sc = 0 if same_classes else c
+                    for j in range(n):
+                        # A share below e^-300 carries no vehicles: keeping it out keeps
+                        # denormal numbers (100x slower arithmetic) out of the state.
+                        arrive = base[j] * cs * share[sc, p, j] if (
+                            lss[c, p, j] > _LOG_SHARE_ZERO) else 0.0
+                        entered[j] += arrive
+                        val = qs[c, p, j] + arrive
+                        qn[c, p, j] = val
+                        queue_total[p, j] += val
+            # 6. Node model: proportional merge, FIFO diverge, origin point queues.
+            for s in range(S):
+                k = slot_cell[s]
+                for j in range(n):
+                    request_total[s, j] = (xs[0, s, j] + xs[1, s, j]) * leave[k, j]
+            wanted[:, :n] = 0.0
+            ops.scatter_add_lanes(request_total, slot_next_cell, wanted, n)
+            ops.scatter_add_lanes(queue_total, path_first_cell, wanted, n)
+            for k in range(K):
+                for j in range(n):
+                    accept[k, j] = min(1.0, receive[k, j] / max(wanted[k, j], _TINY))
+            accept[K, :n] = 1.0
+            fifo[:, :n] = 1.0
+            for s in range(S):
+                k, nk = slot_cell[s], slot_next_cell[s]
+                for j in range(n):
+                    a = accept[nk, j] if request_total[s, j] > 0.0 else 1.0
+                    fifo[k, j] = min(fifo[k, j], a)
+            # A cell's vehicles move out in proportion: each slot sends the fraction `move`.
+            move = leave
+            for k in range(K):
+                for j in range(n):
+                    cell_flow[k, j] = send[k, j] * fifo[k, j] * inv_dt
+                    move[k, j] = leave[k, j] * fifo[k, j]
+            for s in range(S):
+                k = slot_cell[s]
+                for j in range(n):
+                    outflow[0, s, j] = xs[0, s, j] * move[k, j]
+                    outflow[1, s, j] = xs[1, s, j] * move[k, j]
+            queued[:n] = 0.0
+            for p in range(P):
+                k = path_first_cell[p]
+                for c in range(2):
+                    for j in range(n):
+                        out = qn[c, p, j] * accept[k, j]
+                        qout[c, p, j] = out
+                        left = qn[c, p, j] - out
+                        qn[c, p, j] = left
+                        queued[j] += left
+            in_network[:n] = 0.0
+            density_sum[:n] = 0.0
+            for s in range(S):
+                src = slot_src[s]
+                inflow = outflow if src < S else qout
+                r = src if src < S else src - S
+                inv_len = slot_inv_link_len[s]
+                for j in range(n):
+                    v0 = xs[0, s, j] - outflow[0, s, j] + inflow[0, r, j]
+                    v1 = xs[1, s, j] - outflow[1, s, j] + inflow[1, r, j]
+                    xn[0, s, j] = v0
+                    xn[1, s, j] = v1
+                    in_network[j] += v0 + v1
+                    density_sum[j] += (v0 + v1) * inv_len
+            exited[:n] = 0.0
+            for p in range(P):
+                last = path_last_slot[p]
+                for j in range(n):
+                    exited[j] += outflow[0, last, j] + outflow[1, last, j]
+            # 7. Route choice (eqs. 6-7) in log space, normalised per OD and class.
+            for c in range(1 if same_classes else 2):
+                m = mu[c]
+                for p in range(P):
+                    for j in range(n):
+                        log_tmp[p, j] = lss[c, p, j] - m * lat_p[p, j]
+                ops.segment_log_normalise_lanes(log_tmp, od_start, lsn[c], tmp, n)
+            if same_classes:
+                lsn[1, :, :n] = lsn[0, :, :n]
+            for j in range(n):
+                per_lane[_M_TTT, j] = (in_network[j] + queued[j]) * dt
+            for r in range(6):
+                for j in range(n):
+                    sum_lane[r, j] += per_lane[r, j]
+            xs, xn = xn, xs
+            qs, qn = qn, qs
+            lss, lsn = lsn, lss
+            for j in range(n):
+                t_lane[j] += 1
+        # Store the block: its state after the last step (now in xs, qs, lss) and outputs.
+        for c in range(2):
+            for s in range(S):
+                for j in range(n):
+                    x_new[c, s, off + np.uint64(j)] = xs[c, s, j]
+            for p in range(P):
+                for j in range(n):
+                    q_new[c, p, off + np.uint64(j)] = qs[c, p, j]
+                    ls_new[c, p, off + np.uint64(j)] = lss[c, p, j]
+        for r in range(6):
+            for j in range(n):
+                metrics[r, off + np.uint64(j)] = per_lane[r, j]
+                totals[r, off + np.uint64(j)] = sum_lane[r, j]
+            for k in range(K):
+                for j in range(n):
+                    cell_out[r, k, off + np.uint64(j)] = cell_o[r, k, j]
+        for p in range(P):
+            for j in range(n):
+                path_lat[p, off + np.uint64(j)] = lat_p[p, j]
+        for li in range(L):
+            for j in range(n):
+                headway_applied[li, off + np.uint64(j)] = hw[li, j]
 
 
 def _kernel_constants(p: Params) -> tuple[Any, ...]:
@@ -462,41 +573,79 @@ def _kernel_constants(p: Params) -> tuple[Any, ...]:
     return cached
 
 
+# The kernel works on batch-last arrays (states on the last, contiguous axis: SIMD across
+# states); State and StepOutput show them batch-first, as views, so that no copy is made
+# when one step's output feeds the next.
+_TO_KERNEL = {2: (1, 0), 3: (1, 2, 0)}
+_FROM_KERNEL = {2: (1, 0), 3: (2, 0, 1)}
+
+
+def _kernel_layout(a: np.ndarray) -> np.ndarray:
+    """(B, ...) -> contiguous (..., B); no copy when ``a`` is a view made by this module."""
+    return np.ascontiguousarray(a.transpose(_TO_KERNEL[a.ndim]))
+
+
+def _batch_first(a: np.ndarray) -> np.ndarray:
+    """(..., B) kernel array -> (B, ...) view."""
+    return a.transpose(_FROM_KERNEL[a.ndim])
+
+
 def _headway_batch(headway_m: np.ndarray, batch: int, links: int) -> np.ndarray:
+    """(B, L), (L,) or scalar headways [m] -> contiguous (L, B)."""
     headway = np.asarray(headway_m, dtype=float)
     if headway.shape != (batch, links):
-        headway = np.ascontiguousarray(np.broadcast_to(headway, (batch, links)))
-    return headway
+        headway = np.broadcast_to(headway, (batch, links))
+    return np.ascontiguousarray(headway.T)
 
 
 def _output(metrics: np.ndarray, cell_out: np.ndarray, path_lat: np.ndarray,
             applied: np.ndarray) -> StepOutput:
     return StepOutput(
-        ttt_veh_s=metrics[:, _M_TTT],
-        density_sum_vpm=metrics[:, _M_DSUM],
-        vehicles_entered=metrics[:, _M_IN],
-        vehicles_exited=metrics[:, _M_OUT],
-        vehicles_in_network=metrics[:, _M_NET],
-        vehicles_queued=metrics[:, _M_QUEUE],
-        cell_av_veh=cell_out[:, _O_AV],
-        cell_human_veh=cell_out[:, _O_HU],
-        cell_density_vpm=cell_out[:, _O_RHO],
-        cell_critical_density_vpm=cell_out[:, _O_NC],
-        cell_outflow_vps=cell_out[:, _O_FLOW],
-        cell_latency_s=cell_out[:, _O_LAT],
-        path_latency_s=path_lat,
-        headway_applied_m=applied,
+        ttt_veh_s=metrics[_M_TTT],
+        density_sum_vpm=metrics[_M_DSUM],
+        vehicles_entered=metrics[_M_IN],
+        vehicles_exited=metrics[_M_OUT],
+        vehicles_in_network=metrics[_M_NET],
+        vehicles_queued=metrics[_M_QUEUE],
+        cell_av_veh=cell_out[_O_AV].T,
+        cell_human_veh=cell_out[_O_HU].T,
+        cell_density_vpm=cell_out[_O_RHO].T,
+        cell_critical_density_vpm=cell_out[_O_NC].T,
+        cell_outflow_vps=cell_out[_O_FLOW].T,
+        cell_latency_s=cell_out[_O_LAT].T,
+        path_latency_s=path_lat.T,
+        headway_applied_m=applied.T,
     )
 
 
-def _buffers(state: State, params: Params) -> tuple[np.ndarray, ...]:
-    B = state.batch_size
+def _state_buffers(B: int, params: Params) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     net = params.network
-    return (
-        np.empty_like(state.vehicles), np.empty_like(state.queue),
-        np.empty_like(state.log_share), np.empty((B, 6)), np.empty((B, 6, net.num_cells)),
-        np.empty((B, net.num_paths)), np.empty((B, net.num_links)),
+    return (np.empty((2, net.num_slots, B)), np.empty((2, net.num_paths, B)),
+            np.empty((2, net.num_paths, B)))
+
+
+def _output_buffers(B: int, params: Params) -> tuple[np.ndarray, ...]:
+    """Kernel outputs after the state: totals, metrics, cell_out, path_lat, headway_applied."""
+    net = params.network
+    return (np.empty((6, B)), np.empty((6, B)), np.empty((6, net.num_cells, B)),
+            np.empty((net.num_paths, B)), np.empty((net.num_links, B)))
+
+
+def _run_kernel(
+    state: State, headway_m: np.ndarray, params: Params, n_steps: int
+) -> tuple[State, np.ndarray, StepOutput]:
+    B = state.batch_size
+    headway = _headway_batch(headway_m, B, params.network.num_links)
+    x_new, q_new, ls_new = _state_buffers(B, params)
+    totals, *outputs = _output_buffers(B, params)
+    _advance_kernel(
+        _kernel_layout(state.vehicles), _kernel_layout(state.queue),
+        _kernel_layout(state.log_share), state.step, state.demand_scale, headway, n_steps,
+        *_kernel_constants(params), x_new, q_new, ls_new, totals, *outputs,
     )
+    new_state = State(_batch_first(x_new), _batch_first(q_new), _batch_first(ls_new),
+                      state.step + n_steps, state.demand_scale)
+    return new_state, totals, _output(*outputs)
 
 
 def step(state: State, headway_m: np.ndarray, params: Params) -> tuple[State, StepOutput]:
@@ -515,17 +664,11 @@ def step(state: State, headway_m: np.ndarray, params: Params) -> tuple[State, St
         demand joins the origin queues with the current route shares, flows are moved with the
         FIFO node model (eq. 2), then the route shares are updated (eqs. 6-7). Inputs are not
         modified; every output array is new, except ``demand_scale``, an episode constant that
-        the new state shares with the old.
+        the new state shares with the old. Batched arrays are batch-first views of batch-last
+        storage (not C-contiguous for B > 1).
     """
-    headway = _headway_batch(headway_m, state.batch_size, params.network.num_links)
-    x_new, q_new, ls_new, metrics, cell_out, path_lat, applied = _buffers(state, params)
-    _step_kernel(
-        state.vehicles, state.queue, state.log_share, state.step, state.demand_scale, headway,
-        *_kernel_constants(params),
-        x_new, q_new, ls_new, metrics, cell_out, path_lat, applied,
-    )
-    new_state = State(x_new, q_new, ls_new, state.step + 1, state.demand_scale)
-    return new_state, _output(metrics, cell_out, path_lat, applied)
+    new_state, _, output = _run_kernel(state, headway_m, params, 1)
+    return new_state, output
 
 
 @dataclass(frozen=True, eq=False)
@@ -543,32 +686,19 @@ class IntervalTotals:
 def advance(
     state: State, headway_m: np.ndarray, params: Params, n_steps: int
 ) -> tuple[State, IntervalTotals, StepOutput]:
-    """``n_steps`` calls of :func:`step` with the headway held (one control interval), without
-    the per-step Python objects: the same kernel, with two state buffers swapped in place.
+    """``n_steps`` steps with the headway held (one control interval), in one kernel call:
+    bit-identical to ``n_steps`` calls of :func:`step`, without their per-step Python costs.
 
     Returns:
         The state after the last step, the totals over the steps, and the last step's output.
     """
     if n_steps < 1:
         raise ValueError(f"n_steps must be >= 1, got {n_steps}")
-    B = state.batch_size
-    headway = _headway_batch(headway_m, B, params.network.num_links)
-    consts = _kernel_constants(params)
-    bufs = [_buffers(state, params)[:3], _buffers(state, params)[:3]]
-    _, _, _, metrics, cell_out, path_lat, applied = _buffers(state, params)
-    x, q, ls, t = state.vehicles, state.queue, state.log_share, state.step
-    totals = np.zeros((B, 6))
-    for i in range(n_steps):
-        xo, qo, lso = bufs[i % 2]
-        _step_kernel(x, q, ls, t, state.demand_scale, headway, *consts,
-                     xo, qo, lso, metrics, cell_out, path_lat, applied)
-        totals += metrics
-        x, q, ls, t = xo, qo, lso, t + 1
-    new_state = State(x, q, ls, t, state.demand_scale)
+    new_state, totals, output = _run_kernel(state, headway_m, params, int(n_steps))
     return (
         new_state,
-        IntervalTotals(totals[:, _M_TTT], totals[:, _M_DSUM], totals[:, _M_IN], totals[:, _M_OUT]),
-        _output(metrics, cell_out, path_lat, applied),
+        IntervalTotals(totals[_M_TTT], totals[_M_DSUM], totals[_M_IN], totals[_M_OUT]),
+        output,
     )
 
 

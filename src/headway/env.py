@@ -536,7 +536,7 @@ class HeadwayBatch:
         self.headway_m[idx] = _layout(self.params, cfg).base_headway_m
         obs = observe(self.state.take(idx), self.params, cfg)
         queued = np.zeros(idx.size)
-        in_net = fresh.vehicles.sum(axis=(1, 2))
+        in_net = fresh.vehicles_in_network()
         infos = [self._info(int(i), float(queued[j]), float(in_net[j]), 0, 0.0)
                  for j, i in enumerate(idx)]
         return obs, infos

@@ -1,51 +1,168 @@
-"""The index operations of the dynamics kernel, in one place.
+"""The index operations and vector maths of the dynamics kernel, in one place.
 
-The compiled kernel in :mod:`headway.dynamics` does every scatter-add, segment reduction and
-gather over the network's index arrays through these few functions, so that another backend
-(JAX's ``segment_sum``, CuPy) only has to re-implement this module. They work on one state's
-1-D arrays and are compiled with numba; called from Python they run as ordinary functions.
+The compiled kernel in :mod:`headway.dynamics` works on *lane blocks*: 2-D arrays of shape
+``(rows, lanes)`` whose rows are network elements (cells, slots, paths) and whose columns are
+independent states of the batch. Every scatter-add, segment reduction and exponential of the
+kernel goes through the functions here, each an inner loop over the lanes that the compiler turns
+into SIMD instructions. Another backend (JAX's ``segment_sum``, CuPy) only has to re-implement
+this module. The functions are compiled with numba; called from Python they run as ordinary
+functions. ``n`` is the number of lanes in use (the last block of a batch may be partial).
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
+_LOG2E = 1.4426950408889634
+# ln 2 split in a high part with trailing zero bits (exact products with small integers) and
+# the rest, for the Cody-Waite range reduction of exp.
+_LN2_HI = 0.6931471803691238
+_LN2_LO = 1.9082149292705877e-10
+# 1.5 * 2**52: adding it rounds a double to an integer held in the low mantissa bits.
+_ROUND_SHIFT = 6755399441055744.0
+_ROUND_SHIFT_BITS = 0x4338000000000000
+_EXP_MIN_ARG = -708.0  # exp below this is under 1e-307: returned as exp(-708) (see exp_lanes)
+_INV_FACTORIAL = tuple(1.0 / math.factorial(i) for i in range(14))
+(_F2, _F3, _F4, _F5, _F6, _F7, _F8, _F9, _F10, _F11, _F12, _F13) = _INV_FACTORIAL[2:]
+# log: mantissa and exponent bits of a double, and the atanh series 1 / (2 i + 1).
+_MANTISSA_MASK = 0x000FFFFFFFFFFFFF
+_ONE_BITS = 0x3FF0000000000000
+_TWO52_BITS = 0x4330000000000000  # 2**52: OR-ing a small integer in gives 2**52 + it, exactly
+_TWO52_PLUS_BIAS = 4503599627370496.0 + 1023.0
+_SQRT2 = 1.4142135623730951
+(_A1, _A2, _A3, _A4, _A5, _A6, _A7, _A8, _A9, _A10) = tuple(1.0 / (2 * i + 1) for i in range(1, 11))
+
 
 @njit(cache=True, inline="always")
-def scatter_add(values: np.ndarray, index: np.ndarray, out: np.ndarray) -> None:
-    """``out[index[i]] += values[i]`` for every i; entries with ``index[i] >= len(out)`` (the
-    sink) are dropped. ``out`` is a scratch array owned by the caller."""
+def scatter_add_lanes(values: np.ndarray, index: np.ndarray, out: np.ndarray, n: int) -> None:
+    """``out[index[i], :n] += values[i, :n]`` for every row i; rows with ``index[i] >=
+    len(out)`` (the sink) are dropped. ``out`` is a scratch block owned by the caller."""
     n_out = out.shape[0]
     for i in range(values.shape[0]):
-        j = index[i]
-        if j < n_out:
-            out[j] += values[i]
+        r = index[i]
+        if r < n_out:
+            for j in range(n):
+                out[r, j] += values[i, j]
 
 
 @njit(cache=True, inline="always")
-def scatter_min(values: np.ndarray, index: np.ndarray, out: np.ndarray) -> None:
-    """``out[index[i]] = min(out[index[i]], values[i])``; indices past the end are dropped."""
-    n_out = out.shape[0]
-    for i in range(values.shape[0]):
-        j = index[i]
-        if j < n_out and values[i] < out[j]:
-            out[j] = values[i]
+def gather_scatter_add_lanes(
+    values: np.ndarray, gather: np.ndarray, index: np.ndarray, out: np.ndarray, n: int
+) -> None:
+    """``out[index[i], :n] += values[gather[i], :n]`` for every i (e.g. cell latencies summed
+    into path latencies through the slots)."""
+    for i in range(gather.shape[0]):
+        g, r = gather[i], index[i]
+        for j in range(n):
+            out[r, j] += values[g, j]
 
 
 @njit(cache=True, inline="always")
-def segment_log_normalise(x: np.ndarray, starts: np.ndarray, out: np.ndarray) -> None:
-    """``out = x - logsumexp(x over its segment)`` for contiguous segments
-    ``[starts[w], starts[w + 1])``. Subtracting the segment maximum first keeps it finite."""
+def exp_lanes(x: np.ndarray, out: np.ndarray, scratch: np.ndarray, n: int) -> None:
+    """``out[:n] = exp(x[:n])`` for 1-D contiguous rows, vectorisable (libm's exp is not).
+
+    Cody-Waite reduction x = k ln 2 + r, |r| <= ln 2 / 2, then the degree-13 Taylor polynomial
+    of e^r (truncation error below 2e-16 relative) and 2^k added to the exponent bits. Accurate
+    to about 1 ulp; arguments above 709 overflow as in libm, arguments below -708 return
+    exp(-708) ~ 3e-308 instead of a denormal or 0 (callers only use it for terms that are
+    negligible next to 1, or guard it). ``scratch`` is a caller-owned row of the same length.
+    """
+    for j in range(n):
+        v = max(x[j], _EXP_MIN_ARG)
+        shifted = v * _LOG2E + _ROUND_SHIFT
+        k = shifted - _ROUND_SHIFT
+        r = (v - k * _LN2_HI) - k * _LN2_LO
+        p = _F13
+        p = p * r + _F12
+        p = p * r + _F11
+        p = p * r + _F10
+        p = p * r + _F9
+        p = p * r + _F8
+        p = p * r + _F7
+        p = p * r + _F6
+        p = p * r + _F5
+        p = p * r + _F4
+        p = p * r + _F3
+        p = p * r + _F2
+        p = p * r + 1.0
+        out[j] = p * r + 1.0
+        scratch[j] = shifted
+    out_bits = out.view(np.int64)
+    k_bits = scratch.view(np.int64)
+    for j in range(n):
+        out_bits[j] += (k_bits[j] - _ROUND_SHIFT_BITS) << 52
+
+
+@njit(cache=True, inline="always")
+def log_lanes(x: np.ndarray, out: np.ndarray, scratch: np.ndarray, n: int) -> None:
+    """``out[:n] = log(x[:n])`` for positive, normal, finite x in 1-D contiguous rows,
+    vectorisable (libm's log is not).
+
+    x = m 2^e with m in [sqrt(1/2), sqrt(2)), log m = 2 atanh(s), s = (m - 1) / (m + 1),
+    |s| < 0.172, summed to s^21 (truncation below 3e-17 relative). About 1 ulp. ``out`` must not
+    be ``x``; ``scratch`` is a caller-owned row.
+    """
+    x_bits = x.view(np.int64)
+    mantissa_bits = out.view(np.int64)
+    exponent_bits = scratch.view(np.int64)
+    for j in range(n):
+        bits = x_bits[j]
+        mantissa_bits[j] = (bits & _MANTISSA_MASK) | _ONE_BITS  # m in [1, 2)
+        exponent_bits[j] = (bits >> 52) | _TWO52_BITS  # 2^52 + biased exponent
+    for j in range(n):
+        m = out[j]
+        e = scratch[j] - _TWO52_PLUS_BIAS
+        big = m > _SQRT2
+        m = 0.5 * m if big else m
+        e = e + 1.0 if big else e
+        s = (m - 1.0) / (m + 1.0)
+        z = s * s
+        p = _A10
+        p = p * z + _A9
+        p = p * z + _A8
+        p = p * z + _A7
+        p = p * z + _A6
+        p = p * z + _A5
+        p = p * z + _A4
+        p = p * z + _A3
+        p = p * z + _A2
+        p = p * z + _A1
+        p = p * z
+        out[j] = e * _LN2_HI + (e * _LN2_LO + (2.0 * s + 2.0 * s * p))
+
+
+@njit(cache=True, inline="always")
+def segment_log_normalise_lanes(
+    x: np.ndarray, starts: np.ndarray, out: np.ndarray, scratch: np.ndarray, n: int
+) -> None:
+    """``out = x - logsumexp(x over its segment)`` per lane, for contiguous row segments
+    ``[starts[w], starts[w + 1])``. Subtracting the segment maximum first keeps it finite.
+
+    ``scratch`` is a caller-owned (4, lanes) block.
+    """
+    peak, total, term, spare = scratch[0], scratch[1], scratch[2], scratch[3]
     for w in range(starts.shape[0] - 1):
         a, b = starts[w], starts[w + 1]
-        peak = x[a]
+        for j in range(n):
+            peak[j] = x[a, j]
         for i in range(a + 1, b):
-            if x[i] > peak:
-                peak = x[i]
-        total = 0.0
+            for j in range(n):
+                peak[j] = max(peak[j], x[i, j])
+        for j in range(n):
+            total[j] = 0.0
         for i in range(a, b):
-            total += np.exp(x[i] - peak)
-        lse = peak + np.log(total)
+            for j in range(n):
+                spare[j] = x[i, j] - peak[j]
+            exp_lanes(spare, term, out[i], n)  # out[i] is free until written below
+            for j in range(n):
+                total[j] += term[j]
+        # total is in [1, b - a]: the segment maximum contributes exactly 1.
+        log_lanes(total, term, spare, n)
+        for j in range(n):
+            peak[j] += term[j]
         for i in range(a, b):
-            out[i] = x[i] - lse
+            for j in range(n):
+                out[i, j] = x[i, j] - peak[j]
