@@ -290,17 +290,21 @@ LANES = 32
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
-def _advance_kernel(
-    x, q, ls, tstep, dscale, headway, n_steps, dt, is_ctm, horizon, mu, demand, class_share,
-    cell_f, cell_link, link_f, link_ctrl, slot_cell, slot_path, slot_next_cell, slot_src,
-    slot_inv_link_len, path_od, path_first_cell, path_last_slot, od_start,
-    x_new, q_new, ls_new, totals, metrics, cell_out, path_lat, headway_applied,
+def _simulate_kernel(
+    x, q, ls, tstep, dscale, headway, n_steps, record_cells, dt, is_ctm, horizon, mu, demand,
+    class_share, cell_f, cell_link, link_f, link_ctrl, slot_cell, slot_path, slot_next_cell,
+    slot_src, slot_inv_link_len, path_od, path_first_cell, path_last_slot, od_start,
+    x_new, q_new, ls_new, totals, metrics, cell_out, path_lat, headway_applied, ls_trace,
 ):
-    """``n_steps`` steps for every state with the headway held. All batched arrays are
-    batch-last (the states on the last, contiguous axis): ``x`` (2, S, B), ``q`` and ``ls``
-    (2, P, B), ``headway`` (L, B); outputs likewise: the final state, ``totals`` (6, B) the
-    metrics summed over the steps, and the last step's ``metrics`` (6, B), ``cell_out``
-    (6, K, B), ``path_lat`` (P, B) and ``headway_applied`` (L, B).
+    """``n_steps`` steps for every state. The state arrays are batch-last (the states on the
+    last, contiguous axis): ``x`` (2, S, B), ``q`` and ``ls`` (2, P, B).
+
+    ``headway`` is (H, B, L): H = 1 holds it for all steps, H = n_steps gives each step its
+    own. Outputs: the final state (batch-last), ``totals`` (6, B) the metrics summed over the
+    steps, ``metrics`` (R, 6, B) and ``headway_applied`` (R, L, B) with R = n_steps (every
+    step) or 1 (the last step), and, for every step if ``record_cells`` else for the last,
+    ``cell_out`` (., 6, K, B), ``path_lat`` (., P, B) and ``ls_trace`` (., 2, P, B), the log
+    shares that the step's demand used.
 
     The batch is processed in lane blocks of up to LANES states, whose work arrays are
     (rows, lanes): every inner loop runs over the states of a block (SIMD), and a block stays
@@ -312,6 +316,7 @@ def _advance_kernel(
     P = q.shape[1]
     K = cell_f.shape[1]
     L = link_f.shape[1]
+    W = demand.shape[1]
     C = min(B, LANES)
     hw = np.empty((L, C))
     cell_o = np.empty((6, K, C))
@@ -340,7 +345,7 @@ def _advance_kernel(
     log_tmp = np.empty((P, C))
     per_lane = np.empty((6, C))  # the step's metrics
     sum_lane = np.empty((6, C))  # summed over the steps
-    base = np.empty(C)
+    base = np.empty((W, C))  # demand per OD this step [veh]
     scale_lane = np.empty(C)
     t_lane = np.empty(C, np.int64)
     tmp = np.empty((4, C))
@@ -362,19 +367,22 @@ def _advance_kernel(
                 for j in range(n):
                     qs[c, p, j] = q[c, p, off + np.uint64(j)]
                     lss[c, p, j] = ls[c, p, off + np.uint64(j)]
-        for li in range(L):
-            lo, hi, human = link_f[0, li], link_f[1, li], link_f[2, li]
-            if link_ctrl[li]:
-                for j in range(n):
-                    hw[li, j] = min(max(headway[li, off + np.uint64(j)], lo), hi)
-            else:
-                hw[li, :n] = human
         for j in range(n):
             bj = off + np.uint64(j)
             t_lane[j] = tstep[bj]
             scale_lane[j] = dscale[bj] * dt
         sum_lane[:, :n] = 0.0
-        for _ in range(n_steps):
+        for i in range(n_steps):
+            if i < headway.shape[0]:
+                # AV headway applied: controllable links clipped, the others human.
+                hrow = headway[i]
+                for li in range(L):
+                    lo, hi, human = link_f[0, li], link_f[1, li], link_f[2, li]
+                    if link_ctrl[li]:
+                        for j in range(n):
+                            hw[li, j] = min(max(hrow[off + np.uint64(j), li], lo), hi)
+                    else:
+                        hw[li, :n] = human
             # 1. Cell aggregates.
             av[:, :n] = 0.0
             hu[:, :n] = 0.0
@@ -394,8 +402,10 @@ def _advance_kernel(
                 inv_length = 1.0 / length
                 for j in range(n):
                     veh = av[k, j] + hu[k, j]
+                    occupied = veh > _TINY
+                    inv_veh = 1.0 / veh if occupied else 0.0
                     density = veh * inv_length
-                    alpha = av[k, j] / veh if veh > _TINY else alpha0
+                    alpha = av[k, j] * inv_veh if occupied else alpha0
                     # 2. Critical density (eq. 1), clamped below jam; diagram (eq. 3).
                     crit = min(critical_density_vpm(lanes, alpha, hw[link, j], human_h), nc_max)
                     flow = fundamental_flow_vps(density, crit, jam, v)
@@ -409,7 +419,7 @@ def _advance_kernel(
                     out = min(flow * dt, veh)
                     send[k, j] = out
                     receive[k, j] = max(jam - density, 0.0) * length
-                    leave[k, j] = out / veh if veh > _TINY else 0.0
+                    leave[k, j] = out * inv_veh
                 if is_ctm:
                     # CTM: send min(demand, capacity), receive min(capacity, supply).
                     for j in range(n):
@@ -428,20 +438,21 @@ def _advance_kernel(
             # 5. New demand joins the origin queues with the current route shares. Both
             # classes share their route weights when their rationality and history agree
             # (the common case): then one set of exponentials serves both.
-            same_classes = same_mu
-            if same_classes:
+            differ = 0
+            if same_mu:
                 for p in range(P):
                     for j in range(n):
-                        if lss[0, p, j] != lss[1, p, j]:
-                            same_classes = False
+                        differ += lss[0, p, j] != lss[1, p, j]
+            same_classes = same_mu and differ == 0
             for c in range(1 if same_classes else 2):
                 for p in range(P):
                     ops.exp_lanes(lss[c, p], share[c, p], tmp[0], n)
             entered[:n] = 0.0
+            for w in range(W):
+                for j in range(n):
+                    base[w, j] = demand[min(t_lane[j], horizon), w] * scale_lane[j]
             for p in range(P):
                 od = path_od[p]
-                for j in range(n):
-                    base[j] = demand[min(t_lane[j], horizon), od] * scale_lane[j]
                 queue_total[p, :n] = 0.0
                 for c in range(2):
                     cs = class_share[c, p]
@@ -449,7 +460,7 @@ def _advance_kernel(
                     for j in range(n):
                         # A share below e^-300 carries no vehicles: keeping it out keeps
                         # denormal numbers (100x slower arithmetic) out of the state.
-                        arrive = base[j] * cs * share[sc, p, j] if (
+                        arrive = base[od, j] * cs * share[sc, p, j] if (
                             lss[c, p, j] > _LOG_SHARE_ZERO) else 0.0
                         entered[j] += arrive
                         val = qs[c, p, j] + arrive
@@ -527,12 +538,34 @@ def _advance_kernel(
             for r in range(6):
                 for j in range(n):
                     sum_lane[r, j] += per_lane[r, j]
+            # Record the step: its metrics always (or the last step's), the rest if asked.
+            rec = i if metrics.shape[0] > 1 else 0
+            if rec == i or i == n_steps - 1:
+                for r in range(6):
+                    for j in range(n):
+                        metrics[rec, r, off + np.uint64(j)] = per_lane[r, j]
+                for li in range(L):
+                    for j in range(n):
+                        headway_applied[rec, li, off + np.uint64(j)] = hw[li, j]
+            rec = i if record_cells else 0
+            if record_cells or i == n_steps - 1:
+                for r in range(6):
+                    for k in range(K):
+                        for j in range(n):
+                            cell_out[rec, r, k, off + np.uint64(j)] = cell_o[r, k, j]
+                for p in range(P):
+                    for j in range(n):
+                        path_lat[rec, p, off + np.uint64(j)] = lat_p[p, j]
+                for c in range(2):
+                    for p in range(P):
+                        for j in range(n):
+                            ls_trace[rec, c, p, off + np.uint64(j)] = lss[c, p, j]
             xs, xn = xn, xs
             qs, qn = qn, qs
             lss, lsn = lsn, lss
             for j in range(n):
                 t_lane[j] += 1
-        # Store the block: its state after the last step (now in xs, qs, lss) and outputs.
+        # Store the block's state after the last step (now in xs, qs, lss) and its totals.
         for c in range(2):
             for s in range(S):
                 for j in range(n):
@@ -543,17 +576,7 @@ def _advance_kernel(
                     ls_new[c, p, off + np.uint64(j)] = lss[c, p, j]
         for r in range(6):
             for j in range(n):
-                metrics[r, off + np.uint64(j)] = per_lane[r, j]
                 totals[r, off + np.uint64(j)] = sum_lane[r, j]
-            for k in range(K):
-                for j in range(n):
-                    cell_out[r, k, off + np.uint64(j)] = cell_o[r, k, j]
-        for p in range(P):
-            for j in range(n):
-                path_lat[p, off + np.uint64(j)] = lat_p[p, j]
-        for li in range(L):
-            for j in range(n):
-                headway_applied[li, off + np.uint64(j)] = hw[li, j]
 
 
 def _kernel_constants(p: Params) -> tuple[Any, ...]:
@@ -591,61 +614,73 @@ def _batch_first(a: np.ndarray) -> np.ndarray:
 
 
 def _headway_batch(headway_m: np.ndarray, batch: int, links: int) -> np.ndarray:
-    """(B, L), (L,) or scalar headways [m] -> contiguous (L, B)."""
+    """(B, L), (L,) or scalar headways [m] -> contiguous (1, B, L) (held for every step)."""
     headway = np.asarray(headway_m, dtype=float)
     if headway.shape != (batch, links):
         headway = np.broadcast_to(headway, (batch, links))
-    return np.ascontiguousarray(headway.T)
+    return np.ascontiguousarray(headway)[None]
 
 
-def _output(metrics: np.ndarray, cell_out: np.ndarray, path_lat: np.ndarray,
-            applied: np.ndarray) -> StepOutput:
-    return StepOutput(
-        ttt_veh_s=metrics[_M_TTT],
-        density_sum_vpm=metrics[_M_DSUM],
-        vehicles_entered=metrics[_M_IN],
-        vehicles_exited=metrics[_M_OUT],
-        vehicles_in_network=metrics[_M_NET],
-        vehicles_queued=metrics[_M_QUEUE],
-        cell_av_veh=cell_out[_O_AV].T,
-        cell_human_veh=cell_out[_O_HU].T,
-        cell_density_vpm=cell_out[_O_RHO].T,
-        cell_critical_density_vpm=cell_out[_O_NC].T,
-        cell_outflow_vps=cell_out[_O_FLOW].T,
-        cell_latency_s=cell_out[_O_LAT].T,
-        path_latency_s=path_lat.T,
-        headway_applied_m=applied.T,
-    )
+@dataclass(frozen=True, eq=False)
+class _KernelRun:
+    """What one kernel call produced; arrays are batch-last as the kernel wrote them."""
 
+    state: State
+    totals: np.ndarray
+    """(6, B) metrics summed over the steps."""
+    metrics: np.ndarray
+    """(R, 6, B): every step's, or the last step's (R = 1)."""
+    cell_out: np.ndarray
+    path_lat: np.ndarray
+    headway_applied: np.ndarray
+    ls_trace: np.ndarray
 
-def _state_buffers(B: int, params: Params) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    net = params.network
-    return (np.empty((2, net.num_slots, B)), np.empty((2, net.num_paths, B)),
-            np.empty((2, net.num_paths, B)))
-
-
-def _output_buffers(B: int, params: Params) -> tuple[np.ndarray, ...]:
-    """Kernel outputs after the state: totals, metrics, cell_out, path_lat, headway_applied."""
-    net = params.network
-    return (np.empty((6, B)), np.empty((6, B)), np.empty((6, net.num_cells, B)),
-            np.empty((net.num_paths, B)), np.empty((net.num_links, B)))
+    def output(self, r: int = -1) -> StepOutput:
+        """Step ``r`` of the recorded ones as a :class:`StepOutput` of batch-first views."""
+        m, c = self.metrics[r], self.cell_out[r]
+        return StepOutput(
+            ttt_veh_s=m[_M_TTT],
+            density_sum_vpm=m[_M_DSUM],
+            vehicles_entered=m[_M_IN],
+            vehicles_exited=m[_M_OUT],
+            vehicles_in_network=m[_M_NET],
+            vehicles_queued=m[_M_QUEUE],
+            cell_av_veh=c[_O_AV].T,
+            cell_human_veh=c[_O_HU].T,
+            cell_density_vpm=c[_O_RHO].T,
+            cell_critical_density_vpm=c[_O_NC].T,
+            cell_outflow_vps=c[_O_FLOW].T,
+            cell_latency_s=c[_O_LAT].T,
+            path_latency_s=self.path_lat[r].T,
+            headway_applied_m=self.headway_applied[r].T,
+        )
 
 
 def _run_kernel(
-    state: State, headway_m: np.ndarray, params: Params, n_steps: int
-) -> tuple[State, np.ndarray, StepOutput]:
+    state: State, headway: np.ndarray, params: Params, n_steps: int,
+    record_steps: bool = False, record_cells: bool = False,
+) -> _KernelRun:
+    """Run ``n_steps`` steps. ``headway`` is (1 or n_steps, B, L), C-contiguous."""
     B = state.batch_size
-    headway = _headway_batch(headway_m, B, params.network.num_links)
-    x_new, q_new, ls_new = _state_buffers(B, params)
-    totals, *outputs = _output_buffers(B, params)
-    _advance_kernel(
+    net = params.network
+    S, P, K, L = net.num_slots, net.num_paths, net.num_cells, net.num_links
+    R = n_steps if record_steps else 1
+    Rc = n_steps if record_cells else 1
+    x_new, q_new, ls_new = (np.empty((2, S, B)), np.empty((2, P, B)), np.empty((2, P, B)))
+    run = _KernelRun(
+        State(_batch_first(x_new), _batch_first(q_new), _batch_first(ls_new),
+              state.step + n_steps, state.demand_scale),
+        totals=np.empty((6, B)), metrics=np.empty((R, 6, B)),
+        cell_out=np.empty((Rc, 6, K, B)), path_lat=np.empty((Rc, P, B)),
+        headway_applied=np.empty((R, L, B)), ls_trace=np.empty((Rc, 2, P, B)),
+    )
+    _simulate_kernel(
         _kernel_layout(state.vehicles), _kernel_layout(state.queue),
         _kernel_layout(state.log_share), state.step, state.demand_scale, headway, n_steps,
-        *_kernel_constants(params), x_new, q_new, ls_new, totals, *outputs,
+        record_cells, *_kernel_constants(params), x_new, q_new, ls_new, run.totals,
+        run.metrics, run.cell_out, run.path_lat, run.headway_applied, run.ls_trace,
     )
-    new_state = State(_batch_first(x_new), _batch_first(q_new), _batch_first(ls_new),
-                      state.step + n_steps, state.demand_scale)
-    return new_state, totals, _output(*outputs)
+    return run
 
 
 def step(state: State, headway_m: np.ndarray, params: Params) -> tuple[State, StepOutput]:
@@ -667,8 +702,9 @@ def step(state: State, headway_m: np.ndarray, params: Params) -> tuple[State, St
         the new state shares with the old. Batched arrays are batch-first views of batch-last
         storage (not C-contiguous for B > 1).
     """
-    new_state, _, output = _run_kernel(state, headway_m, params, 1)
-    return new_state, output
+    headway = _headway_batch(headway_m, state.batch_size, params.network.num_links)
+    run = _run_kernel(state, headway, params, 1)
+    return run.state, run.output()
 
 
 @dataclass(frozen=True, eq=False)
@@ -694,11 +730,13 @@ def advance(
     """
     if n_steps < 1:
         raise ValueError(f"n_steps must be >= 1, got {n_steps}")
-    new_state, totals, output = _run_kernel(state, headway_m, params, int(n_steps))
+    headway = _headway_batch(headway_m, state.batch_size, params.network.num_links)
+    run = _run_kernel(state, headway, params, int(n_steps))
+    t = run.totals
     return (
-        new_state,
-        IntervalTotals(totals[_M_TTT], totals[_M_DSUM], totals[_M_IN], totals[_M_OUT]),
-        output,
+        run.state,
+        IntervalTotals(t[_M_TTT], t[_M_DSUM], t[_M_IN], t[_M_OUT]),
+        run.output(),
     )
 
 
@@ -784,7 +822,6 @@ def rollout(
     )
     T, L = p.horizon_steps, p.network.num_links
     if callable(headway_schedule):
-        policy = headway_schedule
         B = state.batch_size if state is not None else 1
     else:
         sched = np.asarray(headway_schedule, dtype=float)
@@ -801,38 +838,56 @@ def rollout(
         B = state.batch_size if state is not None else sched.shape[1]
         sched = np.broadcast_to(sched, (T, B, L))
 
-        def policy(_s: State, k: int) -> np.ndarray:
-            return sched[k]
-
     if state is None:
         state = initial_state(p, B)
     s0 = state
-    records: dict[str, list[np.ndarray]] = {}
-    keys = [
-        f for f in StepOutput.__dataclass_fields__
-        if f != "headway_applied_m" and (record_cells or not f.startswith(("cell_", "path_")))
-    ]
-    heads, shares = [], []
-    for k in range(T):
-        if record_cells:
-            shares.append(np.exp(state.log_share))
-        state, out = step(state, policy(state, k), p)
-        heads.append(out.headway_applied_m)
-        for key in keys:
-            records.setdefault(key, []).append(getattr(out, key))
-    empty = np.zeros((T, B, 0))
-    stacked = {
-        key: (np.stack(records[key]) if key in records else empty)
-        for key in StepOutput.__dataclass_fields__ if key != "headway_applied_m"
-    }
+    if callable(headway_schedule):
+        # A feedback controller sees every state: one kernel call per step.
+        runs = []
+        for k in range(T):
+            head = _headway_batch(headway_schedule(state, k), state.batch_size, L)
+            runs.append(_run_kernel(state, head, p, 1, True, record_cells))
+            state = runs[-1].state
+    else:
+        runs = [_run_kernel(state, np.ascontiguousarray(sched), p, T, True, record_cells)]
+        state = runs[0].state
+
+    def series(field: str) -> np.ndarray:
+        parts = [getattr(r, field) for r in runs]
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+    metrics, applied = series("metrics"), series("headway_applied")  # (T, 6, B), (T, L, B)
+    cells: dict[str, np.ndarray] = {}
+    if record_cells:
+        cell_out = series("cell_out")  # (T, 6, K, B)
+        for name, row in _CELL_FIELDS.items():
+            cells[name] = cell_out[:, row].transpose(0, 2, 1)
+        cells["path_latency_s"] = series("path_lat").transpose(0, 2, 1)
+        path_share = np.exp(series("ls_trace")).transpose(0, 3, 1, 2)
+    else:
+        empty = np.zeros((T, B, 0))
+        cells = {name: empty for name in (*_CELL_FIELDS, "path_latency_s")}
+        path_share = np.zeros((T, B, 2, 0))
     return Rollout(
         params=p,
-        headway_m=np.stack(heads),
-        path_share=np.stack(shares) if shares else np.zeros((T, B, 2, 0)),
+        headway_m=applied.transpose(0, 2, 1),
+        ttt_veh_s=metrics[:, _M_TTT],
+        density_sum_vpm=metrics[:, _M_DSUM],
+        vehicles_entered=metrics[:, _M_IN],
+        vehicles_exited=metrics[:, _M_OUT],
+        vehicles_in_network=metrics[:, _M_NET],
+        vehicles_queued=metrics[:, _M_QUEUE],
+        path_share=path_share,
         vehicles_initial=s0.total_vehicles(),
         final_state=state,
-        **stacked,
+        **cells,
     )
+
+
+_CELL_FIELDS = {
+    "cell_av_veh": _O_AV, "cell_human_veh": _O_HU, "cell_density_vpm": _O_RHO,
+    "cell_critical_density_vpm": _O_NC, "cell_outflow_vps": _O_FLOW, "cell_latency_s": _O_LAT,
+}
 
 
 def with_demand_scale(state: State, scale: np.ndarray | float) -> State:
