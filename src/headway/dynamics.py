@@ -299,8 +299,8 @@ def _simulate_kernel(
     """``n_steps`` steps for every state. The state arrays are batch-last (the states on the
     last, contiguous axis): ``x`` (2, S, B), ``q`` and ``ls`` (2, P, B).
 
-    ``headway`` is (H, B, L): H = 1 holds it for all steps, H = n_steps gives each step its
-    own. Outputs: the final state (batch-last), ``totals`` (6, B) the metrics summed over the
+    ``headway`` is (H, B or 1, L): H = 1 holds it for all steps, H = n_steps gives each step
+    its own; a batch axis of 1 applies it to every state. Outputs: the final state (batch-last), ``totals`` (6, B) the metrics summed over the
     steps, ``metrics`` (R, 6, B) and ``headway_applied`` (R, L, B) with R = n_steps (every
     step) or 1 (the last step), and, for every step if ``record_cells`` else for the last,
     ``cell_out`` (., 6, K, B), ``path_lat`` (., P, B) and ``ls_trace`` (., 2, P, B), the log
@@ -378,11 +378,13 @@ def _simulate_kernel(
                 hrow = headway[i]
                 for li in range(L):
                     lo, hi, human = link_f[0, li], link_f[1, li], link_f[2, li]
-                    if link_ctrl[li]:
+                    if not link_ctrl[li]:
+                        hw[li, :n] = human
+                    elif hrow.shape[0] == 1:  # one headway for the whole batch
+                        hw[li, :n] = min(max(hrow[0, li], lo), hi)
+                    else:
                         for j in range(n):
                             hw[li, j] = min(max(hrow[off + np.uint64(j), li], lo), hi)
-                    else:
-                        hw[li, :n] = human
             # 1. Cell aggregates.
             av[:, :n] = 0.0
             hu[:, :n] = 0.0
@@ -614,9 +616,12 @@ def _batch_first(a: np.ndarray) -> np.ndarray:
 
 
 def _headway_batch(headway_m: np.ndarray, batch: int, links: int) -> np.ndarray:
-    """(B, L), (L,) or scalar headways [m] -> contiguous (1, B, L) (held for every step)."""
+    """(B, L), (L,) or scalar headways [m] -> contiguous (1, B or 1, L), held for every step
+    (a batch axis of 1 serves every state)."""
     headway = np.asarray(headway_m, dtype=float)
-    if headway.shape != (batch, links):
+    if headway.ndim < 2 or headway.shape[0] == 1:
+        headway = np.broadcast_to(headway, (1, links))
+    elif headway.shape != (batch, links):
         headway = np.broadcast_to(headway, (batch, links))
     return np.ascontiguousarray(headway)[None]
 
@@ -836,7 +841,8 @@ def rollout(
         if not np.all(np.isfinite(sched)):
             raise ValueError("headway schedule contains NaN or inf")
         B = state.batch_size if state is not None else sched.shape[1]
-        sched = np.broadcast_to(sched, (T, B, L))
+        if sched.shape[1] not in (1, B):
+            raise ValueError(f"headway schedule has batch size {sched.shape[1]}; state has {B}")
 
     if state is None:
         state = initial_state(p, B)
