@@ -73,9 +73,12 @@ class Params:
         return self.dt_s * self.horizon_steps
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(slots=True, eq=False)
 class State:
     """Batched simulation state (leading axis B). Immutable by convention: never written to.
+
+    State, StepOutput and IntervalTotals are slotted, not frozen, dataclasses: a frozen
+    dataclass's constructor costs about 7x more, paid on every step at B = 1.
 
     Attributes:
         vehicles: (B, 2, S) vehicles per path slot and class [veh].
@@ -116,7 +119,7 @@ def _per_state_sum(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a).reshape(a.shape[0], -1).sum(axis=1)
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(slots=True, eq=False)
 class StepOutput:
     """What one step produced. Per-state metrics have shape (B,), per-cell (B, K).
 
@@ -303,8 +306,8 @@ def _simulate_kernel(
     its own; a batch axis of 1 applies it to every state. Outputs: the final state (batch-last), ``totals`` (6, B) the metrics summed over the
     steps, ``metrics`` (R, 6, B) and ``headway_applied`` (R, L, B) with R = n_steps (every
     step) or 1 (the last step), and, for every step if ``record_cells`` else for the last,
-    ``cell_out`` (., 6, K, B), ``path_lat`` (., P, B) and ``ls_trace`` (., 2, P, B), the log
-    shares that the step's demand used.
+    ``cell_out`` (., 6, K, B) and ``path_lat`` (., P, B); with ``record_cells``, ``ls_trace``
+    (n_steps, 2, P, B) the log shares that each step's demand used.
 
     The batch is processed in lane blocks of up to LANES states, whose work arrays are
     (rows, lanes): every inner loop runs over the states of a block (SIMD), and a block stays
@@ -558,10 +561,11 @@ def _simulate_kernel(
                 for p in range(P):
                     for j in range(n):
                         path_lat[rec, p, off + np.uint64(j)] = lat_p[p, j]
+            if record_cells:
                 for c in range(2):
                     for p in range(P):
                         for j in range(n):
-                            ls_trace[rec, c, p, off + np.uint64(j)] = lss[c, p, j]
+                            ls_trace[i, c, p, off + np.uint64(j)] = lss[c, p, j]
             xs, xn = xn, xs
             qs, qn = qn, qs
             lss, lsn = lsn, lss
@@ -619,14 +623,13 @@ def _headway_batch(headway_m: np.ndarray, batch: int, links: int) -> np.ndarray:
     """(B, L), (L,) or scalar headways [m] -> contiguous (1, B or 1, L), held for every step
     (a batch axis of 1 serves every state)."""
     headway = np.asarray(headway_m, dtype=float)
-    if headway.ndim < 2 or headway.shape[0] == 1:
-        headway = np.broadcast_to(headway, (1, links))
-    elif headway.shape != (batch, links):
-        headway = np.broadcast_to(headway, (batch, links))
+    if headway.ndim != 2 or headway.shape[1] != links or headway.shape[0] not in (1, batch):
+        # np.broadcast_to costs microseconds: only when the shape needs it.
+        headway = np.broadcast_to(headway, (1, links) if headway.ndim < 2 else (batch, links))
     return np.ascontiguousarray(headway)[None]
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(slots=True, eq=False)
 class _KernelRun:
     """What one kernel call produced; arrays are batch-last as the kernel wrote them."""
 
@@ -665,7 +668,9 @@ def _run_kernel(
     state: State, headway: np.ndarray, params: Params, n_steps: int,
     record_steps: bool = False, record_cells: bool = False,
 ) -> _KernelRun:
-    """Run ``n_steps`` steps. ``headway`` is (1 or n_steps, B, L), C-contiguous."""
+    """Run ``n_steps`` steps. ``headway`` is (1 or n_steps, B or 1, L), C-contiguous.
+    ``record_steps`` keeps every step's metrics and headways (else the last step's),
+    ``record_cells`` every step's cell and path outputs and log shares."""
     B = state.batch_size
     net = params.network
     S, P, K, L = net.num_slots, net.num_paths, net.num_cells, net.num_links
@@ -677,7 +682,8 @@ def _run_kernel(
               state.step + n_steps, state.demand_scale),
         totals=np.empty((6, B)), metrics=np.empty((R, 6, B)),
         cell_out=np.empty((Rc, 6, K, B)), path_lat=np.empty((Rc, P, B)),
-        headway_applied=np.empty((R, L, B)), ls_trace=np.empty((Rc, 2, P, B)),
+        headway_applied=np.empty((R, L, B)),
+        ls_trace=np.empty((n_steps if record_cells else 0, 2, P, B)),
     )
     _simulate_kernel(
         _kernel_layout(state.vehicles), _kernel_layout(state.queue),
@@ -712,7 +718,7 @@ def step(state: State, headway_m: np.ndarray, params: Params) -> tuple[State, St
     return run.state, run.output()
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(slots=True, eq=False)
 class IntervalTotals:
     """Sums over the steps of :func:`advance`, each (B,)."""
 
