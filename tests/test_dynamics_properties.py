@@ -335,6 +335,43 @@ def test_batch_independence_large_batch() -> None:
         _check_batch_independence(p, state, h, members)
 
 
+def test_advance_over_several_lane_blocks_equals_member_steps() -> None:
+    """advance() over a batch of several lane blocks (and a partial one) equals, member by
+    member and bit for bit, the single-state step loop: the SIMD lanes and the scalar tail,
+    and the steps fused in one kernel call, compute the same numbers."""
+    from headway.dynamics import LANES, advance
+    from headway.scenario import load_scenario
+
+    p = make_params(load_scenario("braess-highway"))
+    B = 2 * LANES + 5
+    state, h = _evolved_batch(p, B, 5)
+    n = p.control_interval_steps
+    new, totals, last = advance(state, h, p, n)
+    for i in (0, 1, LANES - 1, LANES, 2 * LANES, B - 1):
+        s_i = state.take(slice(i, i + 1))
+        ttt = 0.0
+        for _ in range(n):
+            s_i, out_i = step(s_i, h[i:i + 1], p)
+            ttt += out_i.ttt_veh_s[0]
+        _assert_state_equal(new.take(slice(i, i + 1)), s_i)
+        assert totals.ttt_veh_s[i] == ttt
+        for f in StepOutput.__dataclass_fields__:
+            assert getattr(last, f)[i:i + 1].tobytes() == getattr(out_i, f).tobytes(), (i, f)
+
+
+def test_rollout_of_a_schedule_equals_the_feedback_path(braess_paper) -> None:
+    """A headway schedule runs as one kernel call; the same schedule given as a callable runs
+    step by step: both give the same series, bit for bit."""
+    p = make_params(braess_paper)
+    sched = headway_schedule_from_seed(braess_paper, 4, 9)
+    a = rollout(p, sched)
+    b = rollout(p, lambda _s, k: sched[k], state=initial_state(p, 4))
+    for f in ("headway_m", "path_share", "vehicles_initial", *(
+            f for f in StepOutput.__dataclass_fields__ if f != "headway_applied_m")):
+        assert getattr(a, f).tobytes() == getattr(b, f).tobytes(), f
+    _assert_state_equal(a.final_state, b.final_state)
+
+
 def test_step_does_not_mutate_or_alias_inputs(braess_paper) -> None:
     p = make_params(braess_paper)
     state, h = _evolved_batch(p, 4, 11)

@@ -287,9 +287,13 @@ _C_LEN, _C_V, _C_JAM, _C_LANES, _C_HH, _C_NCMAX, _C_MAXLAT, _C_ALPHA0 = range(8)
 _O_AV, _O_HU, _O_RHO, _O_NC, _O_FLOW, _O_LAT = range(6)
 # Columns of the per-step metrics table.
 _M_TTT, _M_DSUM, _M_IN, _M_OUT, _M_NET, _M_QUEUE = range(6)
-# States per lane block: the kernel's inner loops run over this many states at once (SIMD);
-# 32 keeps a braess-sized block's working set (~10 KiB) in L1.
-LANES = 32
+# States per lane block: the kernel's inner loops run over up to this many states (SIMD).
+# Long rows amortise each loop's set-up: on braess-paper 256 lanes ran 1.2x faster than 32
+# (benchmarks/bench_dynamics.py). Large networks get fewer lanes, so that a block's work
+# arrays stay within about BLOCK_BYTES (L2-sized).
+LANES = 256
+MIN_LANES = 16
+BLOCK_BYTES = 512 * 1024
 
 
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
@@ -311,7 +315,7 @@ def _simulate_kernel(
 
     The batch is processed in lane blocks of up to LANES states, whose work arrays are
     (rows, lanes): every inner loop runs over the states of a block (SIMD), and a block stays
-    in L1 for all its steps. Each step's arithmetic is the same whether it is taken alone or
+    in cache for all its steps. Each step's arithmetic is the same whether it is taken alone or
     within n_steps, so ``advance`` equals repeated ``step`` bit for bit.
     """
     B = x.shape[2]
@@ -320,7 +324,8 @@ def _simulate_kernel(
     K = cell_f.shape[1]
     L = link_f.shape[1]
     W = demand.shape[1]
-    C = min(B, LANES)
+    rows = L + 12 * K + 7 * S + 15 * P + W + 20  # rows of the work arrays below
+    C = min(B, LANES, max(MIN_LANES, BLOCK_BYTES // (8 * rows)))
     hw = np.empty((L, C))
     cell_o = np.empty((6, K, C))
     av, hu, rho, nc, lat = cell_o[_O_AV], cell_o[_O_HU], cell_o[_O_RHO], cell_o[_O_NC], cell_o[
