@@ -90,6 +90,36 @@ def peak_memory_mib(params: Params, api: str, batch: int) -> float:
     return peak / 2**20
 
 
+def step_call_breakdown(params: Params, batch: int) -> tuple[float, float]:
+    """(one ``step`` call, the kernel alone with reused buffers) [µs], best of 5 x 200."""
+    from headway import dynamics
+
+    net = params.network
+    state = initial_state(params, batch)
+    headway = np.broadcast_to(net.link_human_headway_m, (batch, net.num_links)).copy()
+    state, _ = step(state, headway, params)
+    held = dynamics._headway_batch(headway, batch, net.num_links)
+    run = dynamics._run_kernel(state, held, params, 1)
+    layouts = [dynamics._kernel_layout(a) for a in (state.vehicles, state.queue,
+                                                    state.log_share)]
+    outputs = (np.empty_like(layouts[0]), np.empty_like(layouts[1]), np.empty_like(layouts[2]),
+               run.totals, run.metrics, run.cell_out, run.path_lat, run.headway_applied,
+               run.ls_trace)
+    consts = dynamics._kernel_constants(params)
+
+    def best(fn: Callable[[], object]) -> float:
+        times = []
+        for _ in range(5):
+            t0 = time.perf_counter()
+            for _ in range(200):
+                fn()
+            times.append((time.perf_counter() - t0) / 200 * 1e6)
+        return min(times)
+
+    return best(lambda: step(state, headway, params)), best(lambda: dynamics._simulate_kernel(
+        *layouts, state.step, state.demand_scale, held, 1, False, *consts, *outputs))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="braess-paper")
@@ -118,6 +148,9 @@ def main() -> None:
             spread = f"{min(rates):,.0f}-{max(rates):,.0f}"
             print(f"{api:>14} {batch:5d} {rate:14,.0f} {spread:>23} {tgt} {ratio} "
                   f"{rate / AUTHORS_STEPS_PER_S:9.1f}x {mem:13.2f}")
+    total_us, kernel_us = step_call_breakdown(params, 1024)
+    print(f"one step() call at B = 1024: {total_us:.0f} µs; the kernel alone with reused "
+          f"buffers: {kernel_us:.0f} µs")
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak resident memory of this process: {rss:.0f} MiB; "
           f"load average at the end {os.getloadavg()[0]:.2f}")

@@ -101,9 +101,10 @@ def log_lanes(x: np.ndarray, out: np.ndarray, scratch: np.ndarray, n: int) -> No
     """``out[:n] = log(x[:n])`` for positive, normal, finite x in 1-D contiguous rows,
     vectorisable (libm's log is not).
 
-    x = m 2^e with m in [sqrt(1/2), sqrt(2)), log m = 2 atanh(s), s = (m - 1) / (m + 1),
-    |s| < 0.172, summed to s^21 (truncation below 3e-17 relative). About 1 ulp. ``out`` must not
-    be ``x``; ``scratch`` is a caller-owned row.
+    x = (1 + f) 2^e with 1 + f in [sqrt(1/2), sqrt(2)); log(1 + f) = f - f^2/2 + s (f^2/2 + R)
+    with s = f / (2 + f) and R the atanh series 2 (s^2/3 + s^4/5 + ...) to s^20 (the
+    arrangement of fdlibm's log, which keeps the exact f apart from the rounded terms).
+    Within 1 ulp. ``out`` must not be ``x``; ``scratch`` is a caller-owned row.
     """
     x_bits = x.view(np.int64)
     mantissa_bits = out.view(np.int64)
@@ -118,20 +119,22 @@ def log_lanes(x: np.ndarray, out: np.ndarray, scratch: np.ndarray, n: int) -> No
         big = m > _SQRT2
         m = 0.5 * m if big else m
         e = e + 1.0 if big else e
-        s = (m - 1.0) / (m + 1.0)
+        f = m - 1.0  # exact
+        s = f / (2.0 + f)
         z = s * s
-        p = _A10
-        p = p * z + _A9
-        p = p * z + _A8
-        p = p * z + _A7
-        p = p * z + _A6
-        p = p * z + _A5
-        p = p * z + _A4
-        p = p * z + _A3
-        p = p * z + _A2
-        p = p * z + _A1
-        p = p * z
-        out[j] = e * _LN2_HI + (e * _LN2_LO + (2.0 * s + 2.0 * s * p))
+        r = _A10
+        r = r * z + _A9
+        r = r * z + _A8
+        r = r * z + _A7
+        r = r * z + _A6
+        r = r * z + _A5
+        r = r * z + _A4
+        r = r * z + _A3
+        r = r * z + _A2
+        r = r * z + _A1
+        r = 2.0 * z * r
+        half_f2 = 0.5 * f * f
+        out[j] = e * _LN2_HI - ((half_f2 - (s * (half_f2 + r) + e * _LN2_LO)) - f)
 
 
 @njit(cache=True, inline="always")

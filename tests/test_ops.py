@@ -1,0 +1,100 @@
+"""The kernel's lane operations (``headway.ops``) against numpy references: scatter and
+segment reductions exactly, the vectorisable exp and log to within 1 ulp of libm."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numba import njit
+
+from headway import ops
+
+
+# The kernel inlines these functions and compiles them with fused multiply-adds; check that
+# flavour as well as the plain one that a Python call gets.
+@njit(fastmath={"contract"})
+def _exp_fma(x, out, scratch, n):
+    ops.exp_lanes(x, out, scratch, n)
+
+
+@njit(fastmath={"contract"})
+def _log_fma(x, out, scratch, n):
+    ops.log_lanes(x, out, scratch, n)
+
+
+def _ulps(got: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    return np.abs(got - ref) / np.spacing(np.abs(ref))
+
+
+@pytest.mark.parametrize("exp_lanes", [ops.exp_lanes, _exp_fma], ids=["plain", "fma"])
+def test_exp_lanes_within_one_ulp(exp_lanes) -> None:
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.uniform(-708.0, 0.0, 20_000), rng.uniform(-1.0, 1.0, 5_000),
+                        rng.uniform(0.0, 700.0, 5_000), [0.0, -0.5 * np.log(2.0), 1.0]])
+    out, scratch = np.empty_like(x), np.empty_like(x)
+    exp_lanes(x, out, scratch, x.size)
+    assert _ulps(out, np.exp(x)).max() <= 1.0
+    assert out[-3] == 1.0
+
+
+def test_exp_lanes_far_below_range_returns_the_floor_not_garbage() -> None:
+    x = np.array([-709.0, -1e4, -1e300])
+    out = np.empty(3)
+    ops.exp_lanes(x, out, np.empty(3), 3)
+    np.testing.assert_allclose(out, np.exp(-708.0), rtol=1e-15)
+
+
+def test_exp_lanes_only_touches_the_first_n() -> None:
+    x = np.zeros(8)
+    out = np.full(8, -1.0)
+    ops.exp_lanes(x, out, np.empty(8), 5)
+    np.testing.assert_array_equal(out, [1, 1, 1, 1, 1, -1, -1, -1])
+
+
+@pytest.mark.parametrize("log_lanes", [ops.log_lanes, _log_fma], ids=["plain", "fma"])
+def test_log_lanes_within_one_ulp(log_lanes) -> None:
+    rng = np.random.default_rng(1)
+    x = np.concatenate([rng.uniform(1.0, 64.0, 20_000), np.exp(rng.uniform(-700, 700, 10_000)),
+                        [1.0, 2.0, np.sqrt(2.0), np.nextafter(np.sqrt(2.0), 0), 1e-307]])
+    out, scratch = np.empty_like(x), np.empty_like(x)
+    log_lanes(x, out, scratch, x.size)
+    ref = np.log(x)
+    nonzero = ref != 0.0
+    assert _ulps(out[nonzero], ref[nonzero]).max() <= 1.0
+    assert out[x == 1.0][0] == 0.0
+
+
+def test_scatter_add_lanes_matches_numpy_and_drops_the_sink() -> None:
+    rng = np.random.default_rng(2)
+    values = rng.normal(size=(7, 6))
+    index = np.array([0, 2, 2, 4, 1, 4, 4])  # 4 = the sink of a 4-row output
+    out = np.zeros((4, 6))
+    ops.scatter_add_lanes(values, index, out, 5)
+    ref = np.zeros((5, 6))
+    np.add.at(ref, index, values)
+    np.testing.assert_allclose(out[:, :5], ref[:4, :5], rtol=1e-15)
+    np.testing.assert_array_equal(out[:, 5], 0.0)
+
+
+def test_gather_scatter_add_lanes() -> None:
+    values = np.arange(12.0).reshape(4, 3)
+    out = np.zeros((2, 3))
+    ops.gather_scatter_add_lanes(values, np.array([0, 3, 3, 1]), np.array([0, 0, 1, 1]), out, 3)
+    np.testing.assert_array_equal(out, [values[0] + values[3], values[3] + values[1]])
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e3, 1e6])
+def test_segment_log_normalise_lanes(scale: float) -> None:
+    rng = np.random.default_rng(3)
+    starts = np.array([0, 1, 4, 6])
+    x = rng.normal(size=(6, 5)) * scale
+    out = np.empty_like(x)
+    ops.segment_log_normalise_lanes(x, starts, out, np.empty((4, 5)), 5)
+    for a, b in zip(starts[:-1], starts[1:], strict=True):
+        seg = x[a:b]
+        peak = seg.max(axis=0)
+        ref = seg - (peak + np.log(np.exp(seg - peak).sum(axis=0)))
+        np.testing.assert_allclose(out[a:b], ref, rtol=1e-14, atol=1e-14 * scale)
+        # Shares of a segment sum to 1 (a one-path OD gets log share exactly 0).
+        np.testing.assert_allclose(np.exp(out[a:b]).sum(axis=0), 1.0, rtol=1e-13)
+    np.testing.assert_array_equal(out[0], 0.0)
