@@ -177,8 +177,9 @@ def check_step_invariants(p: Params, before: State, sched: np.ndarray, after: St
     fft = p.cell_free_flow_time_s
     assert np.all(out.cell_latency_s >= fft * (1 - REL))
     assert np.all(out.cell_latency_s <= np.maximum(p.cell_max_latency_s, fft) * (1 + REL))
-    np.testing.assert_allclose(out.path_latency_s, out.cell_latency_s @ net.cell_to_path,
-                               rtol=1e-12)
+    path_sum = np.zeros_like(out.path_latency_s)
+    np.add.at(path_sum, (slice(None), net.slot_path), out.cell_latency_s[:, net.slot_cell])
+    np.testing.assert_allclose(out.path_latency_s, path_sum, rtol=1e-12)
 
 
 def _run_case(case: Case) -> None:

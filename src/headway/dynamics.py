@@ -170,7 +170,7 @@ def make_params(scenario: Scenario, network: Network | None = None) -> Params:
     link_initial = np.array(
         [[lk.initial_av for lk in scenario.links], [lk.initial_human for lk in scenario.links]]
     )
-    slots_per_cell = net.slot_to_cell.sum(axis=0)
+    slots_per_cell = np.bincount(net.slot_cell, minlength=net.num_cells)
     per_slot = (
         link_initial[:, net.slot_link]
         / net.link_cells[net.slot_link]

@@ -118,21 +118,6 @@ class Network:
     path_first_cell: IntArray
     cell_default_av_share: FloatArray
     """AV share assumed on an empty cell: demand-weighted share of the ODs whose paths use it."""
-    # dense incidence matrices (small networks) used by ops.segment_sum
-    slot_to_cell: FloatArray
-    """(S, K) 0/1: which cell a slot sits in."""
-    slot_to_next_cell: FloatArray
-    """(S, K) 0/1: which cell a slot's outflow enters (zero row at a path's end)."""
-    path_to_first_cell: FloatArray
-    """(P, K) 0/1: the first cell of each path."""
-    cell_to_path: FloatArray
-    """(K, P) 0/1: the cells a path crosses (path latency = sum of its cells', eq. 5)."""
-    path_to_od: FloatArray
-    """(P, W) 0/1."""
-    cell_sort: IntArray
-    """Slots sorted by cell, and the start of each used cell's run, for segment minima."""
-    cell_sort_starts: IntArray
-    used_cells: IntArray
 
     @property
     def num_links(self) -> int:
@@ -183,7 +168,6 @@ class Network:
             for p in enumerate_paths(s, d):
                 paths.append(tuple(lidx[x] for x in p))
                 path_od.append(w)
-        P, W = len(paths), len(s.demand)
 
         slot_path, slot_cell = [], []
         path_first_slot, path_last_slot, path_first_cell = [], [], []
@@ -207,34 +191,19 @@ class Network:
         slot_src = np.where(is_first, S + slot_path_a, np.arange(S) - 1)
         slot_next_cell = np.where(is_last, K, np.roll(slot_cell_a, -1))
 
-        slot_to_cell = np.zeros((S, K))
-        slot_to_cell[np.arange(S), slot_cell_a] = 1.0
-        slot_to_next = np.zeros((S, K))
-        inner = ~is_last
-        slot_to_next[np.arange(S)[inner], slot_next_cell[inner]] = 1.0
-        path_to_first = np.zeros((P, K))
-        path_to_first[np.arange(P), np.array(path_first_cell, dtype=np.int64)] = 1.0
-        cell_to_path = np.zeros((K, P))
-        cell_to_path[slot_cell_a, slot_path_a] = 1.0
         path_od_a = np.array(path_od, dtype=np.int64)
-        path_to_od = np.zeros((P, W))
-        path_to_od[np.arange(P), path_od_a] = 1.0
-
-        order = np.argsort(slot_cell_a, kind="stable")
-        used_cells, starts = np.unique(slot_cell_a[order], return_index=True)
 
         # Empty-cell AV share: demand-weighted over the ODs using the cell.
         od_share = np.array([d.av_share for d in s.demand], dtype=float)
         od_weight = np.array(
             [max(sum(d.rates_vps), 1e-12) for d in s.demand], dtype=float
         )
+        # A simple path crosses a cell at most once: one slot per (cell, path) pair.
+        slot_od = path_od_a[slot_path_a]
         num = np.zeros(K)
         den = np.zeros(K)
-        for pi in range(P):
-            w = path_od[pi]
-            for ci in np.nonzero(cell_to_path[:, pi])[0]:
-                num[ci] += od_weight[w] * od_share[w]
-                den[ci] += od_weight[w]
+        np.add.at(num, slot_cell_a, od_weight[slot_od] * od_share[slot_od])
+        np.add.at(den, slot_cell_a, od_weight[slot_od])
         fallback = float(np.average(od_share, weights=od_weight))
         default_share = np.where(den > 0, num / np.maximum(den, 1e-300), fallback)
 
@@ -270,12 +239,4 @@ class Network:
             path_last_slot=ro(last_slot),
             path_first_cell=ro(np.array(path_first_cell, dtype=np.int64)),
             cell_default_av_share=ro(default_share),
-            slot_to_cell=ro(slot_to_cell),
-            slot_to_next_cell=ro(slot_to_next),
-            path_to_first_cell=ro(path_to_first),
-            cell_to_path=ro(cell_to_path),
-            path_to_od=ro(path_to_od),
-            cell_sort=ro(order),
-            cell_sort_starts=ro(starts),
-            used_cells=ro(used_cells),
         )
