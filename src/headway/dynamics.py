@@ -277,8 +277,18 @@ def link_latency_s(
     d (n_jam / f + (n_c - n_jam) / (v n_c)) on the congested branch), capped at
     ``max_latency_s`` because it diverges as f -> 0 at jam density [s]."""
     flow = fundamental_flow_vps(density_vpm, critical_vpm, jam_vpm, free_flow_speed_mps)
-    congested = min(length_m * density_vpm / max(flow, _TINY_FLOW_VPS), max_latency_s)
-    return length_m / free_flow_speed_mps if density_vpm <= critical_vpm else congested
+    return _latency_given_flow_s(length_m * density_vpm, density_vpm, critical_vpm, flow,
+                                 length_m / free_flow_speed_mps, max_latency_s)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _latency_given_flow_s(
+    vehicles: float, density_vpm: float, critical_vpm: float, flow_vps: float,
+    free_flow_time_s: float, max_latency_s: float,
+) -> float:
+    """Eq. 4 with the flow f(n) at hand: N / f on the congested branch, capped [s]."""
+    congested = min(vehicles / max(flow_vps, _TINY_FLOW_VPS), max_latency_s)
+    return free_flow_time_s if density_vpm <= critical_vpm else congested
 
 
 # Rows of the packed per-cell parameter table (one numba argument instead of many).
@@ -307,11 +317,13 @@ def _simulate_kernel(
     last, contiguous axis): ``x`` (2, S, B), ``q`` and ``ls`` (2, P, B).
 
     ``headway`` is (H, B or 1, L): H = 1 holds it for all steps, H = n_steps gives each step
-    its own; a batch axis of 1 applies it to every state. Outputs: the final state (batch-last), ``totals`` (6, B) the metrics summed over the
-    steps, ``metrics`` (R, 6, B) and ``headway_applied`` (R, L, B) with R = n_steps (every
-    step) or 1 (the last step), and, for every step if ``record_cells`` else for the last,
-    ``cell_out`` (., 6, K, B) and ``path_lat`` (., P, B); with ``record_cells``, ``ls_trace``
-    (n_steps, 2, P, B) the log shares that each step's demand used.
+    its own; a batch axis of 1 applies it to every state.
+
+    Outputs: the final state (batch-last); ``totals`` (6, B), the metrics summed over the
+    steps; ``metrics`` (R, 6, B) and ``headway_applied`` (R, L, B), with R = n_steps (every
+    step) or 1 (the last step); ``cell_out`` (., 6, K, B) and ``path_lat`` (., P, B), for every
+    step if ``record_cells`` else for the last; with ``record_cells``, ``ls_trace``
+    (n_steps, 2, P, B), the log shares that each step's demand used.
 
     The batch is processed in lane blocks of up to LANES states, whose work arrays are
     (rows, lanes): every inner loop runs over the states of a block (SIMD), and a block stays
@@ -366,7 +378,7 @@ def _simulate_kernel(
         # Unsigned batch offsets: numba then skips its negative-index wraparound, which
         # would otherwise keep these loops from vectorising (3x slower here).
         off = np.uint64(b0)
-        # Load the block; AV headway applied: controllable links clipped, others human.
+        # Load the block's state.
         for c in range(2):
             for s in range(S):
                 for j in range(n):
@@ -419,9 +431,9 @@ def _simulate_kernel(
                     # 2. Critical density (eq. 1), clamped below jam; diagram (eq. 3).
                     crit = min(critical_density_vpm(lanes, alpha, hw[link, j], human_h), nc_max)
                     flow = fundamental_flow_vps(density, crit, jam, v)
-                    # 4. Latency (eq. 4), as in link_latency_s with the flow at hand.
-                    congested = min(veh / max(flow, _TINY_FLOW_VPS), max_lat)
-                    lat[k, j] = free_time if density <= crit else congested
+                    # 4. Latency (eq. 4).
+                    lat[k, j] = _latency_given_flow_s(veh, density, crit, flow, free_time,
+                                                      max_lat)
                     rho[k, j] = density
                     nc[k, j] = crit
                     # 3. Sending and receiving [veh per step]: the paper model sends f(n) dt
