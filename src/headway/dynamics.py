@@ -1,9 +1,11 @@
 """Mixed-autonomy network dynamics: one pure, batched step (paper eqs. 1-7, DESIGN §1).
 
 ``step(state, headway_m, params) -> (state, output)`` advances B independent states by one time
-step of ``params.dt_s`` seconds. Inputs are never mutated. Everything is SI: metres, seconds,
-vehicles. The same function serves single simulations, the Gymnasium environments, the batched
-vector environment, the open-loop optimiser and the experiments.
+step of ``params.dt_s`` seconds; ``advance`` takes n steps with the headway held, ``rollout`` a
+whole horizon. Inputs are never mutated. Everything is SI: metres, seconds, vehicles. All three
+run one compiled kernel, ``_simulate_kernel``, which serves single simulations, the Gymnasium
+environments, the batched vector environment, the open-loop optimiser and the experiments. It
+keeps the states on the innermost axis (SIMD across states; docs/benchmarks.md).
 
 Class axis: index 0 is autonomous vehicles (AV), index 1 human-driven vehicles.
 """
