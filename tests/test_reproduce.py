@@ -101,6 +101,21 @@ def test_optimiser_runs_write_a_schedule_that_resimulates(tmp_path: Path) -> Non
     assert out["ttt_veh_h"] <= base["uniform"]["ttt_veh_h"] + 1e-9
 
 
+def test_train_runs_apply_the_budgets_environment_count_and_lr_schedule(tmp_path: Path) -> None:
+    """A budget's n_envs and lr_schedule reach the trained model's config (the quick budget
+    sets both)."""
+    quick = [s for s in plan(BUDGETS["quick"]) if s.kind == "train"]
+    assert all(s.setting("n_envs") == 16 and s.setting("lr_schedule") == "constant"
+               for s in quick)
+    spec = RunSpec("train", "two-route", 0, settings=(
+        ("hp", "fast"), ("lr_schedule", "constant"), ("n_envs", 2), ("timesteps", 128)))
+    out = execute(spec, str(tmp_path))
+    cfg = json.loads((Path(out["model_dir"]) / "config.json").read_text())
+    assert cfg["training"]["n_envs"] == 2
+    assert cfg["training"]["params"]["lr_schedule"] == "constant"
+    assert cfg["hp"] == "fast"  # the fast preset's schedule is linear: the setting overrides it
+
+
 # --------------------------------------------------------------------------- paradox
 
 

@@ -17,7 +17,7 @@ run, and every reader of the results, can load exactly what was simulated.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -69,6 +69,8 @@ class Budget:
     gif_frames: int
     eval_freq: int = 0
     n_envs: int | None = None
+    lr_schedule: str | None = None
+    """PPO learning-rate schedule, ``constant`` or ``linear``; None keeps the preset's."""
     notes: str = ""
 
     def timesteps(self, scenario: str) -> int:
@@ -88,7 +90,10 @@ BUDGETS: dict[str, Budget] = {
     "quick": Budget(
         name="quick", seeds=5, train_timesteps={"*": 30_000}, hp="fast",
         mu_values=(1e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0), alpha_values=ALPHA_VALUES,
-        cma_budget=1500, constant_budget=150, gif_frames=30,
+        cma_budget=1500, constant_budget=150, gif_frames=30, n_envs=16, lr_schedule="constant",
+        # 16 environments and a constant learning rate: at 30k decisions these trained better
+        # policies on all three Table 1 networks than the fast preset's 32 environments with a
+        # linearly decaying rate (tuned for 300k decisions); figures in docs/benchmarks.md.
         notes="minutes-scale: 30k decisions per training run instead of the paper's 400k",
     ),
     "paper": Budget(
@@ -118,6 +123,8 @@ def plan(budget: Budget) -> list[RunSpec]:
             train_settings["eval_freq"] = budget.eval_freq
         if budget.n_envs:
             train_settings["n_envs"] = budget.n_envs
+        if budget.lr_schedule:
+            train_settings["lr_schedule"] = budget.lr_schedule
         for seed in range(budget.seeds):
             specs.append(RunSpec("train", scenario, seed, mu, alpha,
                                  tuple(sorted(train_settings.items()))))
@@ -215,6 +222,10 @@ def _execute_train(spec: RunSpec, sc: Scenario, out_dir: Path) -> dict[str, Any]
         checkpoint_freq=max(budget_ts, 1),
         **({"n_envs": int(spec.setting("n_envs"))} if spec.setting("n_envs") else {}),
     )
+    if spec.setting("lr_schedule"):
+        tp = cfg.training
+        cfg = replace(cfg, training=replace(tp, params=replace(
+            tp.params, lr_schedule=str(spec.setting("lr_schedule")))))
     result = train(cfg, run_dir, progress=False)
     params = make_params(sc)
     policy = load_policy(run_dir, "best")
