@@ -662,9 +662,9 @@ class _KernelRun:
     headway_applied: np.ndarray
     ls_trace: np.ndarray
 
-    def output(self, r: int = -1) -> StepOutput:
-        """Step ``r`` of the recorded ones as a :class:`StepOutput` of batch-first views."""
-        m, c = self.metrics[r], self.cell_out[r]
+    def output(self) -> StepOutput:
+        """The last step as a :class:`StepOutput` of batch-first views."""
+        m, c = self.metrics[-1], self.cell_out[-1]
         return StepOutput(
             ttt_veh_s=m[_M_TTT],
             density_sum_vpm=m[_M_DSUM],
@@ -678,8 +678,8 @@ class _KernelRun:
             cell_critical_density_vpm=c[_O_NC].T,
             cell_outflow_vps=c[_O_FLOW].T,
             cell_latency_s=c[_O_LAT].T,
-            path_latency_s=self.path_lat[r].T,
-            headway_applied_m=self.headway_applied[r].T,
+            path_latency_s=self.path_lat[-1].T,
+            headway_applied_m=self.headway_applied[-1].T,
         )
 
 

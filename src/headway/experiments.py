@@ -17,7 +17,7 @@ run, and every reader of the results, can load exactly what was simulated.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -221,11 +221,8 @@ def _execute_train(spec: RunSpec, sc: Scenario, out_dir: Path) -> dict[str, Any]
         seed=spec.seed, eval_freq=int(spec.setting("eval_freq", 0) or 0),
         checkpoint_freq=max(budget_ts, 1),
         **({"n_envs": int(spec.setting("n_envs"))} if spec.setting("n_envs") else {}),
+        lr_schedule=spec.setting("lr_schedule"),
     )
-    if spec.setting("lr_schedule"):
-        tp = cfg.training
-        cfg = replace(cfg, training=replace(tp, params=replace(
-            tp.params, lr_schedule=str(spec.setting("lr_schedule")))))
     result = train(cfg, run_dir, progress=False)
     params = make_params(sc)
     policy = load_policy(run_dir, "best")

@@ -433,10 +433,14 @@ class TrainConfig:
     @classmethod
     def create(
         cls, scenario: str, algo: str = "ppo", hp: str = "fast", *,
-        timesteps: int | None = None, n_envs: int | None = None, **kwargs: Any,
+        timesteps: int | None = None, n_envs: int | None = None,
+        lr_schedule: Literal["constant", "linear"] | None = None, **kwargs: Any,
     ) -> TrainConfig:
-        """A config from a preset, with ``timesteps`` and ``n_envs`` defaulting to the preset's."""
+        """A config from a preset, with ``timesteps``, ``n_envs`` and the learning-rate
+        schedule defaulting to the preset's."""
         tp = preset(algo, hp)
+        if lr_schedule is not None:
+            tp = replace(tp, params=replace(tp.params, lr_schedule=lr_schedule))
         if n_envs is not None:
             tp = replace(tp, n_envs=int(n_envs))
             p = tp.params
