@@ -31,7 +31,8 @@ from collections.abc import Callable
 import numpy as np
 
 from headway import initial_state, load_scenario, make_params, rollout, step
-from headway.dynamics import Params, advance
+from headway.core.dynamics import advance
+from headway.core.params import Params
 
 TARGETS = {1: 20_000.0, 1024: 5_000_000.0}
 AUTHORS_STEPS_PER_S = 9_000.0
@@ -92,7 +93,7 @@ def peak_memory_mib(params: Params, api: str, batch: int) -> float:
 
 def step_call_breakdown(params: Params, batch: int) -> tuple[float, float]:
     """(one ``step`` call, the kernel alone with reused buffers) [µs], best of 5 x 200."""
-    from headway import dynamics
+    from headway.core import dynamics
 
     net = params.network
     state = initial_state(params, batch)

@@ -42,9 +42,9 @@ from rich.console import Console
 from rich.table import Table
 
 from headway import train as tr
-from headway.dynamics import make_params
+from headway.core.params import make_params
+from headway.core.parse import load_scenario
 from headway.env import HeadwayEnv
-from headway.scenario import load_scenario
 
 AUTHORS_STEPS_PER_S = 430.0
 console = Console(width=170)

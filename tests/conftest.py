@@ -21,15 +21,16 @@ import json
 import math
 import tomllib
 from dataclasses import dataclass
-from importlib import resources
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 from hypothesis import strategies as st
 
-from headway.scenario import CRITICAL_DENSITY_MARGIN, Scenario, parse_scenario
+from headway.core.builtins import builtin_path
+from headway.core.parse import parse_scenario
+from headway.core.scenario import Scenario
+from headway.core.spec import CRITICAL_DENSITY_MARGIN
 
 HYPOTHESIS_SOURCE = "<hypothesis>"
 
@@ -43,8 +44,7 @@ _UNIT = st.floats(0.0, 1.0)
 
 def builtin_scenario_dict(name: str) -> dict[str, Any]:
     """The parsed TOML document of a built-in scenario (a fresh, mutable copy)."""
-    path = Path(str(resources.files("headway") / "scenarios" / f"{name}.toml"))
-    return tomllib.loads(path.read_text(encoding="utf-8"))
+    return tomllib.loads(builtin_path(name).read_text(encoding="utf-8"))
 
 
 def minimal_scenario_dict() -> dict[str, Any]:
@@ -295,7 +295,7 @@ def minimal_dict() -> dict[str, Any]:
 @pytest.fixture(scope="session")
 def two_route() -> Scenario:
     """The built-in ``two-route`` scenario."""
-    from headway.scenario import load_scenario
+    from headway.core.parse import load_scenario
 
     return load_scenario("two-route")
 
@@ -303,6 +303,6 @@ def two_route() -> Scenario:
 @pytest.fixture(scope="session")
 def braess_paper() -> Scenario:
     """The built-in ``braess-paper`` scenario."""
-    from headway.scenario import load_scenario
+    from headway.core.parse import load_scenario
 
     return load_scenario("braess-paper")

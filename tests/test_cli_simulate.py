@@ -15,9 +15,11 @@ from conftest import minimal_scenario_dict, to_toml
 from typer.testing import CliRunner
 
 from headway.cli import app
-from headway.dynamics import make_params, rollout
-from headway.io import read_schedule_csv, schedule_to_csv
-from headway.scenario import builtin_names, load_scenario
+from headway.core.builtins import builtin_names
+from headway.core.dynamics import rollout
+from headway.core.params import make_params
+from headway.core.parse import load_scenario
+from headway.core.schedule import read_schedule_csv, schedule_to_csv
 
 SUMMARY_KEYS = {"ttt_veh_h", "density_sum", "vehicles_initial", "vehicles_entered",
                 "vehicles_exited", "vehicles_in_network", "vehicles_queued"}

@@ -14,16 +14,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from headway.dynamics import (
-    critical_density_vpm,
-    fundamental_flow_vps,
-    initial_state,
-    link_latency_s,
-    make_params,
-    rollout,
-    step,
-)
-from headway.scenario import CRITICAL_DENSITY_MARGIN, parse_scenario
+from headway.core.dynamics import initial_state, rollout, step
+from headway.core.kernel import critical_density_vpm, fundamental_flow_vps, link_latency_s
+from headway.core.params import make_params
+from headway.core.parse import parse_scenario
+from headway.core.spec import CRITICAL_DENSITY_MARGIN
 
 # ------------------------------------------------------------------- eq. 1: capacity formula
 

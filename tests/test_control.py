@@ -13,9 +13,10 @@ from typer.testing import CliRunner
 
 from headway import control as hc
 from headway.cli_control import evaluate, optimize
-from headway.dynamics import Params, initial_state, make_params, rollout
-from headway.io import read_schedule_csv, schedule_to_csv
-from headway.scenario import load_scenario
+from headway.core.dynamics import initial_state, rollout
+from headway.core.params import Params, make_params
+from headway.core.parse import load_scenario
+from headway.core.schedule import read_schedule_csv, schedule_to_csv
 
 JSON_KEYS = {"controller", "ttt_veh_h", "density_sum", "improvement_vs_uniform_pct",
              "improvement_vs_minimum_pct"}

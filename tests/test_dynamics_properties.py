@@ -21,15 +21,9 @@ from conftest import (
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from headway.dynamics import (
-    Params,
-    State,
-    StepOutput,
-    initial_state,
-    make_params,
-    rollout,
-    step,
-)
+from headway.core.dynamics import initial_state, rollout, step
+from headway.core.params import Params, make_params
+from headway.core.state import State, StepOutput
 
 REL = 1e-9
 PROPERTY_SETTINGS = settings(
@@ -282,7 +276,7 @@ def test_determinism_bitwise(case: Case) -> None:
 
 @pytest.mark.parametrize("name", ["braess-paper", "braess-highway", "two-route"])
 def test_determinism_builtin(name: str) -> None:
-    from headway.scenario import load_scenario
+    from headway.core.parse import load_scenario
 
     p = make_params(load_scenario(name))
     sched = np.linspace(p.network.link_av_headway_min_m, p.network.link_av_headway_max_m,
@@ -326,7 +320,7 @@ def test_batch_independence_serial(sc, seed) -> None:
 
 def test_batch_independence_large_batch() -> None:
     """In a large batch every member still equals its own single-state step, bitwise."""
-    from headway.scenario import load_scenario
+    from headway.core.parse import load_scenario
 
     rng = np.random.default_rng(3)
     for name, B in (("braess-paper", 300), ("braess-highway", 256)):
@@ -340,8 +334,9 @@ def test_advance_over_several_lane_blocks_equals_member_steps() -> None:
     """advance() over a batch of several lane blocks (and a partial one) equals, member by
     member and bit for bit, the single-state step loop: the SIMD lanes and the scalar tail,
     and the steps fused in one kernel call, compute the same numbers."""
-    from headway.dynamics import LANES, advance
-    from headway.scenario import load_scenario
+    from headway.core.dynamics import advance
+    from headway.core.kernel import LANES
+    from headway.core.parse import load_scenario
 
     p = make_params(load_scenario("braess-highway"))
     B = 2 * LANES + 5

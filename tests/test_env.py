@@ -12,9 +12,12 @@ import numpy as np
 import pytest
 
 import headway
-from headway import dynamics
 from headway import env as henv
-from headway.dynamics import initial_state, make_params, rollout
+from headway.core import dynamics
+from headway.core.dynamics import initial_state, rollout
+from headway.core.params import make_params
+from headway.core.parse import load_scenario
+from headway.core.state import StepOutput
 from headway.env import (
     ENV_IDS,
     EnvConfig,
@@ -25,7 +28,6 @@ from headway.env import (
     observe,
     register_envs,
 )
-from headway.scenario import load_scenario
 
 RANDOM = {"demand_scale_range": (0.7, 1.3), "vehicles_scale_range": (0.8, 1.2)}
 
@@ -392,7 +394,7 @@ def test_interval_advance_matches_dynamics_step_loop(scenario: str) -> None:
             np.testing.assert_array_equal(getattr(s1, f), getattr(s2, f))
         for x, y in ((c1, c2), (t1, t2), (d1, d2)):
             np.testing.assert_array_equal(x, y)
-        for f in dynamics.StepOutput.__dataclass_fields__:
+        for f in StepOutput.__dataclass_fields__:
             np.testing.assert_array_equal(getattr(o1, f), getattr(o2, f), err_msg=f)
         state = s1
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from numba import njit
 
-from headway import ops
+from headway.core import ops
 
 
 # The kernel inlines these functions and compiles them with fused multiply-adds; check that

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from headway.cli import main
+from headway.core.parse import load_scenario
 from headway.experiments import BUDGETS, TABLE_SCENARIOS, execute, plan
 from headway.paradox import SearchSpace, Variant, base_variant, build_scenario, search, simplify
 from headway.runner import RunSpec, load_result, result_path, run_all
-from headway.scenario import load_scenario
 
 
 def _baseline_specs() -> list[RunSpec]:

@@ -14,16 +14,12 @@ import pytest
 from conftest import builtin_scenario_dict, minimal_scenario_dict, scenario_dicts, to_toml
 from hypothesis import given, settings
 
-from headway.dynamics import initial_state, make_params, step
-from headway.network import enumerate_paths
-from headway.scenario import (
-    DemandSpec,
-    ScenarioError,
-    builtin_descriptions,
-    builtin_names,
-    load_scenario,
-    parse_scenario,
-)
+from headway.core.builtins import builtin_descriptions, builtin_names
+from headway.core.dynamics import initial_state, step
+from headway.core.params import make_params
+from headway.core.parse import load_scenario, parse_scenario
+from headway.core.paths import enumerate_paths
+from headway.core.spec import DemandSpec, ScenarioError
 
 SRC = "scenarios/bad.toml"
 
@@ -346,9 +342,12 @@ def test_auto_paths_k_shortest_in_a_braess_graph(braess_paper) -> None:
     """Without parallel links: the k shortest simple paths by free-flow time."""
     d = replace(braess_paper.demand[0], paths=None)
 
-    def limited(k: int):  # not re-validated: link 4's initial vehicles need path 0-4-3
+    # Without initial vehicles: with k < 3, link 4's would lie on no path (invalid).
+    empty = tuple(replace(lk, initial_av=0.0, initial_human=0.0) for lk in braess_paper.links)
+
+    def limited(k: int):
         rc = replace(braess_paper.route_choice, max_paths_per_od=k)
-        return replace(braess_paper, demand=(d,), route_choice=rc, link_index={})
+        return replace(braess_paper, demand=(d,), route_choice=rc, links=empty)
 
     # Free-flow times: 0-2 and 1-3 take 8000 / 30 s, 0-4-3 takes 9000 / 30 s.
     assert enumerate_paths(limited(2), d) == [("0", "2"), ("1", "3")]

@@ -18,8 +18,9 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from headway import train as tr  # noqa: E402
-from headway.dynamics import make_params, rollout  # noqa: E402
-from headway.scenario import load_scenario  # noqa: E402
+from headway.core.dynamics import rollout  # noqa: E402
+from headway.core.params import make_params
+from headway.core.parse import load_scenario  # noqa: E402
 
 EXPECTED_FILES = {"model.zip", "config.json", "eval.csv", "evaluation.json", "best_model.zip",
                   "normalization.json", "best_normalization.json", "vecnormalize.pkl",

@@ -3,27 +3,25 @@ capacity, drivers re-choose routes by exponential weights, and controllers set t
 
 Implements Ma & Mehr, "Learning to Influence Vehicles' Routing in Mixed-Autonomy Networks by
 Dynamically Controlling the Headway of Autonomous Cars", ICRA 2023. Importing this package is
-light: torch, Stable-Baselines3 and matplotlib load only when a function needs them.
+light: torch, Stable-Baselines3 and matplotlib load only when a function needs them. The
+layout of the subpackages is described in docs/architecture.md.
 """
 
-from headway.dynamics import (
-    Params,
-    Rollout,
-    State,
-    StepOutput,
-    Summary,
-    initial_state,
-    make_params,
-    rollout,
-    step,
-)
+from headway.core.builtins import builtin_names
+from headway.core.dynamics import Rollout, Summary, advance, initial_state, rollout, step
+from headway.core.network import Network
+from headway.core.params import Params, make_params
+from headway.core.parse import load_scenario
+from headway.core.paths import enumerate_paths
+from headway.core.scenario import Scenario
+from headway.core.spec import ScenarioError
+from headway.core.state import IntervalTotals, State, StepOutput
 from headway.env import make_env, register_envs
-from headway.network import Network, enumerate_paths
-from headway.scenario import Scenario, ScenarioError, builtin_names, load_scenario
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "IntervalTotals",
     "Network",
     "Params",
     "Rollout",
@@ -32,6 +30,7 @@ __all__ = [
     "State",
     "StepOutput",
     "Summary",
+    "advance",
     "builtin_names",
     "enumerate_paths",
     "initial_state",

@@ -17,13 +17,12 @@ from headway.cli_assign import assign
 from headway.cli_control import evaluate, optimize
 from headway.cli_train import train
 from headway.control import controller_from_spec
-from headway.dynamics import Rollout, make_params, rollout
-from headway.io import (
-    atomic_write_json,
-    atomic_write_text,
-    csv_text,
-)
-from headway.scenario import ScenarioError, builtin_descriptions, load_scenario
+from headway.core.builtins import builtin_descriptions
+from headway.core.dynamics import Rollout, rollout
+from headway.core.files import atomic_write_json, atomic_write_text, csv_text
+from headway.core.params import make_params
+from headway.core.parse import load_scenario
+from headway.core.spec import ScenarioError
 
 app = typer.Typer(
     name="headway",
@@ -139,8 +138,8 @@ def paradox(
     """Search variants of braess-paper where the minimum AV headway raises TTT above uniform."""
     from rich.progress import Progress
 
+    from headway.core.write import scenario_to_toml
     from headway.paradox import SearchSpace, build_scenario, search
-    from headway.scenario import scenario_to_toml
 
     if samples < 1:
         raise fail(f"--samples must be >= 1, got {samples}")

@@ -28,9 +28,12 @@ from headway.control import (
     improvement_pct,
     plot_convergence,
 )
-from headway.dynamics import Params, make_params
-from headway.io import atomic_write_json, atomic_write_text, schedule_to_csv
-from headway.scenario import Scenario, ScenarioError, load_scenario
+from headway.core.files import atomic_write_json, atomic_write_text
+from headway.core.params import Params, make_params
+from headway.core.parse import load_scenario
+from headway.core.scenario import Scenario
+from headway.core.schedule import schedule_to_csv
+from headway.core.spec import ScenarioError
 
 __all__ = ["evaluate", "evaluation_table", "optimize", "optimize_report"]
 

@@ -18,8 +18,9 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from headway.core.parse import load_scenario
+from headway.core.spec import ScenarioError
 from headway.env import EnvConfig
-from headway.scenario import ScenarioError, load_scenario
 
 __all__ = ["train"]
 

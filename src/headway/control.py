@@ -41,16 +41,12 @@ from typing import Any, Literal, Protocol, runtime_checkable
 
 import numpy as np
 
-from headway.dynamics import (
-    Params,
-    Rollout,
-    State,
-    initial_state,
-    make_params,
-    rollout,
-)
-from headway.io import atomic_write_bytes, read_schedule_csv
-from headway.scenario import Scenario
+from headway.core.dynamics import Rollout, initial_state, rollout
+from headway.core.files import atomic_write_bytes
+from headway.core.params import Params, make_params
+from headway.core.scenario import Scenario
+from headway.core.schedule import read_schedule_csv
+from headway.core.state import State
 
 __all__ = [
     "BaseController",

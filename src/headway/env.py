@@ -46,16 +46,12 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from headway.dynamics import (
-    Params,
-    State,
-    StepOutput,
-    advance,
-    initial_state,
-    make_params,
-)
-from headway.network import Network, readonly_array
-from headway.scenario import Scenario, load_scenario
+from headway.core.dynamics import advance, initial_state
+from headway.core.network import Network, readonly_array
+from headway.core.params import Params, make_params
+from headway.core.parse import load_scenario
+from headway.core.scenario import Scenario
+from headway.core.state import State, StepOutput
 
 RewardKind = Literal["ttt", "density_sum"]
 

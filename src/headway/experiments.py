@@ -23,11 +23,15 @@ from typing import Any
 
 import numpy as np
 
-from headway.dynamics import Rollout, make_params, rollout
-from headway.io import atomic_write_text, schedule_to_csv
+from headway.core.dynamics import Rollout, rollout
+from headway.core.files import atomic_write_text
+from headway.core.params import make_params
+from headway.core.parse import load_scenario
+from headway.core.scenario import Scenario
+from headway.core.schedule import schedule_to_csv
+from headway.core.write import scenario_to_toml
 from headway.plots import link_density_ratio
 from headway.runner import RunSpec
-from headway.scenario import Scenario, load_scenario, scenario_to_toml
 
 #: Scenarios of Table 1 (the paper's two networks and our Braess-like case).
 TABLE_SCENARIOS: tuple[str, ...] = ("braess-paper", "braess8-paper", "braess-paradox")

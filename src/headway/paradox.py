@@ -27,8 +27,11 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from headway.dynamics import make_params, rollout
-from headway.scenario import Scenario, ScenarioError, load_scenario
+from headway.core.dynamics import rollout
+from headway.core.params import make_params
+from headway.core.parse import load_scenario
+from headway.core.scenario import Scenario
+from headway.core.spec import ScenarioError
 
 
 @dataclass(frozen=True)

@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from headway.dynamics import Rollout
-from headway.io import atomic_write_bytes
+from headway.core.dynamics import Rollout
+from headway.core.files import atomic_write_bytes
 
 
 def _pyplot() -> Any:

@@ -19,7 +19,9 @@ import numpy as np
 
 from headway import plots
 from headway.control import improvement_pct
-from headway.dynamics import make_params
+from headway.core.files import atomic_write_json, atomic_write_text
+from headway.core.params import make_params
+from headway.core.parse import load_scenario
 from headway.experiments import (
     PAPER_TABLE1,
     SWEEP_SCENARIO,
@@ -27,9 +29,7 @@ from headway.experiments import (
     Budget,
     mean_std,
 )
-from headway.io import atomic_write_json, atomic_write_text
 from headway.runner import RunSpec
-from headway.scenario import load_scenario
 
 
 @dataclass

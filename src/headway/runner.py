@@ -17,7 +17,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, Literal
 
-from headway.io import atomic_write_json
+from headway.core.files import atomic_write_json
 
 Backend = Literal["local", "ray"]
 

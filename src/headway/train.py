@@ -48,13 +48,14 @@ from typing import Any, Literal
 import numpy as np
 
 from headway.control import LearnedController, ObservationNormalizer
-from headway.dynamics import Params, make_params, rollout
+from headway.core.dynamics import rollout
+from headway.core.files import atomic_write_bytes, atomic_write_json, atomic_write_text, csv_text
+from headway.core.params import Params, make_params
 from headway.env import (
     EnvConfig,
     HeadwayBatch,
     resolve_scenario,
 )
-from headway.io import atomic_write_bytes, atomic_write_json, atomic_write_text, csv_text
 
 Algo = Literal["ppo", "sac", "td3", "a2c"]
 Preset = Literal["paper", "fast"]

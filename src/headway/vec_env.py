@@ -27,7 +27,8 @@ from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnvStepReturn,
 )
 
-from headway.dynamics import make_params
+from headway.core.params import make_params
+from headway.core.scenario import Scenario
 from headway.env import (
     EnvConfig,
     HeadwayBatch,
@@ -36,7 +37,6 @@ from headway.env import (
     observation_space,
     resolve_scenario,
 )
-from headway.scenario import Scenario
 
 __all__ = ["HeadwayVecEnv", "make_vec_env"]
 

@@ -1,59 +1,22 @@
-"""File output helpers: atomic writes and headway-schedule CSV files.
+"""Headway-schedule CSV files (``headway simulate --headway schedule.csv``, written by
+``headway optimize``).
 
-Schedule CSV (``headway simulate --headway schedule.csv``, written by ``headway optimize``):
-rows ``step,link,av_headway_m``; a row sets the AV headway [m] of ``link`` from ``step`` on,
-held until the next row for that link. Links without a row at step 0 start at the human headway.
+Rows ``step,link,av_headway_m``; a row sets the AV headway [m] of ``link`` from ``step`` on, held
+until the next row for that link. Links without a row at step 0 start at the human headway.
 """
 
 from __future__ import annotations
 
 import csv
 import io
-import json
-import os
-import tempfile
-from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from headway.dynamics import Params
+from headway.core.files import csv_text
+from headway.core.params import Params
 
-
-def atomic_write_bytes(path: Path | str, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename, so that
-    readers never see a half-written file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def atomic_write_text(path: Path | str, text: str) -> None:
-    """UTF-8 text twin of :func:`atomic_write_bytes`."""
-    atomic_write_bytes(path, text.encode("utf-8"))
-
-
-def atomic_write_json(path: Path | str, obj: Any) -> None:
-    """Write ``obj`` as indented JSON, atomically."""
-    atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
-
-
-def csv_text(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
-    """CSV text with a header row."""
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(header)
-    w.writerows(rows)
-    return buf.getvalue()
-
+__all__ = ["SCHEDULE_HEADER", "ScheduleError", "read_schedule_csv", "schedule_to_csv"]
 
 SCHEDULE_HEADER = ("step", "link", "av_headway_m")
 

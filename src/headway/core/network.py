@@ -1,6 +1,6 @@
 """The compiled, immutable network: links, cells, paths and the path-slot index arrays.
 
-State layout ("path slots", DESIGN §1): every path is a contiguous run of slots, one per cell
+State layout ("path slots", docs/model.md): every path is a contiguous run of slots, one per cell
 it crosses. Vehicles keep the path they entered on, so moving forward is a shift along the run,
 and cell totals are a sum over the slots that sit in the cell. All index arrays are built once
 here; the dynamics only gathers and sums with them (through :mod:`headway.ops`).
@@ -9,12 +9,12 @@ here; the dynamics only gathers and sums with them (through :mod:`headway.ops`).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from itertools import islice
 
-import networkx as nx
 import numpy as np
 
-from headway.scenario import DemandSpec, Scenario
+from headway.core.scenario import Scenario
+
+__all__ = ["Network", "readonly_array"]
 
 IntArray = np.ndarray
 FloatArray = np.ndarray
@@ -25,51 +25,6 @@ def readonly_array(a: np.ndarray, dtype: type | None = None) -> np.ndarray:
     a = np.ascontiguousarray(a, dtype=dtype)
     a.setflags(write=False)
     return a
-
-
-def _graph(s: Scenario) -> nx.MultiDiGraph:
-    g = nx.MultiDiGraph()
-    g.add_nodes_from(n.id for n in s.nodes)
-    for lk in s.links:
-        g.add_edge(
-            lk.from_node, lk.to_node, key=lk.id,
-            free_flow_time_s=lk.length_m / lk.free_flow_speed_mps,
-        )
-    return g
-
-
-def enumerate_paths(s: Scenario, d: DemandSpec) -> list[tuple[str, ...]]:
-    """Paths of one OD pair as tuples of link ids.
-
-    Explicit ``paths`` are returned as given. With ``paths = "auto"``: all simple paths when
-    there are at most ``route_choice.max_paths_per_od`` of them, otherwise that many shortest
-    paths by free-flow time (Yen's algorithm via networkx). Parallel links give distinct paths.
-    """
-    if d.paths is not None:
-        return [tuple(p) for p in d.paths]
-    g = _graph(s)
-    limit = s.route_choice.max_paths_per_od
-    if d.origin not in g or d.destination not in g or not nx.has_path(g, d.origin, d.destination):
-        return []
-    simple = list(islice(nx.all_simple_edge_paths(g, d.origin, d.destination), limit + 1))
-    if len(simple) <= limit:
-        paths = [tuple(key for _, _, key in p) for p in simple]
-    else:
-        # k shortest simple paths (Yen, via networkx) on a graph with one extra node per link,
-        # so that parallel links stay distinct paths.
-        split = nx.DiGraph()
-        for u, v, key, data in g.edges(keys=True, data=True):
-            mid = ("link", key)
-            split.add_edge(u, mid, weight=data["free_flow_time_s"])
-            split.add_edge(mid, v, weight=0.0)
-        gen = nx.shortest_simple_paths(split, d.origin, d.destination, weight="weight")
-        paths = [
-            tuple(n[1] for n in p if isinstance(n, tuple) and n[:1] == ("link",))
-            for p in islice(gen, limit)
-        ]
-    # Deterministic order: by free-flow time, then by link ids.
-    fft = {lk.id: lk.length_m / lk.free_flow_speed_mps for lk in s.links}
-    return sorted(paths, key=lambda p: (sum(fft[x] for x in p), p))
 
 
 @dataclass(frozen=True, eq=False)
@@ -145,7 +100,8 @@ class Network:
 
     @classmethod
     def from_scenario(cls, s: Scenario) -> Network:
-        """Compile the index arrays of a validated scenario."""
+        """Compile the index arrays of a scenario (its path sets were enumerated when it was
+        validated)."""
         lidx = s.link_index
         nidx = {n.id: i for i, n in enumerate(s.nodes)}
         L = len(s.links)
@@ -165,7 +121,7 @@ class Network:
         for w, d in enumerate(s.demand):
             od_start.append(len(paths))
             od_names.append(f"{d.origin}->{d.destination}")
-            for p in enumerate_paths(s, d):
+            for p in s.paths[w]:
                 paths.append(tuple(lidx[x] for x in p))
                 path_od.append(w)
 

@@ -1,0 +1,357 @@
+"""Scenario files (TOML) -> :class:`Scenario`, with errors that name the file and the field.
+
+The schema is documented in ``docs/scenarios.md``. Every error is a :class:`ScenarioError` whose
+message names the file, the field (for example ``links[3].lanes``) and the reason, so that the
+CLI can print one line and exit.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from headway.core.builtins import builtin_names, builtin_path
+from headway.core.scenario import Scenario
+from headway.core.spec import (
+    DemandSpec,
+    LinkSpec,
+    NodeSpec,
+    RouteChoiceSpec,
+    ScenarioError,
+    SimulationSpec,
+)
+
+__all__ = ["LINK_FIELDS", "load_scenario", "parse_scenario", "resolve_scenario"]
+
+#: Fields a link may set, and which ``[defaults]`` may set for every link.
+LINK_FIELDS: frozenset[str] = frozenset(
+    {
+        "id",
+        "from",
+        "to",
+        "length_m",
+        "lanes",
+        "free_flow_speed_mps",
+        "jam_density_vpm",
+        "jam_density_vpm_per_lane",
+        "human_headway_m",
+        "av_headway_min_m",
+        "av_headway_max_m",
+        "controllable",
+        "cells",
+        "initial_av",
+        "initial_human",
+    }
+)
+_TOP_FIELDS = frozenset(
+    {"name", "description", "simulation", "route_choice", "defaults", "nodes", "links", "demand"}
+)
+_SIM_FIELDS = frozenset(
+    {"dt_s", "horizon_steps", "control_interval_steps", "link_model", "max_latency_factor"}
+)
+_RC_FIELDS = frozenset({"mu_human", "mu_av", "max_paths_per_od"})
+_DEMAND_FIELDS = frozenset(
+    {"origin", "destination", "av_share", "times_s", "rates_vps", "paths"}
+)
+
+
+def _num(src: str, where: str, value: Any, *, positive: bool = False, nonneg: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ScenarioError(src, where, f"expected a number, got {value!r}")
+    x = float(value)
+    if not math.isfinite(x):
+        raise ScenarioError(src, where, f"must be finite, got {value!r}")
+    if positive and x <= 0:
+        raise ScenarioError(src, where, f"must be > 0, got {value!r}")
+    if nonneg and x < 0:
+        raise ScenarioError(src, where, f"must be >= 0, got {value!r}")
+    return x
+
+
+def _int(src: str, where: str, value: Any, *, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ScenarioError(src, where, f"expected an integer, got {value!r}")
+    if value < minimum:
+        raise ScenarioError(src, where, f"must be >= {minimum}, got {value!r}")
+    return value
+
+
+def _table(src: str, where: str, value: Any, allowed: frozenset[str]) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise ScenarioError(src, where, f"expected a table, got {type(value).__name__}")
+    unknown = sorted(set(value) - allowed)
+    if unknown:
+        raise ScenarioError(
+            src, f"{where}.{unknown[0]}" if where else unknown[0], "unknown field"
+        )
+    return value
+
+
+def _ident(src: str, where: str, value: Any) -> str:
+    if isinstance(value, bool) or not isinstance(value, str | int):
+        raise ScenarioError(src, where, f"expected a string or integer id, got {value!r}")
+    return str(value)
+
+
+def parse_scenario(data: dict[str, Any], source: str = "<memory>") -> Scenario:
+    """Build and validate a :class:`Scenario` from a parsed TOML document.
+
+    Raises:
+        ScenarioError: naming ``source``, the field and the reason.
+    """
+    src = source
+    _table(src, "", data, _TOP_FIELDS)
+    name = data.get("name")
+    if not isinstance(name, str) or not name:
+        raise ScenarioError(src, "name", "required, a non-empty string")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise ScenarioError(src, "description", "must be a string")
+
+    sim = _parse_simulation(src, data.get("simulation", {}))
+    rc = _parse_route_choice(src, data.get("route_choice", {}))
+
+    defaults = _table(src, "defaults", data.get("defaults", {}), LINK_FIELDS - {"id", "from", "to"})
+
+    nodes_raw = data.get("nodes", [])
+    if not isinstance(nodes_raw, list) or not nodes_raw:
+        raise ScenarioError(src, "nodes", "required, a non-empty array of tables [[nodes]]")
+    nodes: list[NodeSpec] = []
+    seen_nodes: set[str] = set()
+    for i, nd in enumerate(nodes_raw):
+        where = f"nodes[{i}]"
+        _table(src, where, nd, frozenset({"id", "x", "y"}))
+        if "id" not in nd:
+            raise ScenarioError(src, f"{where}.id", "required")
+        nid = _ident(src, f"{where}.id", nd["id"])
+        if nid in seen_nodes:
+            raise ScenarioError(src, f"{where}.id", f"duplicate node id {nid!r}")
+        seen_nodes.add(nid)
+        x = _num(src, f"{where}.x", nd["x"]) if "x" in nd else None
+        y = _num(src, f"{where}.y", nd["y"]) if "y" in nd else None
+        nodes.append(NodeSpec(nid, x, y))
+
+    links_raw = data.get("links", [])
+    if not isinstance(links_raw, list) or not links_raw:
+        raise ScenarioError(src, "links", "required, a non-empty array of tables [[links]]")
+    links: list[LinkSpec] = []
+    seen_links: set[str] = set()
+    for i, lk_raw in enumerate(links_raw):
+        where = f"links[{i}]"
+        _table(src, where, lk_raw, LINK_FIELDS)
+        merged = {**defaults, **lk_raw}
+        # A link's own jam density, in either form, overrides the default in either form.
+        for own, other in (("jam_density_vpm", "jam_density_vpm_per_lane"),
+                           ("jam_density_vpm_per_lane", "jam_density_vpm")):
+            if own in lk_raw and other not in lk_raw:
+                merged.pop(other, None)
+        links.append(_parse_link(src, where, merged, seen_nodes, seen_links))
+
+    demand_raw = data.get("demand", [])
+    if not isinstance(demand_raw, list) or not demand_raw:
+        raise ScenarioError(src, "demand", "required, a non-empty array of tables [[demand]]")
+    link_ids = {lk.id for lk in links}
+    demand = [
+        _parse_demand(src, f"demand[{i}]", d, seen_nodes, link_ids)
+        for i, d in enumerate(demand_raw)
+    ]
+
+    return Scenario(
+        name=name,
+        description=description,
+        simulation=sim,
+        route_choice=rc,
+        nodes=tuple(nodes),
+        links=tuple(links),
+        demand=tuple(demand),
+        source=src,
+    )
+
+
+def _parse_simulation(src: str, raw: Any) -> SimulationSpec:
+    sim_raw = _table(src, "simulation", raw, _SIM_FIELDS)
+    link_model = sim_raw.get("link_model", "paper")
+    if link_model not in ("paper", "ctm"):
+        raise ScenarioError(
+            src, "simulation.link_model", f"must be 'paper' or 'ctm', got {link_model!r}"
+        )
+    return SimulationSpec(
+        dt_s=_num(src, "simulation.dt_s", sim_raw.get("dt_s", 1.0), positive=True),
+        horizon_steps=_int(src, "simulation.horizon_steps", sim_raw.get("horizon_steps", 200)),
+        control_interval_steps=_int(
+            src, "simulation.control_interval_steps", sim_raw.get("control_interval_steps", 10)
+        ),
+        link_model=link_model,
+        max_latency_factor=_num(
+            src, "simulation.max_latency_factor", sim_raw.get("max_latency_factor", 100.0),
+            positive=True,
+        ),
+    )
+
+
+def _parse_route_choice(src: str, raw: Any) -> RouteChoiceSpec:
+    rc_raw = _table(src, "route_choice", raw, _RC_FIELDS)
+    return RouteChoiceSpec(
+        mu_human=_num(src, "route_choice.mu_human", rc_raw.get("mu_human", 0.1), nonneg=True),
+        mu_av=_num(src, "route_choice.mu_av", rc_raw.get("mu_av", 0.1), nonneg=True),
+        max_paths_per_od=_int(
+            src, "route_choice.max_paths_per_od", rc_raw.get("max_paths_per_od", 8)
+        ),
+    )
+
+
+def _parse_link(
+    src: str, where: str, raw: dict[str, Any], nodes: set[str], seen: set[str]
+) -> LinkSpec:
+    for req in ("id", "from", "to", "length_m", "lanes", "free_flow_speed_mps",
+                "human_headway_m", "av_headway_min_m", "av_headway_max_m"):
+        if req not in raw:
+            raise ScenarioError(src, f"{where}.{req}", "required (in the link or in [defaults])")
+    lid = _ident(src, f"{where}.id", raw["id"])
+    if lid in seen:
+        raise ScenarioError(src, f"{where}.id", f"duplicate link id {lid!r}")
+    seen.add(lid)
+    ends = {}
+    for key in ("from", "to"):
+        nid = _ident(src, f"{where}.{key}", raw[key])
+        if nid not in nodes:
+            raise ScenarioError(src, f"{where}.{key}", f"unknown node {nid!r}")
+        ends[key] = nid
+    if ends["from"] == ends["to"]:
+        raise ScenarioError(src, f"{where}.to", "a link cannot start and end at the same node")
+    lanes = _num(src, f"{where}.lanes", raw["lanes"], positive=True)
+    has_whole = "jam_density_vpm" in raw
+    has_lane = "jam_density_vpm_per_lane" in raw
+    if has_whole and has_lane:
+        raise ScenarioError(
+            src, f"{where}.jam_density_vpm",
+            "give jam_density_vpm or jam_density_vpm_per_lane, not both",
+        )
+    if has_whole:
+        jam = _num(src, f"{where}.jam_density_vpm", raw["jam_density_vpm"], positive=True)
+    elif has_lane:
+        jam = lanes * _num(
+            src, f"{where}.jam_density_vpm_per_lane", raw["jam_density_vpm_per_lane"],
+            positive=True,
+        )
+    else:
+        raise ScenarioError(
+            src, f"{where}.jam_density_vpm", "required: jam_density_vpm or jam_density_vpm_per_lane"
+        )
+    controllable = raw.get("controllable", True)
+    if not isinstance(controllable, bool):
+        raise ScenarioError(src, f"{where}.controllable", "must be true or false")
+    return LinkSpec(
+        id=lid,
+        from_node=ends["from"],
+        to_node=ends["to"],
+        length_m=_num(src, f"{where}.length_m", raw["length_m"], positive=True),
+        lanes=lanes,
+        free_flow_speed_mps=_num(
+            src, f"{where}.free_flow_speed_mps", raw["free_flow_speed_mps"], positive=True
+        ),
+        jam_density_vpm=jam,
+        human_headway_m=_num(src, f"{where}.human_headway_m", raw["human_headway_m"], positive=True),
+        av_headway_min_m=_num(
+            src, f"{where}.av_headway_min_m", raw["av_headway_min_m"], positive=True
+        ),
+        av_headway_max_m=_num(
+            src, f"{where}.av_headway_max_m", raw["av_headway_max_m"], positive=True
+        ),
+        controllable=controllable,
+        cells=_int(src, f"{where}.cells", raw.get("cells", 1)),
+        initial_av=_num(src, f"{where}.initial_av", raw.get("initial_av", 0.0), nonneg=True),
+        initial_human=_num(
+            src, f"{where}.initial_human", raw.get("initial_human", 0.0), nonneg=True
+        ),
+    )
+
+
+def _parse_demand(
+    src: str, where: str, raw: Any, nodes: set[str], link_ids: set[str]
+) -> DemandSpec:
+    _table(src, where, raw, _DEMAND_FIELDS)
+    for req in ("origin", "destination", "av_share", "times_s", "rates_vps"):
+        if req not in raw:
+            raise ScenarioError(src, f"{where}.{req}", "required")
+    ends = {}
+    for key in ("origin", "destination"):
+        nid = _ident(src, f"{where}.{key}", raw[key])
+        if nid not in nodes:
+            raise ScenarioError(src, f"{where}.{key}", f"unknown node {nid!r}")
+        ends[key] = nid
+    if ends["origin"] == ends["destination"]:
+        raise ScenarioError(src, f"{where}.destination", "must differ from the origin")
+    share = _num(src, f"{where}.av_share", raw["av_share"])
+    if not 0.0 <= share <= 1.0:
+        raise ScenarioError(src, f"{where}.av_share", f"must be in [0, 1], got {share}")
+    times, rates = raw["times_s"], raw["rates_vps"]
+    for key, arr in (("times_s", times), ("rates_vps", rates)):
+        if not isinstance(arr, list) or not arr:
+            raise ScenarioError(src, f"{where}.{key}", "must be a non-empty array of numbers")
+    if len(times) != len(rates):
+        raise ScenarioError(
+            src, f"{where}.rates_vps",
+            f"has {len(rates)} values but times_s has {len(times)}; they must be equal",
+        )
+    t = tuple(_num(src, f"{where}.times_s[{j}]", v, nonneg=True) for j, v in enumerate(times))
+    r = tuple(_num(src, f"{where}.rates_vps[{j}]", v, nonneg=True) for j, v in enumerate(rates))
+    for j in range(1, len(t)):
+        if t[j] < t[j - 1]:
+            raise ScenarioError(src, f"{where}.times_s[{j}]", "times must be non-decreasing")
+    paths_raw = raw.get("paths", "auto")
+    paths: tuple[tuple[str, ...], ...] | None
+    if paths_raw == "auto":
+        paths = None
+    elif isinstance(paths_raw, list) and paths_raw:
+        plist = []
+        for j, p in enumerate(paths_raw):
+            if not isinstance(p, list) or not p:
+                raise ScenarioError(src, f"{where}.paths[{j}]", "must be a non-empty list of link ids")
+            ids = tuple(_ident(src, f"{where}.paths[{j}]", x) for x in p)
+            for x in ids:
+                if x not in link_ids:
+                    raise ScenarioError(src, f"{where}.paths[{j}]", f"unknown link {x!r}")
+            plist.append(ids)
+        paths = tuple(plist)
+    else:
+        raise ScenarioError(src, f"{where}.paths", "must be \"auto\" or a list of link-id lists")
+    return DemandSpec(ends["origin"], ends["destination"], share, t, r, paths)
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """Load a built-in scenario by name, or a TOML file by path.
+
+    Raises:
+        ScenarioError: for an unknown name, an unreadable file or an invalid scenario.
+    """
+    text_name = str(name_or_path)
+    if isinstance(name_or_path, str) and text_name in builtin_names():
+        path = builtin_path(text_name)
+        source = f"<builtin {text_name}>"
+    else:
+        path = Path(name_or_path)
+        source = str(path)
+        if not path.exists():
+            raise ScenarioError(
+                source, "file",
+                f"no such file, and not a built-in scenario (built-ins: {', '.join(builtin_names())})",
+            )
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(source, "toml", str(exc)) from None
+    except UnicodeDecodeError:
+        raise ScenarioError(source, "file", "not UTF-8 text (a TOML file must be UTF-8)") from None
+    except OSError as exc:
+        raise ScenarioError(source, "file", exc.strerror or str(exc)) from None
+    return parse_scenario(data, source)
+
+
+def resolve_scenario(scenario: str | Path | Scenario) -> Scenario:
+    """A :class:`Scenario` from a scenario object, a built-in name or a TOML path."""
+    if isinstance(scenario, Scenario):
+        return scenario
+    return load_scenario(scenario)
