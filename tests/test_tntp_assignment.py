@@ -12,15 +12,15 @@ import typer
 from scipy.sparse.csgraph import dijkstra
 from typer.testing import CliRunner
 
-from headway.assignment import AssignmentResult, user_equilibrium
-from headway.cli_assign import assign
-from headway.tntp import (
+from headway.assignment.equilibrium import AssignmentResult, user_equilibrium
+from headway.assignment.tntp import (
     TntpNetwork,
     TntpTrips,
     read_tntp_flows,
     read_tntp_network,
     read_tntp_trips,
 )
+from headway.cli_assign import assign
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "tntp"
 BRAESS_NET = DATA / "Braess-Example" / "Braess_net.tntp"

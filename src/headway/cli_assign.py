@@ -18,8 +18,8 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from headway.assignment import AssignmentResult, IterationRecord, user_equilibrium
-from headway.tntp import TntpNetwork, read_tntp_network, read_tntp_trips
+from headway.assignment.equilibrium import AssignmentResult, IterationRecord, user_equilibrium
+from headway.assignment.tntp import TntpNetwork, read_tntp_network, read_tntp_trips
 
 __all__ = ["assign", "main", "write_flows_csv"]
 
