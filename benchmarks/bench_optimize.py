@@ -4,8 +4,8 @@ Run:  .venv/bin/python benchmarks/bench_optimize.py [--scenarios braess-paper,tw
                                                     [--budgets 500,2000,5000] [--seeds 0]
 
 For each scenario it prints TTT [veh·h] of the uniform headway (AV = human), the minimum
-headway, the best constant headway per link (:class:`headway.control.ConstantOptimizer`, 300
-evaluations) and the best open-loop schedule (:class:`headway.control.ScheduleOptimizer`,
+headway, the best constant headway per link (:class:`headway.control.optimize.ConstantOptimizer`, 300
+evaluations) and the best open-loop schedule (:class:`headway.control.optimize.ScheduleOptimizer`,
 CMA-ES started at that best constant; one independent run per budget and seed), with the
 improvement over both baselines, the evaluations, the wall time and the evaluations per second.
 All timings are from this one run on this machine (CPU count printed in the header).
@@ -21,8 +21,9 @@ import time
 import numpy as np
 
 from headway import builtin_names, load_scenario, make_params
-from headway.control import ConstantOptimizer, ScheduleOptimizer, evaluate_schedules
-from headway.control import improvement_pct as imp
+from headway.control.evaluation import evaluate_schedules
+from headway.control.evaluation import improvement_pct as imp
+from headway.control.optimize import ConstantOptimizer, ScheduleOptimizer
 
 DEFAULT_SCENARIOS = ("braess-paper", "braess8-paper", "two-route", "braess-highway",
                      "braess-paradox")

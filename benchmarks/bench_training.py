@@ -10,13 +10,13 @@ Usage::
 Sections (each prints a table; ``--json`` saves every figure):
 
 1. ``env``: environment steps (decisions) per second without learning, single
-   :class:`headway.env.HeadwayEnv` and the batched :class:`headway.vec_env.HeadwayVecEnv`.
+   :class:`headway.envs.gym_env.HeadwayEnv` and the batched :class:`headway.envs.vec_env.HeadwayVecEnv`.
 2. ``throughput``: environment steps per second inside SB3's ``learn`` (evaluation and
    checkpoints excluded) for the ``paper`` and ``fast`` presets, beside the 430 steps/s the
    authors' environment runs PPO at on this machine (DESIGN / issue).
 3. ``policy``: the default ``headway train SCENARIO`` (PPO, ``fast``, default timesteps) per
    seed: final and best TTT against the uniform and minimum-headway baselines and the CMA-ES
-   open-loop schedule (``headway.control.ScheduleOptimizer``, when that module is present),
+   open-loop schedule (``headway.control.optimize.ScheduleOptimizer``),
    wall-clock time to 90% of the CMA-ES improvement over uniform, and to within 0.1% of the
    minimum-headway TTT.
 4. ``paper``: the ``paper`` preset for the same wall-clock as a default ``fast`` run
@@ -41,10 +41,14 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from headway import train as tr
+from headway.control.evaluation import baselines
+from headway.control.optimize import ScheduleOptimizer
 from headway.core.params import make_params
 from headway.core.parse import load_scenario
-from headway.env import HeadwayEnv
+from headway.envs.gym_env import HeadwayEnv
+from headway.rl.config import TrainConfig
+from headway.rl.presets import preset
+from headway.rl.run import train as train_run
 
 AUTHORS_STEPS_PER_S = 430.0
 console = Console(width=170)
@@ -59,7 +63,7 @@ def _load() -> float:
 
 def bench_env(scenarios: list[str], seconds: float = 2.0) -> list[dict[str, Any]]:
     """Decisions per second of the single env and of the batched vector env (no learning)."""
-    from headway.vec_env import HeadwayVecEnv
+    from headway.envs.vec_env import HeadwayVecEnv
 
     rows = []
     for sc in scenarios:
@@ -106,12 +110,12 @@ def bench_throughput(scenarios: list[str], workdir: Path, rollouts: int = 10,
     rows = []
     for sc in scenarios:
         for hp, k in (("paper", rollouts), ("fast", fast_rollouts)):
-            tp = tr.preset("ppo", hp)
+            tp = preset("ppo", hp)
             steps = k * tp.params.rollout_steps(tp.n_envs)
-            cfg = tr.TrainConfig.create(sc, "ppo", hp, timesteps=steps, eval_freq=0,
+            cfg = TrainConfig.create(sc, "ppo", hp, timesteps=steps, eval_freq=0,
                                         checkpoint_freq=0)
             load0 = _load()
-            res = tr.train(cfg, workdir / f"tp-{sc}-{hp}", progress=False)
+            res = train_run(cfg, workdir / f"tp-{sc}-{hp}", progress=False)
             rows.append({"scenario": sc, "hp": hp, "n_envs": tp.n_envs, "timesteps": steps,
                          "steps_per_s": res.steps_per_s, "load": max(load0, _load())})
     t = Table(title=f"PPO training throughput inside learn (authors' env: "
@@ -130,15 +134,9 @@ def bench_throughput(scenarios: list[str], workdir: Path, rollouts: int = 10,
 
 
 def references(scenario: str, cma_budget: int) -> dict[str, Any]:
-    """Uniform, minimum and (if ``headway.control`` is present) the CMA-ES schedule's TTT."""
+    """Uniform, minimum and the CMA-ES schedule's TTT."""
     params = make_params(load_scenario(scenario))
-    ref: dict[str, Any] = {k: v["ttt_veh_h"] for k, v in tr.baselines(params).items()}
-    try:
-        from headway.control import ScheduleOptimizer
-    except ImportError:
-        ref["cma_es"] = None
-        ref["cma_note"] = "headway.control not available"
-        return ref
+    ref: dict[str, Any] = {k: v["ttt_veh_h"] for k, v in baselines(params).as_dict().items()}
     t0 = time.perf_counter()
     res = ScheduleOptimizer(budget=cma_budget, seed=0).optimize(params)
     ref["cma_es"] = float(res.ttt_veh_h)
@@ -150,10 +148,6 @@ def references(scenario: str, cma_budget: int) -> dict[str, Any]:
 def polish_learned(scenario: str, rows: list[dict[str, Any]], budget: int) -> dict[str, Any]:
     """CMA-ES started from the best learned schedule (the default start, the best constant,
     can sit on a plateau that hides better schedules): a better estimate of the bound."""
-    try:
-        from headway.control import ScheduleOptimizer
-    except ImportError:
-        return {"cma_from_learned": None}
     best = min(rows, key=lambda r: r["final_ttt"])
     params = make_params(load_scenario(scenario))
     res = ScheduleOptimizer(budget=budget, seed=0).optimize(
@@ -171,12 +165,12 @@ def _first(rows: list[dict[str, str]], threshold: float) -> tuple[float | None, 
 def run_policy(scenario: str, seed: int, ref: dict[str, Any], workdir: Path, hp: str = "fast",
                timesteps: int | None = None, eval_freq: int = 5120) -> dict[str, Any]:
     """One default training run; times to the targets from its eval.csv."""
-    cfg = tr.TrainConfig.create(scenario, "ppo", hp, timesteps=timesteps, seed=seed,
+    cfg = TrainConfig.create(scenario, "ppo", hp, timesteps=timesteps, seed=seed,
                                 eval_freq=eval_freq)
     run = workdir / f"pol-{scenario}-{hp}-s{seed}"
     load0 = _load()
     t0 = time.perf_counter()
-    res = tr.train(cfg, run, progress=False)
+    res = train_run(cfg, run, progress=False)
     wall = time.perf_counter() - t0
     with open(run / "eval.csv", encoding="utf-8") as fh:
         rows = list(csv.DictReader(fh))
@@ -251,9 +245,9 @@ def bench_paper_equal_time(scenarios: list[str], seconds: float, workdir: Path,
     rows = []
     for sc in scenarios:
         ref = refs.get(sc) or references(sc, 0)
-        probe = tr.TrainConfig.create(sc, "ppo", "paper", timesteps=4096, eval_freq=0,
+        probe = TrainConfig.create(sc, "ppo", "paper", timesteps=4096, eval_freq=0,
                                       checkpoint_freq=0)
-        sps = tr.train(probe, workdir / f"probe-{sc}", progress=False).steps_per_s
+        sps = train_run(probe, workdir / f"probe-{sc}", progress=False).steps_per_s
         steps = int(max(1, sps * seconds // 2048) * 2048)
         rows.append(run_policy(sc, 0, ref, workdir, hp="paper", timesteps=steps,
                                eval_freq=10240))

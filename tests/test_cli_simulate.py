@@ -1,5 +1,5 @@
 """``headway scenarios`` and ``headway simulate`` end to end (typer's CliRunner): the files
-written and their contents, agreement with :func:`headway.dynamics.rollout`, and user errors
+written and their contents, agreement with :func:`headway.core.dynamics.rollout`, and user errors
 reported as one ``error: ...`` line on stderr with exit code 2, no traceback, nothing written."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import pytest
 from conftest import minimal_scenario_dict, to_toml
 from typer.testing import CliRunner
 
-from headway.cli import app
+from headway.cli.app import app
 from headway.core.builtins import builtin_names
 from headway.core.dynamics import rollout
 from headway.core.params import make_params
@@ -324,11 +324,11 @@ def test_simulate_directory_as_scenario(runner, tmp_path) -> None:
 
 
 def test_console_script_is_declared() -> None:
-    """The ``headway`` console script points at a callable in headway.cli."""
+    """The ``headway`` console script points at a callable in headway.cli.app."""
     import importlib
     import tomllib
 
     meta = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())
     module, _, attr = meta["project"]["scripts"]["headway"].partition(":")
-    assert module == "headway.cli"
+    assert module == "headway.cli.app"
     assert callable(getattr(importlib.import_module(module), attr))

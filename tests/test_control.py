@@ -11,12 +11,34 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from headway import control as hc
-from headway.cli_control import evaluate, optimize
+from headway.cli.app import app as headway_app
+from headway.control.controllers import (
+    ConstantController,
+    Controller,
+    MaximumController,
+    MinimumController,
+    ScheduleController,
+    UniformController,
+)
+from headway.control.evaluation import (
+    evaluate_controllers,
+    evaluate_schedules,
+    expand_decisions,
+    improvement_pct,
+    simulate,
+)
+from headway.control.optimize import (
+    ConstantOptimizer,
+    HistoryRecord,
+    OptimizeResult,
+    ScheduleOptimizer,
+)
 from headway.core.dynamics import initial_state, rollout
 from headway.core.params import Params, make_params
 from headway.core.parse import load_scenario
 from headway.core.schedule import read_schedule_csv, schedule_to_csv
+from headway.rl.policy import LearnedController
+from headway.rl.specs import controller_from_spec
 
 JSON_KEYS = {"controller", "ttt_veh_h", "density_sum", "improvement_vs_uniform_pct",
              "improvement_vs_minimum_pct"}
@@ -43,10 +65,7 @@ def short_braess() -> Params:
 
 @pytest.fixture(scope="module")
 def app() -> typer.Typer:
-    a = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
-    a.command("optimize")(optimize)
-    a.command("evaluate")(evaluate)
-    return a
+    return headway_app
 
 
 def _state(params: Params, batch: int = 3):
@@ -60,14 +79,14 @@ def test_fixed_controllers_give_what_they_claim(braess: Params) -> None:
     net = braess.network
     L = net.num_links
     cases = {
-        hc.UniformController(): net.link_human_headway_m,
-        hc.MinimumController(): net.link_av_headway_min_m,
-        hc.MaximumController(): net.link_av_headway_max_m,
-        hc.ConstantController(2.5): np.full(L, 2.5),
-        hc.ConstantController([1.0, 2.0, 3.0, 4.0, 5.0]): np.arange(1.0, 6.0),
+        UniformController(): net.link_human_headway_m,
+        MinimumController(): net.link_av_headway_min_m,
+        MaximumController(): net.link_av_headway_max_m,
+        ConstantController(2.5): np.full(L, 2.5),
+        ConstantController([1.0, 2.0, 3.0, 4.0, 5.0]): np.arange(1.0, 6.0),
     }
     for ctrl, want in cases.items():
-        assert isinstance(ctrl, hc.Controller)
+        assert isinstance(ctrl, Controller)
         ctrl.reset(braess, 3)
         for k in (0, 7, braess.horizon_steps - 1):
             h = ctrl(_state(braess), k)
@@ -75,12 +94,12 @@ def test_fixed_controllers_give_what_they_claim(braess: Params) -> None:
             np.testing.assert_array_equal(h, np.broadcast_to(want, (3, L)))
         # The dynamics applies exactly that (all links of braess-paper are controllable and
         # the values are inside [1, 10] m).
-        r = hc.simulate(ctrl, braess, batch_size=2, record_cells=False)
+        r = simulate(ctrl, braess, batch_size=2, record_cells=False)
         np.testing.assert_array_equal(r.headway_m, np.broadcast_to(want, r.headway_m.shape))
 
 
 def test_constant_out_of_bounds_is_clipped_by_the_dynamics(braess: Params) -> None:
-    r = hc.simulate(hc.ConstantController(0.2), braess, record_cells=False)
+    r = simulate(ConstantController(0.2), braess, record_cells=False)
     np.testing.assert_array_equal(r.headway_m, braess.network.link_av_headway_min_m[None, None]
                                   * np.ones_like(r.headway_m))
     assert r.summary().ttt_veh_h == rollout(braess, braess.network.link_av_headway_min_m,
@@ -91,54 +110,54 @@ def test_schedule_controller_array_and_csv(braess: Params, tmp_path: Path) -> No
     T, L = braess.horizon_steps, braess.network.num_links
     rng = np.random.default_rng(1)
     sched = rng.uniform(1.0, 10.0, size=(T, L))
-    arr = hc.ScheduleController(sched)
+    arr = ScheduleController(sched)
     arr.reset(braess, 2)
     for k in (0, 1, 99, T - 1):
         np.testing.assert_array_equal(arr.headway_m(_state(braess, 2), k), np.stack([sched[k]] * 2))
     np.testing.assert_array_equal(arr.headway_m(_state(braess, 2), T + 5)[0], sched[-1])
     path = tmp_path / "s.csv"
     path.write_text(schedule_to_csv(sched, braess), encoding="utf-8")
-    from_csv = hc.controller_from_spec(str(path), braess)
-    assert isinstance(from_csv, hc.ScheduleController)
-    a = hc.simulate(arr, braess, record_cells=False).summary()
-    b = hc.simulate(from_csv, braess, record_cells=False).summary()
+    from_csv = controller_from_spec(str(path), braess)
+    assert isinstance(from_csv, ScheduleController)
+    a = simulate(arr, braess, record_cells=False).summary()
+    b = simulate(from_csv, braess, record_cells=False).summary()
     c = rollout(braess, sched, record_cells=False).summary()
     assert a == b == c
 
 
 def test_controller_needs_reset_and_validates(braess: Params) -> None:
     with pytest.raises(RuntimeError, match="reset"):
-        hc.MinimumController().headway_m(_state(braess), 0)
+        MinimumController().headway_m(_state(braess), 0)
     with pytest.raises(ValueError, match="5 links"):
-        hc.ConstantController([1.0, 2.0]).reset(braess)
+        ConstantController([1.0, 2.0]).reset(braess)
     with pytest.raises(ValueError, match="positive"):
-        hc.ConstantController(-1.0)
+        ConstantController(-1.0)
     with pytest.raises(ValueError, match="shape"):
-        hc.ScheduleController(np.ones((10, 5))).reset(braess)
+        ScheduleController(np.ones((10, 5))).reset(braess)
     with pytest.raises(ValueError, match="batch_size"):
-        hc.UniformController().reset(braess, 0)
+        UniformController().reset(braess, 0)
 
 
 def test_controller_from_spec(braess: Params, tmp_path: Path) -> None:
-    assert isinstance(hc.controller_from_spec("uniform", braess), hc.UniformController)
-    assert isinstance(hc.controller_from_spec("MINIMUM"), hc.MinimumController)
-    assert isinstance(hc.controller_from_spec("max"), hc.MaximumController)
-    c = hc.controller_from_spec("constant:2.5", braess)
-    assert isinstance(c, hc.ConstantController) and c.name == "constant:2.5"
+    assert isinstance(controller_from_spec("uniform", braess), UniformController)
+    assert isinstance(controller_from_spec("MINIMUM"), MinimumController)
+    assert isinstance(controller_from_spec("max"), MaximumController)
+    c = controller_from_spec("constant:2.5", braess)
+    assert isinstance(c, ConstantController) and c.name == "constant:2.5"
     np.testing.assert_array_equal(c.row_m_, np.full(5, 2.5))
-    c = hc.controller_from_spec("4", braess)
+    c = controller_from_spec("4", braess)
     np.testing.assert_array_equal(c.row_m_, np.full(5, 4.0))
-    c = hc.controller_from_spec("constant:1,2,3,4,5", braess)
+    c = controller_from_spec("constant:1,2,3,4,5", braess)
     np.testing.assert_array_equal(c.row_m_, [1, 2, 3, 4, 5])
     for bad, match in [("nonsense", "expected"), ("constant:x", "numbers"),
                        ("constant:1,2", "5 links"), (str(tmp_path / "no.csv"), "not found"),
                        (str(tmp_path / "no.zip"), "not found"), ("", "spec"), ("-2", "positive")]:
         with pytest.raises(ValueError, match=match):
-            hc.controller_from_spec(bad, braess)
+            controller_from_spec(bad, braess)
     bad_csv = tmp_path / "bad.csv"
     bad_csv.write_text("step,link,av_headway_m\n0,nolink,2\n", encoding="utf-8")
     with pytest.raises(ValueError, match="unknown link"):
-        hc.controller_from_spec(str(bad_csv), braess)
+        controller_from_spec(str(bad_csv), braess)
 
 
 # ------------------------------------------------------------------------- schedules
@@ -146,25 +165,25 @@ def test_controller_from_spec(braess: Params, tmp_path: Path) -> None:
 
 def test_expand_decisions_holds_each_decision(short_braess: Params) -> None:
     p = short_braess
-    D = hc.num_decisions(p)
+    D = p.num_decisions
     assert D == 10
     dec = np.arange(D * 5, dtype=float).reshape(D, 5)
-    s = hc.expand_decisions(dec, p)
+    s = expand_decisions(dec, p)
     assert s.shape == (95, 5)
     for k in range(95):
         np.testing.assert_array_equal(s[k], dec[k // 10])
     with pytest.raises(ValueError, match="decisions"):
-        hc.expand_decisions(dec[:-1], p)
+        expand_decisions(dec[:-1], p)
 
 
 def test_evaluate_schedules_matches_rollout_summary(braess: Params) -> None:
     rng = np.random.default_rng(2)
     scheds = rng.uniform(1.0, 10.0, size=(4, braess.horizon_steps, 5))
-    ttt, dsum = hc.evaluate_schedules(braess, scheds)
+    ttt, dsum = evaluate_schedules(braess, scheds)
     for i in range(4):
         s = rollout(braess, scheds[i], record_cells=False).summary()
         assert ttt[i] == s.ttt_veh_h and dsum[i] == s.density_sum
-    ttt_c, _ = hc.evaluate_schedules(braess, np.array([np.full(5, 3.0)]))
+    ttt_c, _ = evaluate_schedules(braess, np.array([np.full(5, 3.0)]))
     assert ttt_c[0] == rollout(braess, np.full(5, 3.0)).summary().ttt_veh_h
 
 
@@ -172,9 +191,9 @@ def test_evaluate_schedules_matches_rollout_summary(braess: Params) -> None:
 
 
 def test_best_constant_beats_both_baselines_on_braess_paper(braess: Params) -> None:
-    res = hc.ConstantOptimizer(budget=80, seed=0).optimize(braess)
+    res = ConstantOptimizer(budget=80, seed=0).optimize(braess)
     net = braess.network
-    (ttt_u, ttt_m), _ = hc.evaluate_schedules(
+    (ttt_u, ttt_m), _ = evaluate_schedules(
         braess, np.stack([net.link_human_headway_m, net.link_av_headway_min_m]))
     assert res.value <= ttt_u and res.value <= ttt_m
     assert res.start_value == ttt_u
@@ -186,13 +205,13 @@ def test_best_constant_beats_both_baselines_on_braess_paper(braess: Params) -> N
 
 
 @pytest.fixture(scope="module")
-def cma_result(braess8: Params) -> hc.OptimizeResult:
-    opt = hc.ScheduleOptimizer(budget=160, popsize=16, constant_budget=40, seed=3)
+def cma_result(braess8: Params) -> OptimizeResult:
+    opt = ScheduleOptimizer(budget=160, popsize=16, constant_budget=40, seed=3)
     return opt.optimize(braess8)
 
 
 def test_cma_never_worse_than_start_and_resimulates(braess8: Params,
-                                                   cma_result: hc.OptimizeResult) -> None:
+                                                   cma_result: OptimizeResult) -> None:
     r = cma_result
     assert r.method == "cma-es" and r.evaluations == 160
     assert r.initial is not None and r.start_value == r.initial.value
@@ -202,13 +221,13 @@ def test_cma_never_worse_than_start_and_resimulates(braess8: Params,
     lo, hi = braess8.network.link_av_headway_min_m, braess8.network.link_av_headway_max_m
     assert np.all(r.schedule_m >= lo) and np.all(r.schedule_m <= hi)
     # One value per decision, held for control_interval_steps.
-    np.testing.assert_array_equal(r.schedule_m, hc.expand_decisions(r.decisions_m, braess8))
+    np.testing.assert_array_equal(r.schedule_m, expand_decisions(r.decisions_m, braess8))
     # The reported TTT is what rollout gives for the schedule (bit-for-bit).
     s = rollout(braess8, r.schedule_m).summary()
     assert s.ttt_veh_h == r.ttt_veh_h and s.density_sum == r.density_sum
 
 
-def test_cma_schedule_csv_round_trip(braess8: Params, cma_result: hc.OptimizeResult,
+def test_cma_schedule_csv_round_trip(braess8: Params, cma_result: OptimizeResult,
                                      tmp_path: Path) -> None:
     path = tmp_path / "schedule.csv"
     path.write_text(schedule_to_csv(cma_result.schedule_m, braess8), encoding="utf-8")
@@ -221,15 +240,15 @@ def test_cma_is_seeded_and_leaves_global_rng_alone(braess: Params) -> None:
     before = np.random.get_state()[1].copy()
     kw = dict(budget=40, popsize=8, seed=5)
     start = np.full(5, 3.0)
-    a = hc.ScheduleOptimizer(**kw).optimize(braess, initial_m=start)
-    b = hc.ScheduleOptimizer(**kw).optimize(braess, initial_m=start)
+    a = ScheduleOptimizer(**kw).optimize(braess, initial_m=start)
+    b = ScheduleOptimizer(**kw).optimize(braess, initial_m=start)
     np.testing.assert_array_equal(a.decisions_m, b.decisions_m)
     assert a.value == b.value and a.value <= a.start_value
     np.testing.assert_array_equal(np.random.get_state()[1], before)
 
 
 def test_density_sum_objective(braess: Params) -> None:
-    r = hc.ScheduleOptimizer(budget=20, popsize=8, objective="density_sum",
+    r = ScheduleOptimizer(budget=20, popsize=8, objective="density_sum",
                              constant_budget=13).optimize(braess)
     assert r.value == r.density_sum and r.value <= r.start_value
 
@@ -237,12 +256,12 @@ def test_density_sum_objective(braess: Params) -> None:
 def test_interrupt_keeps_best_so_far(braess: Params) -> None:
     calls = []
 
-    def stop_after_three(rec: hc.HistoryRecord) -> None:
+    def stop_after_three(rec: HistoryRecord) -> None:
         calls.append(rec)
         if len(calls) == 3:
             raise KeyboardInterrupt
 
-    r = hc.ScheduleOptimizer(budget=500, popsize=8).optimize(
+    r = ScheduleOptimizer(budget=500, popsize=8).optimize(
         braess, initial_m=np.full(5, 3.0), progress=stop_after_three)
     assert r.interrupted and r.evaluations == 1 + 8 + 8
     assert rollout(braess, r.schedule_m).summary().ttt_veh_h == r.ttt_veh_h
@@ -252,22 +271,23 @@ def test_optimiser_arguments_are_validated() -> None:
     for kw in (dict(budget=0), dict(objective="speed"), dict(popsize=1), dict(sigma0=0.0),
                dict(seed=-1), dict(constant_budget=2)):
         with pytest.raises(ValueError):
-            hc.ScheduleOptimizer(**kw)
+            ScheduleOptimizer(**kw)
     with pytest.raises(ValueError):
-        hc.ConstantOptimizer(budget=2)
+        ConstantOptimizer(budget=2)
 
 
 # ------------------------------------------------------------------------- evaluation
 
 
 def test_improvement_arithmetic() -> None:
-    assert hc.improvement_pct(90.0, 100.0) == pytest.approx(10.0)
-    assert hc.improvement_pct(110.0, 100.0) == pytest.approx(-10.0)
-    assert math.isnan(hc.improvement_pct(1.0, 0.0))
+    assert improvement_pct(90.0, 100.0) == pytest.approx(10.0)
+    assert improvement_pct(110.0, 100.0) == pytest.approx(-10.0)
+    assert math.isnan(improvement_pct(1.0, 0.0))
 
 
 def test_evaluate_controllers_rows_and_json(braess: Params) -> None:
-    rows = hc.evaluate_controllers(braess, ["uniform", "minimum", "constant:5"])
+    specs = ["uniform", "minimum", "constant:5"]
+    rows = evaluate_controllers(braess, [controller_from_spec(s, braess) for s in specs])
     u, m, c = rows
     assert [r.controller for r in rows] == ["uniform", "minimum", "constant:5"]
     assert u.improvement_vs_uniform_pct == 0.0 and m.improvement_vs_minimum_pct == 0.0
@@ -355,7 +375,9 @@ def test_learned_controller_matches_the_env(tmp_path: Path) -> None:
     sb3 = pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    from headway.env import EnvConfig, HeadwayEnv, action_to_headway, observe
+    from headway.envs.config import EnvConfig
+    from headway.envs.gym_env import HeadwayEnv
+    from headway.envs.spaces import action_to_headway, observe
 
     env = HeadwayEnv("two-route")
     model = sb3.PPO("MlpPolicy", env, n_steps=32, batch_size=32, seed=0, device="cpu")
@@ -368,9 +390,9 @@ def test_learned_controller_matches_the_env(tmp_path: Path) -> None:
     while not done:
         a, _ = model.predict(obs, deterministic=True)
         obs, _, done, _, info = env.step(a)
-    ctrl = hc.controller_from_spec(str(tmp_path / "model.zip"), p)
-    assert isinstance(ctrl, hc.LearnedController) and ctrl.algorithm_ == "PPO"
-    r = hc.simulate(ctrl, p)
+    ctrl = controller_from_spec(str(tmp_path / "model.zip"), p)
+    assert isinstance(ctrl, LearnedController) and ctrl.algorithm_ == "PPO"
+    r = simulate(ctrl, p)
     assert r.summary().ttt_veh_h == pytest.approx(info["ttt_veh_h"], rel=1e-12)
     # Held between decisions.
     ci = p.control_interval_steps
@@ -381,7 +403,7 @@ def test_learned_controller_matches_the_env(tmp_path: Path) -> None:
     vn.obs_rms.mean = np.full(vn.observation_space.shape, 0.3)
     vn.obs_rms.var = np.full(vn.observation_space.shape, 4.0)
     vn.save(str(tmp_path / "vecnormalize.pkl"))
-    ctrl = hc.LearnedController(tmp_path)
+    ctrl = LearnedController(tmp_path)
     ctrl.reset(p, 1)
     s0 = initial_state(p, 1)
     o = observe(s0, p, EnvConfig())
@@ -391,4 +413,4 @@ def test_learned_controller_matches_the_env(tmp_path: Path) -> None:
     np.testing.assert_allclose(ctrl.headway_m(s0, 0), want, rtol=1e-6)
     # A model for another scenario is refused.
     with pytest.raises(ValueError, match="observations"):
-        hc.controller_from_spec(str(tmp_path / "model.zip"), load_scenario("braess-paper"))
+        controller_from_spec(str(tmp_path / "model.zip"), load_scenario("braess-paper"))

@@ -1,4 +1,4 @@
-"""Gymnasium environments and the batched SB3 vector environment (headway.env, headway.vec_env)."""
+"""Gymnasium environments and the batched SB3 vector environment (headway.envs)."""
 
 from __future__ import annotations
 
@@ -12,22 +12,16 @@ import numpy as np
 import pytest
 
 import headway
-from headway import env as henv
 from headway.core import dynamics
 from headway.core.dynamics import initial_state, rollout
 from headway.core.params import make_params
 from headway.core.parse import load_scenario
 from headway.core.state import StepOutput
-from headway.env import (
-    ENV_IDS,
-    EnvConfig,
-    HeadwayEnv,
-    action_to_headway,
-    headway_to_action,
-    make_env,
-    observe,
-    register_envs,
-)
+from headway.envs.batch import HeadwayBatch, _advance_group
+from headway.envs.config import EnvConfig
+from headway.envs.gym_env import HeadwayEnv, make_env
+from headway.envs.registration import ENV_IDS, register_envs
+from headway.envs.spaces import action_to_headway, headway_to_action, observe
 
 RANDOM = {"demand_scale_range": (0.7, 1.3), "vehicles_scale_range": (0.8, 1.2)}
 
@@ -162,7 +156,7 @@ def test_non_controllable_link_rejected(tmp_path) -> None:
 def test_reward_is_scaled_minus_ttt_and_matches_rollout() -> None:
     env = make_env("braess-paper")
     p = env.params
-    n_dec = henv.num_decisions(p)
+    n_dec = p.num_decisions
     ep = _run_episode(env, -np.ones((n_dec, 5)))
     assert len(ep["rew"]) == n_dec == 20
     scale = env.batch.reward_scale
@@ -297,7 +291,7 @@ def _compare_infos(a: dict, b: dict) -> None:
 def test_vec_env_matches_single_envs_step_for_step(scenario: str) -> None:
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from headway.vec_env import HeadwayVecEnv
+    from headway.envs.vec_env import HeadwayVecEnv
 
     N = 3
     ref = DummyVecEnv([lambda: HeadwayEnv(scenario, **RANDOM) for _ in range(N)])
@@ -307,7 +301,7 @@ def test_vec_env_matches_single_envs_step_for_step(scenario: str) -> None:
     np.testing.assert_array_equal(ref.reset(), vec.reset())
     for a, b in zip(ref.reset_infos, vec.reset_infos, strict=True):
         _compare_infos(a, b)
-    n_dec = henv.num_decisions(vec.params)
+    n_dec = vec.params.num_decisions
     rng = np.random.default_rng(1)
     episodes_done = 0
     for _ in range(2 * n_dec + 3):  # crosses two auto-resets
@@ -329,12 +323,12 @@ def test_vec_env_matches_single_envs_step_for_step(scenario: str) -> None:
 
 
 def test_vec_env_terminal_observation_and_auto_reset() -> None:
-    from headway.vec_env import HeadwayVecEnv
+    from headway.envs.vec_env import HeadwayVecEnv
 
     vec = HeadwayVecEnv("two-route", 2)
     vec.seed(0)
     obs = vec.reset()
-    n_dec = henv.num_decisions(vec.params)
+    n_dec = vec.params.num_decisions
     for k in range(n_dec):
         obs, rew, done, infos = vec.step(np.zeros((2, 2), dtype=np.float32))
         if k < n_dec - 1:
@@ -350,7 +344,7 @@ def test_vec_env_terminal_observation_and_auto_reset() -> None:
 
 
 def test_vec_env_attribute_api() -> None:
-    from headway.vec_env import HeadwayVecEnv, make_vec_env
+    from headway.envs.vec_env import HeadwayVecEnv, make_vec_env
 
     vec = make_vec_env("two-route", 3, seed=5)
     assert vec.get_attr("render_mode") == [None, None, None]
@@ -366,7 +360,7 @@ def test_vec_env_attribute_api() -> None:
 
 
 def _step_loop(state, headway_m, params, n, reward):  # noqa: ANN001 - test helper
-    """Reference: the same interval as ``n`` calls of :func:`headway.dynamics.step`."""
+    """Reference: the same interval as ``n`` calls of :func:`headway.core.dynamics.step`."""
     B = state.batch_size
     cost, ttt, dsum = np.zeros(B), np.zeros(B), np.zeros(B)
     head = np.ascontiguousarray(headway_m, dtype=float)
@@ -388,7 +382,7 @@ def test_interval_advance_matches_dynamics_step_loop(scenario: str) -> None:
     head = rng.uniform(p.network.link_av_headway_min_m, p.network.link_av_headway_max_m,
                        (3, p.network.num_links))
     for _ in range(3):
-        s1, c1, t1, d1, o1 = henv._advance_group(state, head, p, p.control_interval_steps, "ttt")
+        s1, c1, t1, d1, o1 = _advance_group(state, head, p, p.control_interval_steps, "ttt")
         s2, c2, t2, d2, o2 = _step_loop(state, head, p, p.control_interval_steps, "ttt")
         for f in ("vehicles", "queue", "log_share", "step", "demand_scale"):
             np.testing.assert_array_equal(getattr(s1, f), getattr(s2, f))
@@ -407,9 +401,9 @@ def test_batch_members_at_different_steps_match_single_episodes() -> None:
     p = make_params(sc)
     cfg = EnvConfig()
     rng = [np.random.default_rng(0)]
-    batch = henv.HeadwayBatch(p, cfg, 2)
+    batch = HeadwayBatch(p, cfg, 2)
     batch.reset([0, 1], rng * 2)
-    singles = [henv.HeadwayBatch(p, cfg, 1) for _ in range(2)]
+    singles = [HeadwayBatch(p, cfg, 1) for _ in range(2)]
     for b in singles:
         b.reset([0], rng)
     acts = np.random.default_rng(1).uniform(-1, 1, (12, 2, 2))

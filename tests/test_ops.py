@@ -1,4 +1,4 @@
-"""The kernel's lane operations (``headway.ops``) against numpy references: scatter and
+"""The kernel's lane operations (``headway.core.ops``) against numpy references: scatter and
 segment reductions exactly, the vectorisable exp and log to within 1 ulp of libm."""
 
 from __future__ import annotations

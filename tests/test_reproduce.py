@@ -8,11 +8,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from headway.cli import main
+from headway.cli.app import main
 from headway.core.parse import load_scenario
-from headway.experiments import BUDGETS, TABLE_SCENARIOS, execute, plan
-from headway.paradox import SearchSpace, Variant, base_variant, build_scenario, search, simplify
-from headway.runner import RunSpec, load_result, result_path, run_all
+from headway.experiments.budgets import BUDGETS, TABLE_SCENARIOS
+from headway.experiments.execute import execute
+from headway.experiments.paradox import (
+    SearchSpace,
+    Variant,
+    base_variant,
+    build_scenario,
+    search,
+    simplify,
+)
+from headway.experiments.plan import plan
+from headway.experiments.runner import RunSpec, load_result, result_path, run_all
 
 
 def _baseline_specs() -> list[RunSpec]:
@@ -155,7 +164,7 @@ def test_simplify_reverts_irrelevant_changes() -> None:
     space = SearchSpace()
     known = Variant(lanes=(10.0, 2.0, 10.0, 4.0, 10.0), lengths_m=(500.0, 500.0, 1000.0, 500.0,
                     1000.0), demand_scale=0.5, mu=0.1, initial_load=1.0)
-    from headway.paradox import evaluate_variant
+    from headway.experiments.paradox import evaluate_variant
 
     c = evaluate_variant(base, known, space)
     assert c.increase_pct > 20

@@ -20,7 +20,7 @@ from headway.assignment.tntp import (
     read_tntp_network,
     read_tntp_trips,
 )
-from headway.cli_assign import assign
+from headway.cli.app import app as headway_app
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "tntp"
 BRAESS_NET = DATA / "Braess-Example" / "Braess_net.tntp"
@@ -348,15 +348,13 @@ def test_limits_stop_the_solver(siouxfalls: tuple[TntpNetwork, TntpTrips]) -> No
 
 @pytest.fixture()
 def app() -> typer.Typer:
-    a = typer.Typer()
-    a.command()(assign)
-    return a
+    return headway_app
 
 
 def test_cli_writes_csv(app: typer.Typer, tmp_path: Path) -> None:
     out = tmp_path / "flows.csv"
     result = CliRunner().invoke(
-        app, [str(BRAESS_NET), str(BRAESS_TRIPS), "--gap", "1e-9", "--out", str(out)]
+        app, ["assign", str(BRAESS_NET), str(BRAESS_TRIPS), "--gap", "1e-9", "--out", str(out)]
     )
     assert result.exit_code == 0, result.output
     assert "iterations:" in result.stdout
@@ -374,7 +372,7 @@ def test_cli_writes_csv(app: typer.Typer, tmp_path: Path) -> None:
 
 def test_cli_missing_file_exits_2_without_traceback(app: typer.Typer, tmp_path: Path) -> None:
     missing = tmp_path / "nope_net.tntp"
-    result = CliRunner().invoke(app, [str(missing), str(BRAESS_TRIPS)])
+    result = CliRunner().invoke(app, ["assign", str(missing), str(BRAESS_TRIPS)])
     assert result.exit_code == 2
     assert result.stderr.strip().splitlines() == [
         f"error: {missing}: cannot read: No such file or directory"
@@ -387,12 +385,12 @@ def test_cli_malformed_file_exits_2(app: typer.Typer, tmp_path: Path) -> None:
     bad = tmp_path / "bad_trips.tntp"
     bad.write_text("<NUMBER OF ZONES> 2\n<END OF METADATA>\nOrigin 1\n 2 : lots;\n")
     out = tmp_path / "flows.csv"
-    result = CliRunner().invoke(app, [str(BRAESS_NET), str(bad), "--out", str(out)])
+    result = CliRunner().invoke(app, ["assign", str(BRAESS_NET), str(bad), "--out", str(out)])
     assert result.exit_code == 2
     assert result.stderr.startswith(f"error: {bad}:4: ")
     assert "Traceback" not in result.output
     assert not out.exists()
     result = CliRunner().invoke(
-        app, [str(BRAESS_NET), str(BRAESS_TRIPS), "--out", str(tmp_path / "no" / "f.csv")]
+        app, ["assign", str(BRAESS_NET), str(BRAESS_TRIPS), "--out", str(tmp_path / "no" / "f.csv")]
     )
     assert result.exit_code == 2 and result.stderr.startswith("error: ")

@@ -1,4 +1,4 @@
-"""Training behaviour (headway.train, headway.cli_train): files, presets, resume, Ctrl-C, CLI.
+"""Training behaviour (headway.rl, headway.cli.train): files, presets, resume, Ctrl-C, CLI.
 
 Runs are tiny (a few hundred steps); quality is the benchmark's job
 (benchmarks/bench_training.py).
@@ -17,24 +17,27 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from headway import train as tr  # noqa: E402
 from headway.core.dynamics import rollout  # noqa: E402
 from headway.core.params import make_params
 from headway.core.parse import load_scenario  # noqa: E402
+from headway.rl.config import TrainConfig, load_run_config
+from headway.rl.policy import load_policy
+from headway.rl.presets import ALGOS, PRESETS, PPOHyperParams, TrainingPreset, preset
+from headway.rl.run import _Run
+from headway.rl.run import train as train_run
 
 EXPECTED_FILES = {"model.zip", "config.json", "eval.csv", "evaluation.json", "best_model.zip",
-                  "normalization.json", "best_normalization.json", "vecnormalize.pkl",
-                  "best_vecnormalize.pkl"}
+                  "normalization.json", "best_normalization.json"}
 
 
-def _tiny_ppo(timesteps: int = 160, **kwargs) -> tr.TrainConfig:
+def _tiny_ppo(timesteps: int = 160, **kwargs) -> TrainConfig:
     """PPO, 2 envs x 16 steps per update (32-step rollouts), linear learning-rate decay."""
-    params = tr.PPOHyperParams(learning_rate=1e-3, lr_schedule="linear", n_steps=16,
+    params = PPOHyperParams(learning_rate=1e-3, lr_schedule="linear", n_steps=16,
                                batch_size=16, n_epochs=2, net_arch=(16, 16))
-    tp = tr.TrainingPreset("ppo", "fast", 2, True, True, timesteps, params)
+    tp = TrainingPreset("ppo", "fast", 2, True, True, timesteps, params)
     base = {"eval_freq": 32, "checkpoint_freq": 64, "seed": 3}
     base.update(kwargs)
-    return tr.TrainConfig(scenario="braess-paper", algo="ppo", hp="fast", timesteps=timesteps,
+    return TrainConfig(scenario="braess-paper", algo="ppo", hp="fast", timesteps=timesteps,
                           training=tp, **base)
 
 
@@ -66,10 +69,10 @@ def _assert_same_run(a: Path, b: Path) -> None:
 
 
 def test_paper_preset_is_the_papers_ppo() -> None:
-    p = tr.preset("ppo", "paper")
+    p = preset("ppo", "paper")
     assert p.n_envs == 1 and not p.normalize_obs and not p.normalize_reward
     hp = p.params
-    assert isinstance(hp, tr.PPOHyperParams)
+    assert isinstance(hp, PPOHyperParams)
     assert (hp.learning_rate, hp.n_steps, hp.batch_size, hp.clip_range) == (2e-4, 2048, 64, 0.2)
     # Everything else at SB3's defaults.
     import inspect
@@ -81,23 +84,23 @@ def test_paper_preset_is_the_papers_ppo() -> None:
         assert getattr(hp, name) == sig[name].default, name
 
 
-@pytest.mark.parametrize("algo", tr.ALGOS)
-@pytest.mark.parametrize("name", tr.PRESETS)
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("name", PRESETS)
 def test_every_preset_resolves_and_roundtrips(algo: str, name: str) -> None:
-    cfg = tr.TrainConfig.create("braess-paper", algo, name)
-    again = tr.TrainConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
+    cfg = TrainConfig.create("braess-paper", algo, name)
+    again = TrainConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
     assert again == cfg
 
 
 def test_bad_presets_and_configs_raise() -> None:
     with pytest.raises(ValueError, match="unknown algorithm"):
-        tr.preset("dqn")
+        preset("dqn")
     with pytest.raises(ValueError, match="preset"):
-        tr.preset("ppo", "slow")
+        preset("ppo", "slow")
     with pytest.raises(ValueError, match="timesteps"):
-        tr.TrainConfig.create("braess-paper", timesteps=0)
+        TrainConfig.create("braess-paper", timesteps=0)
     with pytest.raises(ValueError, match="learning_rate"):
-        tr.PPOHyperParams(learning_rate=-1.0)
+        PPOHyperParams(learning_rate=-1.0)
 
 
 # ------------------------------------------------------------------------------ runs
@@ -105,11 +108,13 @@ def test_bad_presets_and_configs_raise() -> None:
 
 def test_tiny_run_writes_expected_files(tmp_path: Path) -> None:
     cfg = _tiny_ppo(timesteps=96)
-    res = tr.train(cfg, tmp_path / "run", progress=False)
+    res = train_run(cfg, tmp_path / "run", progress=False)
     run = tmp_path / "run"
     assert EXPECTED_FILES <= {p.name for p in run.iterdir()}
+    # One policy format: the normalisation is JSON only, never a pickle beside the model.
+    assert not list(run.glob("*.pkl"))
     assert not res.interrupted and res.timesteps_done == 96
-    assert tr.load_run_config(run) == cfg
+    assert load_run_config(run) == cfg
     rows = _eval_rows(run)
     assert [int(r["timesteps"]) for r in rows] == [0, 32, 64, 96]
     ev = json.loads((run / "evaluation.json").read_text())
@@ -124,20 +129,20 @@ def test_tiny_run_writes_expected_files(tmp_path: Path) -> None:
     assert ev["best_ttt_veh_h"] == pytest.approx(best)
     # A second run into the same directory is refused.
     with pytest.raises(FileExistsError, match="--resume"):
-        tr.train(cfg, run, progress=False)
+        train_run(cfg, run, progress=False)
 
 
 def test_learned_policy_controller_matches_training_evaluation(tmp_path: Path) -> None:
     cfg = _tiny_ppo(timesteps=64)
-    res = tr.train(cfg, tmp_path / "run", progress=False)
-    pol = tr.load_policy(tmp_path / "run", which="last")
+    res = train_run(cfg, tmp_path / "run", progress=False)
+    pol = load_policy(tmp_path / "run", which="last")
     params = make_params(load_scenario("braess-paper"))
     r = rollout(params, pol.controller(params), record_cells=False).summary()
     assert r.ttt_veh_h == pytest.approx(res.final.ttt_veh_h, rel=1e-12)
     obs = np.random.default_rng(0).uniform(0, 1, (3, 12)).astype(np.float32)
     a = pol.act(obs)
     assert a.shape == (3, 5) and np.all(np.abs(a) <= 1)
-    # What a consumer without headway.train does: model.zip + normalization.json.
+    # What a consumer without headway.rl does: model.zip + normalization.json.
     from stable_baselines3 import PPO
 
     norm = json.loads((tmp_path / "run" / "normalization.json").read_text())
@@ -150,35 +155,35 @@ def test_learned_policy_controller_matches_training_evaluation(tmp_path: Path) -
 def test_interrupt_and_resume_reproduce_uninterrupted_run(tmp_path: Path) -> None:
     cfg = _tiny_ppo(timesteps=160)
     full = tmp_path / "full"
-    tr.train(cfg, full, progress=False)
+    train_run(cfg, full, progress=False)
     part = tmp_path / "part"
     # Stop in the middle of the third rollout (rollouts end at 32, 64, 96, ...).
-    res = tr.train(cfg, part, progress=False, stop_at_timesteps=80)
+    res = train_run(cfg, part, progress=False, stop_at_timesteps=80)
     assert res.interrupted and res.timesteps_done == 64
     assert json.loads((part / "checkpoints" / "latest.json").read_text())["timesteps"] == 64
     assert (part / "model.zip").exists() and (part / "evaluation.json").exists()
-    res2 = tr.train(tr.load_run_config(part), part, resume=True, progress=False)
+    res2 = train_run(load_run_config(part), part, resume=True, progress=False)
     assert not res2.interrupted and res2.timesteps_done == 160
     _assert_same_run(full, part)
 
 
 def test_sigint_saves_and_stops_cleanly(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    original = tr._Run.on_step
+    original = _Run.on_step
     sent = []
 
-    def on_step(self: tr._Run) -> None:
+    def on_step(self: _Run) -> None:
         if self.model.num_timesteps >= 40 and not sent:
             sent.append(True)
             signal.raise_signal(signal.SIGINT)  # as from Ctrl-C; handled by the run
         original(self)
 
-    monkeypatch.setattr(tr._Run, "on_step", on_step)
+    monkeypatch.setattr(_Run, "on_step", on_step)
     cfg = _tiny_ppo(timesteps=160)
-    res = tr.train(cfg, tmp_path / "run", progress=False)
+    res = train_run(cfg, tmp_path / "run", progress=False)
     assert sent and res.interrupted and res.timesteps_done == 32
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
-    monkeypatch.setattr(tr._Run, "on_step", original)
-    res2 = tr.train(cfg, tmp_path / "run", resume=True, progress=False)
+    monkeypatch.setattr(_Run, "on_step", original)
+    res2 = train_run(cfg, tmp_path / "run", resume=True, progress=False)
     assert res2.timesteps_done == 160
 
 
@@ -187,29 +192,29 @@ def test_resume_can_extend_a_finished_run(tmp_path: Path) -> None:
         _tiny_ppo().training, params=replace(_tiny_ppo().training.params,
                                              lr_schedule="constant")))
     long_cfg = replace(cfg, timesteps=128)
-    tr.train(long_cfg, tmp_path / "long", progress=False)
-    tr.train(cfg, tmp_path / "short", progress=False)
-    tr.train(long_cfg, tmp_path / "short", resume=True, progress=False)
+    train_run(long_cfg, tmp_path / "long", progress=False)
+    train_run(cfg, tmp_path / "short", progress=False)
+    train_run(long_cfg, tmp_path / "short", resume=True, progress=False)
     _assert_same_run(tmp_path / "long", tmp_path / "short")
 
 
 @pytest.mark.parametrize("algo", ["sac", "td3", "a2c"])
 def test_other_algorithms_tiny_run_and_resume(algo: str, tmp_path: Path) -> None:
-    tp = tr.preset(algo, "fast")
+    tp = preset(algo, "fast")
     p = tp.params
     if algo in ("sac", "td3"):
         p = replace(p, learning_starts=16, batch_size=16, buffer_size=1000, net_arch=(16, 16))
     else:
         p = replace(p, net_arch=(16, 16))
     tp = replace(tp, n_envs=2, params=p)
-    cfg = tr.TrainConfig(scenario="braess-paper", algo=algo, hp="fast", timesteps=60,
+    cfg = TrainConfig(scenario="braess-paper", algo=algo, hp="fast", timesteps=60,
                          eval_freq=20, checkpoint_freq=20, training=tp, seed=1)
-    res = tr.train(cfg, tmp_path / "run", progress=False, stop_at_timesteps=30)
+    res = train_run(cfg, tmp_path / "run", progress=False, stop_at_timesteps=30)
     assert res.interrupted
     if algo != "a2c":
         ck = json.loads((tmp_path / "run" / "checkpoints" / "latest.json").read_text())
         assert (tmp_path / "run" / "checkpoints" / ck["path"] / "replay_buffer.pkl").exists()
-    res = tr.train(cfg, tmp_path / "run", resume=True, progress=False)
+    res = train_run(cfg, tmp_path / "run", resume=True, progress=False)
     assert res.timesteps_done >= 60 and np.isfinite(res.final.ttt_veh_h)
 
 
@@ -217,14 +222,18 @@ def test_other_algorithms_tiny_run_and_resume(algo: str, tmp_path: Path) -> None
 
 
 def _cli():
-    import typer
+    """``headway train ARGS`` through the headway app."""
     from typer.testing import CliRunner
 
-    from headway.cli_train import train
+    from headway.cli.app import app
 
-    app = typer.Typer()
-    app.command()(train)
-    return app, CliRunner()
+    runner = CliRunner()
+
+    class _Train:
+        def invoke(self, _app: object, args: list[str]):
+            return runner.invoke(app, ["train", *args])
+
+    return app, _Train()
 
 
 @pytest.mark.parametrize(
@@ -259,7 +268,7 @@ def test_cli_tiny_run_and_resume_checks(tmp_path: Path) -> None:
     assert result.exit_code == 0, result.output
     assert {"model.zip", "config.json", "eval.csv", "evaluation.json"} <= {
         p.name for p in out.iterdir()}
-    cfg = tr.load_run_config(out)
+    cfg = load_run_config(out)
     assert cfg.training.n_envs == 2 and cfg.seed == 2 and cfg.hp == "fast"
     again = runner.invoke(app, args)
     assert again.exit_code == 2 and "already holds a training run" in again.stderr
@@ -269,8 +278,8 @@ def test_cli_tiny_run_and_resume_checks(tmp_path: Path) -> None:
 
 def test_tensorboard_logs_are_optional(tmp_path: Path) -> None:
     pytest.importorskip("tensorboard")
-    tr.train(_tiny_ppo(timesteps=64, tensorboard=True), tmp_path / "tb", progress=False)
+    train_run(_tiny_ppo(timesteps=64, tensorboard=True), tmp_path / "tb", progress=False)
     events = list((tmp_path / "tb" / "tensorboard").rglob("events.out.tfevents.*"))
     assert events, "no TensorBoard event file written"
-    tr.train(_tiny_ppo(timesteps=64), tmp_path / "plain", progress=False)
+    train_run(_tiny_ppo(timesteps=64), tmp_path / "plain", progress=False)
     assert not (tmp_path / "plain" / "tensorboard").exists()

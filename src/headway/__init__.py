@@ -16,7 +16,8 @@ from headway.core.paths import enumerate_paths
 from headway.core.scenario import Scenario
 from headway.core.spec import ScenarioError
 from headway.core.state import IntervalTotals, State, StepOutput
-from headway.env import make_env, register_envs
+from headway.envs.gym_env import make_env
+from headway.envs.registration import register_envs
 
 __version__ = "0.1.0"
 

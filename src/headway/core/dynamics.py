@@ -33,7 +33,7 @@ from headway.core.kernel import (
     _O_RHO,
     _simulate_kernel,
 )
-from headway.core.params import Params, make_params
+from headway.core.params import Params, as_params
 from headway.core.scenario import Scenario
 from headway.core.state import IntervalTotals, State, StepOutput
 
@@ -280,9 +280,7 @@ def rollout(
             schedule (1 for a callable).
         record_cells: keep per-cell series (set False for fast batched evaluation).
     """
-    p = scenario_or_params if isinstance(scenario_or_params, Params) else make_params(
-        scenario_or_params
-    )
+    p = as_params(scenario_or_params)
     T, L = p.horizon_steps, p.network.num_links
     if callable(headway_schedule):
         B = state.batch_size if state is not None else 1

@@ -3,7 +3,7 @@
 State layout ("path slots", docs/model.md): every path is a contiguous run of slots, one per cell
 it crosses. Vehicles keep the path they entered on, so moving forward is a shift along the run,
 and cell totals are a sum over the slots that sit in the cell. All index arrays are built once
-here; the dynamics only gathers and sums with them (through :mod:`headway.ops`).
+here; the dynamics only gathers and sums with them (through :mod:`headway.core.ops`).
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """The index operations and vector maths of the dynamics kernel, in one place.
 
-The compiled kernel in :mod:`headway.dynamics` works on *lane blocks*: 2-D arrays of shape
+The compiled kernel in :mod:`headway.core.kernel` works on *lane blocks*: 2-D arrays of shape
 ``(rows, lanes)`` whose rows are network elements (cells, slots, paths) and whose columns are
 independent states of the batch. Every scatter-add, segment reduction and exponential of the
 kernel goes through the functions here, each an inner loop over the lanes that the compiler turns

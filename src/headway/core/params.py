@@ -11,7 +11,7 @@ from headway.core.network import Network, readonly_array
 from headway.core.scenario import Scenario
 from headway.core.spec import CRITICAL_DENSITY_MARGIN
 
-__all__ = ["Params", "make_params"]
+__all__ = ["Params", "as_params", "make_params"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -138,3 +138,11 @@ def make_params(scenario: Scenario, network: Network | None = None) -> Params:
 def _readonly(a: np.ndarray) -> np.ndarray:
     return readonly_array(a, float)
 
+
+def as_params(scenario_or_params: Scenario | Params) -> Params:
+    """``scenario_or_params`` compiled with :func:`make_params`, or as it is if already compiled."""
+    if isinstance(scenario_or_params, Params):
+        return scenario_or_params
+    if isinstance(scenario_or_params, Scenario):
+        return make_params(scenario_or_params)
+    raise TypeError(f"expected a Scenario or Params, got {type(scenario_or_params).__name__}")

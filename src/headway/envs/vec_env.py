@@ -1,7 +1,7 @@
 """A batched Stable-Baselines3 ``VecEnv``: N episodes advanced by one batched dynamics call
 per time step (no Python loop over environments).
 
-Semantics are those of SB3's ``DummyVecEnv`` over N :class:`headway.env.HeadwayEnv`: the same
+Semantics are those of SB3's ``DummyVecEnv`` over N :class:`headway.envs.gym_env.HeadwayEnv`: the same
 observations, rewards (float32), dones and infos, step for step; a finished episode is reset at
 once, its last observation is kept in ``infos[i]["terminal_observation"]`` and
 ``infos[i]["TimeLimit.truncated"]`` is ``False`` (episodes end at the horizon, they are never
@@ -13,7 +13,6 @@ Imports Stable-Baselines3: import this module only where SB3 is wanted.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -28,15 +27,11 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 )
 
 from headway.core.params import make_params
+from headway.core.parse import resolve_scenario
 from headway.core.scenario import Scenario
-from headway.env import (
-    EnvConfig,
-    HeadwayBatch,
-    RewardKind,
-    action_space,
-    observation_space,
-    resolve_scenario,
-)
+from headway.envs.batch import HeadwayBatch
+from headway.envs.config import EnvConfig, env_config
+from headway.envs.spaces import action_space, observation_space
 
 __all__ = ["HeadwayVecEnv", "make_vec_env"]
 
@@ -47,9 +42,8 @@ class HeadwayVecEnv(VecEnv):
     Args:
         scenario: built-in name, TOML path or :class:`Scenario`.
         n_envs: N, the number of episodes run side by side.
-        reward, controlled_links, demand_scale_range, vehicles_scale_range, reward_scale: as
-            for :class:`headway.env.HeadwayEnv` (see :class:`headway.env.EnvConfig`).
-        config: an :class:`EnvConfig` instead of the individual options.
+        config, options: the environment options, as for
+            :class:`headway.envs.gym_env.HeadwayEnv`.
 
     ``get_attr``/``set_attr`` act on this object's attributes (the N members share the
     scenario and the options); ``env_method`` calls a method of this object once per index.
@@ -60,27 +54,12 @@ class HeadwayVecEnv(VecEnv):
         scenario: str | Path | Scenario = "braess-paper",
         n_envs: int = 8,
         *,
-        reward: RewardKind = "ttt",
-        controlled_links: Sequence[str] | None = None,
-        demand_scale_range: Sequence[float] | None = None,
-        vehicles_scale_range: Sequence[float] | None = None,
-        reward_scale: float | None = None,
         config: EnvConfig | None = None,
+        **options: Any,
     ) -> None:
         if isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1:
             raise ValueError(f"n_envs must be a positive integer, got {n_envs!r}")
-        if config is None:
-            config = EnvConfig(
-                reward=reward,
-                controlled_links=None if controlled_links is None else tuple(controlled_links),
-                demand_scale_range=(
-                    None if demand_scale_range is None else tuple(demand_scale_range)
-                ),
-                vehicles_scale_range=(
-                    None if vehicles_scale_range is None else tuple(vehicles_scale_range)
-                ),
-                reward_scale=reward_scale,
-            )
+        config = env_config(config, options)
         self.scenario = resolve_scenario(scenario)
         self.config = config
         self.params = make_params(self.scenario)

@@ -1,15 +1,9 @@
-"""``headway assign``: static user equilibrium of a TNTP network (see :mod:`headway.assignment`).
-
-The lead registers :func:`assign` on the main typer app; typer and rich are imported here only, so
-``import headway`` stays light.
-"""
+"""``headway assign``: static user equilibrium of a TNTP network
+(:mod:`headway.assignment.equilibrium`)."""
 
 from __future__ import annotations
 
 import math
-import os
-import sys
-import tempfile
 from pathlib import Path
 from typing import Annotated
 
@@ -20,43 +14,23 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from headway.assignment.equilibrium import AssignmentResult, IterationRecord, user_equilibrium
 from headway.assignment.tntp import TntpNetwork, read_tntp_network, read_tntp_trips
+from headway.cli.errors import fail
+from headway.core.files import atomic_write_text
 
-__all__ = ["assign", "main", "write_flows_csv"]
+__all__ = ["assign", "write_flows_csv"]
 
 # TNTP link times are in minutes; TSTT = sum_l x_l [veh/h] * t_l [min] is veh·min per hour of
 # demand, shown to people in veh·h.
 _MINUTES_PER_HOUR = 60.0
 
 
-def _fail(message: str) -> typer.Exit:
-    """Print one ``error: ...`` line to stderr and return the exit to raise (status 2)."""
-    print(f"error: {message}", file=sys.stderr)
-    return typer.Exit(2)
-
-
 def write_flows_csv(path: Path, network: TntpNetwork, result: AssignmentResult) -> None:
-    """Write ``from,to,volume,cost`` (veh/h, minutes) atomically: temp file in the same dir, then
-    ``os.replace``, so a reader never sees a half-written file."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write("from,to,volume,cost\n")
-            # repr of a float round-trips exactly, so the CSV loses nothing.
-            for a, b, v, c in zip(
-                network.init_node.tolist(),
-                network.term_node.tolist(),
-                result.link_flow.tolist(),
-                result.link_cost.tolist(),
-                strict=True,
-            ):
-                fh.write(f"{a},{b},{v!r},{c!r}\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write ``from,to,volume,cost`` (veh/h, minutes) atomically; ``repr`` of a float
+    round-trips exactly, so the CSV loses nothing."""
+    rows = zip(network.init_node.tolist(), network.term_node.tolist(),
+               result.link_flow.tolist(), result.link_cost.tolist(), strict=True)
+    atomic_write_text(path, "from,to,volume,cost\n"
+                      + "".join(f"{a},{b},{v!r},{c!r}\n" for a, b, v, c in rows))
 
 
 def assign(
@@ -77,9 +51,9 @@ def assign(
         network = read_tntp_network(net)
         demand = read_tntp_trips(trips)
     except ValueError as exc:
-        raise _fail(str(exc)) from None
+        raise fail(str(exc)) from None
     if out is not None and not Path(out).parent.is_dir():
-        raise _fail(f"{out}: output directory does not exist")
+        raise fail(f"{out}: output directory does not exist")
 
     console = Console(stderr=True)
     progress = Progress(
@@ -111,10 +85,10 @@ def assign(
                 network, demand, gap=gap, max_seconds=max_seconds, progress=on_iteration
             )
     except ValueError as exc:  # e.g. a destination that cannot be reached
-        raise _fail(str(exc)) from None
+        raise fail(str(exc)) from None
 
     if not np.all(np.isfinite(result.link_flow)):  # defensive: never report NaN as a result
-        raise _fail(f"{net}: assignment produced non-finite flows")
+        raise fail(f"{net}: assignment produced non-finite flows")
 
     status = "reached" if result.converged else "NOT reached: time or iteration limit, or round-off"
     tstt_min = result.tstt
@@ -134,16 +108,5 @@ def assign(
         try:
             write_flows_csv(Path(out), network, result)
         except OSError as exc:
-            raise _fail(f"{out}: cannot write: {exc.strerror or exc}") from None
+            raise fail(f"{out}: cannot write: {exc.strerror or exc}") from None
         print(f"link flows written to {out}")
-
-
-def main() -> None:
-    """Run :func:`assign` as a stand-alone command (``python -m headway.cli_assign``)."""
-    app = typer.Typer(add_completion=False)
-    app.command()(assign)
-    app()
-
-
-if __name__ == "__main__":
-    main()

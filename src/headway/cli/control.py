@@ -1,15 +1,12 @@
 """``headway optimize`` and ``headway evaluate``: open-loop references and controller comparison.
 
-The lead registers :func:`optimize` and :func:`evaluate` on the main typer app. Bad input prints
-one line ``error: ...`` on stderr and exits with code 2 (no traceback); ``--json`` prints pure
-JSON on stdout (progress, if any, goes to stderr).
+``--json`` prints pure JSON on stdout (progress, if any, goes to stderr).
 """
 
 from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from pathlib import Path
 from typing import Annotated, Any
@@ -17,31 +14,24 @@ from typing import Annotated, Any
 import numpy as np
 import typer
 
-from headway.control import (
-    OBJECTIVES,
+from headway.cli.errors import fail
+from headway.control.evaluation import (
     Evaluation,
-    HistoryRecord,
-    OptimizeResult,
-    ScheduleOptimizer,
+    baselines,
     evaluate_controllers,
-    evaluate_schedules,
     improvement_pct,
-    plot_convergence,
 )
-from headway.core.files import atomic_write_json, atomic_write_text
+from headway.control.optimize import OBJECTIVES, HistoryRecord, OptimizeResult, ScheduleOptimizer
+from headway.core.files import atomic_write_json, atomic_write_text, json_ready
 from headway.core.params import Params, make_params
 from headway.core.parse import load_scenario
 from headway.core.scenario import Scenario
 from headway.core.schedule import schedule_to_csv
 from headway.core.spec import ScenarioError
+from headway.rl.specs import controller_from_spec
+from headway.viz.plots import plot_convergence
 
 __all__ = ["evaluate", "evaluation_table", "optimize", "optimize_report"]
-
-
-def _fail(message: str) -> typer.Exit:
-    """Print one ``error: ...`` line to stderr; return the exit to raise (code 2)."""
-    print(f"error: {message}", file=sys.stderr)
-    return typer.Exit(2)
 
 
 def _load(scenario: str) -> tuple[Scenario, Params]:
@@ -49,13 +39,9 @@ def _load(scenario: str) -> tuple[Scenario, Params]:
         sc = load_scenario(scenario)
         return sc, make_params(sc)
     except ScenarioError as exc:
-        raise _fail(str(exc)) from None
+        raise fail(str(exc)) from None
     except (OSError, ValueError) as exc:
-        raise _fail(f"{scenario}: {exc}") from None
-
-
-def _num(x: float) -> float | None:
-    return float(x) if math.isfinite(x) else None
+        raise fail(f"{scenario}: {exc}") from None
 
 
 # ---------------------------------------------------------------------------- optimize
@@ -66,8 +52,8 @@ def optimize_report(result: OptimizeResult, scenario: Scenario, params: Params,
     """The ``optimize.json`` document: best, uniform, minimum and best-constant TTT [veh·h],
     improvements [%], evaluations, wall time [s], seed, settings and the convergence history."""
     net = params.network
-    base = np.stack([net.link_human_headway_m, net.link_av_headway_min_m])
-    (ttt_u, ttt_m), (ds_u, ds_m) = evaluate_schedules(params, base)
+    base = baselines(params)
+    ttt_u, ttt_m = base.uniform.ttt_veh_h, base.minimum.ttt_veh_h
     init = result.initial
     const_ev = init.evaluations if init is not None else 0
     const_s = init.seconds if init is not None else 0.0
@@ -77,19 +63,19 @@ def optimize_report(result: OptimizeResult, scenario: Scenario, params: Params,
         "method": "CMA-ES over one AV headway per controllable link per decision",
         "best_ttt_veh_h": result.ttt_veh_h,
         "best_density_sum": result.density_sum,
-        "uniform_ttt_veh_h": float(ttt_u),
-        "minimum_ttt_veh_h": float(ttt_m),
-        "uniform_density_sum": float(ds_u),
-        "minimum_density_sum": float(ds_m),
+        "uniform_ttt_veh_h": ttt_u,
+        "minimum_ttt_veh_h": ttt_m,
+        "uniform_density_sum": base.uniform.density_sum,
+        "minimum_density_sum": base.minimum.density_sum,
         "best_constant_ttt_veh_h": init.ttt_veh_h if init is not None else None,
         "best_constant_headway_m": (
             dict(zip(net.link_ids, init.constant_m.tolist(), strict=True))
             if init is not None else None
         ),
-        "improvement_vs_uniform_pct": _num(improvement_pct(result.ttt_veh_h, ttt_u)),
-        "improvement_vs_minimum_pct": _num(improvement_pct(result.ttt_veh_h, ttt_m)),
+        "improvement_vs_uniform_pct": improvement_pct(result.ttt_veh_h, ttt_u),
+        "improvement_vs_minimum_pct": improvement_pct(result.ttt_veh_h, ttt_m),
         "improvement_vs_best_constant_pct": (
-            _num(improvement_pct(result.ttt_veh_h, init.ttt_veh_h)) if init is not None else None
+            improvement_pct(result.ttt_veh_h, init.ttt_veh_h) if init is not None else None
         ),
         "start_objective": result.start_value,
         "best_objective": result.value,
@@ -98,7 +84,7 @@ def optimize_report(result: OptimizeResult, scenario: Scenario, params: Params,
         "total_evaluations": result.evaluations + const_ev,
         "seconds": result.seconds + const_s,
         "cma_seconds": result.seconds,
-        "evaluations_per_s": _num(result.evaluations_per_s),
+        "evaluations_per_s": result.evaluations_per_s,
         "seed": result.seed,
         "budget": budget,
         "interrupted": result.interrupted,
@@ -138,35 +124,66 @@ def optimize(
     Writes DIR/schedule.csv (for `headway simulate --headway`), DIR/best_constant.csv,
     DIR/optimize.json and DIR/convergence.png.
     """
-    if objective not in OBJECTIVES:
-        raise _fail(f"--objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
-    if budget < 1:
-        raise _fail(f"--budget must be a positive number of evaluations, got {budget}")
-    if constant_budget < 3:
-        raise _fail(f"--constant-budget must be at least 3, got {constant_budget}")
-    if popsize < 2:
-        raise _fail(f"--popsize must be at least 2, got {popsize}")
-    if not (math.isfinite(sigma) and 0 < sigma <= 2):
-        raise _fail(f"--sigma must be in (0, 2], got {sigma}")
-    if seed < 0:
-        raise _fail(f"--seed must be non-negative, got {seed}")
+    _check_optimize_options(objective, budget, constant_budget, popsize, sigma, seed)
     sc, params = _load(scenario)
     out_dir = Path(out) if out is not None else Path("runs") / "optimize" / sc.name
     if out_dir.exists() and not out_dir.is_dir():
-        raise _fail(f"--out {out_dir}: exists and is not a folder")
+        raise fail(f"--out {out_dir}: exists and is not a folder")
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise _fail(f"--out {out_dir}: {exc.strerror or exc}") from None
+        raise fail(f"--out {out_dir}: {exc.strerror or exc}") from None
+    opt = ScheduleOptimizer(budget=budget, objective=objective, popsize=popsize, sigma0=sigma,
+                            constant_budget=constant_budget, seed=seed)
+    t0 = time.perf_counter()
+    result = _optimize_with_progress(opt, params, budget, constant_budget)
+    wall = time.perf_counter() - t0
 
+    doc = optimize_report(result, sc, params, budget)
+    doc["wall_seconds"] = wall
+    doc["files"] = ["schedule.csv", "best_constant.csv", "optimize.json", "convergence.png"]
+    atomic_write_text(out_dir / "schedule.csv", schedule_to_csv(result.schedule_m, params))
+    if result.initial is not None:
+        atomic_write_text(out_dir / "best_constant.csv",
+                          schedule_to_csv(result.initial.schedule_m, params))
+    atomic_write_json(out_dir / "optimize.json", doc)
+    key = "ttt_veh_h" if result.objective == "ttt" else "density_sum"
+    refs = {"uniform": doc[f"uniform_{key}"], "minimum": doc[f"minimum_{key}"]}
+    unit = "TTT [veh·h]" if result.objective == "ttt" else "density sum [veh/m·steps]"
+    plot_convergence(result.curves(), out_dir / "convergence.png", f"best {unit}", refs,
+                     title=f"{sc.name}: best open-loop schedule (CMA-ES)")
+    if json_out:
+        typer.echo(json.dumps(json_ready(doc)))
+        return
+    _print_optimize_summary(doc, result, params, sc.name, out_dir)
+
+
+def _check_optimize_options(objective: str, budget: int, constant_budget: int, popsize: int,
+                            sigma: float, seed: int) -> None:
+    if objective not in OBJECTIVES:
+        raise fail(f"--objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
+    if budget < 1:
+        raise fail(f"--budget must be a positive number of evaluations, got {budget}")
+    if constant_budget < 3:
+        raise fail(f"--constant-budget must be at least 3, got {constant_budget}")
+    if popsize < 2:
+        raise fail(f"--popsize must be at least 2, got {popsize}")
+    if not (math.isfinite(sigma) and 0 < sigma <= 2):
+        raise fail(f"--sigma must be in (0, 2], got {sigma}")
+    if seed < 0:
+        raise fail(f"--seed must be non-negative, got {seed}")
+
+
+def _optimize_with_progress(opt: ScheduleOptimizer, params: Params, budget: int,
+                            constant_budget: int) -> OptimizeResult:
+    """Run the optimiser with two progress bars on stderr (best constant, CMA-ES)."""
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    console = Console(stderr=True)
     progress = Progress(
         TextColumn("[bold]{task.description:<14}"), BarColumn(),
         TextColumn("{task.completed:>6.0f}/{task.total:.0f} evals  best {task.fields[best]:.3f}"),
-        TimeElapsedColumn(), console=console, transient=False,
+        TimeElapsedColumn(), console=Console(stderr=True), transient=False,
     )
     t_const = progress.add_task("best constant", total=constant_budget, best=float("nan"))
     t_cma = progress.add_task("CMA-ES", total=budget, best=float("nan"), start=False)
@@ -180,30 +197,13 @@ def optimize(
             progress.start_task(t_cma)
         progress.update(t_cma, completed=rec.evaluations, best=rec.best_value)
 
-    opt = ScheduleOptimizer(budget=budget, objective=objective, popsize=popsize, sigma0=sigma,
-                            constant_budget=constant_budget, seed=seed)
-    t0 = time.perf_counter()
     with progress:
-        result = opt.optimize(params, progress=on_cma, constant_progress=on_constant)
-    wall = time.perf_counter() - t0
+        return opt.optimize(params, progress=on_cma, constant_progress=on_constant)
 
-    doc = optimize_report(result, sc, params, budget)
-    doc["wall_seconds"] = wall
-    doc["files"] = ["schedule.csv", "best_constant.csv", "optimize.json", "convergence.png"]
-    atomic_write_text(out_dir / "schedule.csv", schedule_to_csv(result.schedule_m, params))
-    if result.initial is not None:
-        atomic_write_text(out_dir / "best_constant.csv",
-                          schedule_to_csv(result.initial.schedule_m, params))
-    atomic_write_json(out_dir / "optimize.json", doc)
-    key = "ttt_veh_h" if result.objective == "ttt" else "density_sum"
-    refs = {"uniform": doc[f"uniform_{key}"], "minimum": doc[f"minimum_{key}"]}
-    plot_convergence(result, out_dir / "convergence.png", refs,
-                     title=f"{sc.name}: best open-loop schedule (CMA-ES)")
 
-    if json_out:
-        typer.echo(json.dumps(doc))
-        return
-    typer.echo(f"scenario {sc.name}: {doc['decisions']} decisions x "
+def _print_optimize_summary(doc: dict[str, Any], result: OptimizeResult, params: Params,
+                            name: str, out_dir: Path) -> None:
+    typer.echo(f"scenario {name}: {doc['decisions']} decisions x "
                f"{int(np.count_nonzero(params.network.link_controllable))} controllable links, "
                f"objective {result.objective}")
     rows = [("uniform", doc["uniform_ttt_veh_h"]), ("minimum", doc["minimum_ttt_veh_h"])]
@@ -211,13 +211,14 @@ def optimize(
         rows.append(("best constant", result.initial.ttt_veh_h))
     rows.append(("CMA-ES schedule", result.ttt_veh_h))
     typer.echo(f"  {'':16s} {'TTT [veh·h]':>12s} {'vs uniform':>11s} {'vs minimum':>11s}")
-    for name, ttt in rows:
-        typer.echo(f"  {name:16s} {ttt:12.3f} {improvement_pct(ttt, doc['uniform_ttt_veh_h']):10.2f}%"
+    for label, ttt in rows:
+        typer.echo(f"  {label:16s} {ttt:12.3f} "
+                   f"{improvement_pct(ttt, doc['uniform_ttt_veh_h']):10.2f}%"
                    f" {improvement_pct(ttt, doc['minimum_ttt_veh_h']):10.2f}%")
     typer.echo(f"  evaluations {doc['total_evaluations']} ({doc['constant_evaluations']} best "
                f"constant + {doc['evaluations']} CMA-ES) in {doc['seconds']:.1f} s "
-               f"({doc['evaluations_per_s'] or float('nan'):.0f} CMA-ES evals/s), seed {seed}"
-               + (" [interrupted: best so far]" if result.interrupted else ""))
+               f"({doc['evaluations_per_s'] or float('nan'):.0f} CMA-ES evals/s), "
+               f"seed {result.seed}" + (" [interrupted: best so far]" if result.interrupted else ""))
     typer.echo(f"  wrote {', '.join(doc['files'])} to {out_dir}")
 
 
@@ -225,7 +226,7 @@ def optimize(
 
 
 def evaluation_table(rows: list[Evaluation]) -> str:
-    """Plain-text table of :func:`headway.control.evaluate_controllers` rows; the last column is
+    """Plain-text table of :func:`headway.control.evaluation.evaluate_controllers` rows; the last column is
     the gap to the best controller in the table [%] (0 for the best)."""
     best = min((r.ttt_veh_h for r in rows), default=math.nan)
     width = max([len("controller")] + [len(r.controller) for r in rows])
@@ -233,7 +234,8 @@ def evaluation_table(rows: list[Evaluation]) -> str:
             f"{'vehicles left':>13s}  {'vs uniform':>10s}  {'vs minimum':>10s}  {'gap to best':>11s}")
     lines = [head, "-" * len(head)]
     for r in rows:
-        gap = 100.0 * (r.ttt_veh_h - best) / best if best else math.nan
+        # -improvement over the best (+ 0.0: the best row shows 0.00, not -0.00).
+        gap = -improvement_pct(r.ttt_veh_h, best) + 0.0
         lines.append(
             f"{r.controller:<{width}s}  {r.ttt_veh_h:12.3f}  {r.density_sum:12.3f}  "
             f"{r.vehicles_left:13.1f}  {r.improvement_vs_uniform_pct:9.2f}%  "
@@ -264,11 +266,11 @@ def evaluate(
     sc, params = _load(scenario)
     specs = list(controller) if controller else ["uniform", "minimum"]
     try:
-        rows = evaluate_controllers(params, specs)
+        rows = evaluate_controllers(params, [controller_from_spec(s, params) for s in specs])
     except ImportError as exc:
-        raise _fail(f"a learned controller needs stable-baselines3 (the rl extra): {exc}") from None
+        raise fail(f"a learned controller needs stable-baselines3 (the rl extra): {exc}") from None
     except (ValueError, TypeError) as exc:
-        raise _fail(str(exc)) from None
+        raise fail(str(exc)) from None
     if json_out:
         typer.echo(json.dumps([r.as_json() for r in rows]))
         return

@@ -27,7 +27,7 @@ class RunSpec:
     """One job of a sweep.
 
     Attributes:
-        kind: what to run (a key of the executor's dispatch table, e.g. ``"train"``).
+        kind: what to run, e.g. ``"train"`` (the executor decides what each kind means).
         scenario: built-in scenario name or path.
         seed: random seed (training, optimiser).
         mu: if set, mu^a = mu^h = mu [1/s] overrides the scenario's rationality.
@@ -67,6 +67,11 @@ class RunSpec:
 Executor = Callable[[RunSpec, str], dict[str, Any]]
 
 
+def default_jobs() -> int:
+    """Worker processes: one per core."""
+    return max(1, os.cpu_count() or 1)
+
+
 def result_path(out_dir: Path, spec: RunSpec) -> Path:
     return out_dir / "runs" / f"{spec.run_id}.json"
 
@@ -84,7 +89,7 @@ def _run_one(
 ) -> dict[str, Any]:
     """Worker entry: run, time, and write the result atomically (a local worker writes, so a
     result survives even if the parent is interrupted right after)."""
-    # One thread per worker: parallelism comes from the processes (DEVELOPERS: 2 cores).
+    # One thread per worker: parallelism comes from the processes.
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
     t0 = time.perf_counter()

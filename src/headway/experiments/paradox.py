@@ -27,8 +27,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from headway.core.dynamics import rollout
-from headway.core.params import make_params
+from headway.control.evaluation import baselines, improvement_pct
 from headway.core.parse import load_scenario
 from headway.core.scenario import Scenario
 from headway.core.spec import ScenarioError
@@ -86,7 +85,8 @@ class Candidate:
     @property
     def increase_pct(self) -> float:
         """TTT increase of minimum headway over uniform [%] (positive = Braess-like loss)."""
-        return 100.0 * (self.ttt_minimum_veh_h - self.ttt_uniform_veh_h) / self.ttt_uniform_veh_h
+        # + 0.0: no -0.0 (printed "-0.00") when the two are equal.
+        return -improvement_pct(self.ttt_minimum_veh_h, self.ttt_uniform_veh_h) + 0.0
 
     def as_dict(self) -> dict[str, object]:
         return {
@@ -143,14 +143,8 @@ def build_scenario(base: Scenario, v: Variant, space: SearchSpace, name: str = "
 
 def evaluate_variant(base: Scenario, v: Variant, space: SearchSpace) -> Candidate:
     """Simulate uniform and minimum headway in one batched rollout (B = 2)."""
-    params = make_params(build_scenario(base, v, space))
-    net = params.network
-    schedules = np.stack([
-        np.broadcast_to(net.link_human_headway_m, (params.horizon_steps, net.num_links)),
-        np.broadcast_to(net.link_av_headway_min_m, (params.horizon_steps, net.num_links)),
-    ], axis=1)
-    r = rollout(params, schedules, record_cells=False)
-    return Candidate(v, r.summary(0).ttt_veh_h, r.summary(1).ttt_veh_h)
+    b = baselines(build_scenario(base, v, space))
+    return Candidate(v, b.uniform.ttt_veh_h, b.minimum.ttt_veh_h)
 
 
 def _draw(rng: np.random.Generator, n_links: int, space: SearchSpace) -> Variant:

@@ -1,7 +1,6 @@
-"""``headway train``: train a headway policy with Stable-Baselines3 (see :mod:`headway.train`).
+"""``headway train``: train a headway policy with Stable-Baselines3 (:mod:`headway.rl.run`).
 
-The lead registers :func:`train` on the main typer app. typer and rich are imported here, torch
-and SB3 only once training starts, so ``headway --help`` stays fast.
+torch and SB3 are imported only once training starts, so ``headway --help`` stays fast.
 
 Exit status: 0 when the run completes, 130 after Ctrl-C (a checkpoint is saved; continue with
 ``--resume DIR``), 2 on bad input (one ``error: ...`` line on stderr, no traceback).
@@ -9,7 +8,6 @@ Exit status: 0 when the run completes, 130 after Ctrl-C (a checkpoint is saved; 
 
 from __future__ import annotations
 
-import sys
 from dataclasses import replace
 from pathlib import Path
 from typing import Annotated
@@ -18,17 +16,16 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from headway.cli.errors import fail
+from headway.core.params import make_params
 from headway.core.parse import load_scenario
 from headway.core.spec import ScenarioError
-from headway.env import EnvConfig
+from headway.envs.config import env_config
+from headway.envs.spaces import controlled_indices
+from headway.rl.config import TrainConfig, load_run_config
+from headway.rl.presets import ALGOS, PRESETS
 
 __all__ = ["train"]
-
-
-def _fail(message: str) -> typer.Exit:
-    """Print one ``error: ...`` line to stderr and return the exit to raise (status 2)."""
-    print(f"error: {message}", file=sys.stderr)
-    return typer.Exit(2)
 
 
 def _pair(name: str, text: str | None) -> tuple[float, float] | None:
@@ -38,7 +35,7 @@ def _pair(name: str, text: str | None) -> tuple[float, float] | None:
     try:
         lo, hi = (float(p) for p in parts)
     except ValueError:
-        raise _fail(f"{name} must be LOW,HIGH (two numbers), got {text!r}") from None
+        raise fail(f"{name} must be LOW,HIGH (two numbers), got {text!r}") from None
     return (lo, hi)
 
 
@@ -115,7 +112,7 @@ def train(
 ) -> None:
     """Train a policy that sets the AV headway (PPO by default), evaluating it periodically
     on the nominal scenario. Writes DIR/model.zip, config.json, eval.csv and evaluation.json."""
-    from headway import train as tr
+    from headway.rl.run import train as run_training
 
     console = Console()
     env_given = {
@@ -130,80 +127,30 @@ def train(
     try:
         if resume is not None:
             if out is not None and Path(out) != Path(resume):
-                raise _fail("give either --out or --resume, not both")
-            try:
-                cfg = tr.load_run_config(resume)
-            except (FileNotFoundError, ValueError, KeyError) as exc:
-                raise _fail(f"cannot resume from {resume}: {exc}") from None
-            fixed = {
-                "scenario": (scenario, cfg.scenario), "--algo": (algo, cfg.algo),
-                "--hp": (hp, cfg.hp), "--seed": (seed, cfg.seed),
-                "--n-envs": (n_envs, cfg.training.n_envs),
-                "--reward": (reward, cfg.env.reward),
-            }
-            for name, (given, saved) in fixed.items():
-                if given is not None and given != saved:
-                    raise _fail(f"{name} {given!r} differs from the run's {saved!r} "
-                                f"(see {Path(resume) / 'config.json'})")
-            if any(v is not None for k, v in env_given.items() if k != "reward"):
-                raise _fail("environment options cannot change on --resume")
-            if timesteps is not None:
-                if timesteps < cfg.timesteps:
-                    raise _fail(f"--timesteps {timesteps} is below the run's {cfg.timesteps}")
-                cfg = replace(cfg, timesteps=timesteps)
-            for name, val in (("eval_freq", eval_freq), ("checkpoint_freq", checkpoint_freq)):
-                if val is not None:
-                    cfg = replace(cfg, **{name: val})
-            if tensorboard:
-                cfg = replace(cfg, tensorboard=True)
+                raise fail("give either --out or --resume, not both")
+            fixed = {"scenario": scenario, "--algo": algo, "--hp": hp, "--seed": seed,
+                     "--n-envs": n_envs, "--reward": reward}
+            cfg = _resumed_config(resume, fixed, env_given, timesteps, eval_freq,
+                                  checkpoint_freq, tensorboard)
             run_dir = Path(resume)
         else:
             if scenario is None:
-                raise _fail("give a SCENARIO (built-in name or TOML file), or --resume DIR")
-            try:
-                load_scenario(scenario)
-            except ScenarioError as exc:
-                raise _fail(str(exc)) from None
-            a = algo or "ppo"
-            h = hp or "fast"
-            if a not in tr.ALGOS:
-                raise _fail(f"unknown --algo {a!r} (choose from {', '.join(tr.ALGOS)})")
-            if h not in tr.PRESETS:
-                raise _fail(f"unknown --hp {h!r} (choose paper or fast)")
-            for name, val in (("--timesteps", timesteps), ("--n-envs", n_envs)):
-                if val is not None and val < 1:
-                    raise _fail(f"{name} must be a positive integer, got {val}")
-            for name, val in (("--seed", seed), ("--eval-freq", eval_freq),
-                              ("--checkpoint-freq", checkpoint_freq)):
-                if val is not None and val < 0:
-                    raise _fail(f"{name} must be >= 0, got {val}")
-            try:
-                env_cfg = EnvConfig(**{k: v for k, v in env_given.items() if v is not None})
-                kwargs = {k: v for k, v in (("eval_freq", eval_freq),
-                                            ("checkpoint_freq", checkpoint_freq))
-                          if v is not None}
-                cfg = tr.TrainConfig.create(
-                    scenario, a, h, timesteps=timesteps, n_envs=n_envs, seed=seed or 0,
-                    tensorboard=tensorboard, env=env_cfg, **kwargs,
-                )
-                # Check the env options against the scenario now (link ids etc.).
-                from headway.env import make_env
-
-                make_env(scenario, **{k: v for k, v in env_given.items() if v is not None})
-            except ValueError as exc:
-                raise _fail(str(exc)) from None
-            run_dir = Path(out) if out is not None else _default_out(scenario, a, h, cfg.seed)
+                raise fail("give a SCENARIO (built-in name or TOML file), or --resume DIR")
+            cfg = _new_config(scenario, algo or "ppo", hp or "fast", timesteps, n_envs, seed,
+                              eval_freq, checkpoint_freq, tensorboard, env_given)
+            run_dir = Path(out) if out is not None else _default_out(scenario, cfg.algo, cfg.hp,
+                                                                      cfg.seed)
         console.print(
             f"[bold]headway train[/] {cfg.scenario}: {cfg.algo}/{cfg.hp}, "
             f"{cfg.timesteps:,} steps, {cfg.training.n_envs} envs, seed {cfg.seed} -> {run_dir}"
         )
         try:
-            result = tr.train(cfg, run_dir, resume=resume is not None, progress=progress)
+            result = run_training(cfg, run_dir, resume=resume is not None, progress=progress)
         except (FileExistsError, FileNotFoundError) as exc:
-            raise _fail(str(exc)) from None
+            raise fail(str(exc)) from None
     except KeyboardInterrupt:
         # A second Ctrl-C while saving: leave without a traceback.
-        print("error: interrupted twice; the last checkpoint is kept", file=sys.stderr)
+        typer.echo("error: interrupted twice; the last checkpoint is kept", err=True)
         raise typer.Exit(130) from None
     _report(console, result)
     if result.interrupted:
@@ -214,8 +161,74 @@ def train(
         raise typer.Exit(130)
 
 
+def _resumed_config(
+    resume: Path, fixed: dict[str, object], env_given: dict[str, object], timesteps: int | None,
+    eval_freq: int | None, checkpoint_freq: int | None, tensorboard: bool,
+) -> TrainConfig:
+    """The run's saved config, with the options that may change on resume applied; an option
+    that would change the run itself is refused."""
+    try:
+        cfg = load_run_config(resume)
+    except (FileNotFoundError, ValueError, KeyError) as exc:
+        raise fail(f"cannot resume from {resume}: {exc}") from None
+    saved = {"scenario": cfg.scenario, "--algo": cfg.algo, "--hp": cfg.hp, "--seed": cfg.seed,
+             "--n-envs": cfg.training.n_envs, "--reward": cfg.env.reward}
+    for name, given in fixed.items():
+        if given is not None and given != saved[name]:
+            raise fail(f"{name} {given!r} differs from the run's {saved[name]!r} "
+                       f"(see {Path(resume) / 'config.json'})")
+    if any(v is not None for k, v in env_given.items() if k != "reward"):
+        raise fail("environment options cannot change on --resume")
+    if timesteps is not None:
+        if timesteps < cfg.timesteps:
+            raise fail(f"--timesteps {timesteps} is below the run's {cfg.timesteps}")
+        cfg = replace(cfg, timesteps=timesteps)
+    for name, val in (("eval_freq", eval_freq), ("checkpoint_freq", checkpoint_freq)):
+        if val is not None:
+            cfg = replace(cfg, **{name: val})
+    if tensorboard:
+        cfg = replace(cfg, tensorboard=True)
+    return cfg
+
+
+def _new_config(
+    scenario: str, algo: str, hp: str, timesteps: int | None, n_envs: int | None,
+    seed: int | None, eval_freq: int | None, checkpoint_freq: int | None, tensorboard: bool,
+    env_given: dict[str, object],
+) -> TrainConfig:
+    """The config of a new run, every option checked (against the scenario too)."""
+    try:
+        sc = load_scenario(scenario)
+    except ScenarioError as exc:
+        raise fail(str(exc)) from None
+    if algo not in ALGOS:
+        raise fail(f"unknown --algo {algo!r} (choose from {', '.join(ALGOS)})")
+    if hp not in PRESETS:
+        raise fail(f"unknown --hp {hp!r} (choose paper or fast)")
+    for name, val in (("--timesteps", timesteps), ("--n-envs", n_envs)):
+        if val is not None and val < 1:
+            raise fail(f"{name} must be a positive integer, got {val}")
+    for name, val in (("--seed", seed), ("--eval-freq", eval_freq),
+                      ("--checkpoint-freq", checkpoint_freq)):
+        if val is not None and val < 0:
+            raise fail(f"{name} must be >= 0, got {val}")
+    try:
+        env_cfg = env_config(options={k: v for k, v in env_given.items() if v is not None})
+        kwargs = {k: v for k, v in (("eval_freq", eval_freq),
+                                    ("checkpoint_freq", checkpoint_freq)) if v is not None}
+        cfg = TrainConfig.create(
+            scenario, algo, hp, timesteps=timesteps, n_envs=n_envs, seed=seed or 0,
+            tensorboard=tensorboard, env=env_cfg, **kwargs,
+        )
+        # Check the env options against the scenario now (link ids etc.).
+        controlled_indices(make_params(sc).network, env_cfg)
+    except ValueError as exc:
+        raise fail(str(exc)) from None
+    return cfg
+
+
 def _report(console: Console, result: object) -> None:
-    from headway.train import TrainResult
+    from headway.rl.run import TrainResult
 
     assert isinstance(result, TrainResult)
     u = result.baselines["uniform"]["ttt_veh_h"]
@@ -229,6 +242,6 @@ def _report(console: Console, result: object) -> None:
     for name, ttt in (("learned (last)", result.final.ttt_veh_h),
                       ("learned (best eval)", result.best_ttt_veh_h),
                       ("uniform headway", u), ("minimum headway", m)):
-        table.add_row(name, f"{ttt:.2f}", f"{100 * (u - ttt) / u:+.2f}%",
-                      f"{100 * (m - ttt) / m:+.2f}%")
+        table.add_row(name, f"{ttt:.2f}", f"{result.vs_baseline_pct(ttt, 'uniform'):+.2f}%",
+                      f"{result.vs_baseline_pct(ttt, 'minimum'):+.2f}%")
     console.print(table)

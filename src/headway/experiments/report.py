@@ -1,46 +1,31 @@
 """The reproduction report: results.json, figures, report.md and a self-contained report.html.
 
-Built only from the per-run result files of :mod:`headway.experiments`, so it can be rebuilt
-without rerunning anything. Every comparison with the paper states whether we agree and why not.
+Built only from the per-run result files of :mod:`headway.experiments.execute`, so it can be
+rebuilt without rerunning anything. Every sentence with a number or a finding is computed from
+this run's results, or names the document and the command that measured it; every comparison
+with the paper states whether we agree.
 """
 
 from __future__ import annotations
 
-import base64
-import html
 import importlib.metadata
 import os
 import platform
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from headway import plots
-from headway.control import improvement_pct
+from headway.control.evaluation import improvement_pct
 from headway.core.files import atomic_write_json, atomic_write_text
 from headway.core.params import make_params
 from headway.core.parse import load_scenario
-from headway.experiments import (
-    PAPER_TABLE1,
-    SWEEP_SCENARIO,
-    TABLE_SCENARIOS,
-    Budget,
-    mean_std,
-)
-from headway.runner import RunSpec
+from headway.experiments.budgets import PAPER_TABLE1, SWEEP_SCENARIO, TABLE_SCENARIOS, Budget
+from headway.experiments.render import Block, render_html, render_markdown
+from headway.experiments.runner import RunSpec
+from headway.viz import maps, plots
 
-
-@dataclass
-class Block:
-    """One piece of the report: heading, paragraph, table or figure."""
-
-    kind: str  # "h1" | "h2" | "p" | "table" | "img"
-    text: str = ""
-    header: tuple[str, ...] = ()
-    rows: tuple[tuple[str, ...], ...] = ()
-    path: str = ""
+__all__ = ["build_report", "mean_std", "versions"]
 
 
 def _fmt(x: float, nd: int = 2) -> str:
@@ -49,6 +34,14 @@ def _fmt(x: float, nd: int = 2) -> str:
 
 def _pm(mean: float, std: float, nd: int = 2) -> str:
     return f"{_fmt(mean, nd)} ± {_fmt(std, nd)}"
+
+
+def mean_std(values: list[float]) -> tuple[float, float]:
+    """Mean and (population) standard deviation; NaN for an empty list."""
+    if not values:
+        return float("nan"), float("nan")
+    a = np.asarray(values, dtype=float)
+    return float(a.mean()), float(a.std())
 
 
 def versions() -> dict[str, str]:
@@ -98,12 +91,21 @@ class _Results:
         return e
 
 
+def _minimum_effect(e: dict[str, Any]) -> str:
+    """How the minimum headway changes TTT against uniform, in words, from this run."""
+    change = -improvement_pct(e["minimum"], e["uniform"])
+    if not np.isfinite(change):
+        return "could not be compared (a baseline run is missing)"
+    if change > 0:
+        return f"raises TTT by {change:.2f}% over uniform"
+    return f"lowers TTT by {-change:.2f}% below uniform"
+
+
 def _agreement_table1(name: str, e: dict[str, Any]) -> str:
     """Plain statement of agreement with the paper's Table 1 row."""
     ours_u = e["learned_vs_uniform_pct"][0]
     ours_m = e["learned_vs_minimum_pct"][0]
     bound_u, bound_m = e["cmaes_vs_uniform_pct"], e["cmaes_vs_minimum_pct"]
-    minimum_better = e["minimum"] < e["uniform"]
     parts = []
     if name in PAPER_TABLE1:
         pu, pm = PAPER_TABLE1[name]
@@ -130,20 +132,21 @@ def _agreement_table1(name: str, e: dict[str, Any]) -> str:
             f"CMA-ES found the optimum); the policy reaches {100 * ours_u / bound_u:.0f}% of its "
             f"improvement over uniform."
         )
-    if name == "braess-paper" and minimum_better:
+    if name == "braess-paper" and e["minimum"] < e["uniform"]:
         parts.append(
-            "Why we differ from the paper: in our implementation of the paper's equations (and in "
-            "the authors' notebook, DESIGN §3) the minimum headway is better than uniform on this "
-            "network, so there is no Braess-like loss for the policy to avoid; the paper's 11.16% "
-            "over minimum cannot appear when the best schedule itself is only "
-            f"{bound_m:+.2f}% better than minimum."
+            "Why we differ from the paper: in our implementation of the paper's equations the "
+            f"minimum headway {_minimum_effect(e)} on this network (the authors' published "
+            "notebook shows the same direction, docs/model.md), so there is no Braess-like loss "
+            "for the policy to avoid; the paper's 11.16% over minimum cannot appear when the "
+            f"best schedule itself is only {bound_m:+.2f}% better than minimum."
         )
     if name == "braess8-paper":
         parts.append("The 8-link network is our reconstruction (its figure is missing from the "
-                     "paper's source), so only the qualitative comparison is meaningful.")
+                     "paper's source; docs/scenarios.md), so only the qualitative comparison is "
+                     "meaningful.")
     if name == "braess-paradox":
-        parts.append("Our Braess-like case (docs/paradox.md): minimum headway is "
-                     f"{-improvement_pct(e['minimum'], e['uniform']):+.2f}% worse than uniform.")
+        parts.append(f"Our Braess-like case (docs/paradox.md): the minimum headway "
+                     f"{_minimum_effect(e)}.")
     return " ".join(parts)
 
 
@@ -158,15 +161,8 @@ def _trend(values: list[float]) -> float:
     return float(np.corrcoef(r, pos)[0, 1])
 
 
-def build_report(
-    budget: Budget, out_dir: Path, specs: list[RunSpec], results: dict[str, dict[str, Any]],
-    command: str, wall_s: float,
-) -> dict[str, Any]:
-    """Write figures, results.json, report.md and report.html; return the results summary."""
-    fig_dir = out_dir / "figures"
-    fig_dir.mkdir(parents=True, exist_ok=True)
-    res = _Results(specs, results)
-    blocks: list[Block] = [
+def _header(budget: Budget, command: str, wall_s: float) -> list[Block]:
+    return [
         Block("h1", "headway: reproduction of Ma & Mehr (ICRA 2023)"),
         Block("p", f"Command: `{command}`. Budget: **{budget.name}** ({budget.notes}). "
                    f"Wall time: {wall_s / 60:.1f} min on {platform.machine()} with "
@@ -178,12 +174,9 @@ def build_report(
                    "are (baseline − controller) / baseline × 100. Learned policies are evaluated "
                    "deterministically on the nominal scenario; mean ± std over seeds."),
     ]
-    summary: dict[str, Any] = {"budget": budget.name, "command": command, "wall_s": wall_s,
-                               "versions": versions(), "table1": {}, "mu_sweep": {},
-                               "alpha_sweep": {}}
 
-    # ---- Table 1
-    blocks.append(Block("h2", "Table 1: TTT under each controller"))
+
+def _table1(res: _Results, summary: dict[str, Any]) -> list[Block]:
     rows = []
     for name in TABLE_SCENARIOS:
         e = res.entry(name)
@@ -195,14 +188,46 @@ def build_report(
             _pm(*e["learned_vs_uniform_pct"]), _fmt(pu), _pm(*e["learned_vs_minimum_pct"]),
             _fmt(pm),
         ))
-    blocks.append(Block("table", header=(
+    blocks = [Block("h2", "Table 1: TTT under each controller"), Block("table", header=(
         "network", "uniform", "minimum", "best constant", "CMA-ES schedule", "learned",
         "learned vs uniform [%]", "paper [%]", "learned vs minimum [%]", "paper [%]"),
-        rows=tuple(rows)))
+        rows=tuple(rows))]
     for name in TABLE_SCENARIOS:
         blocks.append(Block("p", f"**{name}.** " + _agreement_table1(name, summary["table1"][name])))
+    return blocks
 
-    # ---- sweeps
+
+def _mu_finding(entries: list[dict[str, Any]]) -> str:
+    t = _trend([e["learned_mean"] for e in entries])
+    g = _trend([e["learned_vs_uniform_pct"][0] for e in entries])
+    lo = min(e["uniform"] for e in entries)
+    hi = max(e["uniform"] for e in entries)
+    spread = 100.0 * (hi - lo) / lo if lo > 0 else float("nan")
+    text = (
+        "Paper: TTT decreases and the improvement grows as μ increases. Ours: rank "
+        f"correlation of learned TTT with μ = {t:+.2f} ({'agrees' if t < 0 else 'disagrees'}), "
+        f"of the improvement over uniform with μ = {g:+.2f} "
+        f"({'agrees' if g > 0 else 'disagrees'}). Over this μ range the uniform-headway TTT "
+        f"spans {_fmt(lo)}–{_fmt(hi)} veh·h ({_fmt(spread)}% of its lowest value)"
+    )
+    if spread < 1.0:
+        return text + ", so on this network route choice moves TTT by under 1%, which limits " \
+                      "what any headway policy can gain through it."
+    return text + "."
+
+
+def _alpha_finding(entries: list[dict[str, Any]]) -> str:
+    g = _trend([e["learned_vs_uniform_pct"][0] for e in entries])
+    stds = [e["learned_std"] for e in entries]
+    return ("Paper: the savings grow with the autonomy share, with more variance at low α. "
+            f"Ours: rank correlation of the improvement over uniform with α = {g:+.2f} "
+            f"({'agrees' if g > 0 else 'disagrees'}); std over seeds at the lowest α "
+            f"{_fmt(stds[0])} vs the highest {_fmt(stds[-1])} veh·h.")
+
+
+def _sweeps(budget: Budget, res: _Results, summary: dict[str, Any], out_dir: Path,
+            fig_dir: Path) -> list[Block]:
+    blocks = []
     for key, label, values, xlabel, logx in (
         ("mu_sweep", "TTT vs driver rationality μ (μ^a = μ^h)", budget.mu_values, "μ [1/s]", True),
         ("alpha_sweep", "TTT vs autonomy share α_OD", budget.alpha_values, "α_OD", False),
@@ -227,33 +252,15 @@ def build_report(
                         _pm(e["learned_mean"], e["learned_std"]),
                         _pm(*e["learned_vs_uniform_pct"])) for v, e in zip(values, entries,
                                                                            strict=True))))
-        gains = [e["learned_vs_uniform_pct"][0] for e in entries]
-        ttts = [e["learned_mean"] for e in entries]
-        if key == "mu_sweep":
-            t, g = _trend(ttts), _trend(gains)
-            blocks.append(Block("p", (
-                "Paper: TTT decreases and the improvement grows as μ increases. Ours: rank "
-                f"correlation of learned TTT with μ = {t:+.2f} ({'agrees' if t < 0 else 'disagrees'}"
-                f"), of the improvement over uniform with μ = {g:+.2f} "
-                f"({'agrees' if g > 0 else 'disagrees'}). The baselines hardly depend on μ here "
-                f"(uniform {_fmt(min(e['uniform'] for e in entries))}–"
-                f"{_fmt(max(e['uniform'] for e in entries))} veh·h), so on this network "
-                "route choice moves TTT by well under 1%, which limits what any headway policy "
-                "can gain through it.")))
-        else:
-            g = _trend(gains)
-            stds = [e["learned_std"] for e in entries]
-            blocks.append(Block("p", (
-                "Paper: the savings grow with the autonomy share, with more variance at low α. "
-                f"Ours: rank correlation of the improvement over uniform with α = {g:+.2f} "
-                f"({'agrees' if g > 0 else 'disagrees'}); std over seeds at the lowest α "
-                f"{_fmt(stds[0])} vs the highest {_fmt(stds[-1])} veh·h.")))
+        finding = _mu_finding(entries) if key == "mu_sweep" else _alpha_finding(entries)
+        blocks.append(Block("p", finding))
+    return blocks
 
-    # ---- heat maps, headways, network drawings, demand, GIF
-    blocks.append(Block("h2", "Density heat maps: constant vs learned headway (paper Fig. 5)"))
+
+def _heatmaps(res: _Results, out_dir: Path, fig_dir: Path) -> list[Block]:
+    blocks = [Block("h2", "Density heat maps: constant vs learned headway (paper Fig. 5)")]
     for name in TABLE_SCENARIOS:
-        sc = load_scenario(name)
-        params = make_params(sc)
+        params = make_params(load_scenario(name))
         base = res.get("baselines", name)
         learned = sorted(res.get("train", name), key=lambda r: r["spec"]["seed"])
         if not base or not learned:
@@ -272,109 +279,63 @@ def build_report(
                             params.dt_s, hpath, f"{name}: AV headway chosen by the policy")
         blocks.append(Block("img", f"{name}: headway per link", path=str(
             hpath.relative_to(out_dir))))
+    return blocks
 
-    blocks.append(Block("h2", "Networks and demand"))
+
+def _networks(budget: Budget, res: _Results, out_dir: Path, fig_dir: Path) -> list[Block]:
+    blocks = [Block("h2", "Networks and demand")]
     for name in TABLE_SCENARIOS:
         sc = load_scenario(name)
-        params = make_params(sc)
         npath = fig_dir / f"network-{name}.png"
-        plots.plot_network(sc, params.network, npath)
+        maps.plot_network(sc, make_params(sc).network, npath)
         blocks.append(Block("img", f"{name}: links and paths", path=str(npath.relative_to(out_dir))))
     sc = load_scenario(SWEEP_SCENARIO)
     params = make_params(sc)
+    same_demand = [n for n in TABLE_SCENARIOS if load_scenario(n).demand == sc.demand]
     dpath = fig_dir / "demand.png"
-    plots.plot_demand(params, dpath, "demand at O (braess-paper, braess8-paper)")
+    plots.plot_demand(params, dpath, f"demand at O ({', '.join(same_demand)})")
     blocks.append(Block("img", "demand profile (paper Fig. 4)", path=str(dpath.relative_to(out_dir))))
     learned = sorted(res.get("train", SWEEP_SCENARIO), key=lambda r: r["spec"]["seed"])
     if learned:
         gpath = fig_dir / f"densities-{SWEEP_SCENARIO}.gif"
-        plots.animate_densities(sc, np.asarray(learned[0]["density_ratio"]), params.dt_s, gpath,
-                                frames=budget.gif_frames)
+        maps.animate_densities(sc, np.asarray(learned[0]["density_ratio"]), params.dt_s, gpath,
+                               frames=budget.gif_frames)
         blocks.append(Block("img", f"{SWEEP_SCENARIO}: densities over the episode under the "
                                    "learned policy", path=str(gpath.relative_to(out_dir))))
+    return blocks
 
-    blocks.append(Block("h2", "The Braess-like effect"))
+
+def _braess_effect(summary: dict[str, Any]) -> list[Block]:
+    blocks = [Block("h2", "The Braess-like effect")]
     pe = summary["table1"].get("braess-paradox")
     if pe:
         blocks.append(Block("p", (
             f"On `braess-paradox` the minimum headway gives {_fmt(pe['minimum'])} veh·h against "
-            f"{_fmt(pe['uniform'])} with uniform headway: more AV capacity raises TTT by "
-            f"{-improvement_pct(pe['minimum'], pe['uniform']):.1f}%. The scenario was found by a "
-            "systematic search (`headway paradox`, docs/paradox.md); the same search under the CTM "
-            "link model found no such case, because the loss relies on the paper model's "
-            "storage-limited inflow and zero outflow at jam density.")))
+            f"{_fmt(pe['uniform'])} with uniform headway: more AV capacity {_minimum_effect(pe)}. "
+            "The scenario was found by a systematic search (`headway paradox`); docs/paradox.md "
+            "gives the mechanism and the result of the same search under the CTM link model "
+            "(`headway paradox --samples 3000 --seed 0 --link-model ctm`).")))
+    return blocks
 
-    atomic_write_json(out_dir / "results.json", _jsonable(summary))
+
+def build_report(
+    budget: Budget, out_dir: Path, specs: list[RunSpec], results: dict[str, dict[str, Any]],
+    command: str, wall_s: float,
+) -> dict[str, Any]:
+    """Write figures, results.json, report.md and report.html; return the results summary."""
+    fig_dir = out_dir / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    res = _Results(specs, results)
+    summary: dict[str, Any] = {"budget": budget.name, "command": command, "wall_s": wall_s,
+                               "versions": versions(), "table1": {}, "mu_sweep": {},
+                               "alpha_sweep": {}}
+    blocks = _header(budget, command, wall_s)
+    blocks += _table1(res, summary)
+    blocks += _sweeps(budget, res, summary, out_dir, fig_dir)
+    blocks += _heatmaps(res, out_dir, fig_dir)
+    blocks += _networks(budget, res, out_dir, fig_dir)
+    blocks += _braess_effect(summary)
+    atomic_write_json(out_dir / "results.json", summary)
     atomic_write_text(out_dir / "report.md", render_markdown(blocks))
     atomic_write_text(out_dir / "report.html", render_html(blocks, out_dir))
     return summary
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
-
-
-def render_markdown(blocks: list[Block]) -> str:
-    out = []
-    for b in blocks:
-        if b.kind == "h1":
-            out.append(f"# {b.text}\n")
-        elif b.kind == "h2":
-            out.append(f"## {b.text}\n")
-        elif b.kind == "p":
-            out.append(b.text + "\n")
-        elif b.kind == "table":
-            out.append("| " + " | ".join(b.header) + " |")
-            out.append("|" + "---|" * len(b.header))
-            out += ["| " + " | ".join(r) + " |" for r in b.rows]
-            out.append("")
-        elif b.kind == "img":
-            out.append(f"![{b.text}]({b.path})\n")
-    return "\n".join(out)
-
-
-def _inline_md(text: str) -> str:
-    """The little inline markdown the report uses: **bold** and `code`."""
-    t = html.escape(text)
-    parts = t.split("**")
-    t = "".join(f"<b>{p}</b>" if i % 2 else p for i, p in enumerate(parts))
-    parts = t.split("`")
-    return "".join(f"<code>{p}</code>" if i % 2 else p for i, p in enumerate(parts))
-
-
-def render_html(blocks: list[Block], out_dir: Path) -> str:
-    """A self-contained HTML page: figures embedded as data URIs."""
-    body = []
-    for b in blocks:
-        if b.kind in ("h1", "h2"):
-            body.append(f"<{b.kind}>{_inline_md(b.text)}</{b.kind}>")
-        elif b.kind == "p":
-            body.append(f"<p>{_inline_md(b.text)}</p>")
-        elif b.kind == "table":
-            head = "".join(f"<th>{html.escape(h)}</th>" for h in b.header)
-            rows = "".join(
-                "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in b.rows
-            )
-            body.append(f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>")
-        elif b.kind == "img":
-            data = (out_dir / b.path).read_bytes()
-            mime = "image/gif" if b.path.endswith(".gif") else "image/png"
-            uri = f"data:{mime};base64,{base64.b64encode(data).decode('ascii')}"
-            body.append(f'<figure><img src="{uri}" alt="{html.escape(b.text)}">'
-                        f"<figcaption>{html.escape(b.text)}</figcaption></figure>")
-    style = ("body{font-family:sans-serif;max-width:1000px;margin:2em auto;line-height:1.4}"
-             "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;"
-             "padding:3px 6px;font-size:90%}img{max-width:100%}code{background:#f3f3f3}")
-    return (f"<!doctype html><html><head><meta charset='utf-8'><title>headway report</title>"
-            f"<style>{style}</style></head><body>{''.join(body)}</body></html>\n")
-
-
-__all__ = ["Block", "build_report", "render_html", "render_markdown"]

@@ -1,0 +1,54 @@
+"""The ``headway`` command line: the typer app, its commands (one module per group) and the
+console entry point.
+
+Errors in the user's input (a scenario, a schedule, an option) print one line ``error: ...`` to
+stderr and exit with code 2, without a traceback and without writing any file
+(:mod:`headway.cli.errors`).
+"""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+
+from headway.cli.assign import assign
+from headway.cli.control import evaluate, optimize
+from headway.cli.errors import ErrorReportingGroup
+from headway.cli.experiments import paradox, reproduce
+from headway.cli.simulate import scenarios, simulate
+from headway.cli.train import train
+
+__all__ = ["app", "console", "main"]
+
+app = typer.Typer(
+    name="headway",
+    help="Mixed-autonomy traffic networks: simulate, assign, optimise and learn AV headways.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    cls=ErrorReportingGroup,
+)
+app.command("scenarios")(scenarios)
+app.command("simulate")(simulate)
+app.command("assign", help="Static user-equilibrium assignment of a TNTP network.")(assign)
+app.command("optimize")(optimize)
+app.command("evaluate")(evaluate)
+app.command("train")(train)
+app.command("paradox")(paradox)
+app.command("reproduce")(reproduce)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console entry point: run the app on ``argv`` (default ``sys.argv[1:]``) and return its
+    exit status; errors are reported as one ``error: ...`` line (:mod:`headway.cli.errors`)."""
+    command = typer.main.get_command(app)
+    return int(command.main(args=argv, prog_name="headway", standalone_mode=False))
+
+
+def console() -> None:  # pragma: no cover - the installed `headway` script
+    sys.exit(main())
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,126 @@
+"""``headway paradox`` and ``headway reproduce``: the experiments."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from headway.cli.errors import fail
+from headway.core.files import atomic_write_json, atomic_write_text, csv_text
+from headway.core.parse import load_scenario
+from headway.core.write import scenario_to_toml
+
+__all__ = ["paradox", "reproduce"]
+
+
+def paradox(
+    samples: Annotated[int, typer.Option(help="Random variants of braess-paper to simulate.")] = 3000,
+    seed: Annotated[int, typer.Option(help="Random seed of the search.")] = 0,
+    link_model: Annotated[str, typer.Option(help="paper | ctm")] = "paper",
+    out: Annotated[Path, typer.Option(help="Write candidates.csv, search.json, the scenario.")] = Path(
+        "runs/paradox"
+    ),
+) -> None:
+    """Search variants of braess-paper where the minimum AV headway raises TTT above uniform."""
+    from rich.progress import Progress
+
+    from headway.experiments.paradox import SearchSpace, build_scenario, search
+
+    if samples < 1:
+        raise fail(f"--samples must be >= 1, got {samples}")
+    if link_model not in ("paper", "ctm"):
+        raise fail(f"--link-model must be paper or ctm, got {link_model!r}")
+    space = SearchSpace(link_model=link_model)
+    with Progress(transient=True) as bar:
+        task = bar.add_task("simulating variants", total=samples)
+        result = search(samples, seed, space, progress=lambda i, n: bar.update(task, completed=i))
+    base = load_scenario("braess-paper")
+    best = result.best
+    typer.echo(f"{samples} variants in {result.seconds:.1f} s ({result.invalid} invalid)")
+    typer.echo(f"largest TTT increase of minimum over uniform: "
+               f"{result.simplified_from.increase_pct:+.2f}%")
+    typer.echo(f"after simplification: {best.increase_pct:+.2f}% (uniform "
+               f"{best.ttt_uniform_veh_h:.2f} veh·h, minimum {best.ttt_minimum_veh_h:.2f} veh·h)")
+    rows = [
+        [f"{c.increase_pct:.4f}", f"{c.ttt_uniform_veh_h:.4f}", f"{c.ttt_minimum_veh_h:.4f}",
+         " ".join(f"{x:g}" for x in c.variant.lanes),
+         " ".join(f"{x:g}" for x in c.variant.lengths_m), c.variant.demand_scale,
+         f"{c.variant.mu:.5g}", c.variant.initial_load]
+        for c in result.ranked
+    ]
+    atomic_write_text(out / "candidates.csv", csv_text(
+        ["increase_pct", "ttt_uniform_veh_h", "ttt_minimum_veh_h", "lanes", "lengths_m",
+         "demand_scale", "mu", "initial_load"], rows))
+    atomic_write_json(out / "search.json", {
+        "samples": samples, "seed": seed, "link_model": link_model, "seconds": result.seconds,
+        "invalid": result.invalid, "best_raw": result.simplified_from.as_dict(),
+        "best": best.as_dict(),
+    })
+    if best.increase_pct > 0:
+        sc = build_scenario(base, best.variant, space, "braess-paradox")
+        sc = sc.with_changes(description=(
+            "Braess-like loss: the minimum AV headway raises TTT above uniform "
+            "(found by `headway paradox`)"))
+        note = (f"Found by: headway paradox --samples {samples} --seed {seed} "
+                f"--link-model {link_model}\nTTT uniform {best.ttt_uniform_veh_h:.2f} veh·h, "
+                f"minimum {best.ttt_minimum_veh_h:.2f} veh·h ({best.increase_pct:+.2f}%).\n"
+                "See docs/paradox.md for the search and the mechanism.")
+        atomic_write_text(out / "braess-paradox.toml", scenario_to_toml(sc, note))
+        typer.echo(f"wrote candidates.csv, search.json, braess-paradox.toml to {out}")
+    else:
+        typer.echo(f"no variant where minimum is worse; wrote candidates.csv, search.json to {out}")
+
+
+def reproduce(
+    budget: Annotated[str, typer.Option(help="smoke | quick | paper")] = "quick",
+    jobs: Annotated[int, typer.Option(help="Parallel worker processes.")] = 0,
+    out: Annotated[Path, typer.Option(help="Output folder (rerun to resume).")] = Path(
+        "runs/reproduce"
+    ),
+    backend: Annotated[str, typer.Option(help="local | ray")] = "local",
+    address: Annotated[str | None, typer.Option(help="Ray cluster address.")] = None,
+) -> None:
+    """Reproduce the paper's results: Table 1, the mu and alpha sweeps, heat maps, report."""
+    import time
+
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from headway.experiments.execute import execute
+    from headway.experiments.plan import Reproduction
+    from headway.experiments.report import build_report
+    from headway.experiments.runner import default_jobs, run_all
+
+    if backend not in ("local", "ray"):
+        raise fail(f"--backend must be local or ray, got {backend!r}")
+    if jobs < 0:
+        raise fail(f"--jobs must be >= 0 (0 = one per core), got {jobs}")
+    try:
+        rep = Reproduction.create(budget, out)
+    except ValueError as exc:
+        raise fail(str(exc)) from None
+    n_jobs = jobs or default_jobs()
+    command = "headway reproduce " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else (
+        f"headway reproduce --budget {budget}")
+    t0 = time.perf_counter()
+    with Progress(
+        TextColumn("[bold]reproduce[/bold] {task.description}"), BarColumn(),
+        TextColumn("{task.completed}/{task.total} runs"), TimeRemainingColumn(),
+    ) as bar:
+        task = bar.add_task(f"({budget}, {n_jobs} jobs)", total=len(rep.specs))
+
+        def on_progress(done: int, total: int, spec: object, elapsed: float) -> None:
+            bar.update(task, completed=done)
+
+        results = run_all(rep.specs, execute, out, n_jobs, backend, address, on_progress)
+    summary = build_report(rep.budget, out, rep.specs, results, command,
+                           time.perf_counter() - t0)
+    for name, e in summary["table1"].items():
+        typer.echo(f"{name:16s} uniform {e['uniform']:9.2f}  minimum {e['minimum']:9.2f}  "
+                   f"CMA-ES {e['cmaes']:9.2f}  learned {e['learned_mean']:9.2f} veh·h")
+    typer.echo(f"wrote {out / 'report.md'}, {out / 'report.html'}, {out / 'results.json'}")
+
+
+#: click's UsageError (typer vendors click; BadParameter is its public subclass).

@@ -1,0 +1,215 @@
+"""Controllers of the AV headway: one interface, :class:`Controller`.
+
+Every controller implements ``reset(params, batch_size)`` before an episode, then
+``headway_m(state, step) -> (B, L)`` AV headways [m] per step. A controller is also callable as
+``controller(state, step)``, so it is the feedback callable that
+:func:`headway.core.dynamics.rollout` accepts::
+
+    ctrl = MinimumController()
+    result = simulate(ctrl, params)          # resets, then rollout(params, ctrl, state)
+
+Here: :class:`UniformController` (AV = human headway, the paper's baseline 1),
+:class:`MinimumController` (``av_headway_min_m``, baseline 2), :class:`MaximumController`,
+:class:`ConstantController` (one headway, or one per link) and :class:`ScheduleController` (an
+open-loop schedule, array or ``step,link,av_headway_m`` CSV). A learned policy is
+:class:`headway.rl.policy.LearnedController`; :func:`headway.rl.specs.controller_from_spec`
+parses the command-line specs of all of them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from headway.core.params import Params
+from headway.core.schedule import read_schedule_csv
+from headway.core.state import State
+
+__all__ = [
+    "BaseController",
+    "ConstantController",
+    "Controller",
+    "MaximumController",
+    "MinimumController",
+    "ScheduleController",
+    "UniformController",
+]
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """What every controller implements. Use it as ``rollout``'s callable after ``reset``."""
+
+    name: str
+
+    def reset(self, params: Params, batch_size: int = 1) -> None:
+        """Prepare an episode of ``batch_size`` parallel states of the scenario ``params``."""
+        ...
+
+    def headway_m(self, state: State, step: int) -> np.ndarray:
+        """(B, L) AV headway per link [m] to apply during ``step`` (0-based)."""
+        ...
+
+    def __call__(self, state: State, step: int) -> np.ndarray:
+        """Same as :meth:`headway_m` (the ``rollout`` callable signature)."""
+        ...
+
+
+class BaseController:
+    """Shared plumbing: ``reset`` stores ``params_`` and ``batch_size_``; ``__call__`` delegates.
+
+    Subclasses implement :meth:`headway_m` and may extend :meth:`reset` (call ``super()``).
+    Returned arrays are new, C-contiguous, float64, shape (B, L) with B = ``state.batch_size``.
+    Non-controllable links may hold any value: the dynamics uses the human headway there.
+    """
+
+    name: str = "controller"
+
+    def reset(self, params: Params, batch_size: int = 1) -> None:
+        if not isinstance(params, Params):
+            raise TypeError(f"reset needs dynamics Params, got {type(params).__name__}")
+        if int(batch_size) < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        self.params_ = params
+        self.batch_size_ = int(batch_size)
+
+    def headway_m(self, state: State, step: int) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def __call__(self, state: State, step: int) -> np.ndarray:
+        return self.headway_m(state, step)
+
+    def _params(self) -> Params:
+        p = getattr(self, "params_", None)
+        if p is None:
+            raise RuntimeError(f"{type(self).__name__}: call reset(params, batch_size) first")
+        return p
+
+    @staticmethod
+    def _tile(row_m: np.ndarray, batch_size: int) -> np.ndarray:
+        return np.ascontiguousarray(np.broadcast_to(row_m, (batch_size, row_m.shape[-1])),
+                                    dtype=float)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(name={self.name!r})"
+
+
+class _FixedRowController(BaseController):
+    """A controller whose headway is one fixed (L,) row computed at reset."""
+
+    def _row(self, params: Params) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def reset(self, params: Params, batch_size: int = 1) -> None:
+        super().reset(params, batch_size)
+        self.row_m_ = np.asarray(self._row(params), dtype=float).copy()
+
+    def headway_m(self, state: State, step: int) -> np.ndarray:
+        self._params()
+        return self._tile(self.row_m_, state.batch_size)
+
+
+class UniformController(_FixedRowController):
+    """Paper baseline 1: the AV headway equals the human headway on every link [m]."""
+
+    name = "uniform"
+
+    def _row(self, params: Params) -> np.ndarray:
+        return params.network.link_human_headway_m
+
+
+class MinimumController(_FixedRowController):
+    """Paper baseline 2: every controllable link at its minimum AV headway ``av_headway_min_m``."""
+
+    name = "minimum"
+
+    def _row(self, params: Params) -> np.ndarray:
+        return params.network.link_av_headway_min_m
+
+
+class MaximumController(_FixedRowController):
+    """Every controllable link at its maximum AV headway ``av_headway_max_m`` [m]."""
+
+    name = "maximum"
+
+    def _row(self, params: Params) -> np.ndarray:
+        return params.network.link_av_headway_max_m
+
+
+class ConstantController(_FixedRowController):
+    """A constant AV headway: one value for all links or one per link [m].
+
+    Values outside a link's ``[av_headway_min_m, av_headway_max_m]`` are clipped by the dynamics.
+
+    Args:
+        headway_m: a positive scalar, or an (L,) array in the scenario's link order [m].
+        name: label for tables; default ``constant:<values>``.
+    """
+
+    def __init__(self, headway_m: float | Sequence[float] | np.ndarray,
+                 name: str | None = None) -> None:
+        h = np.atleast_1d(np.asarray(headway_m, dtype=float))
+        if h.ndim != 1 or h.size == 0:
+            raise ValueError(f"constant headway must be a scalar or a 1-D array, got shape {h.shape}")
+        if not np.all(np.isfinite(h)) or np.any(h <= 0):
+            raise ValueError(f"constant headway must be positive and finite [m], got {h.tolist()}")
+        self.headway_values_m = h
+        self.name = name if name is not None else "constant:" + ",".join(f"{v:g}" for v in h)
+
+    def _row(self, params: Params) -> np.ndarray:
+        L = params.network.num_links
+        h = self.headway_values_m
+        if h.size == 1:
+            return np.full(L, float(h[0]))
+        if h.size != L:
+            raise ValueError(f"{self.name}: {h.size} headways given for a network of {L} links")
+        return h
+
+
+class ScheduleController(BaseController):
+    """An open-loop schedule: a (T, L) array of AV headways per step [m], or a schedule CSV.
+
+    The CSV (``step,link,av_headway_m``, see :mod:`headway.core.schedule`) is read at :meth:`reset`, when the
+    scenario is known. Past the schedule's last row the last row is held.
+
+    Args:
+        schedule: (T, L) array [m] with T = the scenario's horizon, or a CSV path.
+        name: label for tables; default the file name, or ``schedule``.
+    """
+
+    def __init__(self, schedule: np.ndarray | str | Path, name: str | None = None) -> None:
+        if isinstance(schedule, str | Path):
+            self.path = Path(schedule)
+            self.schedule_m = None
+            default = str(schedule)
+        else:
+            arr = np.asarray(schedule, dtype=float)
+            if arr.ndim != 2 or arr.shape[0] == 0:
+                raise ValueError(f"a schedule must have shape (T, L), got {arr.shape}")
+            if not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+                raise ValueError("a schedule must hold positive, finite headways [m]")
+            self.path = None
+            self.schedule_m = arr.copy()
+            default = "schedule"
+        self.name = name if name is not None else default
+
+    def reset(self, params: Params, batch_size: int = 1) -> None:
+        super().reset(params, batch_size)
+        if self.path is not None:
+            sched = read_schedule_csv(self.path, params)
+        else:
+            sched = self.schedule_m
+        T, L = params.horizon_steps, params.network.num_links
+        if sched.shape != (T, L):
+            raise ValueError(f"{self.name}: schedule has shape {sched.shape}; the scenario needs "
+                             f"(T={T}, L={L})")
+        self.schedule_m_ = np.ascontiguousarray(sched, dtype=float)
+
+    def headway_m(self, state: State, step: int) -> np.ndarray:
+        self._params()
+        k = min(max(int(step), 0), self.schedule_m_.shape[0] - 1)
+        return self._tile(self.schedule_m_[k], state.batch_size)
+

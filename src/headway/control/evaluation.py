@@ -1,0 +1,172 @@
+"""Simulating controllers and schedules, and comparing them with the paper's two baselines.
+
+One baselines function (:func:`baselines`: uniform and minimum headway in one batched rollout),
+one improvement formula (:func:`improvement_pct`), used by every command, the training run and
+the report. Units: TTT [veh·h], density sum [veh/m · steps] (paper eq. 8).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from headway.control.controllers import Controller
+from headway.core.dynamics import Rollout, Summary, initial_state, rollout
+from headway.core.files import json_ready
+from headway.core.params import Params, as_params
+from headway.core.scenario import Scenario
+
+__all__ = [
+    "BASELINES",
+    "MAX_BATCH",
+    "Baselines",
+    "Evaluation",
+    "baselines",
+    "evaluate_controllers",
+    "evaluate_schedules",
+    "expand_decisions",
+    "improvement_pct",
+    "simulate",
+]
+
+#: Candidates per batched rollout at most (bounds memory on long horizons).
+MAX_BATCH = 256
+#: The paper's baselines, in batch order: AV headway = human headway (``uniform``), and every
+#: controllable link at its minimum AV headway (``minimum``).
+BASELINES: tuple[str, str] = ("uniform", "minimum")
+
+
+def improvement_pct(value: float, baseline: float) -> float:
+    """Relative improvement of ``value`` over ``baseline`` [%]: 100 (baseline - value) / baseline;
+    positive when ``value`` is lower (better). NaN if the baseline is 0 or not finite."""
+    if baseline == 0 or not math.isfinite(baseline):
+        return float("nan")
+    return 100.0 * (baseline - value) / baseline
+
+
+@dataclass(frozen=True, eq=False)
+class Baselines:
+    """The two baselines of :data:`BASELINES`, simulated together (batch member 0: uniform,
+    1: minimum)."""
+
+    result: Rollout
+
+    def summary(self, name: str) -> Summary:
+        """Episode totals of baseline ``name`` (``"uniform"`` or ``"minimum"``)."""
+        return self.result.summary(BASELINES.index(name))
+
+    @property
+    def uniform(self) -> Summary:
+        return self.summary("uniform")
+
+    @property
+    def minimum(self) -> Summary:
+        return self.summary("minimum")
+
+    def as_dict(self) -> dict[str, dict[str, float]]:
+        """``{"uniform": {"ttt_veh_h", "density_sum"}, "minimum": {...}}`` (JSON-ready)."""
+        return {name: {"ttt_veh_h": s.ttt_veh_h, "density_sum": s.density_sum}
+                for name, s in ((n, self.summary(n)) for n in BASELINES)}
+
+
+def baselines(scenario_or_params: Scenario | Params, record_cells: bool = False) -> Baselines:
+    """Simulate the uniform and the minimum headway in one batched rollout (B = 2)."""
+    p = as_params(scenario_or_params)
+    net = p.network
+    rows = np.stack([net.link_human_headway_m, net.link_av_headway_min_m])  # (2, L)
+    schedule = np.broadcast_to(rows, (p.horizon_steps, *rows.shape))  # (T, 2, L)
+    return Baselines(rollout(p, schedule, record_cells=record_cells))
+
+
+def simulate(controller: Controller, scenario_or_params: Scenario | Params,
+             batch_size: int = 1, record_cells: bool = True) -> Rollout:
+    """Reset ``controller`` and simulate the scenario's horizon with it as the feedback callable."""
+    p = as_params(scenario_or_params)
+    controller.reset(p, batch_size)
+    return rollout(p, controller, state=initial_state(p, batch_size), record_cells=record_cells)
+
+
+def expand_decisions(decisions_m: np.ndarray, params: Params) -> np.ndarray:
+    """(..., D, L) one headway per decision [m] -> (..., T, L) per step: each decision is held for
+    ``params.control_interval_steps`` steps (the last one is cut at the horizon)."""
+    d = np.asarray(decisions_m, dtype=float)
+    D = params.num_decisions
+    if d.ndim < 2 or d.shape[-2] != D or d.shape[-1] != params.network.num_links:
+        raise ValueError(f"decisions must have shape (..., D={D}, L={params.network.num_links}), "
+                         f"got {d.shape}")
+    per_step = np.repeat(d, params.control_interval_steps, axis=-2)
+    return per_step[..., : params.horizon_steps, :]
+
+
+def evaluate_schedules(params: Params, schedules_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Simulate N open-loop schedules in batched rollouts (``record_cells=False``).
+
+    Args:
+        schedules_m: (N, T, L) per-step schedules or (N, L) constant headways [m].
+
+    Returns:
+        (TTT [veh·h], density sum [veh/m · steps]), each (N,). Each value is summed exactly as
+        :meth:`headway.core.dynamics.Rollout.summary` sums it, so a re-simulation reproduces it.
+    """
+    s = np.asarray(schedules_m, dtype=float)
+    T, L = params.horizon_steps, params.network.num_links
+    if s.ndim == 2:
+        s = np.broadcast_to(s[:, None, :], (s.shape[0], T, L))
+    if s.ndim != 3 or s.shape[1:] != (T, L):
+        raise ValueError(f"schedules must have shape (N, T={T}, L={L}) or (N, L), got {s.shape}")
+    N = s.shape[0]
+    ttt = np.empty(N)
+    dsum = np.empty(N)
+    for lo in range(0, N, MAX_BATCH):
+        chunk = np.ascontiguousarray(np.swapaxes(s[lo:lo + MAX_BATCH], 0, 1))  # (T, n, L)
+        r = rollout(params, chunk, record_cells=False)
+        for i in range(chunk.shape[1]):
+            ttt[lo + i] = r.ttt_veh_s[:, i].sum() / 3600.0
+            dsum[lo + i] = r.density_sum_vpm[:, i].sum()
+    return ttt, dsum
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One controller's episode totals on a scenario, and its improvement over the baselines."""
+
+    controller: str
+    ttt_veh_h: float
+    density_sum: float
+    """Paper eq. 8 [veh/m · steps]."""
+    vehicles_left: float
+    """Vehicles still in the network or queued at the origins at the horizon [veh]."""
+    improvement_vs_uniform_pct: float
+    improvement_vs_minimum_pct: float
+
+    def as_json(self) -> dict[str, Any]:
+        """The ``headway evaluate --json`` object (non-finite numbers become null)."""
+        fields = ("controller", "ttt_veh_h", "density_sum", "improvement_vs_uniform_pct",
+                  "improvement_vs_minimum_pct")
+        return json_ready({f: getattr(self, f) for f in fields})
+
+
+def evaluate_controllers(
+    scenario_or_params: Scenario | Params, controllers: Sequence[Controller],
+) -> list[Evaluation]:
+    """Simulate each controller once on the scenario and compare its TTT with the uniform and
+    minimum-headway baselines (always simulated). Controllers from command-line specs:
+    :func:`headway.rl.specs.controller_from_spec`."""
+    p = as_params(scenario_or_params)
+    base = baselines(p)
+    rows = []
+    for ctrl in controllers:
+        s = simulate(ctrl, p, record_cells=False).summary(0)
+        rows.append(Evaluation(
+            controller=ctrl.name,
+            ttt_veh_h=s.ttt_veh_h,
+            density_sum=s.density_sum,
+            vehicles_left=s.vehicles_in_network + s.vehicles_queued,
+            improvement_vs_uniform_pct=improvement_pct(s.ttt_veh_h, base.uniform.ttt_veh_h),
+            improvement_vs_minimum_pct=improvement_pct(s.ttt_veh_h, base.minimum.ttt_veh_h),
+        ))
+    return rows

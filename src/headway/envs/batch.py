@@ -1,0 +1,287 @@
+"""B episodes of headway control advanced together: :class:`HeadwayBatch`, the single code path
+of :class:`headway.envs.gym_env.HeadwayEnv` (B = 1) and
+:class:`headway.envs.vec_env.HeadwayVecEnv` (B = n_envs). One decision (one ``step``) holds the
+chosen AV headways for ``control_interval_steps`` dynamics steps, in one
+:func:`headway.core.dynamics.advance` call.
+
+Reward (paper eq. 8, restricted to one decision interval and scaled):
+
+    r_k = -(1 / c) Σ_{t in interval k} cost(t),
+
+with ``cost(t)`` either the TTT accrued in the step, ``(Σ_l N_l(t) + queued(t)) dt`` [veh·s]
+(``reward="ttt"``, the default), or the paper's density sum ``Σ_l n_l(t)`` [veh/m]
+(``reward="density_sum"``, eq. 8 literally). The scale ``c`` defaults to the cost of one
+decision interval under the uniform headway on the nominal scenario (episode cost / number of
+decisions), so a uniform-headway episode returns ``-n_decisions`` and every reward is O(1).
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from headway.core.dynamics import advance, initial_state
+from headway.core.params import Params
+from headway.core.state import STATE_FIELDS, State, StepOutput
+from headway.envs.config import EnvConfig, RewardKind
+from headway.envs.spaces import action_to_headway, clip_action, layout, observe
+
+__all__ = ["HeadwayBatch", "advance_interval", "reference_cost"]
+
+
+def reference_cost(params: Params, config: EnvConfig) -> float:
+    """Reward scale c: the explicit ``config.reward_scale``, else the cost per decision of the
+    uniform headway (``β^a = β^h`` on every link) on the nominal scenario [veh·s or veh/m]."""
+    if config.reward_scale is not None:
+        return config.reward_scale
+    return _uniform_cost_per_decision(params, config.reward)
+
+
+@functools.lru_cache(maxsize=64)
+def _uniform_cost_per_decision(params: Params, reward: RewardKind) -> float:
+    s = initial_state(params, 1)
+    head = params.network.link_human_headway_m[None].astype(float)
+    _, totals, _ = advance(s, head, params, params.horizon_steps)
+    total = float((totals.ttt_veh_s if reward == "ttt" else totals.density_sum_vpm)[0])
+    c = total / params.num_decisions
+    return c if c > 0 else 1.0
+
+
+# ------------------------------------------------------------------------------ batch core
+
+
+def advance_interval(
+    state: State, headway_m: np.ndarray, params: Params, reward: RewardKind = "ttt"
+) -> tuple[State, np.ndarray, np.ndarray, np.ndarray, StepOutput]:
+    """Hold ``headway_m`` for one decision interval (pure function).
+
+    Every member runs ``min(control_interval_steps, T - step)`` dynamics steps; members at the
+    same step (the usual case: one batched call per dynamics step) are advanced together.
+
+    Args:
+        state: batched state, no member past the horizon.
+        headway_m: (B, L) AV headways [m].
+
+    Returns:
+        ``(state, cost, ttt_veh_s, density_sum, last_output)``: the new state, (B,) the reward
+        cost, the TTT [veh·s] and the density sum [veh/m] accrued in the interval, and the
+        output of the last dynamics step of every member (a (B,)-batched :class:`StepOutput`).
+    """
+    T, ci = params.horizon_steps, params.control_interval_steps
+    n_steps = np.minimum(ci, T - state.step)
+    if np.any(n_steps <= 0):
+        raise RuntimeError("a member of the batch is at the end of its episode; reset it first")
+    if np.all(n_steps == n_steps[0]):
+        groups = [np.arange(state.batch_size)]
+    else:
+        groups = [np.nonzero(n_steps == n)[0] for n in np.unique(n_steps)]
+    if len(groups) == 1:
+        return _advance_group(state, headway_m, params, int(n_steps[0]), reward)
+    B = state.batch_size
+    parts = [
+        (g, _advance_group(state.take(g), headway_m[g], params, int(n_steps[g[0]]), reward))
+        for g in groups
+    ]
+    new = {f: np.empty_like(getattr(state, f)) for f in STATE_FIELDS}
+    cost, ttt, dsum = np.empty(B), np.empty(B), np.empty(B)
+    last_fields: dict[str, np.ndarray] = {}
+    for g, (s, c, t, d, out) in parts:
+        for f in STATE_FIELDS:
+            new[f][g] = getattr(s, f)
+        cost[g], ttt[g], dsum[g] = c, t, d
+        for f in StepOutput.__dataclass_fields__:
+            v = getattr(out, f)
+            if f not in last_fields:
+                last_fields[f] = np.empty((B, *v.shape[1:]), dtype=v.dtype)
+            last_fields[f][g] = v
+    return State(**new), cost, ttt, dsum, StepOutput(**last_fields)
+
+
+def _advance_group(
+    state: State, headway_m: np.ndarray, params: Params, n: int, reward: RewardKind
+) -> tuple[State, np.ndarray, np.ndarray, np.ndarray, StepOutput]:
+    """``n`` dynamics steps with the headway held: one :func:`headway.dynamics.advance` call
+    (the step kernel with reused buffers, no per-step Python objects)."""
+    state, totals, last = advance(state, np.ascontiguousarray(headway_m, dtype=float), params, n)
+    ttt, dsum = totals.ttt_veh_s, totals.density_sum_vpm
+    cost = ttt if reward == "ttt" else dsum
+    return state, cost.copy(), ttt, dsum, last
+
+
+class HeadwayBatch:
+    """B episodes advanced together: the single code path of :class:`HeadwayEnv` (B = 1) and
+    :class:`headway.envs.vec_env.HeadwayVecEnv` (B = n_envs).
+
+    Holds the batched dynamics state and the per-episode accumulators; draws nothing itself
+    (reset takes the members' generators). Every dynamics step is one batched call.
+
+    Args:
+        params: the scenario's compiled parameters.
+        config: environment options.
+        batch_size: B, the number of episodes.
+    """
+
+    def __init__(self, params: Params, config: EnvConfig, batch_size: int) -> None:
+        if int(batch_size) < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        self.params = params
+        self.config = config
+        self.batch_size = int(batch_size)
+        lay = layout(params, config)  # validates controlled_links against the network
+        self.n_actions = int(lay.controlled.size)
+        self.n_decisions = params.num_decisions
+        self.state: State | None = None
+        self._scale: float | None = None
+        B = self.batch_size
+        self.ttt_veh_s = np.zeros(B)
+        self.density_sum = np.zeros(B)
+        self.clipped_total = np.zeros(B, dtype=np.int64)
+        self.vehicles_scale = np.ones(B)
+        self.headway_m = np.repeat(lay.base_headway_m[None], B, axis=0)
+
+    @property
+    def reward_scale(self) -> float:
+        """The reward scale c (computed on first use; see :func:`reference_cost`)."""
+        if self._scale is None:
+            self._scale = reference_cost(self.params, self.config)
+        return self._scale
+
+    def reset(
+        self, members: np.ndarray | Sequence[int], rngs: Sequence[np.random.Generator]
+    ) -> tuple[np.ndarray, list[dict[str, Any]]]:
+        """Start new episodes for ``members`` (other members are untouched).
+
+        Args:
+            members: indices into the batch.
+            rngs: one generator per member; with randomisation on, each draws the demand scale
+                then the initial-vehicles scale (uniform in the configured ranges).
+
+        Returns:
+            (len(members), D) observations and one info dict per member.
+        """
+        idx = np.asarray(members, dtype=np.int64)
+        if len(rngs) != idx.size:
+            raise ValueError("one generator per reset member is needed")
+        cfg = self.config
+        dscale = np.ones(idx.size)
+        vscale = np.ones(idx.size)
+        for j, rng in enumerate(rngs):
+            if cfg.demand_scale_range is not None:
+                dscale[j] = rng.uniform(*cfg.demand_scale_range)
+            if cfg.vehicles_scale_range is not None:
+                vscale[j] = rng.uniform(*cfg.vehicles_scale_range)
+        fresh = initial_state(self.params, idx.size, demand_scale=dscale, vehicles_scale=vscale)
+        _ = self.reward_scale
+        if idx.size == self.batch_size and np.array_equal(idx, np.arange(self.batch_size)):
+            self.state = fresh
+        else:
+            base = self.state
+            if base is None:
+                base = initial_state(self.params, self.batch_size)
+            self.state = _splice(base, idx, fresh)
+        self.ttt_veh_s[idx] = 0.0
+        self.density_sum[idx] = 0.0
+        self.clipped_total[idx] = 0
+        self.vehicles_scale[idx] = vscale
+        self.headway_m[idx] = layout(self.params, cfg).base_headway_m
+        obs = observe(self.state.take(idx), self.params, cfg)
+        queued = np.zeros(idx.size)
+        in_net = fresh.vehicles_in_network()
+        infos = [self._info(int(i), float(queued[j]), float(in_net[j]), 0, 0.0)
+                 for j, i in enumerate(idx)]
+        return obs, infos
+
+    def step(
+        self, action: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+        """One decision for every member.
+
+        Args:
+            action: (B, A) actions in [-1, 1] (out-of-range values are clipped and counted).
+
+        Returns:
+            ``(obs, reward, terminated, infos)``: (B, D) float32, (B,) float64 rewards
+            ``-cost / c``, (B,) bool (the horizon is reached), B info dicts.
+
+        Raises:
+            ValueError: NaN or inf in the action, or a wrong shape (the state is unchanged).
+            RuntimeError: before the first reset, or for a member whose episode is over.
+        """
+        if self.state is None:
+            raise RuntimeError("call reset() before step()")
+        a, n_clipped = clip_action(action, self.n_actions)
+        if a.shape[0] != self.batch_size:
+            raise ValueError(f"action batch has {a.shape[0]} rows; expected {self.batch_size}")
+        head = action_to_headway(a, self.params, self.config)
+        state, cost, ttt, dsum, last = advance_interval(
+            self.state, head, self.params, self.config.reward
+        )
+        self.state = state
+        self.ttt_veh_s += ttt
+        self.density_sum += dsum
+        self.clipped_total += n_clipped
+        self.headway_m = last.headway_applied_m
+        reward = -cost / self.reward_scale
+        terminated = state.step >= self.params.horizon_steps
+        obs = observe(state, self.params, self.config)
+        infos = [
+            self._info(
+                b, float(last.vehicles_queued[b]), float(last.vehicles_in_network[b]),
+                int(n_clipped[b]), float(ttt[b]) / 3600.0,
+            )
+            for b in range(self.batch_size)
+        ]
+        return obs, reward, terminated, infos
+
+    def _info(
+        self, b: int, queued: float, in_net: float, clipped: int, interval_ttt_veh_h: float
+    ) -> dict[str, Any]:
+        assert self.state is not None
+        return {
+            "ttt_veh_h": float(self.ttt_veh_s[b]) / 3600.0,
+            "density_sum": float(self.density_sum[b]),
+            "interval_ttt_veh_h": interval_ttt_veh_h,
+            "vehicles_queued": queued,
+            "vehicles_in_network": in_net,
+            "headway_m": self.headway_m[b].copy(),
+            "action_clipped": clipped,
+            "action_clipped_total": int(self.clipped_total[b]),
+            "step": int(self.state.step[b]),
+            "demand_scale": float(self.state.demand_scale[b]),
+            "vehicles_scale": float(self.vehicles_scale[b]),
+        }
+
+    # Snapshots for exact checkpoint/resume.
+    def get_snapshot(self) -> dict[str, Any]:
+        """Picklable copy of everything that evolves (state and accumulators)."""
+        return {
+            "state": None if self.state is None else {
+                f: getattr(self.state, f).copy()
+                for f in STATE_FIELDS
+            },
+            "ttt_veh_s": self.ttt_veh_s.copy(),
+            "density_sum": self.density_sum.copy(),
+            "clipped_total": self.clipped_total.copy(),
+            "vehicles_scale": self.vehicles_scale.copy(),
+            "headway_m": self.headway_m.copy(),
+        }
+
+    def set_snapshot(self, snap: dict[str, Any]) -> None:
+        """Restore a :meth:`get_snapshot` result."""
+        st = snap["state"]
+        self.state = None if st is None else State(**{k: v.copy() for k, v in st.items()})
+        for k in ("ttt_veh_s", "density_sum", "clipped_total", "vehicles_scale", "headway_m"):
+            setattr(self, k, snap[k].copy())
+
+
+def _splice(full: State, idx: np.ndarray, part: State) -> State:
+    new = {}
+    for f in STATE_FIELDS:
+        arr = getattr(full, f).copy()
+        arr[idx] = getattr(part, f)
+        new[f] = arr
+    return State(**new)
+

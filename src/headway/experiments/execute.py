@@ -1,0 +1,128 @@
+"""Reproduce the paper's results section: Table 1, the sweeps over mu and alpha, heat maps.
+
+``headway reproduce`` builds a list of independent runs (:mod:`headway.experiments.plan`),
+executes the unfinished ones in parallel processes or on Ray (:mod:`headway.experiments.runner`)
+with :func:`execute`, then writes the report from the per-run JSON files
+(:mod:`headway.experiments.report`). Kinds of run:
+
+- ``baselines``: uniform (AV = human headway) and minimum headway, in one batched rollout
+  (:func:`headway.control.evaluation.baselines`);
+- ``best_constant``: the best constant headway per link
+  (:class:`headway.control.optimize.ConstantOptimizer`);
+- ``cmaes``: the best open-loop schedule (:class:`headway.control.optimize.ScheduleOptimizer`);
+- ``train``: a PPO policy (:func:`headway.rl.run.train`), evaluated deterministically on the
+  nominal scenario; one run per seed.
+
+Scenario variants (mu, alpha) are written as TOML files under ``DIR/scenarios`` so that every
+run, and every reader of the results, can load exactly what was simulated.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Any
+
+from headway.control.evaluation import BASELINES, baselines
+from headway.core.dynamics import Rollout, rollout
+from headway.core.files import atomic_write_text
+from headway.core.params import make_params
+from headway.core.parse import load_scenario
+from headway.core.scenario import Scenario
+from headway.core.schedule import schedule_to_csv
+from headway.core.series import link_density_ratio
+from headway.core.write import scenario_to_toml
+from headway.experiments.runner import RunSpec
+
+__all__ = ["execute", "scenario_of", "variant_path"]
+
+
+def scenario_of(spec: RunSpec) -> Scenario:
+    """The scenario a run simulates (with its mu / alpha override)."""
+    sc = load_scenario(spec.scenario)
+    if spec.mu is not None:
+        sc = sc.with_mu(spec.mu)
+    if spec.av_share is not None:
+        sc = sc.with_av_share(spec.av_share)
+    return sc
+
+
+def variant_path(out_dir: Path, spec: RunSpec) -> Path:
+    """Where the run's scenario file is written (a built-in name is used as is)."""
+    if spec.mu is None and spec.av_share is None:
+        return Path(spec.scenario)
+    tag = f"mu{spec.mu:g}" if spec.mu is not None else f"alpha{spec.av_share:g}"
+    return out_dir / "scenarios" / f"{Path(spec.scenario).stem}-{tag}.toml"
+
+
+def _trace(result: Rollout, index: int = 0) -> dict[str, Any]:
+    """What the report draws from batch member ``index`` of a rollout: headways per step, link
+    density ratios."""
+    return {
+        "headway_m": result.headway_m[:, index].round(4).tolist(),
+        "density_ratio": link_density_ratio(result, index).round(5).tolist(),
+    }
+
+
+def execute(spec: RunSpec, out_dir_text: str) -> dict[str, Any]:
+    """Run one spec (in a worker process); return its JSON-ready result."""
+    out_dir = Path(out_dir_text)
+    sc = scenario_of(spec)
+    params = make_params(sc)
+    if spec.kind == "baselines":
+        base = baselines(params, record_cells=True)
+        return {name: {**base.summary(name).as_dict(), **_trace(base.result, i)}
+                for i, name in enumerate(BASELINES)}
+    if spec.kind in ("best_constant", "cmaes"):
+        from headway.control.optimize import ConstantOptimizer, ScheduleOptimizer
+
+        budget = int(spec.setting("budget"))
+        if spec.kind == "best_constant":
+            res = ConstantOptimizer(budget=budget, seed=spec.seed).optimize(params)
+        else:
+            res = ScheduleOptimizer(
+                budget=budget, constant_budget=max(3, budget // 10), seed=spec.seed
+            ).optimize(params)
+        sched_path = out_dir / "schedules" / f"{spec.run_id}.csv"
+        atomic_write_text(sched_path, schedule_to_csv(res.schedule_m, params))
+        r = rollout(params, res.schedule_m)
+        return {
+            "ttt_veh_h": res.ttt_veh_h, "density_sum": res.density_sum,
+            "evaluations": res.evaluations + (res.initial.evaluations if res.initial else 0),
+            "optimizer_seconds": res.seconds, "schedule_csv": str(sched_path),
+            "resimulated_ttt_veh_h": r.summary().ttt_veh_h, **_trace(r),
+        }
+    if spec.kind == "train":
+        return _execute_train(spec, sc, out_dir)
+    raise ValueError(f"unknown run kind {spec.kind!r}")
+
+
+def _execute_train(spec: RunSpec, sc: Scenario, out_dir: Path) -> dict[str, Any]:
+    from headway.rl.config import TrainConfig
+    from headway.rl.policy import load_policy
+    from headway.rl.run import train
+
+    scenario_ref = variant_path(out_dir, spec)
+    if scenario_ref != Path(spec.scenario):
+        atomic_write_text(scenario_ref, scenario_to_toml(sc, f"variant written for {spec.run_id}"))
+    run_dir = out_dir / "models" / spec.run_id
+    if run_dir.exists():
+        shutil.rmtree(run_dir)  # an unfinished earlier attempt: its result file was not written
+    budget_ts = int(spec.setting("timesteps"))
+    cfg = TrainConfig.create(
+        str(scenario_ref), "ppo", str(spec.setting("hp")), timesteps=budget_ts,
+        seed=spec.seed, eval_freq=int(spec.setting("eval_freq", 0) or 0),
+        checkpoint_freq=max(budget_ts, 1),
+        **({"n_envs": int(spec.setting("n_envs"))} if spec.setting("n_envs") else {}),
+        lr_schedule=spec.setting("lr_schedule"),
+    )
+    result = train(cfg, run_dir, progress=False)
+    params = make_params(sc)
+    policy = load_policy(run_dir, "best")
+    r = rollout(params, policy.controller(params))
+    return {
+        "ttt_veh_h": r.summary().ttt_veh_h, "density_sum": r.summary().density_sum,
+        "train_steps_per_s": result.steps_per_s, "train_wall_s": result.wall_s,
+        "timesteps": result.timesteps_done, "model_dir": str(run_dir), **_trace(r),
+    }
+

@@ -1,0 +1,120 @@
+"""The configuration of a training run (``config.json``): :class:`TrainConfig`."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any, Literal
+
+from headway.envs.config import EnvConfig
+from headway.rl.presets import PPOHyperParams, TrainingPreset, preset
+
+__all__ = ["TrainConfig", "load_run_config"]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that defines a training run (written to ``config.json``).
+
+    Attributes:
+        scenario: built-in scenario name or TOML path (as given).
+        algo: algorithm.
+        hp: preset name (``paper``/``fast``); ``training`` holds the resolved values.
+        timesteps: total environment steps (decisions) [steps].
+        seed: seed of the model, the environments (member i gets ``seed + i``) and the RNGs.
+        eval_freq: evaluate the deterministic policy on the nominal scenario every this many
+            environment steps (at the next rollout boundary; 0 = only at the end).
+        checkpoint_freq: write a checkpoint every this many steps (at a rollout boundary).
+        tensorboard: write TensorBoard logs to ``DIR/tensorboard``.
+        torch_threads: ``torch.set_num_threads`` value.
+        env: environment options.
+        training: the preset's settings; default (None) the preset named by ``algo`` and
+            ``hp``. When given (e.g. with ``n_envs`` changed, by :meth:`create`), it must be a
+            setting of that algorithm and preset: a config never says one preset and holds
+            another's values.
+
+    Raises:
+        ValueError: an unknown algorithm or preset, a ``training`` setting of another
+            algorithm or preset, or an invalid number.
+    """
+
+    scenario: str
+    algo: str = "ppo"
+    hp: str = "fast"
+    timesteps: int = 300_000
+    seed: int = 0
+    eval_freq: int = 10_000
+    checkpoint_freq: int = 50_000
+    tensorboard: bool = False
+    torch_threads: int = 1
+    env: EnvConfig = field(default_factory=EnvConfig)
+    training: TrainingPreset = None  # type: ignore[assignment]  # None: resolved from algo, hp
+
+    def __post_init__(self) -> None:
+        if self.training is None:
+            object.__setattr__(self, "training", preset(self.algo, self.hp))  # validates both
+        elif (self.training.algo, self.training.name) != (self.algo, self.hp):
+            raise ValueError(
+                f"training holds the {self.training.algo}/{self.training.name} preset's "
+                f"settings but the config says algo={self.algo!r}, hp={self.hp!r}"
+            )
+        for name in ("timesteps", "torch_threads"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        for name in ("eval_freq", "checkpoint_freq", "seed"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"{name} must be a non-negative integer, got {v!r}")
+        if self.training.n_envs < 1:
+            raise ValueError(f"n_envs must be >= 1, got {self.training.n_envs}")
+
+    @classmethod
+    def create(
+        cls, scenario: str, algo: str = "ppo", hp: str = "fast", *,
+        timesteps: int | None = None, n_envs: int | None = None,
+        lr_schedule: Literal["constant", "linear"] | None = None, **kwargs: Any,
+    ) -> TrainConfig:
+        """A config from a preset, with ``timesteps``, ``n_envs`` and the learning-rate
+        schedule defaulting to the preset's."""
+        tp = preset(algo, hp)
+        if lr_schedule is not None:
+            tp = replace(tp, params=replace(tp.params, lr_schedule=lr_schedule))
+        if n_envs is not None:
+            tp = replace(tp, n_envs=int(n_envs))
+            p = tp.params
+            if isinstance(p, PPOHyperParams) and p.batch_size > p.n_steps * tp.n_envs:
+                # Fewer environments than the preset's: one minibatch per rollout at most.
+                tp = replace(tp, params=replace(p, batch_size=p.n_steps * tp.n_envs))
+        return cls(scenario=str(scenario), algo=algo, hp=hp,
+                   timesteps=int(timesteps if timesteps is not None else tp.timesteps),
+                   training=tp, **kwargs)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d["env"] = self.env.to_dict()
+        d["training"] = self.training.to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        d = dict(d)
+        d["env"] = EnvConfig.from_dict(d.get("env", {}))
+        d["training"] = TrainingPreset.from_dict(d["training"])
+        unknown = set(d) - {f.name for f in fields(cls)}
+        if unknown:
+            raise ValueError(f"unknown config keys: {sorted(unknown)}")
+        return cls(**d)
+
+
+def load_run_config(run_dir: Path | str) -> TrainConfig:
+    """The :class:`TrainConfig` stored in ``run_dir/config.json``."""
+    path = Path(run_dir) / "config.json"
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such file (not a training run directory)") from None
+    return TrainConfig.from_dict(data)
+
+

@@ -1,0 +1,300 @@
+"""Learned policies: one file format, one loader, one controller.
+
+The format (what ``headway train`` writes into a run folder, docs/control.md):
+
+- ``model.zip`` / ``best_model.zip``: the Stable-Baselines3 model (last / best evaluation);
+- ``normalization.json`` / ``best_normalization.json``: the observation normalisation that
+  model expects, ``null`` when none: the policy sees
+  ``clip((obs - obs_mean) / sqrt(obs_var + epsilon), -clip_obs, clip_obs)``;
+- ``config.json``: the run's configuration; its ``algo`` names the SB3 algorithm and its
+  ``env`` the environment options (only ``controlled_links`` and ``demand_scale_range``
+  change the observation or the action).
+
+:func:`load_policy` reads it. A model without ``config.json`` (trained elsewhere) is tried with
+each loader of :data:`SB3_ALGORITHMS` and the default environment options. Run folders written
+before ``normalization.json`` existed hold SB3's ``vecnormalize.pkl`` instead; it is read (and
+a broken one is reported by name). :class:`LearnedController` turns a policy into a feedback
+controller that decides every ``control_interval_steps`` steps, as the environment does.
+
+SB3 and torch are imported only when a model is loaded.
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from headway.control.controllers import BaseController
+from headway.core.files import atomic_write_bytes, atomic_write_json
+from headway.core.params import Params
+from headway.core.state import State
+from headway.envs.config import EnvConfig
+from headway.envs.spaces import action_space, action_to_headway, observation_space, observe
+
+__all__ = [
+    "SB3_ALGORITHMS",
+    "LearnedController",
+    "LearnedPolicy",
+    "ObservationNormalizer",
+    "algo_class",
+    "load_policy",
+    "save_policy",
+]
+
+#: SB3 algorithms tried, in this order, when a model has no ``config.json`` naming its algorithm.
+SB3_ALGORITHMS: tuple[str, ...] = ("PPO", "SAC", "TD3", "A2C", "DDPG")
+#: Saved objects a policy does not need for acting: not unpickled on load, so that models whose
+#: learning-rate schedule was pickled from a module that has since moved still load.
+_NOT_FOR_ACTING = {"learning_rate": 0.0, "lr_schedule": 0.0}
+
+
+def algo_class(algo: str) -> Any:
+    """The SB3 class of ``algo`` (``"ppo"``, ``"PPO"``, ...). Imports SB3."""
+    import stable_baselines3 as sb3
+
+    cls = getattr(sb3, algo.upper(), None)
+    if cls is None:
+        raise ValueError(f"{algo!r} is not a Stable-Baselines3 algorithm")
+    return cls
+
+
+@dataclass(frozen=True, eq=False)
+class ObservationNormalizer:
+    """The observation normalisation a policy was trained with (SB3 ``VecNormalize``):
+    ``clip((obs - mean) / std, -clip, clip)`` as float32, with ``std = sqrt(var + eps)``."""
+
+    mean: np.ndarray
+    var: np.ndarray
+    epsilon: float
+    clip: float
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        std = np.sqrt(self.var + self.epsilon)
+        return np.clip((obs - self.mean) / std, -self.clip, self.clip).astype(np.float32)
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``normalization.json`` object."""
+        return {"obs_mean": self.mean.tolist(), "obs_var": self.var.tolist(),
+                "epsilon": self.epsilon, "clip_obs": self.clip}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> ObservationNormalizer:
+        return cls(np.asarray(d["obs_mean"], dtype=float), np.asarray(d["obs_var"], dtype=float),
+                   float(d["epsilon"]), float(d["clip_obs"]))
+
+    @classmethod
+    def from_vec_normalize(cls, vec_normalize: Any | None) -> ObservationNormalizer | None:
+        """From a ``VecNormalize`` wrapper; None when it does not normalise observations."""
+        if vec_normalize is None or not getattr(vec_normalize, "norm_obs", False):
+            return None
+        rms = vec_normalize.obs_rms
+        return cls(np.asarray(rms.mean, dtype=float).copy(), np.asarray(rms.var, dtype=float).copy(),
+                   float(vec_normalize.epsilon), float(vec_normalize.clip_obs))
+
+
+def _prefix(model_path: Path) -> str:
+    """``model.zip`` -> ``""``, ``best_model.zip`` -> ``"best_"``, ``x.zip`` -> ``"x_"``."""
+    stem = model_path.stem
+    return stem[: -len("model")] if stem.endswith("model") else f"{stem}_"
+
+
+def normalization_path(model_path: Path) -> Path:
+    """Where the normalisation of ``model_path`` is written (format in the module doc)."""
+    return model_path.with_name(f"{_prefix(model_path)}normalization.json")
+
+
+def save_policy(model_path: Path, model: Any, vec_normalize: Any | None) -> None:
+    """Write ``model_path`` (an SB3 model) and its normalisation file, atomically."""
+    norm = ObservationNormalizer.from_vec_normalize(vec_normalize)
+    atomic_write_json(normalization_path(model_path), None if norm is None else norm.to_json())
+    import io
+
+    buf = io.BytesIO()
+    model.save(buf)
+    atomic_write_bytes(model_path, buf.getvalue())
+
+
+def _read_normalizer(model_path: Path) -> ObservationNormalizer | None:
+    path = normalization_path(model_path)
+    if path.is_file():
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+            return None if data is None else ObservationNormalizer.from_json(data)
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise ValueError(f"{path}: not a normalisation file ({exc})") from None
+    legacy = model_path.with_name(f"{_prefix(model_path)}vecnormalize.pkl")
+    if not legacy.is_file():
+        return None
+    try:
+        vn = pickle.loads(legacy.read_bytes())  # noqa: S301 - the user's own training output
+    except Exception as exc:  # noqa: BLE001 - any unpickling failure
+        raise ValueError(f"{legacy}: cannot read the VecNormalize statistics of this older run "
+                         f"folder ({type(exc).__name__}: {exc})") from None
+    return ObservationNormalizer.from_vec_normalize(vn)
+
+
+def _read_config(folder: Path) -> tuple[str | None, EnvConfig]:
+    """The algorithm and environment options in ``folder/config.json`` (None, defaults if
+    there is none). Unknown environment options are ignored (a newer version's file)."""
+    path = folder / "config.json"
+    if not path.is_file():
+        return None, EnvConfig()
+    try:
+        cfg = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: not readable JSON ({exc})") from None
+    if not isinstance(cfg, dict):
+        return None, EnvConfig()
+    algo = cfg.get("algo")
+    env = cfg.get("env")
+    known = {k: v for k, v in env.items() if k in EnvConfig.__dataclass_fields__} if isinstance(
+        env, dict) else {}
+    return (algo if isinstance(algo, str) else None), EnvConfig.from_dict(known)
+
+
+@dataclass(frozen=True, eq=False)
+class LearnedPolicy:
+    """A trained SB3 model with its observation normalisation and environment options.
+
+    ``act(obs)`` maps (B, D) observations (as :func:`headway.envs.spaces.observe` makes them) to
+    (B, A) actions in [-1, 1]; ``controller(params)`` gives a feedback controller for
+    :func:`headway.core.dynamics.rollout`.
+    """
+
+    model: Any
+    normalizer: ObservationNormalizer | None
+    env_config: EnvConfig
+    algorithm: str
+    """SB3 class name, e.g. ``"PPO"``."""
+    path: Path
+
+    def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        """(B, D) observations -> (B, A) actions (the policy's mean action by default)."""
+        o = np.asarray(obs, dtype=np.float32)
+        if self.normalizer is not None:
+            o = self.normalizer(o)
+        action, _ = self.model.predict(o, deterministic=deterministic)
+        return np.asarray(action, dtype=float).reshape(o.shape[0], -1)
+
+    def controller(self, params: Params) -> LearnedController:
+        """A :class:`LearnedController` of this policy, reset for ``params``."""
+        ctrl = LearnedController.from_policy(self)
+        ctrl.reset(params)
+        return ctrl
+
+
+def load_policy(path: Path | str, which: Literal["best", "last"] = "best",
+                algorithm: str | None = None, device: str = "cpu") -> LearnedPolicy:
+    """Load a policy: a run folder (its ``best_model.zip`` or, with ``which="last"``,
+    ``model.zip``) or a model file (module doc for the format).
+
+    Raises:
+        FileNotFoundError: no such model file.
+        ValueError: no SB3 loader can read it, or a normalisation file is broken (the message
+            names the file).
+    """
+    p = Path(path)
+    model_path = p / ("best_model.zip" if which == "best" else "model.zip") if p.is_dir() else p
+    if not model_path.is_file():
+        raise FileNotFoundError(f"{model_path}: no such model file")
+    saved_algo, env = _read_config(model_path.parent)
+    names = [a.upper() for a in (algorithm, saved_algo) if a is not None][:1]
+    names += [a for a in SB3_ALGORITHMS if a not in names]
+    errors = []
+    for name in names:
+        try:
+            cls = algo_class(name)
+            model = cls.load(str(model_path), device=device, custom_objects=_NOT_FOR_ACTING)
+        except Exception as exc:  # noqa: BLE001 - any loader failure means "try the next"
+            errors.append(f"{name}: {type(exc).__name__}")
+            continue
+        return LearnedPolicy(model, _read_normalizer(model_path), env, name, model_path)
+    raise ValueError(f"{model_path}: no SB3 loader could read it ({'; '.join(errors)})")
+
+
+class LearnedController(BaseController):
+    """A learned policy as a controller [needs the ``rl`` extra].
+
+    At each decision step (``step % params.control_interval_steps == 0``) the policy maps the
+    observation (:func:`headway.envs.spaces.observe`) to an action in [-1, 1] per controlled
+    link, which :func:`headway.envs.spaces.action_to_headway` maps to AV headways [m]; the
+    headway is held until the next decision, as in the environment it was trained in.
+
+    Args:
+        model_path: a model file, or a run folder (its ``model.zip``); loaded at the first
+            :meth:`reset` by :func:`load_policy`.
+        algorithm: SB3 class name (``"PPO"``, ...) to skip the look-up.
+        env_config: environment options, overriding the run's ``config.json``.
+        deterministic: use the policy's mean action (True) or sample it.
+        device: torch device for inference.
+        name: label for tables; default the path.
+    """
+
+    def __init__(self, model_path: str | Path, algorithm: str | None = None,
+                 env_config: EnvConfig | None = None, deterministic: bool = True,
+                 device: str = "cpu", name: str | None = None) -> None:
+        path = Path(model_path)
+        if algorithm is not None and not isinstance(algorithm, str):
+            raise TypeError("algorithm must be an SB3 class name such as 'PPO'")
+        self.model_path = path / "model.zip" if path.is_dir() else path
+        self.algorithm = algorithm
+        self.env_config = env_config
+        self.deterministic = bool(deterministic)
+        self.device = device
+        self.name = name if name is not None else str(model_path)
+        self.policy_: LearnedPolicy | None = None
+
+    @classmethod
+    def from_policy(cls, policy: LearnedPolicy, name: str = "learned") -> LearnedController:
+        """A controller of a policy already in memory (no file is read)."""
+        ctrl = cls(policy.path, policy.algorithm, name=name)
+        ctrl.policy_ = policy
+        return ctrl
+
+    def load(self) -> LearnedPolicy:
+        """Load (once) and return the policy."""
+        if self.policy_ is None:
+            self.policy_ = load_policy(self.model_path, algorithm=self.algorithm,
+                                       device=self.device)
+        return self.policy_
+
+    @property
+    def algorithm_(self) -> str:
+        """SB3 class name of the loaded model."""
+        return self.load().algorithm
+
+    @property
+    def env_config_(self) -> EnvConfig:
+        """The environment options in use (``env_config`` if given, else the run's)."""
+        return self.env_config if self.env_config is not None else self.load().env_config
+
+    def reset(self, params: Params, batch_size: int = 1) -> None:
+        super().reset(params, batch_size)
+        model = self.load().model
+        cfg = self.env_config_
+        n_obs = int(np.prod(model.observation_space.shape))
+        n_act = int(np.prod(model.action_space.shape))
+        want_obs = int(np.prod(observation_space(params, cfg).shape))
+        want_act = int(np.prod(action_space(params, cfg).shape))
+        if (n_obs, n_act) != (want_obs, want_act):
+            raise ValueError(
+                f"{self.model_path}: the model has {n_obs} observations and {n_act} actions, the "
+                f"scenario {want_obs} and {want_act} (trained on another scenario?)"
+            )
+        self.held_m_: np.ndarray | None = None
+
+    def headway_m(self, state: State, step: int) -> np.ndarray:
+        p = self._params()
+        B = state.batch_size
+        held = self.held_m_
+        if held is None or held.shape[0] != B or int(step) % p.control_interval_steps == 0:
+            cfg = self.env_config_
+            action = self.load().act(observe(state, p, cfg), self.deterministic).reshape(B, -1)
+            held = np.ascontiguousarray(action_to_headway(action, p, cfg), dtype=float)
+            self.held_m_ = held
+        return held.copy()

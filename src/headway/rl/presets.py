@@ -1,0 +1,323 @@
+"""Hyper-parameters of the Stable-Baselines3 algorithms and the named presets (:func:`preset`).
+
+Presets:
+
+* ``paper``: the paper's PPO settings (learning rate 2e-4, n_steps 2048, batch 64, clip 0.2,
+  everything else SB3's defaults), one environment, no normalisation. For A2C, SAC and TD3,
+  which the paper did not use, ``paper`` means SB3's defaults.
+* ``fast`` (default): settings chosen for wall-clock time to a good policy on these
+  environments (many batched environments, observation and reward normalisation, larger
+  batches); ``docs/control.md`` records how they were measured.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any, Literal
+
+from headway.core.files import json_ready
+
+__all__ = [
+    "ALGOS",
+    "PRESETS",
+    "A2CHyperParams",
+    "AlgoHyperParams",
+    "PPOHyperParams",
+    "SACHyperParams",
+    "TD3HyperParams",
+    "TrainingPreset",
+    "preset",
+]
+
+Algo = Literal["ppo", "sac", "td3", "a2c"]
+Preset = Literal["paper", "fast"]
+ALGOS: tuple[str, ...] = ("ppo", "sac", "td3", "a2c")
+PRESETS: tuple[str, ...] = ("paper", "fast")
+
+
+def _check_positive(obj: Any, *names: str) -> None:
+    for n in names:
+        v = getattr(obj, n)
+        bad = isinstance(v, bool) or not isinstance(v, int | float)
+        if bad or not v > 0 or not math.isfinite(v):
+            raise ValueError(f"{type(obj).__name__}.{n} must be a positive number, got {v!r}")
+
+
+def _check_unit(obj: Any, *names: str) -> None:
+    for n in names:
+        v = getattr(obj, n)
+        if not isinstance(v, int | float) or not 0.0 <= v <= 1.0:
+            raise ValueError(f"{type(obj).__name__}.{n} must be in [0, 1], got {v!r}")
+
+
+def _lr(value: float, schedule: str) -> float | Callable[[float], float]:
+    if schedule == "constant":
+        return value
+    if schedule == "linear":
+        # SB3 passes progress_remaining, 1 -> 0.
+        return _LinearSchedule(value)
+    raise ValueError(f"lr_schedule must be 'constant' or 'linear', got {schedule!r}")
+
+
+@dataclass(frozen=True)
+class _LinearSchedule:
+    """Learning rate decaying linearly to 0 over the run (picklable, unlike a lambda)."""
+
+    start: float
+
+    def __call__(self, progress_remaining: float) -> float:
+        return self.start * progress_remaining
+
+
+@dataclass(frozen=True)
+class PPOHyperParams:
+    """Stable-Baselines3 PPO arguments (same names and meanings; SB3 defaults).
+
+    ``net_arch`` is the hidden layers of both the policy and the value network;
+    ``log_std_init`` the initial log standard deviation of the Gaussian policy;
+    ``lr_schedule`` is ``"constant"`` or ``"linear"`` (decay to 0 over the run).
+    """
+
+    learning_rate: float = 3e-4
+    lr_schedule: Literal["constant", "linear"] = "constant"
+    n_steps: int = 2048
+    batch_size: int = 64
+    n_epochs: int = 10
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    net_arch: tuple[int, ...] = (64, 64)
+    log_std_init: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check_positive(self, "learning_rate", "n_steps", "batch_size", "n_epochs", "clip_range",
+                        "max_grad_norm")
+        _check_unit(self, "gamma", "gae_lambda")
+        object.__setattr__(self, "net_arch", tuple(int(x) for x in self.net_arch))
+
+    def sb3_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of ``stable_baselines3.PPO``."""
+        return {
+            "learning_rate": _lr(self.learning_rate, self.lr_schedule),
+            "n_steps": self.n_steps, "batch_size": self.batch_size, "n_epochs": self.n_epochs,
+            "gamma": self.gamma, "gae_lambda": self.gae_lambda, "clip_range": self.clip_range,
+            "ent_coef": self.ent_coef, "vf_coef": self.vf_coef,
+            "max_grad_norm": self.max_grad_norm,
+            "policy_kwargs": {"net_arch": list(self.net_arch), "log_std_init": self.log_std_init},
+        }
+
+    def rollout_steps(self, n_envs: int) -> int:
+        """Environment steps per update."""
+        return self.n_steps * n_envs
+
+
+@dataclass(frozen=True)
+class A2CHyperParams:
+    """Stable-Baselines3 A2C arguments (SB3 defaults)."""
+
+    learning_rate: float = 7e-4
+    lr_schedule: Literal["constant", "linear"] = "constant"
+    n_steps: int = 5
+    gamma: float = 0.99
+    gae_lambda: float = 1.0
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    use_rms_prop: bool = True
+    normalize_advantage: bool = False
+    net_arch: tuple[int, ...] = (64, 64)
+    log_std_init: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check_positive(self, "learning_rate", "n_steps", "max_grad_norm")
+        _check_unit(self, "gamma", "gae_lambda")
+        object.__setattr__(self, "net_arch", tuple(int(x) for x in self.net_arch))
+
+    def sb3_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of ``stable_baselines3.A2C``."""
+        return {
+            "learning_rate": _lr(self.learning_rate, self.lr_schedule),
+            "n_steps": self.n_steps, "gamma": self.gamma, "gae_lambda": self.gae_lambda,
+            "ent_coef": self.ent_coef, "vf_coef": self.vf_coef,
+            "max_grad_norm": self.max_grad_norm, "use_rms_prop": self.use_rms_prop,
+            "normalize_advantage": self.normalize_advantage,
+            "policy_kwargs": {"net_arch": list(self.net_arch), "log_std_init": self.log_std_init},
+        }
+
+    def rollout_steps(self, n_envs: int) -> int:
+        return self.n_steps * n_envs
+
+
+@dataclass(frozen=True)
+class SACHyperParams:
+    """Stable-Baselines3 SAC arguments (SB3 defaults; ``ent_coef`` "auto" or a number)."""
+
+    learning_rate: float = 3e-4
+    lr_schedule: Literal["constant", "linear"] = "constant"
+    buffer_size: int = 1_000_000
+    learning_starts: int = 100
+    batch_size: int = 256
+    tau: float = 0.005
+    gamma: float = 0.99
+    train_freq: int = 1
+    gradient_steps: int = 1
+    ent_coef: str | float = "auto"
+    net_arch: tuple[int, ...] = (256, 256)
+
+    def __post_init__(self) -> None:
+        _check_positive(self, "learning_rate", "buffer_size", "batch_size", "train_freq")
+        _check_unit(self, "gamma", "tau")
+        object.__setattr__(self, "net_arch", tuple(int(x) for x in self.net_arch))
+
+    def sb3_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of ``stable_baselines3.SAC``."""
+        return {
+            "learning_rate": _lr(self.learning_rate, self.lr_schedule),
+            "buffer_size": self.buffer_size, "learning_starts": self.learning_starts,
+            "batch_size": self.batch_size, "tau": self.tau, "gamma": self.gamma,
+            "train_freq": self.train_freq, "gradient_steps": self.gradient_steps,
+            "ent_coef": self.ent_coef, "policy_kwargs": {"net_arch": list(self.net_arch)},
+        }
+
+    def rollout_steps(self, n_envs: int) -> int:
+        return self.train_freq * n_envs
+
+
+@dataclass(frozen=True)
+class TD3HyperParams:
+    """Stable-Baselines3 TD3 arguments (SB3 defaults) plus Gaussian exploration noise of
+    standard deviation ``action_noise_sigma`` (in action units; 0 = none, SB3's default)."""
+
+    learning_rate: float = 1e-3
+    lr_schedule: Literal["constant", "linear"] = "constant"
+    buffer_size: int = 1_000_000
+    learning_starts: int = 100
+    batch_size: int = 256
+    tau: float = 0.005
+    gamma: float = 0.99
+    train_freq: int = 1
+    gradient_steps: int = 1
+    policy_delay: int = 2
+    target_policy_noise: float = 0.2
+    target_noise_clip: float = 0.5
+    action_noise_sigma: float = 0.0
+    net_arch: tuple[int, ...] = (400, 300)
+
+    def __post_init__(self) -> None:
+        _check_positive(self, "learning_rate", "buffer_size", "batch_size", "train_freq",
+                        "policy_delay")
+        _check_unit(self, "gamma", "tau")
+        object.__setattr__(self, "net_arch", tuple(int(x) for x in self.net_arch))
+
+    def sb3_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of ``stable_baselines3.TD3`` (without the action noise object)."""
+        return {
+            "learning_rate": _lr(self.learning_rate, self.lr_schedule),
+            "buffer_size": self.buffer_size, "learning_starts": self.learning_starts,
+            "batch_size": self.batch_size, "tau": self.tau, "gamma": self.gamma,
+            "train_freq": self.train_freq, "gradient_steps": self.gradient_steps,
+            "policy_delay": self.policy_delay, "target_policy_noise": self.target_policy_noise,
+            "target_noise_clip": self.target_noise_clip,
+            "policy_kwargs": {"net_arch": list(self.net_arch)},
+        }
+
+    def rollout_steps(self, n_envs: int) -> int:
+        return self.train_freq * n_envs
+
+
+AlgoHyperParams = PPOHyperParams | A2CHyperParams | SACHyperParams | TD3HyperParams
+_HP_CLASSES: dict[str, type] = {
+    "ppo": PPOHyperParams, "a2c": A2CHyperParams, "sac": SACHyperParams, "td3": TD3HyperParams,
+}
+
+
+@dataclass(frozen=True)
+class TrainingPreset:
+    """A complete hyper-parameter setting.
+
+    Attributes:
+        algo: ``ppo``, ``a2c``, ``sac`` or ``td3``.
+        name: ``paper`` or ``fast``.
+        n_envs: environments run side by side in the batched vector env.
+        normalize_obs, normalize_reward: wrap the env in SB3's ``VecNormalize``.
+        timesteps: default total environment steps (decisions) of a run.
+        params: the algorithm's arguments.
+    """
+
+    algo: str
+    name: str
+    n_envs: int
+    normalize_obs: bool
+    normalize_reward: bool
+    timesteps: int
+    params: AlgoHyperParams
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (the ``training`` entry of ``config.json``)."""
+        return json_ready(asdict(self))
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainingPreset:
+        algo = d["algo"]
+        hp_cls = _HP_CLASSES[algo]
+        p = dict(d["params"])
+        if "net_arch" in p:
+            p["net_arch"] = tuple(p["net_arch"])
+        return cls(
+            algo=algo, name=d["name"], n_envs=int(d["n_envs"]),
+            normalize_obs=bool(d["normalize_obs"]), normalize_reward=bool(d["normalize_reward"]),
+            timesteps=int(d["timesteps"]), params=hp_cls(**p),
+        )
+
+
+
+
+def preset(algo: str = "ppo", name: str = "fast") -> TrainingPreset:
+    """The ``paper`` or ``fast`` hyper-parameters of an algorithm (module doc).
+
+    ``fast`` PPO was chosen by measuring, on braess-paper and braess-highway, the wall-clock
+    time to 90% of the best known improvement over uniform and the final TTT after the
+    default budget (``docs/control.md`` has the sweep): 32 batched environments x 64 steps per
+    update (2048 samples), minibatches of 256, 10 epochs, learning rate 1e-3 decaying linearly
+    to 0 (a constant rate let the last model collapse on braess-highway), observation and
+    reward normalisation (without observation normalisation PPO stops at the minimum headway
+    on braess-highway), 300 000 steps.
+
+    Raises:
+        ValueError: unknown algorithm or preset.
+    """
+    if algo not in ALGOS:
+        raise ValueError(f"unknown algorithm {algo!r} (choose from {', '.join(ALGOS)})")
+    if name not in PRESETS:
+        raise ValueError(f"unknown hyper-parameter preset {name!r} (choose paper or fast)")
+    if name == "paper":
+        params: AlgoHyperParams
+        if algo == "ppo":
+            params = PPOHyperParams(learning_rate=2e-4, n_steps=2048, batch_size=64,
+                                    clip_range=0.2)
+        else:
+            params = _HP_CLASSES[algo]()
+        return TrainingPreset(algo, "paper", 1, False, False, 4_000_000, params)
+    if algo == "ppo":
+        params = PPOHyperParams(
+            learning_rate=1e-3, lr_schedule="linear", n_steps=64, batch_size=256, n_epochs=10,
+            gamma=0.99, gae_lambda=0.95, clip_range=0.2, net_arch=(64, 64), log_std_init=0.0,
+        )
+        return TrainingPreset("ppo", "fast", 32, True, True, 300_000, params)
+    if algo == "a2c":
+        params = A2CHyperParams(learning_rate=1e-3, n_steps=8, gae_lambda=0.95,
+                                normalize_advantage=True)
+        return TrainingPreset("a2c", "fast", 16, True, True, 300_000, params)
+    if algo == "sac":
+        params = SACHyperParams(buffer_size=100_000, learning_starts=1000, batch_size=256,
+                                train_freq=1, gradient_steps=1, net_arch=(64, 64))
+        return TrainingPreset("sac", "fast", 8, True, False, 60_000, params)
+    params = TD3HyperParams(buffer_size=100_000, learning_starts=1000, batch_size=256,
+                            action_noise_sigma=0.2, net_arch=(64, 64))
+    return TrainingPreset("td3", "fast", 8, True, False, 60_000, params)
+

@@ -1,0 +1,463 @@
+"""Training a headway policy with Stable-Baselines3 (paper section "Training details"):
+:func:`train`.
+
+A run folder holds ``config.json`` (the resolved configuration), the policies in the format of
+:mod:`headway.rl.policy` (``model.zip`` and ``best_model.zip`` with their normalisation files),
+``eval.csv`` (TTT of the deterministic policy on the nominal scenario vs environment steps),
+``evaluation.json`` (final figures vs the uniform and minimum-headway baselines) and
+``checkpoints/`` (:mod:`headway.rl.checkpoints`). Every file is written atomically.
+
+Resume is exact for on-policy algorithms (PPO, A2C): checkpoints are taken at rollout
+boundaries, so an interrupted and resumed run reproduces the uninterrupted one (tests check the
+weights are equal). Off-policy algorithms also save the replay buffer and resume the same way.
+
+torch and SB3 are imported inside the functions that need them (``import headway`` stays
+light); :func:`train` calls ``torch.set_num_threads`` (1 by default).
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from headway.control.evaluation import baselines, improvement_pct
+from headway.core.files import atomic_write_json, atomic_write_text, csv_text
+from headway.core.params import Params, make_params
+from headway.core.parse import resolve_scenario
+from headway.envs.batch import HeadwayBatch
+from headway.envs.config import EnvConfig
+from headway.rl.checkpoints import read_latest, restore_learner, snapshot_learner, write_checkpoint
+from headway.rl.config import TrainConfig
+from headway.rl.policy import LearnedPolicy, ObservationNormalizer, algo_class, save_policy
+
+__all__ = ["EvalResult", "TrainResult", "evaluate_policy", "train"]
+
+_EVAL_HEADER = ("timesteps", "wall_s", "ttt_veh_h", "density_sum", "episode_return",
+                "vs_uniform_pct", "vs_minimum_pct")
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    """One deterministic episode on the nominal scenario.
+
+    Attributes:
+        ttt_veh_h: total travel time incl. origin queues [veh·h].
+        density_sum: paper eq. 8, sum over steps and links of density [veh/m].
+        episode_return: sum of the (scaled) rewards [-].
+        headway_m: (n_decisions, L) AV headway applied per decision [m].
+    """
+
+    ttt_veh_h: float
+    density_sum: float
+    episode_return: float
+    headway_m: np.ndarray
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "ttt_veh_h": self.ttt_veh_h, "density_sum": self.density_sum,
+            "episode_return": self.episode_return, "headway_m": self.headway_m.tolist(),
+        }
+
+
+def evaluate_policy(
+    act: Callable[[np.ndarray], np.ndarray], params: Params, config: EnvConfig,
+) -> EvalResult:
+    """Run ``act`` (observations (1, D) -> actions (1, A)) for one episode of the nominal
+    scenario (no randomisation) through the same batched code path as the environments."""
+    batch = HeadwayBatch(params, config.nominal(), 1)
+    obs, _ = batch.reset([0], [np.random.default_rng(0)])
+    total = 0.0
+    heads = []
+    while True:
+        obs, reward, terminated, infos = batch.step(act(obs))
+        total += float(reward[0])
+        heads.append(infos[0]["headway_m"])
+        if terminated[0]:
+            break
+    return EvalResult(
+        ttt_veh_h=infos[0]["ttt_veh_h"], density_sum=infos[0]["density_sum"],
+        episode_return=total, headway_m=np.array(heads),
+    )
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """Outcome of :func:`train` (also in ``evaluation.json``)."""
+
+    run_dir: Path
+    timesteps_done: int
+    interrupted: bool
+    final: EvalResult
+    best_ttt_veh_h: float
+    baselines: dict[str, dict[str, float]]
+    steps_per_s: float
+    """Environment steps per second inside ``learn``, excluding evaluation and checkpoints."""
+    wall_s: float
+
+    def vs_baseline_pct(self, ttt_veh_h: float, baseline: str) -> float:
+        """Improvement of ``ttt_veh_h`` over baseline ``uniform`` or ``minimum`` [%]."""
+        return improvement_pct(ttt_veh_h, self.baselines[baseline]["ttt_veh_h"])
+
+
+class _Stop:
+    """SIGINT flag: the first Ctrl-C asks the run to save and stop; a second one aborts."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._old: Any = None
+
+    def __enter__(self) -> _Stop:
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        self.requested = True
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+
+
+def _make_callback(run: _Run) -> Any:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class RunCallback(BaseCallback):
+        """Progress, periodic evaluation, snapshots, checkpoints and the stop flag."""
+
+        def _on_training_start(self) -> None:
+            run.on_rollout_boundary()
+
+        def _on_rollout_start(self) -> None:
+            run.on_rollout_boundary()
+
+        def _on_step(self) -> bool:
+            run.on_step()
+            return not run.should_stop()
+
+    return RunCallback()
+
+
+class _ProgressBar:
+    """The rich progress line of a run (steps, rate, last evaluation)."""
+
+    def __init__(self, run: _Run) -> None:
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        self.run = run
+        self.bar = Progress(
+            TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+            TextColumn("{task.fields[rate]} steps/s"), TimeElapsedColumn(),
+            TimeRemainingColumn(), TextColumn("{task.fields[eval]}"),
+            refresh_per_second=4,
+        )
+        self.bar.start()
+        cfg = run.cfg
+        self.task = self.bar.add_task(
+            f"train {cfg.algo}/{cfg.hp}", total=cfg.timesteps,
+            completed=int(run.model.num_timesteps), rate="-", eval="",
+        )
+        self._t = time.perf_counter()
+
+    def update(self, force: bool = False) -> None:
+        now = time.perf_counter()
+        if not force and now - self._t < 0.25:
+            return
+        self._t = now
+        run = self.run
+        steps = int(run.model.num_timesteps)
+        rate = (steps - run.steps_at_start) / max(now - run.t0, 1e-9)
+        ev = ""
+        if run.eval_rows:
+            u, m = (run.base[b]["ttt_veh_h"] for b in ("uniform", "minimum"))
+            ev = (f"TTT {run.eval_rows[-1][2]:.2f} veh·h (best {run.best_ttt:.2f}, "
+                  f"uniform {u:.2f}, min {m:.2f})")
+        self.bar.update(self.task, completed=min(steps, run.cfg.timesteps), rate=f"{rate:,.0f}",
+                        eval=ev)
+
+    def stop(self) -> None:
+        self.update(force=True)
+        self.bar.stop()
+
+
+class _Run:
+    """State of one training session (see :func:`train`)."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: Path, progress: bool,
+                 stop_at: int | None, stop: _Stop) -> None:
+        self.cfg = cfg
+        self.dir = run_dir
+        self.progress_on = progress
+        self.stop_at = stop_at
+        self.stop = stop
+        self.scenario = resolve_scenario(cfg.scenario)
+        self.params = make_params(self.scenario)
+        self.base = baselines(self.params).as_dict()
+        self.model: Any = None
+        self.venv: Any = None  # HeadwayVecEnv
+        self.monitor: Any = None  # VecMonitor
+        self.vecnorm: Any = None  # VecNormalize or None
+        self.eval_rows: list[tuple[Any, ...]] = []
+        self.best_ttt = math.inf
+        self.last_eval = -1
+        self.last_ckpt = 0
+        self.snapshot: dict[str, Any] | None = None
+        self.elapsed_before = 0.0  # wall time of earlier sessions [s]
+        self.t0 = time.perf_counter()
+        self.eval_s = 0.0
+        self.ckpt_s = 0.0
+        self.steps_at_start = 0
+        self.bar: _ProgressBar | None = None
+
+    # ---------------------------------------------------------------- build
+
+    def build_env(self) -> Any:
+        from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+        from headway.envs.vec_env import HeadwayVecEnv
+
+        tp = self.cfg.training
+        self.venv = HeadwayVecEnv(self.scenario, tp.n_envs, config=self.cfg.env)
+        self.monitor = VecMonitor(self.venv)
+        env: Any = self.monitor
+        if tp.normalize_obs or tp.normalize_reward:
+            gamma = getattr(tp.params, "gamma", 0.99)
+            self.vecnorm = VecNormalize(env, norm_obs=tp.normalize_obs,
+                                        norm_reward=tp.normalize_reward, gamma=gamma)
+            env = self.vecnorm
+        return env
+
+    def new_model(self, env: Any) -> Any:
+        kwargs = self.cfg.training.params.sb3_kwargs()
+        if self.cfg.algo == "td3":
+            sigma = self.cfg.training.params.action_noise_sigma  # type: ignore[union-attr]
+            if sigma > 0:
+                from stable_baselines3.common.noise import NormalActionNoise
+
+                n = env.action_space.shape[0]
+                kwargs["action_noise"] = NormalActionNoise(np.zeros(n), sigma * np.ones(n))
+        return algo_class(self.cfg.algo)("MlpPolicy", env, seed=self.cfg.seed, verbose=0,
+                                         device="cpu", tensorboard_log=self.tensorboard_dir(),
+                                         **kwargs)
+
+    def resume_model(self, env: Any) -> Any:
+        """The model of the latest checkpoint, with the learner restored to its snapshot."""
+        folder, snap = read_latest(self.dir)
+        # The learning rate comes from the config (the same value the checkpoint pickled), so
+        # that checkpoints whose schedule was pickled from a since-moved module still resume.
+        lr = self.cfg.training.params.sb3_kwargs()["learning_rate"]
+        self.model = algo_class(self.cfg.algo).load(
+            folder / "model.zip", env=env, device="cpu", force_reset=False,
+            tensorboard_log=self.tensorboard_dir(),
+            custom_objects={"learning_rate": lr, "lr_schedule": lr},
+        )
+        if (folder / "replay_buffer.pkl").exists():
+            self.model.load_replay_buffer(folder / "replay_buffer.pkl")
+        self.restore_snapshot(snap)
+        self.elapsed_before = float(snap["wall_s"])
+        self.last_ckpt = int(snap["num_timesteps"])
+        return self.model
+
+    def tensorboard_dir(self) -> str | None:
+        return str(self.dir / "tensorboard") if self.cfg.tensorboard else None
+
+    # ---------------------------------------------------------------- bookkeeping
+
+    def wall(self) -> float:
+        return self.elapsed_before + time.perf_counter() - self.t0
+
+    def policy(self) -> LearnedPolicy:
+        """The model as it is now, with the current normalisation statistics."""
+        return LearnedPolicy(self.model, ObservationNormalizer.from_vec_normalize(self.vecnorm),
+                             self.cfg.env, self.cfg.algo.upper(), self.dir)
+
+    def evaluate(self) -> EvalResult:
+        t = time.perf_counter()
+        res = evaluate_policy(self.policy().act, self.params, self.cfg.env)
+        steps = int(self.model.num_timesteps)
+        self.eval_rows.append((
+            steps, round(self.wall(), 3), res.ttt_veh_h, res.density_sum, res.episode_return,
+            improvement_pct(res.ttt_veh_h, self.base["uniform"]["ttt_veh_h"]),
+            improvement_pct(res.ttt_veh_h, self.base["minimum"]["ttt_veh_h"]),
+        ))
+        atomic_write_text(self.dir / "eval.csv", csv_text(_EVAL_HEADER, self.eval_rows))
+        if res.ttt_veh_h < self.best_ttt:
+            self.best_ttt = res.ttt_veh_h
+            save_policy(self.dir / "best_model.zip", self.model, self.vecnorm)
+        if self.cfg.tensorboard:
+            self.model.logger.record("eval/ttt_veh_h", res.ttt_veh_h)
+        self.last_eval = steps
+        self.eval_s += time.perf_counter() - t
+        if self.bar is not None:
+            self.bar.update(force=True)
+        return res
+
+    def on_rollout_boundary(self) -> None:
+        steps = int(self.model.num_timesteps)
+        f = self.cfg.eval_freq
+        if f > 0 and (self.last_eval < 0 or steps - self.last_eval >= f):
+            self.evaluate()
+        self.snapshot = self.take_snapshot()
+        if self.cfg.checkpoint_freq > 0 and steps - self.last_ckpt >= self.cfg.checkpoint_freq:
+            self.write_checkpoint(self.snapshot)
+
+    def on_step(self) -> None:
+        if self.bar is not None:
+            self.bar.update()
+
+    def should_stop(self) -> bool:
+        if self.stop_at is not None and self.model.num_timesteps >= self.stop_at:
+            self.stop.requested = True
+        return self.stop.requested
+
+    # ---------------------------------------------------------------- snapshots
+
+    def take_snapshot(self) -> dict[str, Any]:
+        snap = snapshot_learner(self.model, self.venv, self.monitor, self.vecnorm)
+        snap.update({"eval_rows": list(self.eval_rows), "best_ttt": self.best_ttt,
+                     "last_eval": self.last_eval, "wall_s": self.wall()})
+        return snap
+
+    def restore_snapshot(self, snap: dict[str, Any]) -> None:
+        restore_learner(snap, self.model, self.venv, self.monitor, self.vecnorm)
+        self.eval_rows = list(snap["eval_rows"])
+        self.best_ttt = snap["best_ttt"]
+        self.last_eval = snap["last_eval"]
+
+    def write_checkpoint(self, snap: dict[str, Any]) -> None:
+        t = time.perf_counter()
+        write_checkpoint(self.dir, snap, self.model)
+        self.last_ckpt = snap["num_timesteps"]
+        self.ckpt_s += time.perf_counter() - t
+
+    # ---------------------------------------------------------------- the session
+
+    def learn(self, resume: bool) -> float:
+        """Train up to the configured steps (or a stop request); return the seconds spent."""
+        model = self.model
+        self.steps_at_start = int(model.num_timesteps)
+        self.t0 = time.perf_counter()
+        remaining = self.cfg.timesteps - int(model.num_timesteps)
+        if self.progress_on:
+            self.bar = _ProgressBar(self)
+        t_learn = time.perf_counter()
+        try:
+            if remaining > 0:
+                model.learn(
+                    remaining, callback=_make_callback(self), reset_num_timesteps=not resume,
+                    tb_log_name=f"{self.cfg.algo}", progress_bar=False,
+                )
+        finally:
+            if self.bar is not None:
+                self.bar.stop()
+                self.bar = None
+        return time.perf_counter() - t_learn
+
+    def finish(self, learn_s: float) -> TrainResult:
+        """Final checkpoint, policies, evaluation and ``evaluation.json``."""
+        cfg, model = self.cfg, self.model
+        interrupted = self.stop.requested and int(model.num_timesteps) < cfg.timesteps
+        if interrupted and self.snapshot is not None:
+            # Go back to the last rollout boundary: the partial rollout is discarded, and the
+            # checkpoint is exactly the state an uninterrupted run passed through.
+            self.restore_snapshot(self.snapshot)
+            self.write_checkpoint(self.snapshot)
+        else:
+            if cfg.eval_freq == 0 or self.last_eval != int(model.num_timesteps):
+                self.evaluate()
+            self.write_checkpoint(self.take_snapshot())
+        steps_done = int(model.num_timesteps)
+        session_steps = steps_done - self.steps_at_start
+        busy = learn_s - self.eval_s - self.ckpt_s
+        steps_per_s = session_steps / busy if busy > 0 and session_steps > 0 else float("nan")
+        save_policy(self.dir / "model.zip", model, self.vecnorm)
+        if not (self.dir / "best_model.zip").exists():
+            save_policy(self.dir / "best_model.zip", model, self.vecnorm)
+        final = evaluate_policy(self.policy().act, self.params, cfg.env)
+        result = TrainResult(
+            run_dir=self.dir, timesteps_done=steps_done, interrupted=interrupted, final=final,
+            best_ttt_veh_h=min(self.best_ttt, final.ttt_veh_h), baselines=self.base,
+            steps_per_s=steps_per_s, wall_s=self.wall(),
+        )
+        atomic_write_json(self.dir / "evaluation.json", {
+            "scenario": cfg.scenario, "algo": cfg.algo, "hp": cfg.hp,
+            "timesteps": steps_done, "timesteps_target": cfg.timesteps,
+            "interrupted": interrupted, "wall_s": result.wall_s, "session_learn_s": learn_s,
+            "session_eval_s": self.eval_s, "session_checkpoint_s": self.ckpt_s,
+            "steps_per_s": steps_per_s, "final": final.as_dict(),
+            "best_ttt_veh_h": result.best_ttt_veh_h, "baselines": self.base,
+            "final_vs_uniform_pct": result.vs_baseline_pct(final.ttt_veh_h, "uniform"),
+            "final_vs_minimum_pct": result.vs_baseline_pct(final.ttt_veh_h, "minimum"),
+        })
+        return result
+
+
+def _prepare_dir(run_dir: Path, resume: bool) -> None:
+    if resume:
+        if not (run_dir / "config.json").exists():
+            raise FileNotFoundError(f"{run_dir}: not a training run directory (no config.json)")
+        if not (run_dir / "checkpoints" / "latest.json").exists():
+            raise FileNotFoundError(f"{run_dir}: no checkpoint to resume from")
+        return
+    if run_dir.exists() and any(
+        (run_dir / n).exists() for n in ("config.json", "model.zip", "checkpoints")
+    ):
+        raise FileExistsError(
+            f"{run_dir} already holds a training run; use --resume {run_dir} or another --out"
+        )
+    run_dir.mkdir(parents=True, exist_ok=True)
+
+
+def train(
+    config: TrainConfig,
+    run_dir: Path | str,
+    *,
+    resume: bool = False,
+    progress: bool = True,
+    stop_at_timesteps: int | None = None,
+) -> TrainResult:
+    """Train (or resume) a policy and write the run directory (module doc).
+
+    Args:
+        config: the run configuration (on resume: the one in ``run_dir/config.json``, whose
+            ``timesteps`` may have been raised to train longer).
+        run_dir: output directory; must not hold a run unless ``resume``.
+        resume: continue from ``run_dir/checkpoints/latest.json``.
+        progress: show a rich progress bar.
+        stop_at_timesteps: behave as if Ctrl-C were pressed once this many steps are done
+            (for tests; the run saves a checkpoint and can be resumed).
+
+    Returns:
+        The final evaluation and bookkeeping; ``interrupted`` is True after Ctrl-C.
+
+    Raises:
+        FileExistsError, FileNotFoundError: see ``_prepare_dir``.
+    """
+    import torch
+
+    torch.set_num_threads(config.torch_threads)
+    run_dir = Path(run_dir)
+    _prepare_dir(run_dir, resume)
+    with _Stop() as stop:
+        run = _Run(config, run_dir, progress, stop_at_timesteps, stop)
+        atomic_write_json(run_dir / "config.json", config.to_dict())
+        env = run.build_env()
+        run.model = run.resume_model(env) if resume else run.new_model(env)
+        learn_s = run.learn(resume)
+        return run.finish(learn_s)

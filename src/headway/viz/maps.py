@@ -1,0 +1,114 @@
+"""Network drawings: nodes and links, coloured by a per-link value, and their animation."""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from headway.core.files import atomic_write_bytes
+from headway.core.network import Network
+from headway.core.scenario import Scenario
+from headway.viz.plots import pyplot, save_png
+
+__all__ = ["animate_densities", "draw_network_axes", "plot_network"]
+
+
+def _node_positions(scenario: Scenario) -> dict[str, tuple[float, float]]:
+    """Node coordinates [km]: from the scenario, else a spring layout."""
+    if all(n.x_m is not None and n.y_m is not None for n in scenario.nodes):
+        return {n.id: (n.x_m / 1000.0, n.y_m / 1000.0) for n in scenario.nodes}
+    import networkx as nx
+
+    g = nx.DiGraph()
+    g.add_edges_from((lk.from_node, lk.to_node) for lk in scenario.links)
+    pos = nx.spring_layout(g, seed=0)
+    return {k: (float(v[0]), float(v[1])) for k, v in pos.items()}
+
+
+def draw_network_axes(
+    ax: Any, scenario: Scenario, link_values: np.ndarray | None = None, cmap: str = "RdYlGn_r",
+) -> list[Any]:
+    """Draw nodes and links (curved so that opposite and parallel links stay apart), coloured by
+    ``link_values`` in [0, 1] if given (e.g. density / jam density). Returns the link arrows."""
+    import matplotlib
+    from matplotlib.patches import FancyArrowPatch
+
+    pos = _node_positions(scenario)
+    colormap = matplotlib.colormaps[cmap]
+    seen: dict[tuple[str, str], int] = {}
+    arrows = []
+    for li, lk in enumerate(scenario.links):
+        key = (lk.from_node, lk.to_node)
+        rank = seen.get(key, 0)
+        seen[key] = rank + 1
+        colour = "0.3" if link_values is None else colormap(float(np.clip(link_values[li], 0, 1)))
+        arrow = FancyArrowPatch(
+            pos[lk.from_node], pos[lk.to_node], arrowstyle="-|>", mutation_scale=14,
+            connectionstyle=f"arc3,rad={0.08 + 0.15 * rank}", color=colour,
+            linewidth=1.0 + 0.8 * lk.lanes ** 0.5, shrinkA=9, shrinkB=9,
+        )
+        ax.add_patch(arrow)
+        arrows.append(arrow)
+        (x0, y0), (x1, y1) = pos[lk.from_node], pos[lk.to_node]
+        ax.annotate(
+            lk.id, ((x0 + x1) / 2, (y0 + y1) / 2), fontsize=9, ha="center", va="center",
+            bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8},
+        )
+    for nid, (x, y) in pos.items():
+        ax.plot(x, y, "o", ms=16, color="#2b4c7e")
+        ax.annotate(nid, (x, y), color="white", ha="center", va="center", fontsize=9)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.margins(0.15)
+    ax.set_xlabel("x [km]")
+    ax.set_ylabel("y [km]")
+    return arrows
+
+
+def plot_network(scenario: Scenario, network: Network, path: Path | str) -> None:
+    """The network drawing with its links, and its paths listed beside it."""
+    plt = pyplot()
+    fig, (ax, ax_text) = plt.subplots(1, 2, figsize=(9, 4), width_ratios=[3, 1])
+    draw_network_axes(ax, scenario)
+    ax.set_title(scenario.name)
+    ax_text.axis("off")
+    lines = ["paths (link ids):"] + [f"  {i}: {n}" for i, n in enumerate(network.path_names())]
+    ax_text.text(0.0, 1.0, "\n".join(lines), va="top", family="monospace", fontsize=9)
+    save_png(fig, path)
+
+
+def animate_densities(
+    scenario: Scenario, ratio: np.ndarray, dt_s: float, path: Path | str, frames: int = 40,
+) -> None:
+    """Animated GIF of link density / jam density, ``ratio`` (L, T), on the network drawing."""
+    plt = pyplot()
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    ratio = np.asarray(ratio)
+    T = ratio.shape[1]
+    picks = np.unique(np.linspace(0, T - 1, min(frames, T)).astype(int))
+    import matplotlib
+
+    colormap = matplotlib.colormaps["RdYlGn_r"]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    arrows = draw_network_axes(ax, scenario, ratio[:, 0])
+    fig.colorbar(
+        matplotlib.cm.ScalarMappable(cmap=colormap), ax=ax, label="density / jam density"
+    )
+
+    def draw(k: int) -> None:
+        # Only colours change between frames; redrawing the patches would cost 10x more.
+        for arrow, value in zip(arrows, ratio[:, k], strict=True):
+            arrow.set_color(colormap(float(np.clip(value, 0.0, 1.0))))
+        minutes = k * dt_s / 60.0
+        ax.set_title(f"{scenario.name}: t = {minutes:.1f} min")
+
+    anim = FuncAnimation(fig, draw, frames=list(picks), interval=150)
+    # PillowWriter writes to a file name: render into a scratch folder, then write atomically.
+    with tempfile.TemporaryDirectory() as scratch:
+        tmp = Path(scratch) / "animation.gif"
+        anim.save(tmp, writer=PillowWriter(fps=6))
+        plt.close(fig)
+        atomic_write_bytes(path, tmp.read_bytes())

@@ -1,0 +1,163 @@
+"""Figures: heat maps, headways, demand, sweeps and optimiser convergence. matplotlib is
+imported inside each function (Agg backend), never at package import.
+
+Every figure is rendered to memory and written with :func:`headway.core.files.atomic_write_bytes`.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from headway.core.dynamics import Rollout
+from headway.core.files import atomic_write_bytes
+from headway.core.params import Params
+from headway.core.series import link_density_ratio
+
+
+def pyplot() -> Any:
+    """matplotlib.pyplot with the Agg backend (imported on first use)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_png(fig: Any, path: Path | str, dpi: int = 120) -> None:
+    """Render ``fig`` as PNG in memory, write it atomically, close it."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    atomic_write_bytes(path, buf.getvalue())
+    pyplot().close(fig)
+
+
+def heatmap_axes(
+    ax: Any, ratio: np.ndarray, link_ids: Sequence[str], dt_s: float, title: str = ""
+) -> Any:
+    """Draw the paper-style density heat map of ``ratio`` (L, T) = link density / jam density:
+    links x time, green free flow to red jam."""
+    T = ratio.shape[1]
+    extent = (0.0, T * dt_s / 60.0, ratio.shape[0] - 0.5, -0.5)
+    im = ax.imshow(
+        ratio, aspect="auto", cmap="RdYlGn_r", vmin=0.0, vmax=1.0, extent=extent,
+        interpolation="nearest",
+    )
+    ax.set_yticks(range(len(link_ids)))
+    ax.set_yticklabels([f"link {lid}" for lid in link_ids])
+    ax.set_xlabel("time [min]")
+    if title:
+        ax.set_title(title)
+    return im
+
+
+def plot_heatmap(result: Rollout, path: Path | str, title: str = "", index: int = 0) -> None:
+    """Write a density heat map PNG: link density / jam density over time."""
+    p = result.params
+    plot_heatmaps([link_density_ratio(result, index)], [title], p.network.link_ids, p.dt_s, path)
+
+
+def plot_heatmaps(
+    ratios: Sequence[np.ndarray], labels: Sequence[str], link_ids: Sequence[str], dt_s: float,
+    path: Path | str, title: str = "",
+) -> None:
+    """Stack heat maps of (L, T) density ratios (e.g. constant vs learned headway, the
+    paper's Fig. 5) with one colour bar."""
+    plt = pyplot()
+    n_links = len(link_ids)
+    fig, axes = plt.subplots(
+        len(ratios), 1, figsize=(8, (0.45 * n_links + 1.2) * len(ratios)), squeeze=False,
+        sharex=True,
+    )
+    im = None
+    for ax, ratio, label in zip(axes[:, 0], ratios, labels, strict=True):
+        im = heatmap_axes(ax, np.asarray(ratio), link_ids, dt_s, label)
+    fig.colorbar(im, ax=axes[:, 0].tolist(), label="density / jam density")
+    if title:
+        fig.suptitle(title)
+    save_png(fig, path)
+
+
+def plot_headways(
+    headway_m: np.ndarray, link_ids: Sequence[str], dt_s: float, path: Path | str,
+    title: str = "",
+) -> None:
+    """AV headway [m] applied per link over time, from a (T, L) array."""
+    plt = pyplot()
+    h = np.asarray(headway_m)
+    t_min = np.arange(h.shape[0]) * dt_s / 60.0
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    for li, lid in enumerate(link_ids):
+        ax.step(t_min, h[:, li], where="post", label=f"link {lid}")
+    ax.set_xlabel("time [min]")
+    ax.set_ylabel("AV headway [m]")
+    ax.legend(ncol=4, fontsize=8)
+    if title:
+        ax.set_title(title)
+    save_png(fig, path)
+
+
+def plot_demand(params: Params, path: Path | str, title: str = "") -> None:
+    """Demand profile of every OD pair [veh/s] over time [min] (the paper's Fig. 4)."""
+    plt = pyplot()
+    t_min = np.arange(params.horizon_steps + 1) * params.dt_s / 60.0
+    fig, ax = plt.subplots(figsize=(6, 3))
+    for w, name in enumerate(params.network.od_names):
+        ax.plot(t_min, params.demand_vps[:, w], label=name)
+    ax.set_xlabel("time [min]")
+    ax.set_ylabel("demand [veh/s]")
+    ax.legend(fontsize=8)
+    ax.set_title(title or "demand")
+    save_png(fig, path)
+
+
+def plot_sweep(
+    x: Sequence[float], learned_mean: Sequence[float], learned_std: Sequence[float],
+    baselines: dict[str, Sequence[float]], path: Path | str, xlabel: str, title: str,
+    logx: bool = False, extra: dict[str, Sequence[float]] | None = None,
+) -> None:
+    """TTT [veh·h] against a swept parameter: learned policy mean ± std, baselines dashed."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    mean, std = np.asarray(learned_mean), np.asarray(learned_std)
+    ax.errorbar(x, mean, yerr=std, marker="o", capsize=3, label="learned policy (mean ± std)")
+    for name, ys in baselines.items():
+        ax.plot(x, ys, "--", marker=".", label=name)
+    for name, ys in (extra or {}).items():
+        ax.plot(x, ys, ":", marker="x", label=name)
+    if logx:
+        ax.set_xscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("TTT [veh·h]")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    save_png(fig, path)
+
+
+def plot_convergence(curves: Sequence[tuple[str, np.ndarray, np.ndarray]], path: Path | str,
+                     ylabel: str, references: dict[str, float] | None = None,
+                     title: str = "") -> None:
+    """Best objective so far vs evaluations, one step curve per ``(label, evaluations, best)``
+    (e.g. :meth:`headway.control.optimize.OptimizeResult.curves`), reference values dashed."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for label, ev, best in curves:
+        ax.step(ev, best, where="post", label=label)
+    styles = ["--", ":", "-."]
+    for i, (name, value) in enumerate((references or {}).items()):
+        if math.isfinite(value):
+            ax.axhline(value, linestyle=styles[i % len(styles)], color=f"C{i + 2}",
+                       label=f"{name} {value:.2f}")
+    ax.set_xlabel("evaluations (simulated episodes)")
+    ax.set_ylabel(ylabel)
+    if title:
+        ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    save_png(fig, path)
