@@ -133,7 +133,8 @@ def optimize(
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise fail(f"--out {out_dir}: {exc.strerror or exc}") from None
-    opt = ScheduleOptimizer(budget=budget, objective=objective, popsize=popsize, sigma0=sigma,
+    opt = ScheduleOptimizer(budget=budget, objective="ttt" if objective == "ttt" else "density_sum",
+                            popsize=popsize, sigma0=sigma,
                             constant_budget=constant_budget, seed=seed)
     t0 = time.perf_counter()
     result = _optimize_with_progress(opt, params, budget, constant_budget)

@@ -35,9 +35,11 @@ class ErrorReportingGroup(TyperGroup):
     """The app's command group: runs a command and turns its errors into one stderr line and
     an exit status (2 for usage errors, 130 after Ctrl-C)."""
 
-    def main(self, *args: Any, standalone_mode: bool = True, **kwargs: Any) -> Any:
+    def main(self, args: Any = None, prog_name: str | None = None,  # type: ignore[override]
+             complete_var: str | None = None, standalone_mode: bool = True,
+             **extra: Any) -> Any:
         try:
-            rv = super().main(*args, standalone_mode=False, **kwargs)
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
             code = rv if isinstance(rv, int) else 0
         except typer.TyperException as exc:  # every error of typer's click, and CliError
             typer.echo(f"error: {exc.format_message()}", err=True)

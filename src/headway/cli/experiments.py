@@ -33,7 +33,7 @@ def paradox(
         raise fail(f"--samples must be >= 1, got {samples}")
     if link_model not in ("paper", "ctm"):
         raise fail(f"--link-model must be paper or ctm, got {link_model!r}")
-    space = SearchSpace(link_model=link_model)
+    space = SearchSpace(link_model="ctm" if link_model == "ctm" else "paper")
     with Progress(transient=True) as bar:
         task = bar.add_task("simulating variants", total=samples)
         result = search(samples, seed, space, progress=lambda i, n: bar.update(task, completed=i))
@@ -114,7 +114,8 @@ def reproduce(
         def on_progress(done: int, total: int, spec: object, elapsed: float) -> None:
             bar.update(task, completed=done)
 
-        results = run_all(rep.specs, execute, out, n_jobs, backend, address, on_progress)
+        results = run_all(rep.specs, execute, out, n_jobs, "ray" if backend == "ray" else "local",
+                          address, on_progress)
     summary = build_report(rep.budget, out, rep.specs, results, command,
                            time.perf_counter() - t0)
     for name, e in summary["table1"].items():

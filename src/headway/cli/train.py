@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -162,7 +162,7 @@ def train(
 
 
 def _resumed_config(
-    resume: Path, fixed: dict[str, object], env_given: dict[str, object], timesteps: int | None,
+    resume: Path, fixed: dict[str, Any], env_given: dict[str, Any], timesteps: int | None,
     eval_freq: int | None, checkpoint_freq: int | None, tensorboard: bool,
 ) -> TrainConfig:
     """The run's saved config, with the options that may change on resume applied; an option
@@ -183,9 +183,10 @@ def _resumed_config(
         if timesteps < cfg.timesteps:
             raise fail(f"--timesteps {timesteps} is below the run's {cfg.timesteps}")
         cfg = replace(cfg, timesteps=timesteps)
-    for name, val in (("eval_freq", eval_freq), ("checkpoint_freq", checkpoint_freq)):
-        if val is not None:
-            cfg = replace(cfg, **{name: val})
+    if eval_freq is not None:
+        cfg = replace(cfg, eval_freq=eval_freq)
+    if checkpoint_freq is not None:
+        cfg = replace(cfg, checkpoint_freq=checkpoint_freq)
     if tensorboard:
         cfg = replace(cfg, tensorboard=True)
     return cfg
@@ -194,7 +195,7 @@ def _resumed_config(
 def _new_config(
     scenario: str, algo: str, hp: str, timesteps: int | None, n_envs: int | None,
     seed: int | None, eval_freq: int | None, checkpoint_freq: int | None, tensorboard: bool,
-    env_given: dict[str, object],
+    env_given: dict[str, Any],
 ) -> TrainConfig:
     """The config of a new run, every option checked (against the scenario too)."""
     try:
@@ -214,8 +215,9 @@ def _new_config(
             raise fail(f"{name} must be >= 0, got {val}")
     try:
         env_cfg = env_config(options={k: v for k, v in env_given.items() if v is not None})
-        kwargs = {k: v for k, v in (("eval_freq", eval_freq),
-                                    ("checkpoint_freq", checkpoint_freq)) if v is not None}
+        kwargs: dict[str, Any] = {k: v for k, v in (("eval_freq", eval_freq),
+                                                    ("checkpoint_freq", checkpoint_freq))
+                                  if v is not None}
         cfg = TrainConfig.create(
             scenario, algo, hp, timesteps=timesteps, n_envs=n_envs, seed=seed or 0,
             tensorboard=tensorboard, env=env_cfg, **kwargs,

@@ -181,6 +181,8 @@ class ScheduleController(BaseController):
     """
 
     def __init__(self, schedule: np.ndarray | str | Path, name: str | None = None) -> None:
+        self.path: Path | None
+        self.schedule_m: np.ndarray | None
         if isinstance(schedule, str | Path):
             self.path = Path(schedule)
             self.schedule_m = None
@@ -201,6 +203,7 @@ class ScheduleController(BaseController):
         if self.path is not None:
             sched = read_schedule_csv(self.path, params)
         else:
+            assert self.schedule_m is not None  # one of the two is set by the constructor
             sched = self.schedule_m
         T, L = params.horizon_steps, params.network.num_links
         if sched.shape != (T, L):

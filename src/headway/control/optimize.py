@@ -338,6 +338,7 @@ class ConstantOptimizer:
             start_value = float(values[0])
             # (2) coordinate sweeps from the best.
             while n > 0 and s.evaluations < self.budget:
+                assert s.best_z is not None  # the grid set it
                 z0 = s.best_z.copy()
                 before = s.best_value
                 trial, owner = [], []
@@ -366,7 +367,7 @@ class ConstantOptimizer:
                 if s.best_value >= before:
                     break
             # (3) CMA-ES polish over the n links.
-            if n >= 2 and s.evaluations < self.budget:
+            if n >= 2 and s.evaluations < self.budget and s.best_z is not None:
                 s.cma(s.best_z, self.sigma0, self.budget - s.evaluations, self.seed,
                       self.popsize, 2)
         except KeyboardInterrupt:

@@ -148,7 +148,7 @@ def _run_kernel(
         headway_applied=np.empty((R, L, B)),
         ls_trace=np.empty((n_steps if record_cells else 0, 2, P, B)),
     )
-    _simulate_kernel(
+    _simulate_kernel(  # type: ignore[call-arg]  # numba types a Dispatcher's call without arguments
         _kernel_layout(state.vehicles), _kernel_layout(state.queue),
         _kernel_layout(state.log_share), state.step, state.demand_scale, headway, n_steps,
         record_cells, *_kernel_constants(params), x_new, q_new, ls_new, run.totals,

@@ -121,20 +121,23 @@ class Network:
         for w, d in enumerate(s.demand):
             od_start.append(len(paths))
             od_names.append(f"{d.origin}->{d.destination}")
-            for p in s.paths[w]:
-                paths.append(tuple(lidx[x] for x in p))
+            for ids in s.paths[w]:
+                paths.append(tuple(lidx[x] for x in ids))
                 path_od.append(w)
 
-        slot_path, slot_cell = [], []
-        path_first_slot, path_last_slot, path_first_cell = [], [], []
-        for pi, p in enumerate(paths):
+        slot_path: list[int] = []
+        slot_cell: list[int] = []
+        path_first_slot: list[int] = []
+        path_last_slot: list[int] = []
+        path_first_cell: list[int] = []
+        for pi, links in enumerate(paths):
             path_first_slot.append(len(slot_path))
-            for li in p:
+            for li in links:
                 for c in range(int(link_cells[li])):
                     slot_path.append(pi)
                     slot_cell.append(int(first_cell[li]) + c)
             path_last_slot.append(len(slot_path) - 1)
-            path_first_cell.append(int(first_cell[p[0]]))
+            path_first_cell.append(int(first_cell[links[0]]))
         S = len(slot_path)
         slot_path_a = np.array(slot_path, dtype=np.int64)
         slot_cell_a = np.array(slot_cell, dtype=np.int64)

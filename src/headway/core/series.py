@@ -16,7 +16,7 @@ def link_density_ratio(result: Rollout, index: int = 0) -> np.ndarray:
     net = result.params.network
     veh = result.cell_av_veh[:, index] + result.cell_human_veh[:, index]  # (T, K)
     link_veh = np.zeros((veh.shape[0], net.num_links))
-    np.add.at(link_veh, (slice(None), net.cell_link), veh)
+    np.add.at(link_veh, (slice(None), net.cell_link), veh)  # type: ignore[arg-type]  # numpy stubs
     return (link_veh / (net.link_jam_density_vpm * net.link_length_m)).T
 
 

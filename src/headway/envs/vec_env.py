@@ -112,14 +112,14 @@ class HeadwayVecEnv(VecEnv):
             infos[i]["TimeLimit.truncated"] = False
         done_idx = np.nonzero(dones)[0]
         if done_idx.size:
-            for i in done_idx:
+            for i in done_idx.tolist():
                 infos[i]["terminal_observation"] = obs[i].copy()
             new_obs, reset_infos = self.batch.reset(
                 done_idx, [self._rng(int(i), None) for i in done_idx]
             )
             obs[done_idx] = new_obs
-            for j, i in enumerate(done_idx):
-                self.reset_infos[int(i)] = reset_infos[j]
+            for j, i in enumerate(done_idx.tolist()):
+                self.reset_infos[i] = reset_infos[j]
         return obs, reward.astype(np.float32), dones, infos
 
     def close(self) -> None:

@@ -20,6 +20,7 @@ the built-in `braess-paradox` is its result (see docs/paradox.md for the command
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -30,7 +31,7 @@ import numpy as np
 from headway.control.evaluation import baselines, improvement_pct
 from headway.core.parse import load_scenario
 from headway.core.scenario import Scenario
-from headway.core.spec import ScenarioError
+from headway.core.spec import LinkModel, ScenarioError
 
 
 @dataclass(frozen=True)
@@ -52,7 +53,7 @@ class SearchSpace:
     mu_range: tuple[float, float] = (1e-3, 1.0)
     initial_load: tuple[float, ...] = (0.0, 0.5, 1.0)
     jam_per_lane_vpm: float = 1.0
-    link_model: str = "paper"
+    link_model: LinkModel = "paper"
     """``"paper"`` or ``"ctm"``; with ``"ctm"`` every link gets one cell per ``ctm_cell_m``."""
     ctm_cell_m: float = 500.0
 
@@ -158,6 +159,13 @@ def _draw(rng: np.random.Generator, n_links: int, space: SearchSpace) -> Variant
     )
 
 
+def _reset_link(v: Variant, ref: Variant, i: int, field_name: str) -> Variant:
+    """``v`` with link ``i``'s ``lanes`` or ``lengths_m`` put back to ``ref``'s value."""
+    values: tuple[float, ...] = getattr(v, field_name)
+    changed = values[:i] + (getattr(ref, field_name)[i],) + values[i + 1:]
+    return replace(v, lanes=changed) if field_name == "lanes" else replace(v, lengths_m=changed)
+
+
 def simplify(
     base: Scenario, cand: Candidate, space: SearchSpace, keep_fraction: float = 0.8
 ) -> Candidate:
@@ -168,10 +176,8 @@ def simplify(
     floor = keep_fraction * cand.increase_pct
     moves: list[Callable[[Variant], Variant]] = []
     for i in range(len(ref.lanes)):
-        moves.append(lambda v, i=i: replace(
-            v, lanes=v.lanes[:i] + (ref.lanes[i],) + v.lanes[i + 1:]))
-        moves.append(lambda v, i=i: replace(
-            v, lengths_m=v.lengths_m[:i] + (ref.lengths_m[i],) + v.lengths_m[i + 1:]))
+        moves.append(functools.partial(_reset_link, ref=ref, i=i, field_name="lanes"))
+        moves.append(functools.partial(_reset_link, ref=ref, i=i, field_name="lengths_m"))
     moves += [
         lambda v: replace(v, demand_scale=ref.demand_scale),
         lambda v: replace(v, mu=ref.mu),

@@ -18,8 +18,10 @@ __all__ = ["animate_densities", "draw_network_axes", "plot_network"]
 
 def _node_positions(scenario: Scenario) -> dict[str, tuple[float, float]]:
     """Node coordinates [km]: from the scenario, else a spring layout."""
-    if all(n.x_m is not None and n.y_m is not None for n in scenario.nodes):
-        return {n.id: (n.x_m / 1000.0, n.y_m / 1000.0) for n in scenario.nodes}
+    placed = {n.id: (n.x_m, n.y_m) for n in scenario.nodes}
+    if all(x is not None and y is not None for x, y in placed.values()):
+        return {nid: (float(x or 0.0) / 1000.0, float(y or 0.0) / 1000.0)
+                for nid, (x, y) in placed.items()}
     import networkx as nx
 
     g = nx.DiGraph()
