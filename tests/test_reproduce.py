@@ -139,15 +139,22 @@ def test_braess_paradox_builtin_shows_the_loss() -> None:
 
 
 def test_base_variant_reproduces_the_base_scenario() -> None:
-    from headway import make_params, rollout
+    """The base variant rebuilds braess-paper: the same links, demand, route choice and
+    simulation settings, so the same TTT under both baselines."""
+    from headway.control.evaluation import baselines
 
     base = load_scenario("braess-paper")
-    space = SearchSpace()
-    rebuilt = build_scenario(base, base_variant(base), space)
-    for a, b in ((base, rebuilt),):
-        ra = rollout(make_params(a), make_params(a).network.link_human_headway_m).summary()
-        rb = rollout(make_params(b), make_params(b).network.link_human_headway_m).summary()
-        assert ra == rb
+    rebuilt = build_scenario(base, base_variant(base), SearchSpace())
+    assert rebuilt.links == base.links and rebuilt.demand == base.demand
+    assert rebuilt.route_choice == base.route_choice and rebuilt.simulation == base.simulation
+    assert rebuilt.paths == base.paths
+    a, b = baselines(base), baselines(rebuilt)
+    for name in ("uniform", "minimum"):
+        assert a.summary(name) == b.summary(name), name
+    # A variant that differs does change the scenario (the comparison above can fail).
+    other = build_scenario(base, Variant(**{**base_variant(base).__dict__, "demand_scale": 0.5}),
+                           SearchSpace())
+    assert baselines(other).uniform != a.uniform
 
 
 def test_search_is_deterministic_and_simplification_keeps_the_loss() -> None:

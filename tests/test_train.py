@@ -9,7 +9,7 @@ from __future__ import annotations
 import csv
 import json
 import signal
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -87,9 +87,20 @@ def test_paper_preset_is_the_papers_ppo() -> None:
 @pytest.mark.parametrize("algo", ALGOS)
 @pytest.mark.parametrize("name", PRESETS)
 def test_every_preset_resolves_and_roundtrips(algo: str, name: str) -> None:
+    """Each algorithm x preset: the config holds that preset (settings, environments,
+    normalisation, default steps), config.json says so, and reading it back gives the same
+    config."""
     cfg = TrainConfig.create("braess-paper", algo, name)
-    again = TrainConfig.from_dict(json.loads(json.dumps(cfg.to_dict())))
+    tp = preset(algo, name)
+    assert cfg.training == tp and (cfg.algo, cfg.hp) == (algo, name)
+    assert cfg.timesteps == tp.timesteps
+    doc = json.loads(json.dumps(cfg.to_dict()))
+    assert (doc["algo"], doc["hp"], doc["training"]["name"]) == (algo, name, name)
+    assert doc["training"]["params"] == json.loads(json.dumps(asdict(tp.params)))
+    assert doc["training"]["n_envs"] == tp.n_envs
+    again = TrainConfig.from_dict(doc)
     assert again == cfg
+    assert again.training.params.sb3_kwargs().keys() == tp.params.sb3_kwargs().keys()
 
 
 def test_bad_presets_and_configs_raise() -> None:

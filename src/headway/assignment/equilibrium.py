@@ -87,8 +87,6 @@ import numpy as np
 from headway.assignment.problem import (
     PathSet,
     Problem,
-    bpr_cost,
-    bpr_derivative,
     relative_gap,
     segment_logsumexp,
     segment_min,
@@ -98,8 +96,6 @@ from headway.assignment.tntp import TntpNetwork, TntpTrips
 __all__ = [
     "AssignmentResult",
     "IterationRecord",
-    "bpr_cost",
-    "bpr_derivative",
     "relative_gap",
     "user_equilibrium",
 ]

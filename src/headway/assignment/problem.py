@@ -9,37 +9,10 @@ from scipy.sparse.csgraph import dijkstra
 
 from headway.assignment.tntp import TntpNetwork, TntpTrips
 
-__all__ = ["Graph", "PathSet", "Problem", "bpr_cost", "bpr_derivative", "relative_gap",
-           "segment_logsumexp", "segment_min"]
+__all__ = ["Graph", "PathSet", "Problem", "relative_gap", "segment_logsumexp", "segment_min"]
 
 #: Paths with log-share below this are dropped when the path set is rebuilt.
 PRUNE_LOG_SHARE = -40.0
-
-
-def bpr_cost(
-    flow_veh_h: np.ndarray,
-    free_flow_time: np.ndarray,
-    capacity_veh_h: np.ndarray,
-    b: np.ndarray,
-    power: np.ndarray,
-) -> np.ndarray:
-    """BPR link travel time ``t0 (1 + b (x/cap)^power)``, in the unit of ``free_flow_time``."""
-    return free_flow_time * (1.0 + b * (flow_veh_h / capacity_veh_h) ** power)
-
-
-def bpr_derivative(
-    flow_veh_h: np.ndarray,
-    free_flow_time: np.ndarray,
-    capacity_veh_h: np.ndarray,
-    b: np.ndarray,
-    power: np.ndarray,
-) -> np.ndarray:
-    """``dt/dx = t0 b power (x/cap)^(power-1) / cap`` [time unit per veh/h]; 0 where undefined."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        d = free_flow_time * b * power * (flow_veh_h / capacity_veh_h) ** (power - 1.0)
-        d = d / capacity_veh_h
-    # power < 1 at zero flow gives inf: the step cap (_MAX_EXPONENT) takes over there.
-    return np.where(np.isfinite(d), d, 0.0)
 
 
 def relative_gap(tstt: float, sptt: float) -> float:
@@ -254,13 +227,12 @@ class Problem:
 
     def cost(self, x: np.ndarray) -> np.ndarray:
         """BPR link times [min] at link flows ``x`` [veh/h]."""
-        n = self.network
-        return bpr_cost(x, n.free_flow_time, n.capacity, n.b, n.power)
+        return self.network.link_cost(x)
 
     def slope(self, x: np.ndarray) -> np.ndarray:
         """BPR ``dt/dx`` [min per veh/h] at link flows ``x``."""
-        n = self.network
-        return bpr_derivative(x, n.free_flow_time, n.capacity, n.b, n.power)
+        # power < 1 at zero flow gives inf: the step cap (_MAX_EXPONENT) takes over there.
+        return self.network.link_cost_slope(x)
 
     def shortest(self, link_cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Shortest-path cost per OD [min] and the predecessor trees (one row per origin)."""

@@ -149,6 +149,15 @@ class TntpNetwork:
         x = np.asarray(flow_veh_per_h, dtype=np.float64)
         return self.free_flow_time * (1.0 + self.b * (x / self.capacity) ** self.power)
 
+    def link_cost_slope(self, flow_veh_per_h: np.ndarray) -> np.ndarray:
+        """``dt/dx = t0 b power (x/cap)^(power-1) / cap`` [time unit per veh/h]; 0 where
+        undefined (power < 1 at zero flow)."""
+        x = np.asarray(flow_veh_per_h, dtype=np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d = self.free_flow_time * self.b * self.power * (x / self.capacity) ** (self.power - 1.0)
+            d = d / self.capacity
+        return np.where(np.isfinite(d), d, 0.0)
+
 
 @dataclass(frozen=True, eq=False)
 class TntpTrips:

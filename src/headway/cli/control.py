@@ -14,7 +14,7 @@ from typing import Annotated, Any
 import numpy as np
 import typer
 
-from headway.cli.errors import fail
+from headway.cli.errors import fail, load_or_fail
 from headway.control.evaluation import (
     Evaluation,
     baselines,
@@ -23,25 +23,13 @@ from headway.control.evaluation import (
 )
 from headway.control.optimize import OBJECTIVES, HistoryRecord, OptimizeResult, ScheduleOptimizer
 from headway.core.files import atomic_write_json, atomic_write_text, json_ready
-from headway.core.params import Params, make_params
-from headway.core.parse import load_scenario
+from headway.core.params import Params
 from headway.core.scenario import Scenario
 from headway.core.schedule import schedule_to_csv
-from headway.core.spec import ScenarioError
 from headway.rl.specs import controller_from_spec
 from headway.viz.plots import plot_convergence
 
 __all__ = ["evaluate", "evaluation_table", "optimize", "optimize_report"]
-
-
-def _load(scenario: str) -> tuple[Scenario, Params]:
-    try:
-        sc = load_scenario(scenario)
-        return sc, make_params(sc)
-    except ScenarioError as exc:
-        raise fail(str(exc)) from None
-    except (OSError, ValueError) as exc:
-        raise fail(f"{scenario}: {exc}") from None
 
 
 # ---------------------------------------------------------------------------- optimize
@@ -125,7 +113,7 @@ def optimize(
     DIR/optimize.json and DIR/convergence.png.
     """
     _check_optimize_options(objective, budget, constant_budget, popsize, sigma, seed)
-    sc, params = _load(scenario)
+    sc, params = load_or_fail(scenario)
     out_dir = Path(out) if out is not None else Path("runs") / "optimize" / sc.name
     if out_dir.exists() and not out_dir.is_dir():
         raise fail(f"--out {out_dir}: exists and is not a folder")
@@ -264,7 +252,7 @@ def evaluate(
     Improvements are 100 (baseline - TTT) / baseline: positive means fewer veh·h than the
     baseline. Pass the optimiser's schedule.csv to see how close a policy gets to that bound.
     """
-    sc, params = _load(scenario)
+    sc, params = load_or_fail(scenario)
     specs = list(controller) if controller else ["uniform", "minimum"]
     try:
         rows = evaluate_controllers(params, [controller_from_spec(s, params) for s in specs])

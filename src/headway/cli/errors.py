@@ -16,7 +16,12 @@ from typing import Any
 import typer
 from typer.core import TyperGroup
 
-__all__ = ["CliError", "ErrorReportingGroup", "fail"]
+from headway.core.params import Params, make_params
+from headway.core.parse import load_scenario
+from headway.core.scenario import Scenario
+from headway.core.spec import ScenarioError
+
+__all__ = ["CliError", "ErrorReportingGroup", "fail", "load_or_fail"]
 
 
 class CliError(typer.BadParameter):
@@ -29,6 +34,18 @@ class CliError(typer.BadParameter):
 def fail(message: str) -> CliError:
     """The error to raise for bad input: ``raise fail("--budget must be positive")``."""
     return CliError(message)
+
+
+def load_or_fail(scenario: str) -> tuple[Scenario, Params]:
+    """The scenario ``scenario`` (built-in name or TOML path) and its parameters; a scenario that
+    cannot be used fails with its :class:`ScenarioError` message (file, field, reason)."""
+    try:
+        sc = load_scenario(scenario)
+        return sc, make_params(sc)
+    except ScenarioError as exc:
+        raise fail(str(exc)) from None
+    except (OSError, ValueError) as exc:
+        raise fail(f"{scenario}: {exc}") from None
 
 
 class ErrorReportingGroup(TyperGroup):

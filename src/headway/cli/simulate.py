@@ -7,14 +7,11 @@ from typing import Annotated
 
 import typer
 
-from headway.cli.errors import fail
+from headway.cli.errors import fail, load_or_fail
 from headway.core.builtins import builtin_descriptions
 from headway.core.dynamics import rollout
 from headway.core.files import atomic_write_json, atomic_write_text
-from headway.core.params import make_params
-from headway.core.parse import load_scenario
 from headway.core.series import links_csv
-from headway.core.spec import ScenarioError
 from headway.rl.specs import controller_from_spec
 
 __all__ = ["scenarios", "simulate"]
@@ -37,11 +34,7 @@ def simulate(
     plot: Annotated[bool, typer.Option(help="Also write DIR/heatmap.png.")] = False,
 ) -> None:
     """Simulate a scenario under a headway schedule; print TTT and vehicle counts."""
-    try:
-        sc = load_scenario(scenario)
-        params = make_params(sc)
-    except ScenarioError as exc:
-        raise fail(str(exc)) from None
+    sc, params = load_or_fail(scenario)
     try:
         controller = controller_from_spec(headway, params)
     except ValueError as exc:  # includes ScheduleError from a bad schedule CSV

@@ -16,10 +16,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from headway.cli.errors import fail
-from headway.core.params import make_params
-from headway.core.parse import load_scenario
-from headway.core.spec import ScenarioError
+from headway.cli.errors import fail, load_or_fail
 from headway.envs.config import env_config
 from headway.envs.spaces import controlled_indices
 from headway.rl.config import TrainConfig, load_run_config
@@ -44,71 +41,56 @@ def _default_out(scenario: str, algo: str, hp: str, seed: int) -> Path:
     return Path("runs") / f"{stem}-{algo}-{hp}-s{seed}"
 
 
+#: Help of each option of ``headway train`` (defaults in brackets: the options default to None,
+#: meaning "the preset's" or "the run's" value).
+_HELP = {
+    "--algo": "ppo | sac | td3 | a2c  \\[default: ppo]",
+    "--timesteps": "Total environment steps (decisions) \\[default: the preset's: fast 300000 "
+                   "for PPO, paper 4000000].",
+    "--n-envs": "Batched environments \\[default: preset's, fast 32].",
+    "--seed": "Random seed \\[default: 0].",
+    "--hp": "Hyper-parameters: fast (tuned for wall-clock) or paper (the paper's PPO settings) "
+            " \\[default: fast]",
+    "--out": "Run directory \\[default: runs/SCENARIO-ALGO-HP-sSEED].",
+    "--resume": "Continue the run in this directory from its last checkpoint (a larger "
+                "--timesteps trains longer).",
+    "--eval-freq": "Evaluate on the nominal scenario every N steps \\[default: 10000; 0 = only "
+                   "at the end].",
+    "--checkpoint-freq": "Checkpoint every N steps \\[default: 50000].",
+    "--reward": "ttt | density_sum  \\[default: ttt]",
+    "--controlled-links": "Comma-separated link ids the agent controls \\[default: every "
+                          "controllable link].",
+    "--demand-scale-range": "LOW,HIGH: randomise the demand scale per episode (seeded) "
+                            "\\[default: off].",
+    "--vehicles-scale-range": "LOW,HIGH: randomise the initial vehicles per episode (seeded) "
+                              "\\[default: off].",
+}
+
+
+def _opt(flag: str) -> Any:
+    return typer.Option(flag, help=_HELP[flag])
+
+
 def train(
-    scenario: Annotated[
-        str | None,
-        typer.Argument(help="Built-in scenario name or TOML file (omit with --resume)."),
-    ] = None,
-    algo: Annotated[
-        str | None, typer.Option("--algo", help="ppo | sac | td3 | a2c  \\[default: ppo]")
-    ] = None,
-    timesteps: Annotated[
-        int | None,
-        typer.Option("--timesteps", help="Total environment steps (decisions) \\[default: the "
-                     "preset's: fast 300000 for PPO, paper 4000000]."),
-    ] = None,
-    n_envs: Annotated[
-        int | None,
-        typer.Option("--n-envs", help="Batched environments \\[default: preset's, fast 32]."),
-    ] = None,
-    seed: Annotated[int | None, typer.Option("--seed", help="Random seed \\[default: 0].")] = None,
-    hp: Annotated[
-        str | None,
-        typer.Option("--hp", help="Hyper-parameters: fast (tuned for wall-clock) or paper "
-                     "(the paper's PPO settings)  \\[default: fast]"),
-    ] = None,
-    out: Annotated[
-        Path | None,
-        typer.Option("--out", help="Run directory \\[default: runs/SCENARIO-ALGO-HP-sSEED]."),
-    ] = None,
-    resume: Annotated[
-        Path | None,
-        typer.Option("--resume", help="Continue the run in this directory from its last "
-                     "checkpoint (a larger --timesteps trains longer)."),
-    ] = None,
-    eval_freq: Annotated[
-        int | None,
-        typer.Option("--eval-freq", help="Evaluate on the nominal scenario every N steps "
-                     "\\[default: 10000; 0 = only at the end]."),
-    ] = None,
-    checkpoint_freq: Annotated[
-        int | None,
-        typer.Option("--checkpoint-freq", help="Checkpoint every N steps \\[default: 50000]."),
-    ] = None,
-    reward: Annotated[
-        str | None, typer.Option("--reward", help="ttt | density_sum  \\[default: ttt]")
-    ] = None,
-    controlled_links: Annotated[
-        str | None,
-        typer.Option("--controlled-links", help="Comma-separated link ids the agent controls "
-                     "\\[default: every controllable link]."),
-    ] = None,
-    demand_scale_range: Annotated[
-        str | None,
-        typer.Option("--demand-scale-range", help="LOW,HIGH: randomise the demand scale per "
-                     "episode (seeded) \\[default: off]."),
-    ] = None,
-    vehicles_scale_range: Annotated[
-        str | None,
-        typer.Option("--vehicles-scale-range", help="LOW,HIGH: randomise the initial "
-                     "vehicles per episode (seeded) \\[default: off]."),
-    ] = None,
-    tensorboard: Annotated[
-        bool, typer.Option("--tensorboard/--no-tensorboard", help="Write TensorBoard logs.")
-    ] = False,
-    progress: Annotated[
-        bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")
-    ] = True,
+    scenario: Annotated[str | None, typer.Argument(
+        help="Built-in scenario name or TOML file (omit with --resume).")] = None,
+    algo: Annotated[str | None, _opt("--algo")] = None,
+    timesteps: Annotated[int | None, _opt("--timesteps")] = None,
+    n_envs: Annotated[int | None, _opt("--n-envs")] = None,
+    seed: Annotated[int | None, _opt("--seed")] = None,
+    hp: Annotated[str | None, _opt("--hp")] = None,
+    out: Annotated[Path | None, _opt("--out")] = None,
+    resume: Annotated[Path | None, _opt("--resume")] = None,
+    eval_freq: Annotated[int | None, _opt("--eval-freq")] = None,
+    checkpoint_freq: Annotated[int | None, _opt("--checkpoint-freq")] = None,
+    reward: Annotated[str | None, _opt("--reward")] = None,
+    controlled_links: Annotated[str | None, _opt("--controlled-links")] = None,
+    demand_scale_range: Annotated[str | None, _opt("--demand-scale-range")] = None,
+    vehicles_scale_range: Annotated[str | None, _opt("--vehicles-scale-range")] = None,
+    tensorboard: Annotated[bool, typer.Option(
+        "--tensorboard/--no-tensorboard", help="Write TensorBoard logs.")] = False,
+    progress: Annotated[bool, typer.Option(
+        "--progress/--no-progress", help="Show a progress bar.")] = True,
 ) -> None:
     """Train a policy that sets the AV headway (PPO by default), evaluating it periodically
     on the nominal scenario. Writes DIR/model.zip, config.json, eval.csv and evaluation.json."""
@@ -198,10 +180,7 @@ def _new_config(
     env_given: dict[str, Any],
 ) -> TrainConfig:
     """The config of a new run, every option checked (against the scenario too)."""
-    try:
-        sc = load_scenario(scenario)
-    except ScenarioError as exc:
-        raise fail(str(exc)) from None
+    _, params = load_or_fail(scenario)
     if algo not in ALGOS:
         raise fail(f"unknown --algo {algo!r} (choose from {', '.join(ALGOS)})")
     if hp not in PRESETS:
@@ -223,7 +202,7 @@ def _new_config(
             tensorboard=tensorboard, env=env_cfg, **kwargs,
         )
         # Check the env options against the scenario now (link ids etc.).
-        controlled_indices(make_params(sc).network, env_cfg)
+        controlled_indices(params.network, env_cfg)
     except ValueError as exc:
         raise fail(str(exc)) from None
     return cfg

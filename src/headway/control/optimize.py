@@ -273,15 +273,26 @@ class _Search:
             mean = self.best_z.copy() if self.best_z is not None else mean
 
 
-def _check_common(budget: int, objective: str, seed: int) -> None:
+def _check_common(opt: ConstantOptimizer | ScheduleOptimizer) -> None:
+    """Check the settings both optimisers have, and store numbers as plain Python numbers
+    (``popsize=None``: cma's default)."""
+    budget, seed, sigma0, popsize = opt.budget, opt.seed, opt.sigma0, opt.popsize
     if isinstance(budget, bool) or not isinstance(budget, int | np.integer) or budget < 1:
         raise ValueError(f"budget must be a positive integer (evaluations), got {budget!r}")
-    if objective not in OBJECTIVES:
-        raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
+    if opt.objective not in OBJECTIVES:
+        raise ValueError(f"objective must be one of {', '.join(OBJECTIVES)}, got "
+                         f"{opt.objective!r}")
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    if not (isinstance(sigma0, int | float) and 0 < sigma0 <= 2):
+        raise ValueError(f"sigma0 must be in (0, 2], got {sigma0!r}")
+    if popsize is not None and (not isinstance(popsize, int) or popsize < 2):
+        raise ValueError(f"popsize must be an integer >= 2, got {popsize!r}")
+    for name, value in (("budget", int(budget)), ("seed", int(seed)), ("sigma0", float(sigma0))):
+        object.__setattr__(opt, name, value)
 
 
+@dataclass(frozen=True)
 class ConstantOptimizer:
     """The best constant AV headway per controllable link (one value per link for the episode).
 
@@ -301,23 +312,19 @@ class ConstantOptimizer:
         seed: random seed of CMA-ES.
     """
 
-    def __init__(self, budget: int = 300, objective: Objective = "ttt", grid_points: int = 10,
-                 sigma0: float = 0.2, popsize: int = 16, seed: int = 0) -> None:
-        _check_common(budget, objective, seed)
-        if budget < 3:
-            raise ValueError(f"budget must be >= 3 (uniform, minimum, maximum), got {budget}")
-        if not isinstance(grid_points, int) or grid_points < 2:
-            raise ValueError(f"grid_points must be an integer >= 2, got {grid_points!r}")
-        if not (isinstance(sigma0, int | float) and 0 < sigma0 <= 2):
-            raise ValueError(f"sigma0 must be in (0, 2], got {sigma0!r}")
-        if not isinstance(popsize, int) or popsize < 2:
-            raise ValueError(f"popsize must be an integer >= 2, got {popsize!r}")
-        self.budget = int(budget)
-        self.objective = objective
-        self.grid_points = grid_points
-        self.popsize = popsize
-        self.sigma0 = float(sigma0)
-        self.seed = int(seed)
+    budget: int = 300
+    objective: Objective = "ttt"
+    grid_points: int = 10
+    sigma0: float = 0.2
+    popsize: int = 16
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _check_common(self)
+        if self.budget < 3:
+            raise ValueError(f"budget must be >= 3 (uniform, minimum, maximum), got {self.budget}")
+        if not isinstance(self.grid_points, int) or self.grid_points < 2:
+            raise ValueError(f"grid_points must be an integer >= 2, got {self.grid_points!r}")
 
     def optimize(self, scenario_or_params: Scenario | Params,
                  progress: ProgressCallback | None = None) -> OptimizeResult:
@@ -377,6 +384,7 @@ class ConstantOptimizer:
         return s.result("constant", start_value, t0, self.seed, interrupted)
 
 
+@dataclass(frozen=True)
 class ScheduleOptimizer:
     """The best open-loop schedule by CMA-ES: one AV headway per controllable link per decision.
 
@@ -403,26 +411,22 @@ class ScheduleOptimizer:
         seed: random seed (CMA-ES sampling and the best-constant search).
     """
 
-    def __init__(self, budget: int = 3000, objective: Objective = "ttt",
-                 popsize: int | None = 32, sigma0: float = 0.25, diagonal: bool = True,
-                 constant_budget: int = 300, max_restarts: int = 4, seed: int = 0) -> None:
-        _check_common(budget, objective, seed)
-        if popsize is not None and (not isinstance(popsize, int) or popsize < 2):
-            raise ValueError(f"popsize must be an integer >= 2, got {popsize!r}")
-        if not (isinstance(sigma0, int | float) and 0 < sigma0 <= 2):
-            raise ValueError(f"sigma0 must be in (0, 2], got {sigma0!r}")
-        if not isinstance(constant_budget, int) or constant_budget < 3:
-            raise ValueError(f"constant_budget must be an integer >= 3, got {constant_budget!r}")
-        if not isinstance(max_restarts, int) or max_restarts < 0:
-            raise ValueError(f"max_restarts must be an integer >= 0, got {max_restarts!r}")
-        self.budget = int(budget)
-        self.objective = objective
-        self.popsize = popsize
-        self.sigma0 = float(sigma0)
-        self.diagonal = bool(diagonal)
-        self.constant_budget = constant_budget
-        self.max_restarts = max_restarts
-        self.seed = int(seed)
+    budget: int = 3000
+    objective: Objective = "ttt"
+    popsize: int | None = 32
+    sigma0: float = 0.25
+    diagonal: bool = True
+    constant_budget: int = 300
+    max_restarts: int = 4
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        _check_common(self)
+        if not isinstance(self.constant_budget, int) or self.constant_budget < 3:
+            raise ValueError(
+                f"constant_budget must be an integer >= 3, got {self.constant_budget!r}")
+        if not isinstance(self.max_restarts, int) or self.max_restarts < 0:
+            raise ValueError(f"max_restarts must be an integer >= 0, got {self.max_restarts!r}")
 
     def optimize(self, scenario_or_params: Scenario | Params,
                  initial_m: np.ndarray | None = None,

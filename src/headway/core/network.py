@@ -27,6 +27,11 @@ def readonly_array(a: np.ndarray, dtype: type | None = None) -> np.ndarray:
     return a
 
 
+#: LinkSpec numbers the network holds as ``link_<name>`` arrays.
+_LINK_NUMBERS = ("lanes", "free_flow_speed_mps", "jam_density_vpm", "human_headway_m",
+                 "av_headway_min_m", "av_headway_max_m")
+
+
 @dataclass(frozen=True, eq=False)
 class Network:
     """Index arrays of a scenario's network. Build with :meth:`from_scenario`.
@@ -73,26 +78,11 @@ class Network:
     path_first_cell: IntArray
     cell_default_av_share: FloatArray
     """AV share assumed on an empty cell: demand-weighted share of the ODs whose paths use it."""
-
-    @property
-    def num_links(self) -> int:
-        return len(self.link_ids)
-
-    @property
-    def num_cells(self) -> int:
-        return int(self.cell_link.shape[0])
-
-    @property
-    def num_paths(self) -> int:
-        return len(self.paths)
-
-    @property
-    def num_ods(self) -> int:
-        return len(self.od_names)
-
-    @property
-    def num_slots(self) -> int:
-        return int(self.slot_path.shape[0])
+    num_links: int
+    num_cells: int
+    num_paths: int
+    num_ods: int
+    num_slots: int
 
     def path_names(self) -> list[str]:
         """Readable path labels, e.g. ``"0-4-3"`` (link ids joined by dashes)."""
@@ -125,31 +115,9 @@ class Network:
                 paths.append(tuple(lidx[x] for x in ids))
                 path_od.append(w)
 
-        slot_path: list[int] = []
-        slot_cell: list[int] = []
-        path_first_slot: list[int] = []
-        path_last_slot: list[int] = []
-        path_first_cell: list[int] = []
-        for pi, links in enumerate(paths):
-            path_first_slot.append(len(slot_path))
-            for li in links:
-                for c in range(int(link_cells[li])):
-                    slot_path.append(pi)
-                    slot_cell.append(int(first_cell[li]) + c)
-            path_last_slot.append(len(slot_path) - 1)
-            path_first_cell.append(int(first_cell[links[0]]))
-        S = len(slot_path)
-        slot_path_a = np.array(slot_path, dtype=np.int64)
-        slot_cell_a = np.array(slot_cell, dtype=np.int64)
-        first_slot = np.array(path_first_slot, dtype=np.int64)
-        last_slot = np.array(path_last_slot, dtype=np.int64)
-        is_first = np.zeros(S, dtype=bool)
-        is_first[first_slot] = True
-        is_last = np.zeros(S, dtype=bool)
-        is_last[last_slot] = True
-        slot_src = np.where(is_first, S + slot_path_a, np.arange(S) - 1)
-        slot_next_cell = np.where(is_last, K, np.roll(slot_cell_a, -1))
-
+        slots = _slots(paths, link_cells, first_cell, K)
+        slot_path_a, slot_cell_a = slots["slot_path"], slots["slot_cell"]
+        S = int(slot_path_a.shape[0])
         path_od_a = np.array(path_od, dtype=np.int64)
 
         # Empty-cell AV share: demand-weighted over the ODs using the cell.
@@ -173,12 +141,8 @@ class Network:
             od_names=tuple(od_names),
             paths=tuple(paths),
             link_length_m=ro(length),
-            link_lanes=ro(arr(lambda lk: lk.lanes)),
-            link_free_flow_speed_mps=ro(arr(lambda lk: lk.free_flow_speed_mps)),
-            link_jam_density_vpm=ro(arr(lambda lk: lk.jam_density_vpm)),
-            link_human_headway_m=ro(arr(lambda lk: lk.human_headway_m)),
-            link_av_headway_min_m=ro(arr(lambda lk: lk.av_headway_min_m)),
-            link_av_headway_max_m=ro(arr(lambda lk: lk.av_headway_max_m)),
+            **{f"link_{name}": ro(np.array([getattr(lk, name) for lk in s.links], dtype=float))
+               for name in _LINK_NUMBERS},
             link_controllable=ro(np.array([lk.controllable for lk in s.links], dtype=bool)),
             link_cells=ro(link_cells),
             link_from=ro(np.array([nidx[lk.from_node] for lk in s.links], dtype=np.int64)),
@@ -189,13 +153,41 @@ class Network:
             path_od=ro(path_od_a),
             od_path_start=ro(np.array(od_start, dtype=np.int64)),
             od_av_share=ro(od_share),
-            slot_path=ro(slot_path_a),
-            slot_cell=ro(slot_cell_a),
             slot_link=ro(cell_link[slot_cell_a]),
-            slot_src=ro(slot_src),
-            slot_next_cell=ro(slot_next_cell),
-            path_first_slot=ro(first_slot),
-            path_last_slot=ro(last_slot),
-            path_first_cell=ro(np.array(path_first_cell, dtype=np.int64)),
+            **{name: ro(a) for name, a in slots.items()},
             cell_default_av_share=ro(default_share),
+            num_links=L, num_cells=K, num_paths=len(paths), num_ods=len(od_names), num_slots=S,
         )
+
+
+def _slots(paths: list[tuple[int, ...]], link_cells: np.ndarray, first_cell: np.ndarray,
+           num_cells: int) -> dict[str, np.ndarray]:
+    """The path-slot index arrays (module doc): every path a contiguous run of slots, one per
+    cell it crosses; where each slot's inflow comes from and where its outflow goes."""
+    slot_path: list[int] = []
+    slot_cell: list[int] = []
+    first: list[int] = []
+    last: list[int] = []
+    for pi, links in enumerate(paths):
+        first.append(len(slot_path))
+        for li in links:
+            for c in range(int(link_cells[li])):
+                slot_path.append(pi)
+                slot_cell.append(int(first_cell[li]) + c)
+        last.append(len(slot_path) - 1)
+    S = len(slot_path)
+    path_a = np.array(slot_path, dtype=np.int64)
+    cell_a = np.array(slot_cell, dtype=np.int64)
+    first_a = np.array(first, dtype=np.int64)
+    last_a = np.array(last, dtype=np.int64)
+    is_first = np.zeros(S, dtype=bool)
+    is_first[first_a] = True
+    is_last = np.zeros(S, dtype=bool)
+    is_last[last_a] = True
+    return {
+        "slot_path": path_a, "slot_cell": cell_a,
+        "slot_src": np.where(is_first, S + path_a, np.arange(S) - 1),
+        "slot_next_cell": np.where(is_last, num_cells, np.roll(cell_a, -1)),
+        "path_first_slot": first_a, "path_last_slot": last_a,
+        "path_first_cell": np.array([int(first_cell[p[0]]) for p in paths], dtype=np.int64),
+    }

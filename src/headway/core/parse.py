@@ -95,6 +95,24 @@ def _ident(src: str, where: str, value: Any) -> str:
     return str(value)
 
 
+def _require(src: str, where: str, raw: dict[str, Any], names: tuple[str, ...], reason: str) -> None:
+    for name in names:
+        if name not in raw:
+            raise ScenarioError(src, f"{where}.{name}", reason)
+
+
+def _endpoints(src: str, where: str, raw: dict[str, Any], keys: tuple[str, str],
+               nodes: set[str]) -> dict[str, str]:
+    """The two node ids ``raw[keys[0]]``, ``raw[keys[1]]``, each a known node."""
+    ends = {}
+    for key in keys:
+        nid = _ident(src, f"{where}.{key}", raw[key])
+        if nid not in nodes:
+            raise ScenarioError(src, f"{where}.{key}", f"unknown node {nid!r}")
+        ends[key] = nid
+    return ends
+
+
 def parse_scenario(data: dict[str, Any], source: str = "<memory>") -> Scenario:
     """Build and validate a :class:`Scenario` from a parsed TOML document.
 
@@ -115,48 +133,14 @@ def parse_scenario(data: dict[str, Any], source: str = "<memory>") -> Scenario:
 
     defaults = _table(src, "defaults", data.get("defaults", {}), LINK_FIELDS - {"id", "from", "to"})
 
-    nodes_raw = data.get("nodes", [])
-    if not isinstance(nodes_raw, list) or not nodes_raw:
-        raise ScenarioError(src, "nodes", "required, a non-empty array of tables [[nodes]]")
-    nodes: list[NodeSpec] = []
     seen_nodes: set[str] = set()
-    for i, nd in enumerate(nodes_raw):
-        where = f"nodes[{i}]"
-        _table(src, where, nd, frozenset({"id", "x", "y"}))
-        if "id" not in nd:
-            raise ScenarioError(src, f"{where}.id", "required")
-        nid = _ident(src, f"{where}.id", nd["id"])
-        if nid in seen_nodes:
-            raise ScenarioError(src, f"{where}.id", f"duplicate node id {nid!r}")
-        seen_nodes.add(nid)
-        x = _num(src, f"{where}.x", nd["x"]) if "x" in nd else None
-        y = _num(src, f"{where}.y", nd["y"]) if "y" in nd else None
-        nodes.append(NodeSpec(nid, x, y))
-
-    links_raw = data.get("links", [])
-    if not isinstance(links_raw, list) or not links_raw:
-        raise ScenarioError(src, "links", "required, a non-empty array of tables [[links]]")
-    links: list[LinkSpec] = []
+    nodes = [_parse_node(src, where, nd, seen_nodes) for where, nd in _array(src, data, "nodes")]
     seen_links: set[str] = set()
-    for i, lk_raw in enumerate(links_raw):
-        where = f"links[{i}]"
-        _table(src, where, lk_raw, LINK_FIELDS)
-        merged = {**defaults, **lk_raw}
-        # A link's own jam density, in either form, overrides the default in either form.
-        for own, other in (("jam_density_vpm", "jam_density_vpm_per_lane"),
-                           ("jam_density_vpm_per_lane", "jam_density_vpm")):
-            if own in lk_raw and other not in lk_raw:
-                merged.pop(other, None)
-        links.append(_parse_link(src, where, merged, seen_nodes, seen_links))
-
-    demand_raw = data.get("demand", [])
-    if not isinstance(demand_raw, list) or not demand_raw:
-        raise ScenarioError(src, "demand", "required, a non-empty array of tables [[demand]]")
+    links = [_parse_link(src, where, _with_defaults(src, where, lk, defaults), seen_nodes,
+                         seen_links) for where, lk in _array(src, data, "links")]
     link_ids = {lk.id for lk in links}
-    demand = [
-        _parse_demand(src, f"demand[{i}]", d, seen_nodes, link_ids)
-        for i, d in enumerate(demand_raw)
-    ]
+    demand = [_parse_demand(src, where, d, seen_nodes, link_ids)
+              for where, d in _array(src, data, "demand")]
 
     return Scenario(
         name=name,
@@ -168,6 +152,39 @@ def parse_scenario(data: dict[str, Any], source: str = "<memory>") -> Scenario:
         demand=tuple(demand),
         source=src,
     )
+
+
+def _array(src: str, data: dict[str, Any], key: str) -> list[tuple[str, Any]]:
+    """The entries of the top-level array of tables ``key``, each with its field name."""
+    raw = data.get(key, [])
+    if not isinstance(raw, list) or not raw:
+        raise ScenarioError(src, key, f"required, a non-empty array of tables [[{key}]]")
+    return [(f"{key}[{i}]", item) for i, item in enumerate(raw)]
+
+
+def _parse_node(src: str, where: str, nd: Any, seen: set[str]) -> NodeSpec:
+    _table(src, where, nd, frozenset({"id", "x", "y"}))
+    if "id" not in nd:
+        raise ScenarioError(src, f"{where}.id", "required")
+    nid = _ident(src, f"{where}.id", nd["id"])
+    if nid in seen:
+        raise ScenarioError(src, f"{where}.id", f"duplicate node id {nid!r}")
+    seen.add(nid)
+    x = _num(src, f"{where}.x", nd["x"]) if "x" in nd else None
+    y = _num(src, f"{where}.y", nd["y"]) if "y" in nd else None
+    return NodeSpec(nid, x, y)
+
+
+def _with_defaults(src: str, where: str, lk: Any, defaults: dict[str, Any]) -> dict[str, Any]:
+    """A link's fields over the ``[defaults]``; a link's own jam density, in either form,
+    overrides the default in either form."""
+    _table(src, where, lk, LINK_FIELDS)
+    merged = {**defaults, **lk}
+    for own, other in (("jam_density_vpm", "jam_density_vpm_per_lane"),
+                       ("jam_density_vpm_per_lane", "jam_density_vpm")):
+        if own in lk and other not in lk:
+            merged.pop(other, None)
+    return merged
 
 
 def _parse_simulation(src: str, raw: Any) -> SimulationSpec:
@@ -205,20 +222,14 @@ def _parse_route_choice(src: str, raw: Any) -> RouteChoiceSpec:
 def _parse_link(
     src: str, where: str, raw: dict[str, Any], nodes: set[str], seen: set[str]
 ) -> LinkSpec:
-    for req in ("id", "from", "to", "length_m", "lanes", "free_flow_speed_mps",
-                "human_headway_m", "av_headway_min_m", "av_headway_max_m"):
-        if req not in raw:
-            raise ScenarioError(src, f"{where}.{req}", "required (in the link or in [defaults])")
+    _require(src, where, raw, ("id", "from", "to", "length_m", "lanes", "free_flow_speed_mps",
+                               "human_headway_m", "av_headway_min_m", "av_headway_max_m"),
+             "required (in the link or in [defaults])")
     lid = _ident(src, f"{where}.id", raw["id"])
     if lid in seen:
         raise ScenarioError(src, f"{where}.id", f"duplicate link id {lid!r}")
     seen.add(lid)
-    ends = {}
-    for key in ("from", "to"):
-        nid = _ident(src, f"{where}.{key}", raw[key])
-        if nid not in nodes:
-            raise ScenarioError(src, f"{where}.{key}", f"unknown node {nid!r}")
-        ends[key] = nid
+    ends = _endpoints(src, where, raw, ("from", "to"), nodes)
     if ends["from"] == ends["to"]:
         raise ScenarioError(src, f"{where}.to", "a link cannot start and end at the same node")
     lanes = _num(src, f"{where}.lanes", raw["lanes"], positive=True)
@@ -273,15 +284,9 @@ def _parse_demand(
     src: str, where: str, raw: Any, nodes: set[str], link_ids: set[str]
 ) -> DemandSpec:
     _table(src, where, raw, _DEMAND_FIELDS)
-    for req in ("origin", "destination", "av_share", "times_s", "rates_vps"):
-        if req not in raw:
-            raise ScenarioError(src, f"{where}.{req}", "required")
-    ends = {}
-    for key in ("origin", "destination"):
-        nid = _ident(src, f"{where}.{key}", raw[key])
-        if nid not in nodes:
-            raise ScenarioError(src, f"{where}.{key}", f"unknown node {nid!r}")
-        ends[key] = nid
+    _require(src, where, raw, ("origin", "destination", "av_share", "times_s", "rates_vps"),
+             "required")
+    ends = _endpoints(src, where, raw, ("origin", "destination"), nodes)
     if ends["origin"] == ends["destination"]:
         raise ScenarioError(src, f"{where}.destination", "must differ from the origin")
     share = _num(src, f"{where}.av_share", raw["av_share"])

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
-from typing import Any, Literal
+from dataclasses import asdict, dataclass, fields
+from typing import Any, ClassVar, Literal, cast
 
 from headway.core.files import json_ready
 
@@ -71,8 +71,68 @@ class _LinearSchedule:
         return self.start * progress_remaining
 
 
+class _SB3Arguments:
+    """What the hyper-parameter classes share: validation on construction, the SB3 keyword
+    arguments (fields named as SB3 names them), the environment steps per update."""
+
+    POSITIVE: ClassVar[tuple[str, ...]]
+    """Fields that must be positive numbers."""
+    UNIT: ClassVar[tuple[str, ...]] = ("gamma", "tau")
+    """Fields in [0, 1]."""
+    POLICY: ClassVar[tuple[str, ...]] = ("net_arch",)
+    """Fields that go to SB3's ``policy_kwargs``."""
+    PER_UPDATE: ClassVar[str] = "train_freq"
+    """The field that, times the number of environments, gives the steps per update."""
+    learning_rate: float
+    lr_schedule: Literal["constant", "linear"]
+    net_arch: tuple[int, ...]
+
+    def __post_init__(self) -> None:
+        _check_positive(self, *self.POSITIVE)
+        _check_unit(self, *self.UNIT)
+        object.__setattr__(self, "net_arch", tuple(int(x) for x in self.net_arch))
+
+    def sb3_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments of the SB3 algorithm (TD3's action noise object is made by the
+        training run from ``action_noise_sigma``)."""
+        kwargs = {f.name: getattr(self, f.name) for f in fields(cast(Any, self))
+                  if f.name not in _NOT_SB3}
+        kwargs["learning_rate"] = _lr(self.learning_rate, self.lr_schedule)
+        policy = {name: getattr(self, name) for name in self.POLICY}
+        kwargs["policy_kwargs"] = {**policy, "net_arch": list(self.net_arch)}
+        return kwargs
+
+    def rollout_steps(self, n_envs: int) -> int:
+        """Environment steps per update."""
+        return int(getattr(self, self.PER_UPDATE)) * n_envs
+
+
+#: Fields that are not SB3 arguments of the same name.
+_NOT_SB3 = frozenset({"lr_schedule", "net_arch", "log_std_init", "action_noise_sigma"})
+
+
 @dataclass(frozen=True)
-class PPOHyperParams:
+class _OnPolicyArguments(_SB3Arguments):
+    """Arguments SB3's on-policy algorithms (PPO, A2C) share (SB3's ``OnPolicyAlgorithm``)."""
+
+    UNIT: ClassVar[tuple[str, ...]] = ("gamma", "gae_lambda")
+    PER_UPDATE: ClassVar[str] = "n_steps"
+    POLICY: ClassVar[tuple[str, ...]] = ("net_arch", "log_std_init")
+
+    learning_rate: float = 3e-4
+    lr_schedule: Literal["constant", "linear"] = "constant"
+    n_steps: int = 2048
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    net_arch: tuple[int, ...] = (64, 64)
+    log_std_init: float = 0.0
+
+
+@dataclass(frozen=True)
+class PPOHyperParams(_OnPolicyArguments):
     """Stable-Baselines3 PPO arguments (same names and meanings; SB3 defaults).
 
     ``net_arch`` is the hidden layers of both the policy and the value network;
@@ -80,82 +140,30 @@ class PPOHyperParams:
     ``lr_schedule`` is ``"constant"`` or ``"linear"`` (decay to 0 over the run).
     """
 
-    learning_rate: float = 3e-4
-    lr_schedule: Literal["constant", "linear"] = "constant"
-    n_steps: int = 2048
+    POSITIVE: ClassVar[tuple[str, ...]] = (
+        "learning_rate", "n_steps", "batch_size", "n_epochs", "clip_range", "max_grad_norm")
+
     batch_size: int = 64
     n_epochs: int = 10
-    gamma: float = 0.99
-    gae_lambda: float = 0.95
     clip_range: float = 0.2
-    ent_coef: float = 0.0
-    vf_coef: float = 0.5
-    max_grad_norm: float = 0.5
-    net_arch: tuple[int, ...] = (64, 64)
-    log_std_init: float = 0.0
-
-    def __post_init__(self) -> None:
-        _check_positive(self, "learning_rate", "n_steps", "batch_size", "n_epochs", "clip_range",
-                        "max_grad_norm")
-        _check_unit(self, "gamma", "gae_lambda")
-        object.__setattr__(self, "net_arch", tuple(int(x) for x in self.net_arch))
-
-    def sb3_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments of ``stable_baselines3.PPO``."""
-        return {
-            "learning_rate": _lr(self.learning_rate, self.lr_schedule),
-            "n_steps": self.n_steps, "batch_size": self.batch_size, "n_epochs": self.n_epochs,
-            "gamma": self.gamma, "gae_lambda": self.gae_lambda, "clip_range": self.clip_range,
-            "ent_coef": self.ent_coef, "vf_coef": self.vf_coef,
-            "max_grad_norm": self.max_grad_norm,
-            "policy_kwargs": {"net_arch": list(self.net_arch), "log_std_init": self.log_std_init},
-        }
-
-    def rollout_steps(self, n_envs: int) -> int:
-        """Environment steps per update."""
-        return self.n_steps * n_envs
 
 
 @dataclass(frozen=True)
-class A2CHyperParams:
+class A2CHyperParams(_OnPolicyArguments):
     """Stable-Baselines3 A2C arguments (SB3 defaults)."""
 
+    POSITIVE: ClassVar[tuple[str, ...]] = ("learning_rate", "n_steps", "max_grad_norm")
+
     learning_rate: float = 7e-4
-    lr_schedule: Literal["constant", "linear"] = "constant"
     n_steps: int = 5
-    gamma: float = 0.99
     gae_lambda: float = 1.0
-    ent_coef: float = 0.0
-    vf_coef: float = 0.5
-    max_grad_norm: float = 0.5
     use_rms_prop: bool = True
     normalize_advantage: bool = False
-    net_arch: tuple[int, ...] = (64, 64)
-    log_std_init: float = 0.0
-
-    def __post_init__(self) -> None:
-        _check_positive(self, "learning_rate", "n_steps", "max_grad_norm")
-        _check_unit(self, "gamma", "gae_lambda")
-        object.__setattr__(self, "net_arch", tuple(int(x) for x in self.net_arch))
-
-    def sb3_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments of ``stable_baselines3.A2C``."""
-        return {
-            "learning_rate": _lr(self.learning_rate, self.lr_schedule),
-            "n_steps": self.n_steps, "gamma": self.gamma, "gae_lambda": self.gae_lambda,
-            "ent_coef": self.ent_coef, "vf_coef": self.vf_coef,
-            "max_grad_norm": self.max_grad_norm, "use_rms_prop": self.use_rms_prop,
-            "normalize_advantage": self.normalize_advantage,
-            "policy_kwargs": {"net_arch": list(self.net_arch), "log_std_init": self.log_std_init},
-        }
-
-    def rollout_steps(self, n_envs: int) -> int:
-        return self.n_steps * n_envs
 
 
 @dataclass(frozen=True)
-class SACHyperParams:
-    """Stable-Baselines3 SAC arguments (SB3 defaults; ``ent_coef`` "auto" or a number)."""
+class _OffPolicyArguments(_SB3Arguments):
+    """Arguments SB3's off-policy algorithms (SAC, TD3) share (SB3's ``OffPolicyAlgorithm``)."""
 
     learning_rate: float = 3e-4
     lr_schedule: Literal["constant", "linear"] = "constant"
@@ -166,68 +174,33 @@ class SACHyperParams:
     gamma: float = 0.99
     train_freq: int = 1
     gradient_steps: int = 1
+
+
+@dataclass(frozen=True)
+class SACHyperParams(_OffPolicyArguments):
+    """Stable-Baselines3 SAC arguments (SB3 defaults; ``ent_coef`` "auto" or a number)."""
+
+    POSITIVE: ClassVar[tuple[str, ...]] = ("learning_rate", "buffer_size", "batch_size",
+                                           "train_freq")
+
     ent_coef: str | float = "auto"
     net_arch: tuple[int, ...] = (256, 256)
 
-    def __post_init__(self) -> None:
-        _check_positive(self, "learning_rate", "buffer_size", "batch_size", "train_freq")
-        _check_unit(self, "gamma", "tau")
-        object.__setattr__(self, "net_arch", tuple(int(x) for x in self.net_arch))
-
-    def sb3_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments of ``stable_baselines3.SAC``."""
-        return {
-            "learning_rate": _lr(self.learning_rate, self.lr_schedule),
-            "buffer_size": self.buffer_size, "learning_starts": self.learning_starts,
-            "batch_size": self.batch_size, "tau": self.tau, "gamma": self.gamma,
-            "train_freq": self.train_freq, "gradient_steps": self.gradient_steps,
-            "ent_coef": self.ent_coef, "policy_kwargs": {"net_arch": list(self.net_arch)},
-        }
-
-    def rollout_steps(self, n_envs: int) -> int:
-        return self.train_freq * n_envs
-
 
 @dataclass(frozen=True)
-class TD3HyperParams:
+class TD3HyperParams(_OffPolicyArguments):
     """Stable-Baselines3 TD3 arguments (SB3 defaults) plus Gaussian exploration noise of
     standard deviation ``action_noise_sigma`` (in action units; 0 = none, SB3's default)."""
 
+    POSITIVE: ClassVar[tuple[str, ...]] = ("learning_rate", "buffer_size", "batch_size",
+                                           "train_freq", "policy_delay")
+
     learning_rate: float = 1e-3
-    lr_schedule: Literal["constant", "linear"] = "constant"
-    buffer_size: int = 1_000_000
-    learning_starts: int = 100
-    batch_size: int = 256
-    tau: float = 0.005
-    gamma: float = 0.99
-    train_freq: int = 1
-    gradient_steps: int = 1
     policy_delay: int = 2
     target_policy_noise: float = 0.2
     target_noise_clip: float = 0.5
     action_noise_sigma: float = 0.0
     net_arch: tuple[int, ...] = (400, 300)
-
-    def __post_init__(self) -> None:
-        _check_positive(self, "learning_rate", "buffer_size", "batch_size", "train_freq",
-                        "policy_delay")
-        _check_unit(self, "gamma", "tau")
-        object.__setattr__(self, "net_arch", tuple(int(x) for x in self.net_arch))
-
-    def sb3_kwargs(self) -> dict[str, Any]:
-        """Keyword arguments of ``stable_baselines3.TD3`` (without the action noise object)."""
-        return {
-            "learning_rate": _lr(self.learning_rate, self.lr_schedule),
-            "buffer_size": self.buffer_size, "learning_starts": self.learning_starts,
-            "batch_size": self.batch_size, "tau": self.tau, "gamma": self.gamma,
-            "train_freq": self.train_freq, "gradient_steps": self.gradient_steps,
-            "policy_delay": self.policy_delay, "target_policy_noise": self.target_policy_noise,
-            "target_noise_clip": self.target_noise_clip,
-            "policy_kwargs": {"net_arch": list(self.net_arch)},
-        }
-
-    def rollout_steps(self, n_envs: int) -> int:
-        return self.train_freq * n_envs
 
 
 AlgoHyperParams = PPOHyperParams | A2CHyperParams | SACHyperParams | TD3HyperParams
