@@ -103,7 +103,7 @@ def advance_interval(
 def _advance_group(
     state: State, headway_m: np.ndarray, params: Params, n: int, reward: RewardKind
 ) -> tuple[State, np.ndarray, np.ndarray, np.ndarray, StepOutput]:
-    """``n`` dynamics steps with the headway held: one :func:`headway.dynamics.advance` call
+    """``n`` dynamics steps with the headway held: one :func:`headway.core.dynamics.advance` call
     (the step kernel with reused buffers, no per-step Python objects)."""
     state, totals, last = advance(state, np.ascontiguousarray(headway_m, dtype=float), params, n)
     ttt, dsum = totals.ttt_veh_s, totals.density_sum_vpm

@@ -72,7 +72,8 @@ BUDGETS: dict[str, Budget] = {
         # 16 environments and a constant learning rate: at 30k decisions these trained better
         # policies on all three Table 1 networks than the fast preset's 32 environments with a
         # linearly decaying rate (tuned for 300k decisions); figures in docs/benchmarks.md.
-        notes="minutes-scale: 30k decisions per training run instead of the paper's 400k",
+        notes=("minutes-scale: 30k decisions per training run, where the paper trains 4M time "
+               "steps (Training details)"),
     ),
     "paper": Budget(
         name="paper", seeds=5,
@@ -80,8 +81,9 @@ BUDGETS: dict[str, Budget] = {
         hp="paper", mu_values=MU_VALUES, alpha_values=ALPHA_VALUES, cma_budget=6000,
         constant_budget=300, gif_frames=60, eval_freq=50_000,
         notes=("the paper's step counts: 4M environment steps (Braess) and 10M (8-link) per "
-               "training run with its PPO settings; about 2 h per Braess run at the 610 steps/s "
-               "measured for --hp paper, so meant for --jobs on a large machine or --backend ray"),
+               "training run with its PPO settings; hours per run at the --hp paper throughput of "
+               "docs/benchmarks.md (benchmarks/bench_training.py), so meant for --jobs on a large "
+               "machine or --backend ray"),
     ),
 }
 

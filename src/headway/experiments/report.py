@@ -202,7 +202,7 @@ def _mu_finding(entries: list[dict[str, Any]]) -> str:
     g = _trend([e["learned_vs_uniform_pct"][0] for e in entries])
     lo = min(e["uniform"] for e in entries)
     hi = max(e["uniform"] for e in entries)
-    spread = 100.0 * (hi - lo) / lo if lo > 0 else float("nan")
+    spread = -improvement_pct(hi, lo)  # how much higher the highest is [%]
     text = (
         "Paper: TTT decreases and the improvement grows as μ increases. Ours: rank "
         f"correlation of learned TTT with μ = {t:+.2f} ({'agrees' if t < 0 else 'disagrees'}), "

@@ -122,12 +122,15 @@ class _OnPolicyArguments(_SB3Arguments):
     learning_rate: float = 3e-4
     lr_schedule: Literal["constant", "linear"] = "constant"
     n_steps: int = 2048
+    """Environment steps (decisions) per environment between two updates [steps]."""
     gamma: float = 0.99
     gae_lambda: float = 0.95
     ent_coef: float = 0.0
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
+    """Gradients are clipped to this global norm [-]."""
     net_arch: tuple[int, ...] = (64, 64)
+    """Hidden layer widths of the policy and value networks [units]."""
     log_std_init: float = 0.0
 
 
@@ -168,12 +171,18 @@ class _OffPolicyArguments(_SB3Arguments):
     learning_rate: float = 3e-4
     lr_schedule: Literal["constant", "linear"] = "constant"
     buffer_size: int = 1_000_000
+    """Replay buffer capacity [transitions]."""
     learning_starts: int = 100
+    """Environment steps before learning starts [steps]."""
     batch_size: int = 256
+    """Transitions per gradient step."""
     tau: float = 0.005
+    """Soft target-network update coefficient [-]."""
     gamma: float = 0.99
     train_freq: int = 1
+    """Environment steps per environment between two learning phases [steps]."""
     gradient_steps: int = 1
+    """Gradient steps per learning phase."""
 
 
 @dataclass(frozen=True)
