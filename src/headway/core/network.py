@@ -95,13 +95,12 @@ class Network:
         lidx = s.link_index
         nidx = {n.id: i for i, n in enumerate(s.nodes)}
         L = len(s.links)
-        arr = lambda f: np.array([f(lk) for lk in s.links], dtype=float)  # noqa: E731
         link_cells = np.array([lk.cells for lk in s.links], dtype=np.int64)
         first_cell = np.concatenate([[0], np.cumsum(link_cells)[:-1]]).astype(np.int64)
         K = int(link_cells.sum())
         cell_link = np.repeat(np.arange(L), link_cells)
         cell_index_in_link = np.arange(K) - first_cell[cell_link]
-        length = arr(lambda lk: lk.length_m)
+        length = np.array([lk.length_m for lk in s.links], dtype=float)
         cell_length = length[cell_link] / link_cells[cell_link]
 
         paths: list[tuple[int, ...]] = []
