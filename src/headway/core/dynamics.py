@@ -35,7 +35,7 @@ from headway.core.kernel import (
 )
 from headway.core.params import Params, as_params
 from headway.core.scenario import Scenario
-from headway.core.state import IntervalTotals, State, StepOutput
+from headway.core.state import IntervalTotals, Outputs, State, StepOutput
 
 __all__ = [
     "HeadwayPolicy",
@@ -223,29 +223,20 @@ class Summary:
         return {k: float(getattr(self, k)) for k in self.__dataclass_fields__}
 
 
-@dataclass(frozen=True, eq=False)
-class Rollout:
-    """Per-step series of a batch of simulations. Arrays are (T, B, ...) with T steps."""
+@dataclass(slots=True, eq=False)
+class Rollout(Outputs):
+    """Per-step series of a batch of simulations: every field of :class:`Outputs` with a
+    leading (T,) axis of steps, e.g. ``ttt_veh_s`` (T, B), ``cell_density_vpm`` (T, B, K);
+    the per-cell and per-path series are empty (size 0 on their last axis) when the rollout
+    did not record cells. Read-only by convention."""
 
     params: Params
     headway_m: np.ndarray
     """(T, B, L) AV headway applied [m]."""
-    ttt_veh_s: np.ndarray
-    density_sum_vpm: np.ndarray
-    vehicles_entered: np.ndarray
-    vehicles_exited: np.ndarray
-    vehicles_in_network: np.ndarray
-    vehicles_queued: np.ndarray
-    cell_av_veh: np.ndarray
-    cell_human_veh: np.ndarray
-    cell_density_vpm: np.ndarray
-    cell_critical_density_vpm: np.ndarray
-    cell_outflow_vps: np.ndarray
-    cell_latency_s: np.ndarray
-    path_latency_s: np.ndarray
     path_share: np.ndarray
     """(T, B, 2, P) route shares used for the demand of each step [0-1]."""
     vehicles_initial: np.ndarray
+    """(B,) vehicles on links and queued at the start [veh]."""
     final_state: State
 
     def summary(self, index: int = 0) -> Summary:

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["STATE_FIELDS", "IntervalTotals", "State", "StepOutput"]
+__all__ = ["STATE_FIELDS", "IntervalTotals", "Outputs", "State", "StepOutput"]
 
 
 @dataclass(slots=True, eq=False)
@@ -60,8 +60,10 @@ def _per_state_sum(a: np.ndarray) -> np.ndarray:
 
 
 @dataclass(slots=True, eq=False)
-class StepOutput:
-    """What one step produced. Per-state metrics have shape (B,), per-cell (B, K).
+class Outputs:
+    """The quantities a simulation step produces: per-state metrics of shape (B,), per-cell
+    (B, K), per-path (B, P). A :class:`StepOutput` holds one step's; a
+    :class:`headway.core.dynamics.Rollout` the series of every step, with a leading (T,) axis.
 
     Cell quantities describe the state at the start of the step, from which the flows were
     computed; the metrics ``vehicles_in_network``, ``vehicles_queued`` and ``ttt_veh_s`` the
@@ -77,20 +79,31 @@ class StepOutput:
     vehicles_exited: np.ndarray
     """(B,) vehicles that reached their destination during the step [veh]."""
     vehicles_in_network: np.ndarray
+    """(B,) vehicles on links at the end of the step [veh]."""
     vehicles_queued: np.ndarray
+    """(B,) vehicles waiting at the origins at the end of the step [veh]."""
     cell_av_veh: np.ndarray
+    """(B, K) AVs in the cell [veh]."""
     cell_human_veh: np.ndarray
+    """(B, K) human-driven vehicles in the cell [veh]."""
     cell_density_vpm: np.ndarray
+    """(B, K) density [veh/m]."""
     cell_critical_density_vpm: np.ndarray
+    """(B, K) critical density, paper eq. 1 (clamped below jam) [veh/m]."""
     cell_outflow_vps: np.ndarray
     """(B, K) flow leaving the cell during the step [veh/s]."""
     cell_latency_s: np.ndarray
     """(B, K) cell latency, paper eq. 4 [s]."""
     path_latency_s: np.ndarray
     """(B, P) path latency, paper eq. 5 [s]."""
+
+
+@dataclass(slots=True, eq=False)
+class StepOutput(Outputs):
+    """What one step produced (:class:`Outputs`), and the headways it applied."""
+
     headway_applied_m: np.ndarray
     """(B, L) AV headway actually applied after clipping [m]."""
-
 
 
 @dataclass(slots=True, eq=False)
