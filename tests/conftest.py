@@ -3,12 +3,12 @@
 Strategies (importable as ``from conftest import ...``; pytest puts ``tests/`` on the path):
 
 - :func:`scenario_dicts`: random small *valid* scenario documents (the dict form of a TOML
-  file, for :func:`headway.scenario.parse_scenario`): 2-5 nodes in a layered DAG, 2-7 links,
+  file, for :func:`headway.core.parse.parse_scenario`): 2-5 nodes in a layered DAG, 2-7 links,
   both link models (CTM cells and ``dt_s`` chosen to satisfy CFL for the free-flow and the
   backward wave speeds), 1-2 OD pairs, random piecewise-linear demand up to rates that saturate
   every link, initial vehicles up to storage, rationality mu from 0 to 5, degenerate
   (jam-spacing) minimum AV headways included.
-- :func:`random_scenario`: the same, parsed into a :class:`headway.scenario.Scenario`.
+- :func:`random_scenario`: the same, parsed into a :class:`headway.core.scenario.Scenario`.
 - :func:`headway_schedule`: a (T, B, L) AV-headway schedule [m] for a scenario, different per
   batch member and per step, with values outside the bounds (which the dynamics clips).
 - :func:`scenario_cases`: a scenario with a batch setup (schedule, demand and vehicle scales).

@@ -27,7 +27,7 @@ from headway.core.spec import CRITICAL_DENSITY_MARGIN
     ("lanes", "alpha", "beta_a", "beta_h", "expected"),
     [
         # braess-paper links 0 and 3 at the paper's AV share 0.8 and the minimum headway
-        # (DESIGN §3: 2.86 veh/m): 4 / (0.8 * 1 + 0.2 * 3) = 4 / 1.4.
+        # (docs/model.md: 2.86 veh/m): 4 / (0.8 * 1 + 0.2 * 3) = 4 / 1.4.
         (4.0, 0.8, 1.0, 3.0, 4.0 / 1.4),
         # ... all-AV at 1 m: the degenerate point n_c = jam = 4 veh/m.
         (4.0, 1.0, 1.0, 3.0, 4.0),

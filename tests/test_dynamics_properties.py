@@ -1,5 +1,5 @@
 """Property tests of the batched dynamics over random networks, scenarios and headways, and its
-determinism, batch independence and purity (DESIGN §1, §5).
+determinism, batch independence and purity (docs/model.md).
 
 Invariants checked after every step (relative tolerance 1e-9 where round-off enters):
 vehicles conserved (initial + entered == exited + in network + queued, also per path and

@@ -58,13 +58,14 @@ def test_atomic_writes_honour_the_umask(tmp_path: Path, umask: int) -> None:
 
 def _repository_text() -> dict[Path, str]:
     files = [*REPO.glob("src/**/*.py"), *REPO.glob("docs/*.md"), REPO / "README.md",
-             *(builtin_path(n) for n in builtin_names())]
+             *REPO.glob("benchmarks/*.py"), *(builtin_path(n) for n in builtin_names()),
+             *(f for f in REPO.glob("tests/*.py") if f.name != "test_house.py")]
     return {f: f.read_text(encoding="utf-8") for f in files}
 
 
 def test_no_text_cites_documents_outside_the_repository() -> None:
-    """Sources, docs, README and the built-in scenarios cite docs/ pages, never the design
-    notes that are not in the repository ("DESIGN §n", DESIGN.md)."""
+    """Sources, docs, README, tests, benchmarks and the built-in scenarios cite docs/ pages,
+    never the design notes that are not in the repository ("DESIGN §n", DESIGN.md)."""
     hits = [f"{f.relative_to(REPO)}:{t[:m.start()].count(chr(10)) + 1}"
             for f, t in _repository_text().items()
             for m in re.finditer(r"DESIGN(\.md| §)", t)]

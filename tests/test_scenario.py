@@ -369,7 +369,8 @@ def test_demand_profile_is_piecewise_linear() -> None:
 
 
 def test_braess_paper_demand_profile(braess_paper) -> None:
-    """DESIGN §3: 0 at step 0, rising linearly to 250 veh/s at step 50, 0 at step 100 and after."""
+    """braess-paper's demand (the authors' notebook, docs/model.md): 0 at step 0, rising
+    linearly to 250 veh/s at step 50, 0 at step 100 and after."""
     p = make_params(braess_paper)
     dem = p.demand_vps[:, 0]
     assert dem.shape == (braess_paper.simulation.horizon_steps + 1,)
