@@ -1,0 +1,424 @@
+"""Run folders: what ``headway simulate SCENARIO --out DIR`` writes, read back for the viewer.
+
+A run folder holds (``docs/viewer.md``):
+
+- ``summary.json``: the run's totals (a JSON object).
+- ``scenario.toml`` (with its CSV tables, if any): exactly the scenario that was simulated.
+- ``links.csv`` or ``links.parquet``: one row per recorded step and cell, columns
+  :data:`LINK_COLUMNS` (vehicles at the end of the step; flows during it). Large runs may record
+  every n-th step only.
+- ``network.csv``: one row per step, columns :data:`NETWORK_COLUMNS`.
+
+All quantities are SI (m, s, veh), except TTT in veh·h as its column name says.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from headway.io import atomic_write_bytes, atomic_write_json, atomic_write_text
+from headway.scenario import Scenario, ScenarioError, load_scenario, scenario_to_toml
+
+__all__ = [
+    "LINK_COLUMNS",
+    "NETWORK_COLUMNS",
+    "LinkSeries",
+    "NetworkSeries",
+    "RunFolder",
+    "RunFolderError",
+    "check_same_network",
+    "read_run_folder",
+    "write_run_folder",
+]
+
+
+class RunFolderError(ValueError):
+    """A folder that is not a readable run; the message names the file and the reason."""
+
+
+@dataclass(frozen=True, eq=False)
+class LinkSeries:
+    """Per-cell series of a run: arrays (F, C) for F recorded steps and C cells, the cells in
+    scenario link order and, within a link, from its upstream end (cell 0) downstream."""
+
+    step: np.ndarray
+    """(F,) recorded step numbers, increasing."""
+    time_s: np.ndarray
+    """(F,) simulated time of each recorded step [s]."""
+    av_veh: np.ndarray
+    """Autonomous vehicles in the cell [veh]."""
+    human_veh: np.ndarray
+    """Human-driven vehicles in the cell [veh]."""
+    density_vpm: np.ndarray
+    """Density of all lanes [veh/m]."""
+    critical_density_vpm: np.ndarray
+    """Critical density (paper eq. 1) [veh/m]."""
+    flow_vps: np.ndarray
+    """Outflow of the cell [veh/s]."""
+    speed_mps: np.ndarray
+    """Mean speed [m/s]."""
+    latency_s: np.ndarray
+    """Cell latency (paper eq. 4) [s]."""
+    av_headway_m: np.ndarray
+    """AV space headway applied on the link [m]."""
+    av_share: np.ndarray
+    """AV fraction of the vehicles in the cell [0-1]; NaN where the cell is empty."""
+
+    @property
+    def num_frames(self) -> int:
+        """F, the number of recorded steps."""
+        return int(self.step.shape[0])
+
+
+@dataclass(frozen=True, eq=False)
+class NetworkSeries:
+    """Network totals per step, arrays (T,)."""
+
+    step: np.ndarray
+    """Step numbers, increasing."""
+    time_s: np.ndarray
+    """Simulated time [s]."""
+    ttt_so_far_veh_h: np.ndarray
+    """Total travel time accumulated up to and including this step [veh·h]."""
+    vehicles_in_network: np.ndarray
+    """Vehicles on links [veh]."""
+    vehicles_queued: np.ndarray
+    """Vehicles waiting at origins [veh]."""
+    vehicles_entered: np.ndarray
+    """Vehicles that entered during the step [veh]."""
+    vehicles_exited: np.ndarray
+    """Vehicles that reached their destination during the step [veh]."""
+
+
+#: Columns of ``links.csv`` / ``links.parquet`` (``link`` is text, ``step``/``cell`` integers).
+LINK_COLUMNS: tuple[str, ...] = ("step", "time_s", "link", "cell") + tuple(
+    f.name for f in fields(LinkSeries) if f.name not in ("step", "time_s")
+)
+#: Columns of ``network.csv``.
+NETWORK_COLUMNS: tuple[str, ...] = tuple(f.name for f in fields(NetworkSeries))
+_INT_COLUMNS = frozenset({"step", "cell"})
+_TEXT_COLUMNS = frozenset({"link"})
+
+
+@dataclass(frozen=True, eq=False)
+class RunFolder:
+    """One run read from its folder."""
+
+    path: Path
+    scenario: Scenario
+    summary: dict[str, Any]
+    links: LinkSeries
+    network: NetworkSeries
+
+    @property
+    def label(self) -> str:
+        """A short name for the run: its folder's name."""
+        return self.path.resolve().name or str(self.path)
+
+    @property
+    def cell_link(self) -> np.ndarray:
+        """(C,) link index of every cell."""
+        return cell_layout(self.scenario)[0]
+
+    @property
+    def cell_in_link(self) -> np.ndarray:
+        """(C,) index of every cell within its link (0 = upstream end)."""
+        return cell_layout(self.scenario)[1]
+
+
+def cell_layout(scenario: Scenario) -> tuple[np.ndarray, np.ndarray]:
+    """(cell_link, cell_in_link) arrays (C,) of a scenario's cells, in link order."""
+    cells = np.array([lk.cells for lk in scenario.links], dtype=np.int64)
+    cell_link = np.repeat(np.arange(cells.size), cells)
+    starts = np.concatenate([[0], np.cumsum(cells)[:-1]])
+    return cell_link, np.arange(cell_link.size) - starts[cell_link]
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+def read_run_folder(path: Path | str) -> RunFolder:
+    """Read a run folder (see the module docstring).
+
+    Raises:
+        RunFolderError: not a folder, a missing file, a malformed table or one that does not
+            match the scenario (unknown link, cell out of range, a missing or repeated row).
+    """
+    path = Path(path)
+    if not path.is_dir():
+        raise RunFolderError(f"{path}: not a run folder (no such directory)")
+    links_file = path / "links.parquet"
+    if not links_file.is_file():
+        links_file = path / "links.csv"
+    missing = [n for n in ("summary.json", "scenario.toml", "network.csv") if not (path / n).is_file()]
+    if not links_file.is_file():
+        missing.append("links.csv or links.parquet")
+    if missing:
+        raise RunFolderError(
+            f"{path}: not a run folder: no {', '.join(missing)} "
+            "(`headway simulate SCENARIO --out DIR` writes one)"
+        )
+    try:
+        scenario = load_scenario(path / "scenario.toml")
+    except ScenarioError as exc:
+        raise RunFolderError(str(exc)) from None
+    summary = _read_summary(path / "summary.json")
+    links = _link_series(links_file, _read_table(links_file, LINK_COLUMNS), scenario)
+    network = _network_series(path / "network.csv", _read_table(path / "network.csv", NETWORK_COLUMNS))
+    return RunFolder(path=path, scenario=scenario, summary=summary, links=links, network=network)
+
+
+def _read_summary(path: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RunFolderError(f"{path}: not readable JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise RunFolderError(f"{path}: expected a JSON object, got {type(data).__name__}")
+    return data
+
+
+def _read_table(path: Path, columns: Sequence[str]) -> dict[str, Any]:
+    """The named columns of a CSV or Parquet table, numbers as float64 (int64 for ``step`` and
+    ``cell``); the text column ``link`` as a pair (distinct values, (rows,) index into them).
+    Extra columns are ignored."""
+    if path.suffix == ".parquet":
+        raw = _read_parquet(path, columns)
+    else:
+        raw = _read_csv(path, columns)
+    out: dict[str, Any] = {}
+    for name in columns:
+        values = raw[name]
+        if name in _TEXT_COLUMNS:
+            out[name] = values if isinstance(values, tuple) else _distinct(values)
+            continue
+        arr = _numbers(path, name, values)
+        if name in _INT_COLUMNS:
+            if not np.all(np.isfinite(arr)) or np.any(arr != np.round(arr)):
+                bad = int(np.flatnonzero(~np.isfinite(arr) | (arr != np.round(arr)))[0])
+                raise RunFolderError(f"{path}: row {bad + 1}: {name} must be an integer")
+            arr = arr.astype(np.int64)
+        elif np.any(np.isinf(arr)):
+            bad = int(np.flatnonzero(np.isinf(arr))[0])
+            raise RunFolderError(f"{path}: row {bad + 1}: {name} is infinite")
+        out[name] = arr
+    return out
+
+
+def _distinct(values: Sequence[str]) -> tuple[list[str], np.ndarray]:
+    names, inverse = np.unique(np.asarray(values, dtype=object).astype(str), return_inverse=True)
+    return [str(n) for n in names], inverse.reshape(-1)
+
+
+def _numbers(path: Path, name: str, values: Any) -> np.ndarray:
+    try:
+        return np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError):
+        pass
+    for i, v in enumerate(values):  # find the first bad value to name its row
+        try:
+            float(v)
+        except (TypeError, ValueError):
+            raise RunFolderError(f"{path}: row {i + 1}: {name}: not a number: {v!r}") from None
+    raise RunFolderError(f"{path}: column {name}: not numbers")  # pragma: no cover
+
+
+def _read_csv(path: Path, columns: Sequence[str]) -> dict[str, list[str]]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise RunFolderError(f"{path}: not readable UTF-8 text ({exc})") from None
+    rows = csv.reader(io.StringIO(text))
+    header = next(rows, None)
+    if header is None:
+        raise RunFolderError(f"{path}: empty file")
+    absent = [c for c in columns if c not in header]
+    if absent:
+        raise RunFolderError(f"{path}: no column {', '.join(absent)} (header: {','.join(header)})")
+    body = list(rows)
+    if not body:
+        raise RunFolderError(f"{path}: no rows")
+    width = len(header)
+    for i, r in enumerate(body):
+        if len(r) != width:
+            raise RunFolderError(f"{path}: line {i + 2}: {len(r)} fields, the header has {width}")
+    cols = list(zip(*body, strict=True))
+    return {c: list(cols[header.index(c)]) for c in columns}
+
+
+def _read_parquet(path: Path, columns: Sequence[str]) -> dict[str, Any]:
+    try:
+        import pyarrow.parquet as pq
+    except ImportError:
+        raise RunFolderError(
+            f"{path}: reading Parquet needs the pyarrow package (pip install pyarrow)"
+        ) from None
+    try:
+        schema = pq.read_schema(path)
+        absent = [c for c in columns if c not in schema.names]
+        if absent:
+            raise RunFolderError(f"{path}: no column {', '.join(absent)}")
+        table = pq.read_table(path, columns=list(columns))
+    except RunFolderError:
+        raise
+    except Exception as exc:  # pyarrow raises several types for a corrupt file
+        raise RunFolderError(f"{path}: not a readable Parquet file ({exc})") from None
+    if table.num_rows == 0:
+        raise RunFolderError(f"{path}: no rows")
+    out: dict[str, Any] = {}
+    for c in columns:
+        col = table.column(c).combine_chunks()
+        if c in _TEXT_COLUMNS:
+            # Dictionary-encoded in Arrow: distinct ids and row indices without Python strings.
+            enc = col.cast("string").dictionary_encode()
+            out[c] = ([str(v) for v in enc.dictionary.to_pylist()],
+                      enc.indices.to_numpy(zero_copy_only=False).astype(np.int64))
+        else:
+            out[c] = col.to_numpy(zero_copy_only=False)
+    return out
+
+
+def _link_series(path: Path, t: dict[str, Any], scenario: Scenario) -> LinkSeries:
+    link_index = {lk.id: i for i, lk in enumerate(scenario.links)}
+    cells = np.array([lk.cells for lk in scenario.links], dtype=np.int64)
+    base = np.concatenate([[0], np.cumsum(cells)[:-1]])
+    names, inverse = t["link"]
+    lookup = np.array([link_index.get(n, -1) for n in names], dtype=np.int64)
+    if np.any(lookup < 0):
+        k = int(np.flatnonzero(lookup < 0)[0])
+        row = int(np.flatnonzero(inverse == k)[0])
+        raise RunFolderError(f"{path}: row {row + 1}: link {names[k]!r} is not in scenario.toml")
+    li = lookup[inverse]
+    cell = t["cell"]
+    out_of_range = (cell < 0) | (cell >= cells[li])
+    if np.any(out_of_range):
+        row = int(np.flatnonzero(out_of_range)[0])
+        raise RunFolderError(
+            f"{path}: row {row + 1}: link {names[inverse[row]]!r} has {cells[li[row]]} cell(s), "
+            f"got cell {cell[row]}"
+        )
+    col = base[li] + cell
+    steps, frame = np.unique(t["step"], return_inverse=True)
+    F, C = steps.size, int(cells.sum())
+    count = np.zeros((F, C), dtype=np.int64)
+    np.add.at(count, (frame, col), 1)
+    if np.any(count != 1):
+        f, c = (int(v[0]) for v in np.nonzero(count != 1))
+        lid = scenario.links[int(np.searchsorted(base, c, side="right") - 1)].id
+        what = "no row" if count[f, c] == 0 else f"{count[f, c]} rows"
+        raise RunFolderError(
+            f"{path}: {what} for step {steps[f]}, link {lid!r}, cell {c - base[link_index[lid]]} "
+            "(every recorded step needs one row per cell)"
+        )
+    time_s = np.empty(F)
+    time_s[frame] = t["time_s"]
+    values = {}
+    for f in fields(LinkSeries):
+        if f.name in ("step", "time_s"):
+            continue
+        grid = np.empty((F, C))
+        grid[frame, col] = t[f.name]
+        values[f.name] = grid
+    return LinkSeries(step=steps, time_s=time_s, **values)
+
+
+def _network_series(path: Path, t: dict[str, np.ndarray]) -> NetworkSeries:
+    order = np.argsort(t["step"], kind="stable")
+    if np.any(np.diff(t["step"][order]) == 0):
+        raise RunFolderError(f"{path}: a step appears twice")
+    return NetworkSeries(**{name: t[name][order] for name in NETWORK_COLUMNS})
+
+
+def check_same_network(a: RunFolder, b: RunFolder) -> None:
+    """Raise :class:`RunFolderError` unless the two runs have the same nodes and links (ids,
+    ends, cells), so that their maps can be compared link by link."""
+    la, lb = a.scenario.links, b.scenario.links
+    where = f"{b.path} and {a.path} are runs of different networks"
+    if len(la) != len(lb):
+        raise RunFolderError(f"{where}: {len(lb)} links against {len(la)}")
+    for x, y in zip(la, lb, strict=True):
+        if (x.id, x.from_node, x.to_node, x.cells) != (y.id, y.from_node, y.to_node, y.cells):
+            raise RunFolderError(
+                f"{where}: link {y.id!r} {y.from_node}->{y.to_node} ({y.cells} cells) against "
+                f"link {x.id!r} {x.from_node}->{x.to_node} ({x.cells} cells)"
+            )
+    if sorted(n.id for n in a.scenario.nodes) != sorted(n.id for n in b.scenario.nodes):
+        raise RunFolderError(f"{where}: their node ids differ")
+
+
+# ----------------------------------------------------------------------------- writing
+
+
+def write_run_folder(
+    path: Path | str, scenario: Scenario, summary: dict[str, Any], links: LinkSeries,
+    network: NetworkSeries, links_format: str = "csv", header_comment: str = "",
+) -> None:
+    """Write a run folder that :func:`read_run_folder` reads back.
+
+    Args:
+        links_format: ``"csv"`` (``links.csv``) or ``"parquet"`` (``links.parquet``, needs
+            pyarrow).
+    """
+    if links_format not in ("csv", "parquet"):
+        raise ValueError(f"links_format must be csv or parquet, got {links_format!r}")
+    path = Path(path)
+    cell_link, cell_in_link = cell_layout(scenario)
+    F, C = links.num_frames, cell_link.size
+    if links.density_vpm.shape != (F, C):
+        raise ValueError(f"link series have shape {links.density_vpm.shape}, expected ({F}, {C})")
+    ids = np.array([lk.id for lk in scenario.links], dtype=object)
+    table: dict[str, np.ndarray] = {
+        "step": np.repeat(links.step, C), "time_s": np.repeat(links.time_s, C),
+        "link": np.tile(ids[cell_link], F), "cell": np.tile(cell_in_link, F),
+    }
+    for name in LINK_COLUMNS[4:]:
+        table[name] = getattr(links, name).reshape(-1)
+    atomic_write_text(path / "scenario.toml", scenario_to_toml(scenario, header_comment))
+    atomic_write_json(path / "summary.json", summary)
+    atomic_write_text(path / "network.csv", _csv(
+        {name: getattr(network, name) for name in NETWORK_COLUMNS}))
+    if links_format == "csv":
+        atomic_write_text(path / "links.csv", _csv(table))
+        (path / "links.parquet").unlink(missing_ok=True)
+    else:
+        atomic_write_bytes(path / "links.parquet", _parquet_bytes(table))
+        (path / "links.csv").unlink(missing_ok=True)
+
+
+def _cell_text(v: Any) -> str:
+    if isinstance(v, str):
+        return v
+    if isinstance(v, np.integer | int):
+        return str(int(v))
+    x = float(v)
+    return "nan" if math.isnan(x) else f"{x:.10g}"
+
+
+def _csv(table: dict[str, np.ndarray]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(table)
+    cols = [[_cell_text(v) for v in np.asarray(c).tolist()] for c in table.values()]
+    w.writerows(zip(*cols, strict=True))
+    return buf.getvalue()
+
+
+def _parquet_bytes(table: dict[str, np.ndarray]) -> bytes:
+    try:
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+    except ImportError:
+        raise RunFolderError("writing links.parquet needs the pyarrow package") from None
+    arrays = {k: pa.array(v.tolist() if k in _TEXT_COLUMNS else v) for k, v in table.items()}
+    buf = io.BytesIO()
+    pq.write_table(pa.table(arrays), buf, compression="zstd")
+    return buf.getvalue()
