@@ -9,8 +9,9 @@ compress well; ``--noise`` adds 5 % uniform noise per value to show the cost of 
 not (a real run lies in between).
 
 Prints: run-folder read time, page build time, page size, browser open time (navigation to the
-first drawn frame, over ``--repeat`` cold loads) and the drawing rate while playing at "every
-screen refresh" (frames drawn per second, mean and max draw time per frame).
+first drawn frame, over ``--repeat`` cold loads), the drawing rate while playing at "every
+screen refresh" (frames drawn per second, mean and max draw time per frame), and the full cost of
+one frame including rasterisation (each draw followed by a pixel read, which waits for it).
 
     nice -n 10 python benchmarks/bench_viewer.py [--noise] [--bits 8|16] [--keep DIR]
 
@@ -145,23 +146,17 @@ PLAY_JS = """async (ms) => {
   await new Promise((r) => setTimeout(r, ms));
   v.setPlaying(false);
   const dt = (performance.now() - t0) / 1000;
+  const n = 200, t1 = performance.now();
+  for (let i = 0; i < n; i++) v.drawNow((i * 7) % v.times.length);
   return {fps: v.stats.draws / dt, mean_ms: v.stats.drawMs / v.stats.draws,
-          max_ms: v.stats.maxDrawMs, frames: v.stats.draws};
+          max_ms: v.stats.maxDrawMs, frames: v.stats.draws,
+          raster_ms: (performance.now() - t1) / n};
 }"""
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--noise", action="store_true", help="5 %% noise on every value")
-    ap.add_argument("--bits", type=int, default=None, choices=(8, 16))
-    ap.add_argument("--repeat", type=int, default=3, help="cold page loads to time")
-    ap.add_argument("--play-s", type=float, default=5.0, help="seconds of playback to time")
-    ap.add_argument("--keep", type=Path, default=None, help="keep the run folder and page here")
-    args = ap.parse_args(argv)
-
+def run_benchmark(args: argparse.Namespace, work: Path) -> None:
     sc = chicago_scenario()
     series, network = synthetic_series(sc, args.noise)
-    work = args.keep or Path(tempfile.mkdtemp(prefix="bench-viewer-"))
     run_dir = work / "run"
     t = time.perf_counter()
     write_run_folder(run_dir, sc, {"ttt_veh_h": float(network.ttt_so_far_veh_h[-1])}, series,
@@ -189,6 +184,24 @@ def main(argv: list[str] | None = None) -> int:
           f"{b['ready_perf_s_median']:.2f} s)")
     print(f"playing: {b['fps']:.1f} frames/s drawn over {args.play_s:g} s ({b['frames']} frames), "
           f"draw {b['mean_ms']:.1f} ms mean, {b['max_ms']:.1f} ms max")
+    print(f"one frame drawn and rastered (pixels read back), mean of 200: {b['raster_ms']:.1f} ms "
+          f"(= {1000 / b['raster_ms']:.0f} frames/s at most)")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--noise", action="store_true", help="5 %% noise on every value")
+    ap.add_argument("--bits", type=int, default=None, choices=(8, 16))
+    ap.add_argument("--repeat", type=int, default=3, help="cold page loads to time")
+    ap.add_argument("--play-s", type=float, default=5.0, help="seconds of playback to time")
+    ap.add_argument("--keep", type=Path, default=None, help="keep the run folder and page here")
+    args = ap.parse_args(argv)
+
+    if args.keep is not None:
+        run_benchmark(args, args.keep)
+    else:
+        with tempfile.TemporaryDirectory(prefix="bench-viewer-") as work:
+            run_benchmark(args, Path(work))
     return 0
 
 

@@ -536,7 +536,13 @@
     const ctx = cv.getContext("2d");
     ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
     const mode = META.modes[api.mode], ri = ROW_INDEX[mode.row];
-    let vmax = mode.range[1], vmin = Math.min(0, mode.range[0]);
+    // Scaled to this cell's own values (both runs), from 0 or the legend's low end.
+    let vmin = Math.min(0, mode.range[0]), vmax = -Infinity;
+    for (const run of api.runs) for (let f = 0; f < run.F; f++) {
+      const v = run.row(ri, cell, f);
+      if (v > vmax) vmax = v;
+    }
+    if (!(vmax > vmin)) vmax = mode.range[1];
     const t0 = api.times[0], t1 = api.times[api.times.length - 1] || 1;
     const X = (t) => 4 + ((t - t0) / (t1 - t0 || 1)) * (w - 8), Y = (v) => h - 14 - ((v - vmin) / (vmax - vmin || 1)) * (h - 22);
     ctx.strokeStyle = "#d5d9de"; ctx.lineWidth = 1; ctx.strokeRect(4, 8, w - 8, h - 22);
@@ -547,7 +553,7 @@
       for (let f = 0; f < run.F; f += stride) {
         const v = run.row(ri, cell, f);
         if (Number.isNaN(v)) { started = false; continue; }
-        const xx = X(run.times[f]), yy = Y(Math.min(v, vmax * 1.05));
+        const xx = X(run.times[f]), yy = Y(v);
         if (started) ctx.lineTo(xx, yy); else { ctx.moveTo(xx, yy); started = true; }
       }
       ctx.stroke();
@@ -555,7 +561,7 @@
     const xx = X(api.times[api.tick]);
     ctx.strokeStyle = "#111"; ctx.beginPath(); ctx.moveTo(xx, 6); ctx.lineTo(xx, h - 12); ctx.stroke();
     ctx.fillStyle = "#5b6570"; ctx.font = "10.5px system-ui, sans-serif"; ctx.textBaseline = "bottom"; ctx.textAlign = "left";
-    ctx.fillText(`${mode.label} over time`, 4, h);
+    ctx.fillText(`${mode.label} over time (top: ${fmtShort(vmax)})`, 4, h);
   }
   function updateTip() {
     if (!api.focus) { tip.hidden = true; return; }
@@ -631,6 +637,13 @@
   api.setPlaying = setPlaying;
 
   // ------------------------------------------------------------------ test helpers
+  // Draw frame k now, and wait for the pixels (a 1-pixel read forces the canvas to raster):
+  // the full cost of one frame, for benchmarks.
+  api.drawNow = function (k) {
+    setTick(k);
+    render();
+    for (const m of api.maps) m.ctx.getImageData(0, 0, 1, 1);
+  };
   // Page coordinates of the middle of a cell's stroke on map i.
   api.cellPoint = function (i, linkId, cellInLink = 0) {
     const l = links.id.indexOf(String(linkId));
