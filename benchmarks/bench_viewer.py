@@ -13,7 +13,7 @@ first drawn frame, over ``--repeat`` cold loads), the drawing rate while playing
 screen refresh" (frames drawn per second, mean and max draw time per frame), and the full cost of
 one frame including rasterisation (each draw followed by a pixel read, which waits for it).
 
-    nice -n 10 python benchmarks/bench_viewer.py [--noise] [--bits 8|16] [--keep DIR]
+    nice -n 10 python benchmarks/bench_viewer.py [--noise] [--bits 8|16] [--runs 2] [--keep DIR]
 
 Needs pyarrow (links.parquet), playwright and /usr/bin/chromium.
 """
@@ -156,26 +156,29 @@ PLAY_JS = """async (ms) => {
 
 def run_benchmark(args: argparse.Namespace, work: Path) -> None:
     sc = chicago_scenario()
-    series, network = synthetic_series(sc, args.noise)
-    run_dir = work / "run"
+    t_write = t_read = 0.0
+    runs = []
+    for i in range(args.runs):
+        series, network = synthetic_series(sc, args.noise, seed=i)
+        run_dir = work / f"run{i + 1}"
+        t = time.perf_counter()
+        write_run_folder(run_dir, sc, {"ttt_veh_h": float(network.ttt_so_far_veh_h[-1])},
+                         series, network, links_format="parquet")
+        t_write += time.perf_counter() - t
+        t = time.perf_counter()
+        runs.append(read_run_folder(run_dir))
+        t_read += time.perf_counter() - t
     t = time.perf_counter()
-    write_run_folder(run_dir, sc, {"ttt_veh_h": float(network.ttt_so_far_veh_h[-1])}, series,
-                     network, links_format="parquet")
-    t_write = time.perf_counter() - t
-    t = time.perf_counter()
-    run = read_run_folder(run_dir)
-    t_read = time.perf_counter() - t
-    t = time.perf_counter()
-    page = build_viewer([run], ViewerOptions(bits=args.bits))
+    page = build_viewer(runs, ViewerOptions(bits=args.bits))
     t_build = time.perf_counter() - t
     html_path = work / "view.html"
     html_path.write_text(page.html, encoding="utf-8")
     size = html_path.stat().st_size
     links, cells = len(sc.links), series.density_vpm.shape[1]
     print(f"network: {links} links, {cells} cells, {len(sc.nodes)} nodes; {FRAMES} frames; "
-          f"series synthetic ({'noisy' if args.noise else 'smooth'})")
-    print(f"write run folder (parquet)   {t_write:7.2f} s")
-    print(f"read run folder              {t_read:7.2f} s")
+          f"series synthetic ({'noisy' if args.noise else 'smooth'}); {args.runs} run(s)")
+    print(f"write run folder(s) (parquet) {t_write:6.2f} s")
+    print(f"read run folder(s)           {t_read:7.2f} s")
     print(f"build page                   {t_build:7.2f} s")
     print(f"page size                    {size / 1e6:7.2f} MB  ({html_path})")
     b = measure_browser(html_path, args.repeat, args.play_s)
@@ -192,6 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--noise", action="store_true", help="5 %% noise on every value")
     ap.add_argument("--bits", type=int, default=None, choices=(8, 16))
+    ap.add_argument("--runs", type=int, default=1, choices=(1, 2), help="runs side by side")
     ap.add_argument("--repeat", type=int, default=3, help="cold page loads to time")
     ap.add_argument("--play-s", type=float, default=5.0, help="seconds of playback to time")
     ap.add_argument("--keep", type=Path, default=None, help="keep the run folder and page here")

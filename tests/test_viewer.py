@@ -11,16 +11,14 @@ import gzip
 import json
 import re
 import shutil
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 import typer
 from typer.testing import CliRunner
-from viewer_support import make_run
+from viewer_support import make_test_runs
 
-from headway import load_scenario
 from headway.cli_view import view
 from headway.viewer import (
     LINK_COLUMNS,
@@ -34,17 +32,7 @@ from headway.viewer.build import STORED, delta_code, quantise
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    root = tmp_path_factory.mktemp("runs")
-    sc = load_scenario("braess-paper")
-    bare = replace(sc, nodes=tuple(replace(n, x_m=None, y_m=None) for n in sc.nodes),
-                   link_index={})
-    return {
-        "uniform": make_run(root / "uniform", "braess-paper", "uniform"),
-        "minimum": make_run(root / "minimum", "braess-paper", "minimum"),
-        "highway": make_run(root / "highway", "braess-highway", "uniform", links_format="parquet"),
-        "two_route": make_run(root / "two-route", "two-route", "uniform"),
-        "bare": make_run(root / "bare", bare, "uniform"),
-    }
+    return make_test_runs(tmp_path_factory.mktemp("runs"))
 
 
 def csv_rows(path: Path) -> list[dict[str, str]]:

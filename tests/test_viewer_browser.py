@@ -11,13 +11,13 @@ import csv
 import math
 import os
 from collections.abc import Iterator
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from viewer_support import make_run
+from viewer_support import make_test_runs
 
 from headway import load_scenario
 from headway.viewer import ViewerOptions, read_run_folder, write_viewer
@@ -69,15 +69,7 @@ def load(ctx: Any, html: Path) -> Loaded:
 def pages(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """Run folders and their pages (16-bit values, so that hover values are precise)."""
     root = tmp_path_factory.mktemp("viewer")
-    sc = load_scenario("braess-paper")
-    bare = replace(sc, nodes=tuple(replace(n, x_m=None, y_m=None) for n in sc.nodes),
-                   link_index={})
-    runs = {
-        "uniform": make_run(root / "uniform", "braess-paper", "uniform"),
-        "minimum": make_run(root / "minimum", "braess-paper", "minimum"),
-        "highway": make_run(root / "highway", "braess-highway", "minimum", links_format="parquet"),
-        "bare": make_run(root / "bare", bare, "uniform"),
-    }
+    runs = make_test_runs(root)
     out = dict(runs)
     opts = ViewerOptions(bits=16)
     for name in ("uniform", "highway", "bare"):

@@ -6,6 +6,7 @@ a :class:`headway.Rollout` in the run-folder format of ``docs/viewer.md``.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -61,3 +62,22 @@ def make_run(
     summary = {"headway": headway, **result.summary().as_dict()}
     write_run_folder(folder, sc, summary, links, network, links_format=links_format)
     return folder
+
+
+def without_coordinates(scenario: Scenario) -> Scenario:
+    """The scenario with no node coordinates (the viewer lays such networks out itself)."""
+    nodes = tuple(replace(n, x_m=None, y_m=None) for n in scenario.nodes)
+    return replace(scenario, nodes=nodes, link_index={})
+
+
+def make_test_runs(root: Path) -> dict[str, Path]:
+    """The run folders the viewer tests use: braess-paper under the uniform and the minimum
+    headway (links.csv), braess-highway with CTM cells (links.parquet), two-route (another
+    network) and braess-paper without node coordinates."""
+    return {
+        "uniform": make_run(root / "uniform", "braess-paper", "uniform"),
+        "minimum": make_run(root / "minimum", "braess-paper", "minimum"),
+        "highway": make_run(root / "highway", "braess-highway", "minimum", links_format="parquet"),
+        "two_route": make_run(root / "two-route", "two-route", "uniform"),
+        "bare": make_run(root / "bare", without_coordinates(load_scenario("braess-paper"))),
+    }
