@@ -59,7 +59,7 @@ def test_read_csv_run_matches_the_file(runs: dict[str, Path]) -> None:
 
 
 def test_parquet_run_with_cells_reads_like_its_rollout(runs: dict[str, Path]) -> None:
-    pq = pytest.importorskip("pyarrow.parquet")
+    import pyarrow.parquet as pq  # a test dependency: the highway run is written as Parquet
     run = read_run_folder(runs["highway"])
     table = pq.read_table(runs["highway"] / "links.parquet").to_pydict()
     cells = [lk.cells for lk in run.scenario.links]

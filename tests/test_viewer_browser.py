@@ -183,7 +183,7 @@ def test_hovering_a_link_shows_the_value_links_csv_holds(
 
 
 def test_hovering_a_cell_of_a_ctm_link_shows_that_cell(browser: Any, pages: dict) -> None:
-    pq = pytest.importorskip("pyarrow.parquet")
+    import pyarrow.parquet as pq  # a test dependency: the highway run is written as Parquet
     t = pq.read_table(pages["highway"] / "links.parquet").to_pydict()
     sc = load_scenario(pages["highway"] / "scenario.toml")
     steps = sorted(set(t["step"]))
@@ -278,3 +278,45 @@ def test_play_advances_and_pause_stops(browser: Any, pages: dict) -> None:
     p.page.wait_for_timeout(200)
     assert p.eval("window.headwayViewer.tick") == tick
     assert math.isclose(float(p.page.locator("#hw-slider").input_value()), tick)
+
+
+def test_a_clicked_link_keeps_its_box_and_follows_the_clock(browser: Any, pages: dict) -> None:
+    rows = links_csv(pages["uniform"])
+    p = load(browser, pages["uniform.html"])
+    move_slider_to(p, 30)
+    pt = p.eval("window.headwayViewer.cellPoint(0, '1', 0)")
+    p.page.mouse.click(pt["x"], pt["y"])
+    p.page.mouse.move(5, 5)  # leaving the map does not close a clicked box
+    for step in (30, 31, 90):
+        if step != 30:
+            move_slider_to(p, step)
+        assert p.page.locator("#hw-tip").is_visible()
+        text = shown(p, "av_share")
+        assert abs(float(text) - rows[(step, "1", 0)]["av_share"] * 100) <= display_tolerance(
+            text, 100 / 65534)
+        assert f"t = 0:{step // 60:02d}:{step % 60:02d}" in p.page.locator(
+            "#hw-tip .hw-tip-sub").inner_text()
+    box = p.page.locator("#hw-maps canvas").bounding_box()
+    p.page.mouse.click(box["x"] + 3, box["y"] + 3)  # a click on no link closes it
+    p.settle()
+    assert p.page.locator("#hw-tip").is_hidden()
+
+
+def test_wheel_zooms_about_the_pointer_and_double_click_resets(browser: Any, pages: dict) -> None:
+    p = load(browser, pages["uniform.html"])
+    nodes = "() => window.headwayViewer.maps[0].P.map((q) => [q[0], q[1]])"
+    box = p.page.locator("#hw-maps canvas").bounding_box()
+    before = np.array(p.eval(nodes))
+    at = (round(box["x"] + box["width"] * 0.3), round(box["y"] + box["height"] * 0.6))
+    pointer = np.array([at[0] - box["x"], at[1] - box["y"]])  # in canvas coordinates
+    p.page.mouse.move(*at)
+    p.page.mouse.wheel(0, -400)
+    p.settle()
+    after = np.array(p.eval(nodes))
+    # Every node moved away from the pointer by one common factor > 1: a zoom about the pointer.
+    factor = np.linalg.norm(after - pointer, axis=1) / np.linalg.norm(before - pointer, axis=1)
+    assert factor.min() > 1.5 and np.ptp(factor) < 1e-3 * factor.mean()
+    np.testing.assert_allclose(after - pointer, factor.mean() * (before - pointer), atol=0.5)
+    p.page.mouse.dblclick(*at)
+    p.settle()
+    np.testing.assert_allclose(np.array(p.eval(nodes)), before, atol=1e-6)
