@@ -30,8 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from headway.scenario import parse_scenario
-from headway.viewer import (
+from headway.core.parse import parse_scenario
+from headway.viz.viewer import (
     LinkSeries,
     NetworkSeries,
     ViewerOptions,
@@ -39,7 +39,7 @@ from headway.viewer import (
     read_run_folder,
     write_run_folder,
 )
-from headway.viewer.browser import open_browser
+from headway.viz.viewer.browser import open_browser
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "uxsim" / "chicago-sketch"
 if not DATA.is_dir():

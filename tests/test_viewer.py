@@ -15,19 +15,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import typer
 from typer.testing import CliRunner
 from viewer_support import make_test_runs
 
-from headway.cli_view import view
-from headway.viewer import (
+from headway.cli.app import app
+from headway.viz.viewer import (
     LINK_COLUMNS,
     RunFolderError,
     ViewerOptions,
     build_viewer,
     read_run_folder,
 )
-from headway.viewer.build import STORED, delta_code, quantise
+from headway.viz.viewer.build import STORED, delta_code, quantise
 
 
 @pytest.fixture(scope="module")
@@ -240,9 +239,7 @@ def test_missing_coordinates_give_a_layout_and_a_note(runs: dict[str, Path]) -> 
 
 
 def _cli(args: list[str]) -> tuple[int, str, str]:
-    app = typer.Typer()
-    app.command()(view)
-    result = CliRunner().invoke(app, args)
+    result = CliRunner().invoke(app, ["view", *args])
     return result.exit_code, result.stdout, result.stderr
 
 

@@ -20,8 +20,8 @@ import pytest
 from viewer_support import make_test_runs
 
 from headway import load_scenario
-from headway.viewer import ViewerOptions, read_run_folder, write_viewer
-from headway.viewer.browser import browser_missing, open_browser
+from headway.viz.viewer import ViewerOptions, read_run_folder, write_viewer
+from headway.viz.viewer.browser import browser_missing, open_browser
 
 # After an input, the page draws on the next animation frame: wait for two.
 NEXT_FRAMES = "() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)))"

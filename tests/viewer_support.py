@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from headway import Rollout, load_scenario, make_params, rollout
-from headway.control import controller_from_spec
-from headway.scenario import Scenario
-from headway.viewer import LinkSeries, NetworkSeries, write_run_folder
+from headway.core.scenario import Scenario
+from headway.rl.specs import controller_from_spec
+from headway.viz.viewer import LinkSeries, NetworkSeries, write_run_folder
 
 
 def series_from_rollout(result: Rollout) -> tuple[LinkSeries, NetworkSeries]:
@@ -67,7 +67,7 @@ def make_run(
 def without_coordinates(scenario: Scenario) -> Scenario:
     """The scenario with no node coordinates (the viewer lays such networks out itself)."""
     nodes = tuple(replace(n, x_m=None, y_m=None) for n in scenario.nodes)
-    return replace(scenario, nodes=nodes, link_index={})
+    return scenario.with_changes(nodes=nodes)
 
 
 def make_test_runs(root: Path) -> dict[str, Path]:

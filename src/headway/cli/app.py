@@ -18,6 +18,7 @@ from headway.cli.errors import ErrorReportingGroup
 from headway.cli.experiments import paradox, reproduce
 from headway.cli.simulate import scenarios, simulate
 from headway.cli.train import train
+from headway.cli.view import view
 
 __all__ = ["app", "console", "main"]
 
@@ -37,6 +38,7 @@ app.command("evaluate")(evaluate)
 app.command("train")(train)
 app.command("paradox")(paradox)
 app.command("reproduce")(reproduce)
+app.command("view")(view)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -68,7 +68,7 @@ def screenshot(
 ) -> None:
     """Save a PNG of a viewer page at ``frame``, optionally with link ``pin`` clicked (its hover
     box kept open) and links coloured by ``mode`` (a label of the "colour by" list)."""
-    from headway.io import atomic_write_bytes
+    from headway.core.files import atomic_write_bytes
 
     with open_browser(width, height) as ctx:
         page = ctx.new_page()
@@ -86,7 +86,7 @@ def screenshot(
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m headway.viewer.browser PAGE.html OUT.png [--frame N] [--pin LINK]``."""
+    """``python -m headway.viz.viewer.browser PAGE.html OUT.png [--frame N] [--pin LINK]``."""
     import argparse
 
     ap = argparse.ArgumentParser(description="Screenshot of a headway viewer page.")

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from headway.io import atomic_write_text
+from headway.core.files import atomic_write_text
 
 from .run_folder import RunFolder, RunFolderError, cell_layout, check_same_network
 

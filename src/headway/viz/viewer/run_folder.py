@@ -25,8 +25,11 @@ from typing import Any
 
 import numpy as np
 
-from headway.io import atomic_write_bytes, atomic_write_json, atomic_write_text
-from headway.scenario import Scenario, ScenarioError, load_scenario, scenario_to_toml
+from headway.core.files import atomic_write_bytes, atomic_write_json, atomic_write_text
+from headway.core.parse import load_scenario
+from headway.core.scenario import Scenario
+from headway.core.spec import ScenarioError
+from headway.core.write import scenario_to_toml
 
 __all__ = [
     "LINK_COLUMNS",
@@ -322,12 +325,12 @@ def _link_series(path: Path, t: dict[str, Any], scenario: Scenario) -> LinkSerie
     time_s = np.empty(F)
     time_s[frame] = t["time_s"]
     values = {}
-    for f in fields(LinkSeries):
-        if f.name in ("step", "time_s"):
+    for field_ in fields(LinkSeries):
+        if field_.name in ("step", "time_s"):
             continue
         grid = np.empty((F, C))
-        grid[frame, col] = t[f.name]
-        values[f.name] = grid
+        grid[frame, col] = t[field_.name]
+        values[field_.name] = grid
     return LinkSeries(step=steps, time_s=time_s, **values)
 
 

@@ -1,7 +1,7 @@
 """``headway view RUN [RUN2] [--out FILE.html]``: the interactive run viewer (``docs/viewer.md``).
 
-The lead registers :func:`view` on the main typer app. Errors (a folder that is not a run, two
-runs of different networks, a malformed table) print one ``error: ...`` line and exit with 2.
+Errors (a folder that is not a run, two runs of different networks, a malformed table) print
+one ``error: ...`` line and exit with 2 (:mod:`headway.cli.errors`).
 """
 
 from __future__ import annotations
@@ -12,14 +12,10 @@ from typing import Annotated
 
 import typer
 
-from headway.viewer import RunFolderError, ViewerOptions, read_run_folder, write_viewer
+from headway.cli.errors import fail
+from headway.viz.viewer import RunFolderError, ViewerOptions, read_run_folder, write_viewer
 
 __all__ = ["view"]
-
-
-def _fail(message: str) -> typer.Exit:
-    print(f"error: {message}", file=sys.stderr)
-    return typer.Exit(2)
 
 
 def view(
@@ -38,15 +34,15 @@ def view(
     try:
         options = ViewerOptions(bits=bits)
     except ValueError as exc:
-        raise _fail(f"--bits: {exc}") from None
+        raise fail(f"--bits: {exc}") from None
     target = out if out is not None else run / "view.html"
     if target.exists() and target.is_dir():
-        raise _fail(f"--out: {target} is a directory")
+        raise fail(f"--out: {target} is a directory")
     try:
         runs = [read_run_folder(run)] + ([read_run_folder(run2)] if run2 is not None else [])
         page = write_viewer(runs, target, options)
     except RunFolderError as exc:
-        raise _fail(str(exc)) from None
+        raise fail(str(exc)) from None
     for note in page.notes:
         print(f"note: {note}", file=sys.stderr)
     size_mb = len(page.html.encode("utf-8")) / 1e6
