@@ -121,13 +121,12 @@ def test_paths_are_enumerated_once_per_scenario(monkeypatch: pytest.MonkeyPatch)
     import headway.core.validate as validate
 
     calls = []
-    real = validate.enumerate_paths
-    monkeypatch.setattr(validate, "enumerate_paths",
-                        lambda s, d: calls.append(d) or real(s, d))
+    real = validate.scenario_paths
+    monkeypatch.setattr(validate, "scenario_paths", lambda s: calls.append(s) or real(s))
     sc = load_scenario("braess8-paper")
     net = make_params(sc).network
-    assert len(calls) == len(sc.demand)
-    assert net.num_paths == sum(len(p) for p in sc.paths) > 0
+    assert len(calls) == 1
+    assert net.num_paths == sc.paths.num_paths > 0
 
 
 # ------------------------------------------------------------------------------ old runs

@@ -18,7 +18,6 @@ from headway.core.builtins import builtin_descriptions, builtin_names
 from headway.core.dynamics import initial_state, step
 from headway.core.params import make_params
 from headway.core.parse import load_scenario, parse_scenario
-from headway.core.paths import enumerate_paths
 from headway.core.spec import DemandSpec, ScenarioError
 
 SRC = "scenarios/bad.toml"
@@ -313,10 +312,10 @@ def test_parsed_values_and_defaults(minimal_dict) -> None:
 
 
 def test_path_order_is_by_free_flow_time(minimal_dict) -> None:
-    """enumerate_paths sorts by free-flow time: ab-bc (2000 m / 20) = 100 s before ac = 125 s
+    """Paths are sorted by free-flow time: ab-bc (2000 m / 20) = 100 s before ac = 125 s
     (it has 2500 m)."""
     sc = parse_scenario(minimal_dict, SRC)
-    paths = enumerate_paths(sc, sc.demand[0])
+    paths = sc.path_ids(0)
     fft = {lk.id: lk.length_m / lk.free_flow_speed_mps for lk in sc.links}
     times = [sum(fft[x] for x in p) for p in paths]
     assert times == sorted(times)
@@ -335,7 +334,7 @@ def test_auto_paths_k_shortest_keeps_parallel_links(minimal_dict, limit) -> None
     ]
     minimal_dict["route_choice"]["max_paths_per_od"] = limit
     sc = parse_scenario(minimal_dict, SRC)
-    assert enumerate_paths(sc, sc.demand[0]) == [(f"p{i}",) for i in range(limit)]
+    assert sc.path_ids(0) == [(f"p{i}",) for i in range(limit)]
 
 
 def test_auto_paths_k_shortest_in_a_braess_graph(braess_paper) -> None:
@@ -350,9 +349,9 @@ def test_auto_paths_k_shortest_in_a_braess_graph(braess_paper) -> None:
         return replace(braess_paper, demand=(d,), route_choice=rc, links=empty)
 
     # Free-flow times: 0-2 and 1-3 take 8000 / 30 s, 0-4-3 takes 9000 / 30 s.
-    assert enumerate_paths(limited(2), d) == [("0", "2"), ("1", "3")]
-    assert enumerate_paths(limited(1), d) == [("0", "2")]
-    assert enumerate_paths(limited(3), d) == [("0", "2"), ("1", "3"), ("0", "4", "3")]
+    assert limited(2).path_ids(0) == [("0", "2"), ("1", "3")]
+    assert limited(1).path_ids(0) == [("0", "2")]
+    assert limited(3).path_ids(0) == [("0", "2"), ("1", "3"), ("0", "4", "3")]
 
 
 def test_demand_profile_is_piecewise_linear() -> None:

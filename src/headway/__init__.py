@@ -12,7 +12,7 @@ from headway.core.dynamics import Rollout, Summary, advance, initial_state, roll
 from headway.core.network import Network
 from headway.core.params import Params, make_params
 from headway.core.parse import load_scenario
-from headway.core.paths import enumerate_paths
+from headway.core.paths import PathTable, k_shortest_paths
 from headway.core.scenario import Scenario
 from headway.core.spec import ScenarioError
 from headway.core.state import IntervalTotals, State, StepOutput
@@ -25,6 +25,7 @@ __all__ = [
     "IntervalTotals",
     "Network",
     "Params",
+    "PathTable",
     "Rollout",
     "Scenario",
     "ScenarioError",
@@ -33,7 +34,7 @@ __all__ = [
     "Summary",
     "advance",
     "builtin_names",
-    "enumerate_paths",
+    "k_shortest_paths",
     "initial_state",
     "load_scenario",
     "make_env",

@@ -94,6 +94,11 @@ def _meta_int(path: Path, meta: Mapping[str, str], tag: str, *, required: bool) 
         raise ValueError(f"{path}: metadata <{tag}> is not a number: {meta[tag]!r}") from None
 
 
+#: Column names of a link row, in the collection's standard order (its README).
+_NET_FIELDS = ("init_node", "term_node", "capacity", "length", "free_flow_time", "b", "power",
+               "speed", "toll", "link_type")
+
+
 def _strip_comment(line: str) -> str:
     return line.split("~", 1)[0].strip()
 
@@ -121,6 +126,7 @@ class TntpNetwork:
         toll: toll column, in the file's unit (not used by the assignment).
         link_type: link type column (int64).
         metadata: every ``<TAG> value`` pair of the header, tags upper-cased.
+        line: 1-based line number of each link row in the file (int64), for error messages.
     """
 
     path: Path
@@ -138,6 +144,7 @@ class TntpNetwork:
     toll: np.ndarray
     link_type: np.ndarray
     metadata: Mapping[str, str]
+    line: np.ndarray | None = None
 
     @property
     def num_links(self) -> int:
@@ -226,6 +233,7 @@ def read_tntp_network(path: str | Path) -> TntpNetwork:
     assert first_thru is not None and num_links is not None
 
     rows: list[list[float]] = []
+    line_numbers: list[int] = []
     for i in range(start, len(lines)):
         body = _strip_comment(lines[i])
         if not body:
@@ -237,16 +245,19 @@ def read_tntp_network(path: str | Path) -> TntpNetwork:
             raise _fail(path, i + 1, f"expected at least 7 fields, got {len(fields)}")
         if len(fields) > 10:
             raise _fail(path, i + 1, f"expected at most 10 fields, got {len(fields)}")
-        try:
-            values = [float(v) for v in fields]
-        except ValueError:
-            raise _fail(path, i + 1, f"non-numeric field in {body[:60]!r}") from None
+        values = []
+        for name, text in zip(_NET_FIELDS, fields, strict=False):
+            try:
+                values.append(float(text))
+            except ValueError:
+                raise _fail(path, i + 1, f"{name}: non-numeric value {text!r}") from None
         values += [0.0] * (10 - len(values))  # speed, toll, type are optional
         a, b_node = values[0], values[1]
         if a != int(a) or b_node != int(b_node):
             raise _fail(path, i + 1, "node ids must be integers")
-        if not (1 <= a <= num_nodes and 1 <= b_node <= num_nodes):
-            raise _fail(path, i + 1, f"node id outside 1..{num_nodes}")
+        for name, node in (("init_node", a), ("term_node", b_node)):
+            if not 1 <= node <= num_nodes:
+                raise _fail(path, i + 1, f"{name}: unknown node {node:g} (outside 1..{num_nodes})")
         if not all(np.isfinite(values)):
             raise _fail(path, i + 1, "non-finite value")
         if values[2] <= 0:
@@ -254,6 +265,7 @@ def read_tntp_network(path: str | Path) -> TntpNetwork:
         if values[4] < 0 or values[5] < 0 or values[6] < 0:
             raise _fail(path, i + 1, "free_flow_time, b and power must be non-negative")
         rows.append(values)
+        line_numbers.append(i + 1)
 
     if len(rows) != num_links:
         raise ValueError(f"{path}: <NUMBER OF LINKS> is {num_links} but {len(rows)} link rows read")
@@ -274,6 +286,7 @@ def read_tntp_network(path: str | Path) -> TntpNetwork:
         toll=_frozen(arr[:, 8].copy()),
         link_type=_frozen(arr[:, 9].astype(np.int64)),
         metadata=MappingProxyType(meta),
+        line=_frozen(np.array(line_numbers, dtype=np.int64)),
     )
 
 

@@ -16,6 +16,7 @@ from headway.cli.assign import assign
 from headway.cli.control import evaluate, optimize
 from headway.cli.errors import ErrorReportingGroup
 from headway.cli.experiments import paradox, reproduce
+from headway.cli.network_import import import_app
 from headway.cli.simulate import scenarios, simulate
 from headway.cli.train import train
 from headway.cli.view import view
@@ -39,6 +40,7 @@ app.command("train")(train)
 app.command("paradox")(paradox)
 app.command("reproduce")(reproduce)
 app.command("view")(view)
+app.add_typer(import_app, name="import")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["atomic_write_bytes", "atomic_write_json", "atomic_write_text", "csv_text",
-           "json_ready"]
+__all__ = ["atomic_write_bytes", "atomic_write_folder", "atomic_write_json", "atomic_write_text",
+           "csv_text", "json_ready"]
 
 
 def atomic_write_bytes(path: Path | str, data: bytes) -> None:
@@ -57,6 +57,35 @@ def _fsync_dir(folder: Path) -> None:
         pass
     finally:
         os.close(dir_fd)
+
+
+def atomic_write_folder(folder: Path | str, files: Mapping[str, str]) -> None:
+    """Create the folder ``folder`` holding ``files`` (name -> UTF-8 text) all at once: they are
+    written (through :func:`atomic_write_bytes`) into a temporary folder beside it, which is then
+    renamed, so an error leaves nothing behind. The folder honours the umask.
+
+    Raises:
+        FileExistsError: ``folder`` exists and is not an empty folder.
+    """
+    folder = Path(folder)
+    if folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
+        raise FileExistsError(f"{folder} exists and is not an empty folder")
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = folder.with_name(f".{folder.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    tmp.mkdir()  # mode 0o777 filtered by the umask, like any new folder
+    try:
+        for name, text in files.items():
+            atomic_write_bytes(tmp / name, text.encode("utf-8"))
+        if folder.exists():
+            folder.rmdir()
+        os.replace(tmp, folder)
+    except BaseException:
+        for child in tmp.iterdir() if tmp.exists() else ():
+            child.unlink(missing_ok=True)
+        if tmp.exists():
+            tmp.rmdir()
+        raise
+    _fsync_dir(folder.parent)
 
 
 def atomic_write_text(path: Path | str, text: str) -> None:

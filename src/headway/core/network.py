@@ -92,7 +92,6 @@ class Network:
     def from_scenario(cls, s: Scenario) -> Network:
         """Compile the index arrays of a scenario (its path sets were enumerated when it was
         validated)."""
-        lidx = s.link_index
         nidx = {n.id: i for i, n in enumerate(s.nodes)}
         L = len(s.links)
         link_cells = np.array([lk.cells for lk in s.links], dtype=np.int64)
@@ -110,8 +109,8 @@ class Network:
         for w, d in enumerate(s.demand):
             od_start.append(len(paths))
             od_names.append(f"{d.origin}->{d.destination}")
-            for ids in s.paths[w]:
-                paths.append(tuple(lidx[x] for x in ids))
+            for p in s.paths.od_paths(w):
+                paths.append(tuple(int(x) for x in s.paths.path(p)))
                 path_od.append(w)
 
         slots = _slots(paths, link_cells, first_cell, K)

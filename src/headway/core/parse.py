@@ -7,12 +7,12 @@ CLI can print one line and exit.
 
 from __future__ import annotations
 
-import math
 import tomllib
 from pathlib import Path
 from typing import Any
 
 from headway.core.builtins import builtin_names, builtin_path
+from headway.core.fields import read_ident, read_int, read_number, read_table
 from headway.core.scenario import Scenario
 from headway.core.spec import (
     DemandSpec,
@@ -22,6 +22,7 @@ from headway.core.spec import (
     ScenarioError,
     SimulationSpec,
 )
+from headway.core.tables import locate_row_error, resolve_tables
 
 __all__ = ["LINK_FIELDS", "load_scenario", "parse_scenario", "resolve_scenario"]
 
@@ -57,44 +58,6 @@ _DEMAND_FIELDS = frozenset(
 )
 
 
-def _num(src: str, where: str, value: Any, *, positive: bool = False, nonneg: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ScenarioError(src, where, f"expected a number, got {value!r}")
-    x = float(value)
-    if not math.isfinite(x):
-        raise ScenarioError(src, where, f"must be finite, got {value!r}")
-    if positive and x <= 0:
-        raise ScenarioError(src, where, f"must be > 0, got {value!r}")
-    if nonneg and x < 0:
-        raise ScenarioError(src, where, f"must be >= 0, got {value!r}")
-    return x
-
-
-def _int(src: str, where: str, value: Any, *, minimum: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ScenarioError(src, where, f"expected an integer, got {value!r}")
-    if value < minimum:
-        raise ScenarioError(src, where, f"must be >= {minimum}, got {value!r}")
-    return value
-
-
-def _table(src: str, where: str, value: Any, allowed: frozenset[str]) -> dict[str, Any]:
-    if not isinstance(value, dict):
-        raise ScenarioError(src, where, f"expected a table, got {type(value).__name__}")
-    unknown = sorted(set(value) - allowed)
-    if unknown:
-        raise ScenarioError(
-            src, f"{where}.{unknown[0]}" if where else unknown[0], "unknown field"
-        )
-    return value
-
-
-def _ident(src: str, where: str, value: Any) -> str:
-    if isinstance(value, bool) or not isinstance(value, str | int):
-        raise ScenarioError(src, where, f"expected a string or integer id, got {value!r}")
-    return str(value)
-
-
 def _require(src: str, where: str, raw: dict[str, Any], names: tuple[str, ...], reason: str) -> None:
     for name in names:
         if name not in raw:
@@ -106,7 +69,7 @@ def _endpoints(src: str, where: str, raw: dict[str, Any], keys: tuple[str, str],
     """The two node ids ``raw[keys[0]]``, ``raw[keys[1]]``, each a known node."""
     ends = {}
     for key in keys:
-        nid = _ident(src, f"{where}.{key}", raw[key])
+        nid = read_ident(src, f"{where}.{key}", raw[key])
         if nid not in nodes:
             raise ScenarioError(src, f"{where}.{key}", f"unknown node {nid!r}")
         ends[key] = nid
@@ -120,7 +83,7 @@ def parse_scenario(data: dict[str, Any], source: str = "<memory>") -> Scenario:
         ScenarioError: naming ``source``, the field and the reason.
     """
     src = source
-    _table(src, "", data, _TOP_FIELDS)
+    read_table(src, "", data, _TOP_FIELDS)
     name = data.get("name")
     if not isinstance(name, str) or not name:
         raise ScenarioError(src, "name", "required, a non-empty string")
@@ -131,7 +94,7 @@ def parse_scenario(data: dict[str, Any], source: str = "<memory>") -> Scenario:
     sim = _parse_simulation(src, data.get("simulation", {}))
     rc = _parse_route_choice(src, data.get("route_choice", {}))
 
-    defaults = _table(src, "defaults", data.get("defaults", {}), LINK_FIELDS - {"id", "from", "to"})
+    defaults = read_table(src, "defaults", data.get("defaults", {}), LINK_FIELDS - {"id", "from", "to"})
 
     seen_nodes: set[str] = set()
     nodes = [_parse_node(src, where, nd, seen_nodes) for where, nd in _array(src, data, "nodes")]
@@ -163,22 +126,25 @@ def _array(src: str, data: dict[str, Any], key: str) -> list[tuple[str, Any]]:
 
 
 def _parse_node(src: str, where: str, nd: Any, seen: set[str]) -> NodeSpec:
-    _table(src, where, nd, frozenset({"id", "x", "y"}))
+    read_table(src, where, nd, frozenset({"id", "x", "y", "through"}))
     if "id" not in nd:
         raise ScenarioError(src, f"{where}.id", "required")
-    nid = _ident(src, f"{where}.id", nd["id"])
+    nid = read_ident(src, f"{where}.id", nd["id"])
     if nid in seen:
         raise ScenarioError(src, f"{where}.id", f"duplicate node id {nid!r}")
     seen.add(nid)
-    x = _num(src, f"{where}.x", nd["x"]) if "x" in nd else None
-    y = _num(src, f"{where}.y", nd["y"]) if "y" in nd else None
-    return NodeSpec(nid, x, y)
+    x = read_number(src, f"{where}.x", nd["x"]) if "x" in nd else None
+    y = read_number(src, f"{where}.y", nd["y"]) if "y" in nd else None
+    through = nd.get("through", True)
+    if not isinstance(through, bool):
+        raise ScenarioError(src, f"{where}.through", "must be true or false")
+    return NodeSpec(nid, x, y, through)
 
 
 def _with_defaults(src: str, where: str, lk: Any, defaults: dict[str, Any]) -> dict[str, Any]:
     """A link's fields over the ``[defaults]``; a link's own jam density, in either form,
     overrides the default in either form."""
-    _table(src, where, lk, LINK_FIELDS)
+    read_table(src, where, lk, LINK_FIELDS)
     merged = {**defaults, **lk}
     for own, other in (("jam_density_vpm", "jam_density_vpm_per_lane"),
                        ("jam_density_vpm_per_lane", "jam_density_vpm")):
@@ -188,20 +154,20 @@ def _with_defaults(src: str, where: str, lk: Any, defaults: dict[str, Any]) -> d
 
 
 def _parse_simulation(src: str, raw: Any) -> SimulationSpec:
-    sim_raw = _table(src, "simulation", raw, _SIM_FIELDS)
+    sim_raw = read_table(src, "simulation", raw, _SIM_FIELDS)
     link_model = sim_raw.get("link_model", "paper")
     if link_model not in ("paper", "ctm"):
         raise ScenarioError(
             src, "simulation.link_model", f"must be 'paper' or 'ctm', got {link_model!r}"
         )
     return SimulationSpec(
-        dt_s=_num(src, "simulation.dt_s", sim_raw.get("dt_s", 1.0), positive=True),
-        horizon_steps=_int(src, "simulation.horizon_steps", sim_raw.get("horizon_steps", 200)),
-        control_interval_steps=_int(
+        dt_s=read_number(src, "simulation.dt_s", sim_raw.get("dt_s", 1.0), positive=True),
+        horizon_steps=read_int(src, "simulation.horizon_steps", sim_raw.get("horizon_steps", 200)),
+        control_interval_steps=read_int(
             src, "simulation.control_interval_steps", sim_raw.get("control_interval_steps", 10)
         ),
         link_model=link_model,
-        max_latency_factor=_num(
+        max_latency_factor=read_number(
             src, "simulation.max_latency_factor", sim_raw.get("max_latency_factor", 100.0),
             positive=True,
         ),
@@ -209,11 +175,11 @@ def _parse_simulation(src: str, raw: Any) -> SimulationSpec:
 
 
 def _parse_route_choice(src: str, raw: Any) -> RouteChoiceSpec:
-    rc_raw = _table(src, "route_choice", raw, _RC_FIELDS)
+    rc_raw = read_table(src, "route_choice", raw, _RC_FIELDS)
     return RouteChoiceSpec(
-        mu_human=_num(src, "route_choice.mu_human", rc_raw.get("mu_human", 0.1), nonneg=True),
-        mu_av=_num(src, "route_choice.mu_av", rc_raw.get("mu_av", 0.1), nonneg=True),
-        max_paths_per_od=_int(
+        mu_human=read_number(src, "route_choice.mu_human", rc_raw.get("mu_human", 0.1), nonneg=True),
+        mu_av=read_number(src, "route_choice.mu_av", rc_raw.get("mu_av", 0.1), nonneg=True),
+        max_paths_per_od=read_int(
             src, "route_choice.max_paths_per_od", rc_raw.get("max_paths_per_od", 8)
         ),
     )
@@ -225,14 +191,14 @@ def _parse_link(
     _require(src, where, raw, ("id", "from", "to", "length_m", "lanes", "free_flow_speed_mps",
                                "human_headway_m", "av_headway_min_m", "av_headway_max_m"),
              "required (in the link or in [defaults])")
-    lid = _ident(src, f"{where}.id", raw["id"])
+    lid = read_ident(src, f"{where}.id", raw["id"])
     if lid in seen:
         raise ScenarioError(src, f"{where}.id", f"duplicate link id {lid!r}")
     seen.add(lid)
     ends = _endpoints(src, where, raw, ("from", "to"), nodes)
     if ends["from"] == ends["to"]:
         raise ScenarioError(src, f"{where}.to", "a link cannot start and end at the same node")
-    lanes = _num(src, f"{where}.lanes", raw["lanes"], positive=True)
+    lanes = read_number(src, f"{where}.lanes", raw["lanes"], positive=True)
     has_whole = "jam_density_vpm" in raw
     has_lane = "jam_density_vpm_per_lane" in raw
     if has_whole and has_lane:
@@ -241,9 +207,9 @@ def _parse_link(
             "give jam_density_vpm or jam_density_vpm_per_lane, not both",
         )
     if has_whole:
-        jam = _num(src, f"{where}.jam_density_vpm", raw["jam_density_vpm"], positive=True)
+        jam = read_number(src, f"{where}.jam_density_vpm", raw["jam_density_vpm"], positive=True)
     elif has_lane:
-        jam = lanes * _num(
+        jam = lanes * read_number(
             src, f"{where}.jam_density_vpm_per_lane", raw["jam_density_vpm_per_lane"],
             positive=True,
         )
@@ -258,23 +224,23 @@ def _parse_link(
         id=lid,
         from_node=ends["from"],
         to_node=ends["to"],
-        length_m=_num(src, f"{where}.length_m", raw["length_m"], positive=True),
+        length_m=read_number(src, f"{where}.length_m", raw["length_m"], positive=True),
         lanes=lanes,
-        free_flow_speed_mps=_num(
+        free_flow_speed_mps=read_number(
             src, f"{where}.free_flow_speed_mps", raw["free_flow_speed_mps"], positive=True
         ),
         jam_density_vpm=jam,
-        human_headway_m=_num(src, f"{where}.human_headway_m", raw["human_headway_m"], positive=True),
-        av_headway_min_m=_num(
+        human_headway_m=read_number(src, f"{where}.human_headway_m", raw["human_headway_m"], positive=True),
+        av_headway_min_m=read_number(
             src, f"{where}.av_headway_min_m", raw["av_headway_min_m"], positive=True
         ),
-        av_headway_max_m=_num(
+        av_headway_max_m=read_number(
             src, f"{where}.av_headway_max_m", raw["av_headway_max_m"], positive=True
         ),
         controllable=controllable,
-        cells=_int(src, f"{where}.cells", raw.get("cells", 1)),
-        initial_av=_num(src, f"{where}.initial_av", raw.get("initial_av", 0.0), nonneg=True),
-        initial_human=_num(
+        cells=read_int(src, f"{where}.cells", raw.get("cells", 1)),
+        initial_av=read_number(src, f"{where}.initial_av", raw.get("initial_av", 0.0), nonneg=True),
+        initial_human=read_number(
             src, f"{where}.initial_human", raw.get("initial_human", 0.0), nonneg=True
         ),
     )
@@ -283,13 +249,13 @@ def _parse_link(
 def _parse_demand(
     src: str, where: str, raw: Any, nodes: set[str], link_ids: set[str]
 ) -> DemandSpec:
-    _table(src, where, raw, _DEMAND_FIELDS)
+    read_table(src, where, raw, _DEMAND_FIELDS)
     _require(src, where, raw, ("origin", "destination", "av_share", "times_s", "rates_vps"),
              "required")
     ends = _endpoints(src, where, raw, ("origin", "destination"), nodes)
     if ends["origin"] == ends["destination"]:
         raise ScenarioError(src, f"{where}.destination", "must differ from the origin")
-    share = _num(src, f"{where}.av_share", raw["av_share"])
+    share = read_number(src, f"{where}.av_share", raw["av_share"])
     if not 0.0 <= share <= 1.0:
         raise ScenarioError(src, f"{where}.av_share", f"must be in [0, 1], got {share}")
     times, rates = raw["times_s"], raw["rates_vps"]
@@ -301,8 +267,8 @@ def _parse_demand(
             src, f"{where}.rates_vps",
             f"has {len(rates)} values but times_s has {len(times)}; they must be equal",
         )
-    t = tuple(_num(src, f"{where}.times_s[{j}]", v, nonneg=True) for j, v in enumerate(times))
-    r = tuple(_num(src, f"{where}.rates_vps[{j}]", v, nonneg=True) for j, v in enumerate(rates))
+    t = tuple(read_number(src, f"{where}.times_s[{j}]", v, nonneg=True) for j, v in enumerate(times))
+    r = tuple(read_number(src, f"{where}.rates_vps[{j}]", v, nonneg=True) for j, v in enumerate(rates))
     for j in range(1, len(t)):
         if t[j] < t[j - 1]:
             raise ScenarioError(src, f"{where}.times_s[{j}]", "times must be non-decreasing")
@@ -315,7 +281,7 @@ def _parse_demand(
         for j, p in enumerate(paths_raw):
             if not isinstance(p, list) or not p:
                 raise ScenarioError(src, f"{where}.paths[{j}]", "must be a non-empty list of link ids")
-            ids = tuple(_ident(src, f"{where}.paths[{j}]", x) for x in p)
+            ids = tuple(read_ident(src, f"{where}.paths[{j}]", x) for x in p)
             for x in ids:
                 if x not in link_ids:
                     raise ScenarioError(src, f"{where}.paths[{j}]", f"unknown link {x!r}")
@@ -327,7 +293,8 @@ def _parse_demand(
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
-    """Load a built-in scenario by name, or a TOML file by path.
+    """Load a built-in scenario by name, or a TOML file by path (with its CSV tables, if it
+    names any: ``docs/scenarios.md``, "External tables").
 
     Raises:
         ScenarioError: for an unknown name, an unreadable file or an invalid scenario.
@@ -352,7 +319,14 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         raise ScenarioError(source, "file", "not UTF-8 text (a TOML file must be UTF-8)") from None
     except OSError as exc:
         raise ScenarioError(source, "file", exc.strerror or str(exc)) from None
-    return parse_scenario(data, source)
+    resolved, origins = resolve_tables(data, path.parent, source)
+    try:
+        return parse_scenario(resolved, source)
+    except ScenarioError as exc:
+        located = locate_row_error(exc, origins)
+        if located is exc:
+            raise
+        raise located from None
 
 
 def resolve_scenario(scenario: str | Path | Scenario) -> Scenario:

@@ -7,7 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from headway.core.paths import PathSet
+from headway.core.paths import PathTable
 from headway.core.spec import DemandSpec, LinkSpec, NodeSpec, RouteChoiceSpec, SimulationSpec
 from headway.core.validate import validate
 
@@ -33,12 +33,17 @@ class Scenario:
     source: str = "<memory>"
     link_index: dict[str, int] = field(init=False, compare=False, repr=False)
     """Link id -> position in ``links``."""
-    paths: tuple[PathSet, ...] = field(init=False, compare=False, repr=False)
-    """The path set of every OD pair, in ``demand`` order (link ids; docs/scenarios.md)."""
+    paths: PathTable = field(init=False, compare=False, repr=False)
+    """The path set of every OD pair, in ``demand`` order (link indices; docs/scenarios.md)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "paths", validate(self))
         object.__setattr__(self, "link_index", {lk.id: i for i, lk in enumerate(self.links)})
+
+    def path_ids(self, w: int) -> list[tuple[str, ...]]:
+        """The paths of OD pair ``w`` (demand order) as tuples of link ids."""
+        return [tuple(self.links[int(i)].id for i in self.paths.path(p))
+                for p in self.paths.od_paths(w)]
 
     @property
     def horizon_s(self) -> float:

@@ -80,11 +80,13 @@ class RouteChoiceSpec:
 
 @dataclass(frozen=True)
 class NodeSpec:
-    """A network node; ``x_m``, ``y_m`` [m] only place it in drawings."""
+    """A network node; ``x_m``, ``y_m`` [m] only place it in drawings. ``through = False`` marks a
+    zone (centroid) node: paths may start or end there but not pass through it."""
 
     id: str
     x_m: float | None = None
     y_m: float | None = None
+    through: bool = True
 
 
 @dataclass(frozen=True)

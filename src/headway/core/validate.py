@@ -5,7 +5,9 @@ enumerated once per scenario).
 
 from __future__ import annotations
 
-from headway.core.paths import PathSet, enumerate_paths
+import numpy as np
+
+from headway.core.paths import PathTable, scenario_paths
 from headway.core.spec import (
     CRITICAL_DENSITY_MARGIN,
     LinkSpec,
@@ -16,7 +18,7 @@ from headway.core.spec import (
 __all__ = ["validate"]
 
 
-def validate(s: ScenarioFields) -> tuple[PathSet, ...]:
+def validate(s: ScenarioFields) -> PathTable:
     """Check a scenario; return the path set of every OD pair, in demand order.
 
     Checks: headway bounds ordered; the critical density (paper eq. 1) stays at or below jam
@@ -35,23 +37,25 @@ def validate(s: ScenarioFields) -> tuple[PathSet, ...]:
     for i, lk in enumerate(s.links):
         _check_link(s, f"links[{i}]", lk)
     _check_explicit_paths(s)
-    paths = tuple(tuple(enumerate_paths(s, d)) for d in s.demand)
-    used: set[str] = set()
-    av_reachable: set[str] = {lk.id for lk in s.links if lk.initial_av > 0}
-    for i, (d, od_paths) in enumerate(zip(s.demand, paths, strict=True)):
-        if not od_paths:
-            raise ScenarioError(
-                s.source, f"demand[{i}]", f"no path from {d.origin!r} to {d.destination!r}"
-            )
-        for p in od_paths:
-            used.update(p)
-            if d.av_share > 0:
-                av_reachable.update(p)
+    paths = scenario_paths(s)
+    counts = np.bincount(paths.od, minlength=len(s.demand))
+    if np.any(counts == 0):
+        i = int(np.argmin(counts))
+        d = s.demand[i]
+        raise ScenarioError(
+            s.source, f"demand[{i}]", f"no path from {d.origin!r} to {d.destination!r}"
+        )
+    L = len(s.links)
+    path_of_link = np.repeat(np.arange(paths.num_paths), np.diff(paths.offsets))
+    used = np.bincount(paths.links, minlength=L) > 0
+    has_av = np.array([d.av_share > 0 for d in s.demand], dtype=bool)[paths.od][path_of_link]
+    av_reachable = np.bincount(paths.links[has_av], minlength=L) > 0
+    av_reachable |= np.array([lk.initial_av > 0 for lk in s.links], dtype=bool)
     if s.simulation.link_model == "ctm":
         for i, lk in enumerate(s.links):
-            _check_backward_wave(s, f"links[{i}]", lk, lk.id in av_reachable)
+            _check_backward_wave(s, f"links[{i}]", lk, bool(av_reachable[i]))
     for i, lk in enumerate(s.links):
-        _check_initial_vehicles(s, f"links[{i}]", lk, lk.id in used)
+        _check_initial_vehicles(s, f"links[{i}]", lk, bool(used[i]))
     return paths
 
 

@@ -1,13 +1,27 @@
-"""Scenario -> TOML text in the schema of ``docs/scenarios.md`` (round-trips through
-:func:`headway.core.parse.parse_scenario`)."""
+"""Scenario -> files in the schema of ``docs/scenarios.md``: one TOML file, with its large tables
+(nodes, links, demand) as CSV beside it when asked; the files load back to an equal scenario
+(:func:`headway.core.parse.load_scenario`)."""
 
 from __future__ import annotations
 
+import csv
+import io
+import math
+from collections.abc import Iterable
+from pathlib import Path
 from typing import Any
 
+from headway.core.files import atomic_write_text
 from headway.core.scenario import Scenario
+from headway.core.spec import DemandSpec, LinkSpec, NodeSpec
+from headway.core.tables import LINK_VALUE_FIELDS
 
-__all__ = ["scenario_to_toml"]
+__all__ = ["DEFAULT_INLINE_LIMIT", "scenario_files", "scenario_to_files", "scenario_to_toml"]
+
+#: Tables with more rows than this are written as CSV by :func:`scenario_files` [rows].
+DEFAULT_INLINE_LIMIT = 200
+#: More distinct demand profiles than this keep the demand inline (a CSV would not be shorter).
+_MAX_PROFILES = 32
 
 
 def _toml_value(v: Any) -> str:
@@ -23,9 +37,117 @@ def _toml_value(v: Any) -> str:
 
 
 def scenario_to_toml(s: Scenario, header_comment: str = "") -> str:
-    """TOML text of a scenario; ``header_comment`` lines become ``#`` comments at the top."""
+    """TOML text of a scenario with every table inline; ``header_comment`` lines become ``#``
+    comments at the top."""
+    return scenario_files(s, math.inf, header_comment)[0]
+
+
+
+def _cell(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(float(v))  # float(): numpy scalars print as np.float64(...)
+    return str(v)
+
+
+def _csv(header: Iterable[str], rows: Iterable[Iterable[Any]]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(list(header))
+    w.writerows([_cell(v) for v in row] for row in rows)
+    return buf.getvalue()
+
+
+def _node_lines(n: NodeSpec) -> list[str]:
+    out = ["[[nodes]]", f"id = {_toml_value(n.id)}"]
+    out += [f"{k} = {_toml_value(float(v))}" for k, v in (("x", n.x_m), ("y", n.y_m))
+            if v is not None]
+    if not n.through:
+        out.append("through = false")
+    return out
+
+
+def _link_lines(lk: LinkSpec) -> list[str]:
+    return [
+        "[[links]]", f"id = {_toml_value(lk.id)}", f"from = {_toml_value(lk.from_node)}",
+        f"to = {_toml_value(lk.to_node)}",
+    ] + [f"{k} = {_toml_value(getattr(lk, k))}" for k in LINK_VALUE_FIELDS]
+
+
+def _demand_lines(d: DemandSpec) -> list[str]:
+    paths = '"auto"' if d.paths is None else _toml_value([list(p) for p in d.paths])
+    return [
+        "[[demand]]", f"origin = {_toml_value(d.origin)}",
+        f"destination = {_toml_value(d.destination)}", f"av_share = {_toml_value(d.av_share)}",
+        f"times_s = {_toml_value(list(d.times_s))}",
+        f"rates_vps = {_toml_value(list(d.rates_vps))}",
+        f"paths = {paths}",
+    ]
+
+
+def _demand_table(
+    demand: tuple[DemandSpec, ...],
+) -> tuple[dict[str, tuple[tuple[float, ...], tuple[float, ...]]], list[tuple[Any, ...]]] | None:
+    """Profiles and ``origin,destination,av_share,rate_vps,profile`` rows that reproduce
+    ``demand`` exactly (``rate * factor == rate_i`` in float64), or ``None`` if there are none."""
+    if any(d.paths is not None for d in demand):
+        return None  # explicit paths have no CSV column
+    names: dict[tuple[tuple[float, ...], tuple[float, ...]], str] = {}
+    rows: list[tuple[str, str, float, float, str | None]] = []
+    for d in demand:
+        if d.times_s == (0.0,):
+            rows.append((d.origin, d.destination, d.av_share, d.rates_vps[0], None))
+            continue
+        rate = max(d.rates_vps)
+        factors = tuple(r / rate for r in d.rates_vps) if rate > 0 else None
+        if factors is None:  # all zero: any profile with these times reproduces it
+            factors = next((f for t, f in names if t == d.times_s), tuple(0.0 for _ in d.times_s))
+        if any(rate * f != r for f, r in zip(factors, d.rates_vps, strict=True)):
+            return None
+        key = (d.times_s, factors)
+        if key not in names:
+            if len(names) == _MAX_PROFILES:
+                return None
+            names[key] = f"profile{len(names) + 1}"
+        rows.append((d.origin, d.destination, d.av_share, rate, names[key]))
+    return {name: key for key, name in names.items()}, rows
+
+
+def scenario_files(
+    s: Scenario, inline_limit: float = DEFAULT_INLINE_LIMIT, header_comment: str = ""
+) -> tuple[str, dict[str, str]]:
+    """The TOML text of ``s`` and the CSV tables it references, by file name.
+
+    Tables with more than ``inline_limit`` rows become ``nodes.csv``, ``links.csv`` or
+    ``demand.csv`` (``inline_limit = math.inf``: one self-contained TOML). Demand stays inline if
+    it has explicit paths or no exact profile form. Loading the result gives a scenario equal to
+    ``s`` (floats are written with ``repr``, which round-trips).
+    """
+    tables: dict[str, str] = {}
+    if len(s.nodes) > inline_limit:
+        tables["nodes.csv"] = _csv(
+            ("id", "x", "y", "through"), ((n.id, n.x_m, n.y_m, n.through) for n in s.nodes))
+    if len(s.links) > inline_limit:
+        tables["links.csv"] = _csv(
+            ("id", "from", "to", *LINK_VALUE_FIELDS),
+            ((lk.id, lk.from_node, lk.to_node, *(getattr(lk, k) for k in LINK_VALUE_FIELDS))
+             for lk in s.links))
+    profiles: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {}
+    demand_table = _demand_table(s.demand) if len(s.demand) > inline_limit else None
+    if demand_table is not None:
+        profiles, rows = demand_table
+        with_profile = any(r[4] is not None for r in rows)
+        header = ("origin", "destination", "av_share", "rate_vps") + (
+            ("profile",) if with_profile else ())
+        tables["demand.csv"] = _csv(header, (r if with_profile else r[:4] for r in rows))
+
     lines = [f"# {ln}" if ln else "#" for ln in header_comment.splitlines()]
-    lines += [f"name = {_toml_value(s.name)}", f"description = {_toml_value(s.description)}", ""]
+    lines += [f"name = {_toml_value(s.name)}", f"description = {_toml_value(s.description)}"]
+    lines += [f'{file[:-4]} = {{ file = "{file}" }}' for file in tables]
+    lines.append("")
     sim, rc = s.simulation, s.route_choice
     lines += ["[simulation]"] + [
         f"{k} = {_toml_value(getattr(sim, k))}"
@@ -34,28 +156,34 @@ def scenario_to_toml(s: Scenario, header_comment: str = "") -> str:
     ] + ["", "[route_choice]"] + [
         f"{k} = {_toml_value(getattr(rc, k))}" for k in ("mu_human", "mu_av", "max_paths_per_od")
     ] + [""]
-    for n in s.nodes:
-        lines += ["[[nodes]]", f"id = {_toml_value(n.id)}"]
-        if n.x_m is not None and n.y_m is not None:
-            lines += [f"x = {_toml_value(float(n.x_m))}", f"y = {_toml_value(float(n.y_m))}"]
-    lines.append("")
-    for lk in s.links:
-        lines += [
-            "[[links]]", f"id = {_toml_value(lk.id)}", f"from = {_toml_value(lk.from_node)}",
-            f"to = {_toml_value(lk.to_node)}",
-        ] + [
-            f"{k} = {_toml_value(getattr(lk, k))}"
-            for k in ("length_m", "lanes", "free_flow_speed_mps", "jam_density_vpm",
-                      "human_headway_m", "av_headway_min_m", "av_headway_max_m", "controllable",
-                      "cells", "initial_av", "initial_human")
-        ]
-    lines.append("")
-    for d in s.demand:
-        lines += [
-            "[[demand]]", f"origin = {_toml_value(d.origin)}",
-            f"destination = {_toml_value(d.destination)}", f"av_share = {_toml_value(d.av_share)}",
-            f"times_s = {_toml_value(list(d.times_s))}",
-            f"rates_vps = {_toml_value(list(d.rates_vps))}",
-            "paths = " + ('"auto"' if d.paths is None else _toml_value([list(p) for p in d.paths])),
-        ]
-    return "\n".join(lines) + "\n"
+    for name, (times, factors) in profiles.items():
+        lines += [f"[demand_profiles.{name}]", f"times_s = {_toml_value(list(times))}",
+                  f"factors = {_toml_value(list(factors))}", ""]
+    if "nodes.csv" not in tables:
+        lines += [ln for n in s.nodes for ln in _node_lines(n)] + [""]
+    if "links.csv" not in tables:
+        lines += [ln for lk in s.links for ln in _link_lines(lk)] + [""]
+    if "demand.csv" not in tables:
+        lines += [ln for d in s.demand for ln in _demand_lines(d)]
+    return "\n".join(lines) + "\n", tables
+
+
+def scenario_to_files(
+    s: Scenario,
+    out_dir: Path,
+    inline_limit: float = DEFAULT_INLINE_LIMIT,
+    header_comment: str = "",
+    toml_name: str = "scenario.toml",
+) -> list[Path]:
+    """Write ``out_dir/scenario.toml`` and its CSV tables (see :func:`scenario_files`), each file
+    atomically; return the paths written, the TOML first."""
+    text, tables = scenario_files(s, inline_limit, header_comment)
+    out_dir = Path(out_dir)
+    written = []
+    # Tables first, so that a reader of the TOML never finds a table missing.
+    for file, csv_text in tables.items():
+        atomic_write_text(out_dir / file, csv_text)
+        written.append(out_dir / file)
+    atomic_write_text(out_dir / toml_name, text)
+    return [out_dir / toml_name, *written]
+
