@@ -16,6 +16,7 @@ from headway.core.paths import enumerate_paths
 from headway.core.scenario import Scenario
 from headway.core.spec import ScenarioError
 from headway.core.state import IntervalTotals, State, StepOutput
+from headway.envs.agents import make_parallel_env
 from headway.envs.gym_env import make_env
 from headway.envs.registration import register_envs
 
@@ -37,6 +38,7 @@ __all__ = [
     "initial_state",
     "load_scenario",
     "make_env",
+    "make_parallel_env",
     "make_params",
     "register_envs",
     "rollout",

@@ -15,6 +15,7 @@ import numpy as np
 import typer
 
 from headway.cli.errors import fail, load_or_fail
+from headway.control.best_global import GlobalHeadwayOptimizer
 from headway.control.evaluation import (
     Evaluation,
     baselines,
@@ -36,9 +37,10 @@ __all__ = ["evaluate", "evaluation_table", "optimize", "optimize_report"]
 
 
 def optimize_report(result: OptimizeResult, scenario: Scenario, params: Params,
-                    budget: int) -> dict[str, Any]:
-    """The ``optimize.json`` document: best, uniform, minimum and best-constant TTT [veh·h],
-    improvements [%], evaluations, wall time [s], seed, settings and the convergence history."""
+                    budget: int, best_global: OptimizeResult | None = None) -> dict[str, Any]:
+    """The ``optimize.json`` document: best, uniform, minimum, best-constant and (if given)
+    best-global TTT [veh·h], improvements [%], evaluations, wall time [s], seed, settings and
+    the convergence history."""
     net = params.network
     base = baselines(params)
     ttt_u, ttt_m = base.uniform.ttt_veh_h, base.minimum.ttt_veh_h
@@ -80,6 +82,12 @@ def optimize_report(result: OptimizeResult, scenario: Scenario, params: Params,
         "control_interval_steps": params.control_interval_steps,
         "history": [[h.evaluations, h.best_value] for h in result.history],
     }
+    if best_global is not None:
+        doc["best_global_ttt_veh_h"] = best_global.ttt_veh_h
+        doc["best_global_common_headway_m"] = best_global.common_headway_m
+        doc["best_global_headway_m"] = dict(zip(net.link_ids, best_global.constant_m.tolist(),
+                                                strict=True))
+        doc["best_global_evaluations"] = best_global.evaluations
     return doc
 
 
@@ -114,6 +122,8 @@ def optimize(
     """
     _check_optimize_options(objective, budget, constant_budget, popsize, sigma, seed)
     sc, params = load_or_fail(scenario)
+    if not params.network.link_controllable.any():
+        raise fail(f"{scenario}: the scenario has no controllable link")
     out_dir = Path(out) if out is not None else Path("runs") / "optimize" / sc.name
     if out_dir.exists() and not out_dir.is_dir():
         raise fail(f"--out {out_dir}: exists and is not a folder")
@@ -125,13 +135,16 @@ def optimize(
                             popsize=popsize, sigma0=sigma,
                             constant_budget=constant_budget, seed=seed)
     t0 = time.perf_counter()
+    best_global = GlobalHeadwayOptimizer(objective=opt.objective).optimize(params)
     result = _optimize_with_progress(opt, params, budget, constant_budget)
     wall = time.perf_counter() - t0
 
-    doc = optimize_report(result, sc, params, budget)
+    doc = optimize_report(result, sc, params, budget, best_global)
     doc["wall_seconds"] = wall
-    doc["files"] = ["schedule.csv", "best_constant.csv", "optimize.json", "convergence.png"]
+    doc["files"] = ["schedule.csv", "best_constant.csv", "best_global.csv", "optimize.json",
+                    "convergence.png"]
     atomic_write_text(out_dir / "schedule.csv", schedule_to_csv(result.schedule_m, params))
+    atomic_write_text(out_dir / "best_global.csv", schedule_to_csv(best_global.schedule_m, params))
     if result.initial is not None:
         atomic_write_text(out_dir / "best_constant.csv",
                           schedule_to_csv(result.initial.schedule_m, params))
@@ -196,6 +209,9 @@ def _print_optimize_summary(doc: dict[str, Any], result: OptimizeResult, params:
                f"{int(np.count_nonzero(params.network.link_controllable))} controllable links, "
                f"objective {result.objective}")
     rows = [("uniform", doc["uniform_ttt_veh_h"]), ("minimum", doc["minimum_ttt_veh_h"])]
+    if "best_global_ttt_veh_h" in doc:
+        rows.append((f"best global ({doc['best_global_common_headway_m']:.3g} m)",
+                     doc["best_global_ttt_veh_h"]))
     if result.initial is not None:
         rows.append(("best constant", result.initial.ttt_veh_h))
     rows.append(("CMA-ES schedule", result.ttt_veh_h))
@@ -239,9 +255,15 @@ def evaluate(
         list[str] | None,
         typer.Option(
             "--controller", "-c",
-            help="uniform | minimum | maximum | constant:<m>[,<m>...] | <m> | schedule.csv | "
+            help="uniform | minimum | maximum | constant:<m>[,<m>...] | <m> | best-global | "
+                 "best-constant | feedback[:<gain>[,<threshold>]] | schedule.csv | "
                  "DIR/model.zip (repeatable; default: uniform and minimum).",
         ),
+    ] = None,
+    from_dir: Annotated[
+        Path | None,
+        typer.Option("--from", help="A `headway optimize` folder: best-global and best-constant "
+                                    "are read from it instead of searched."),
     ] = None,
     json_out: Annotated[
         bool, typer.Option("--json", help="Print a JSON list instead of the table.")
@@ -251,11 +273,16 @@ def evaluate(
 
     Improvements are 100 (baseline - TTT) / baseline: positive means fewer veh·h than the
     baseline. Pass the optimiser's schedule.csv to see how close a policy gets to that bound.
+    best-global and best-constant run their search (or read --from DIR); a shared policy's
+    model.zip runs on any scenario.
     """
     sc, params = load_or_fail(scenario)
     specs = list(controller) if controller else ["uniform", "minimum"]
+    if from_dir is not None:
+        _check_from_dir(from_dir, sc.name)
     try:
-        rows = evaluate_controllers(params, [controller_from_spec(s, params) for s in specs])
+        rows = evaluate_controllers(
+            params, [controller_from_spec(s, params, from_dir) for s in specs])
     except ImportError as exc:
         raise fail(f"a learned controller needs stable-baselines3 (the rl extra): {exc}") from None
     except (ValueError, TypeError) as exc:
@@ -266,3 +293,18 @@ def evaluate(
     typer.echo(f"scenario {sc.name}: {params.horizon_steps} steps of {params.dt_s:g} s; "
                "improvement = 100 (baseline - TTT) / baseline")
     typer.echo(evaluation_table(rows))
+
+
+def _check_from_dir(folder: Path, scenario_name: str) -> None:
+    """``--from DIR`` must be a folder, and, if its optimize.json names a scenario, this one."""
+    if not folder.is_dir():
+        raise fail(f"--from {folder}: not a folder (give the --out folder of headway optimize)")
+    doc = folder / "optimize.json"
+    if doc.is_file():
+        try:
+            saved = json.loads(doc.read_text(encoding="utf-8")).get("scenario")
+        except (OSError, ValueError, AttributeError):
+            raise fail(f"--from {folder}: optimize.json is not readable JSON") from None
+        if saved is not None and saved != scenario_name:
+            raise fail(f"--from {folder} was optimised for scenario {saved!r}, not "
+                       f"{scenario_name!r}")

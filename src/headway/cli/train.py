@@ -17,9 +17,9 @@ from rich.console import Console
 from rich.table import Table
 
 from headway.cli.errors import fail, load_or_fail
-from headway.envs.config import env_config
+from headway.envs.config import AGENT_REWARDS, env_config
 from headway.envs.spaces import controlled_indices
-from headway.rl.config import TrainConfig, load_run_config
+from headway.rl.config import POLICY_KINDS, TrainConfig, load_run_config
 from headway.rl.presets import ALGOS, PRESETS
 
 __all__ = ["train"]
@@ -36,9 +36,10 @@ def _pair(name: str, text: str | None) -> tuple[float, float] | None:
     return (lo, hi)
 
 
-def _default_out(scenario: str, algo: str, hp: str, seed: int) -> Path:
+def _default_out(scenario: str, algo: str, hp: str, seed: int, policy: str) -> Path:
     stem = Path(scenario).stem if scenario.endswith(".toml") else scenario
-    return Path("runs") / f"{stem}-{algo}-{hp}-s{seed}"
+    kind = "" if policy == "central" else f"-{policy}"
+    return Path("runs") / f"{stem}{kind}-{algo}-{hp}-s{seed}"
 
 
 #: Help of each option of ``headway train`` (defaults in brackets: the options default to None,
@@ -47,7 +48,10 @@ _HELP = {
     "--algo": "ppo | sac | td3 | a2c  \\[default: ppo]",
     "--timesteps": "Total environment steps (decisions) \\[default: the preset's: fast 300000 "
                    "for PPO, paper 4000000].",
-    "--n-envs": "Batched environments \\[default: preset's, fast 32].",
+    "--n-envs": "Batched environments (episodes) \\[default: preset's, fast 32; shared: "
+                "ceil(32 / agents)].",
+    "--policy": "central (one MLP over the network) | shared (one network for every link's "
+                "agent; runs on other networks) \\[default: central].",
     "--seed": "Random seed \\[default: 0].",
     "--hp": "Hyper-parameters: fast (tuned for wall-clock) or paper (the paper's PPO settings) "
             " \\[default: fast]",
@@ -57,7 +61,9 @@ _HELP = {
     "--eval-freq": "Evaluate on the nominal scenario every N steps \\[default: 10000; 0 = only "
                    "at the end].",
     "--checkpoint-freq": "Checkpoint every N steps \\[default: 50000].",
-    "--reward": "ttt | density_sum  \\[default: ttt]",
+    "--reward": "ttt | density_sum; with --policy shared also global (the TTT reward shared "
+                "by all agents) | local (vehicle-hours on the link and its neighbours)  "
+                "\\[default: ttt = global]",
     "--controlled-links": "Comma-separated link ids the agent controls \\[default: every "
                           "controllable link].",
     "--demand-scale-range": "LOW,HIGH: randomise the demand scale per episode (seeded) "
@@ -75,6 +81,7 @@ def train(
     scenario: Annotated[str | None, typer.Argument(
         help="Built-in scenario name or TOML file (omit with --resume).")] = None,
     algo: Annotated[str | None, _opt("--algo")] = None,
+    policy: Annotated[str | None, _opt("--policy")] = None,
     timesteps: Annotated[int | None, _opt("--timesteps")] = None,
     n_envs: Annotated[int | None, _opt("--n-envs")] = None,
     seed: Annotated[int | None, _opt("--seed")] = None,
@@ -93,11 +100,21 @@ def train(
         "--progress/--no-progress", help="Show a progress bar.")] = True,
 ) -> None:
     """Train a policy that sets the AV headway (PPO by default), evaluating it periodically
-    on the nominal scenario. Writes DIR/model.zip, config.json, eval.csv and evaluation.json."""
+    on the nominal scenario. Writes DIR/model.zip, config.json, eval.csv and evaluation.json.
+    --policy shared trains one network applied to every controlled link (agents as rows of the
+    batch); its model.zip runs on other networks (headway evaluate OTHER -c DIR/model.zip)."""
     from headway.rl.run import train as run_training
 
     console = Console()
+    if policy is not None and policy not in POLICY_KINDS:
+        raise fail(f"unknown --policy {policy!r} (choose central or shared)")
+    agent_reward = None
+    if reward in AGENT_REWARDS:
+        if resume is None and (policy or "central") != "shared":
+            raise fail(f"--reward {reward} is a per-agent reward: use it with --policy shared")
+        agent_reward, reward = reward, None
     env_given = {
+        "agent_reward": agent_reward,
         "reward": reward,
         "controlled_links": (
             None if controlled_links is None
@@ -111,7 +128,7 @@ def train(
             if out is not None and Path(out) != Path(resume):
                 raise fail("give either --out or --resume, not both")
             fixed = {"scenario": scenario, "--algo": algo, "--hp": hp, "--seed": seed,
-                     "--n-envs": n_envs, "--reward": reward}
+                     "--n-envs": n_envs, "--reward": reward, "--policy": policy}
             cfg = _resumed_config(resume, fixed, env_given, timesteps, eval_freq,
                                   checkpoint_freq, tensorboard)
             run_dir = Path(resume)
@@ -119,11 +136,12 @@ def train(
             if scenario is None:
                 raise fail("give a SCENARIO (built-in name or TOML file), or --resume DIR")
             cfg = _new_config(scenario, algo or "ppo", hp or "fast", timesteps, n_envs, seed,
-                              eval_freq, checkpoint_freq, tensorboard, env_given)
+                              eval_freq, checkpoint_freq, tensorboard, env_given,
+                              policy or "central")
             run_dir = Path(out) if out is not None else _default_out(scenario, cfg.algo, cfg.hp,
-                                                                      cfg.seed)
+                                                                      cfg.seed, cfg.policy)
         console.print(
-            f"[bold]headway train[/] {cfg.scenario}: {cfg.algo}/{cfg.hp}, "
+            f"[bold]headway train[/] {cfg.scenario}: {cfg.policy} {cfg.algo}/{cfg.hp}, "
             f"{cfg.timesteps:,} steps, {cfg.training.n_envs} envs, seed {cfg.seed} -> {run_dir}"
         )
         try:
@@ -154,12 +172,14 @@ def _resumed_config(
     except (FileNotFoundError, ValueError, KeyError) as exc:
         raise fail(f"cannot resume from {resume}: {exc}") from None
     saved = {"scenario": cfg.scenario, "--algo": cfg.algo, "--hp": cfg.hp, "--seed": cfg.seed,
-             "--n-envs": cfg.training.n_envs, "--reward": cfg.env.reward}
+             "--n-envs": cfg.training.n_envs, "--reward": cfg.env.reward,
+             "--policy": cfg.policy}
     for name, given in fixed.items():
         if given is not None and given != saved[name]:
             raise fail(f"{name} {given!r} differs from the run's {saved[name]!r} "
                        f"(see {Path(resume) / 'config.json'})")
-    if any(v is not None for k, v in env_given.items() if k != "reward"):
+    if any(v is not None for k, v in env_given.items() if k not in ("reward", "agent_reward")) \
+            or env_given.get("agent_reward") not in (None, cfg.env.agent_reward):
         raise fail("environment options cannot change on --resume")
     if timesteps is not None:
         if timesteps < cfg.timesteps:
@@ -177,10 +197,12 @@ def _resumed_config(
 def _new_config(
     scenario: str, algo: str, hp: str, timesteps: int | None, n_envs: int | None,
     seed: int | None, eval_freq: int | None, checkpoint_freq: int | None, tensorboard: bool,
-    env_given: dict[str, Any],
+    env_given: dict[str, Any], policy: str,
 ) -> TrainConfig:
     """The config of a new run, every option checked (against the scenario too)."""
     _, params = load_or_fail(scenario)
+    if not params.network.link_controllable.any():
+        raise fail(f"{scenario}: the scenario has no controllable link")
     if algo not in ALGOS:
         raise fail(f"unknown --algo {algo!r} (choose from {', '.join(ALGOS)})")
     if hp not in PRESETS:
@@ -197,12 +219,12 @@ def _new_config(
         kwargs: dict[str, Any] = {k: v for k, v in (("eval_freq", eval_freq),
                                                     ("checkpoint_freq", checkpoint_freq))
                                   if v is not None}
-        cfg = TrainConfig.create(
-            scenario, algo, hp, timesteps=timesteps, n_envs=n_envs, seed=seed or 0,
-            tensorboard=tensorboard, env=env_cfg, **kwargs,
-        )
         # Check the env options against the scenario now (link ids etc.).
         controlled_indices(params.network, env_cfg)
+        cfg = TrainConfig.create(
+            scenario, algo, hp, timesteps=timesteps, n_envs=n_envs, seed=seed or 0,
+            tensorboard=tensorboard, env=env_cfg, policy=policy, **kwargs,
+        )
     except ValueError as exc:
         raise fail(str(exc)) from None
     return cfg

@@ -10,8 +10,9 @@ Every controller implements ``reset(params, batch_size)`` before an episode, the
 
 Here: :class:`UniformController` (AV = human headway, the paper's baseline 1),
 :class:`MinimumController` (``av_headway_min_m``, baseline 2), :class:`MaximumController`,
-:class:`ConstantController` (one headway, or one per link) and :class:`ScheduleController` (an
-open-loop schedule, array or ``step,link,av_headway_m`` CSV). A learned policy is
+:class:`ConstantController` (one headway, or one per link), :class:`ScheduleController` (an
+open-loop schedule, array or ``step,link,av_headway_m`` CSV) and :class:`FeedbackController`
+(a per-link rule: shorter AV headways as the link's density nears critical). A learned policy is
 :class:`headway.rl.policy.LearnedController`; :func:`headway.rl.specs.controller_from_spec`
 parses the command-line specs of all of them.
 """
@@ -26,12 +27,16 @@ import numpy as np
 
 from headway.core.params import Params
 from headway.core.schedule import read_schedule_csv
+from headway.core.series import link_vehicles
 from headway.core.state import State
 
 __all__ = [
     "BaseController",
+    "FEEDBACK_GAIN",
+    "FEEDBACK_THRESHOLD",
     "ConstantController",
     "Controller",
+    "FeedbackController",
     "MaximumController",
     "MinimumController",
     "ScheduleController",
@@ -216,3 +221,68 @@ class ScheduleController(BaseController):
         k = min(max(int(step), 0), self.schedule_m_.shape[0] - 1)
         return self._tile(self.schedule_m_[k], state.batch_size)
 
+
+
+#: Default gain K and activation threshold r0 of :class:`FeedbackController`, tuned once on the
+#: paper networks (``benchmarks/tune_feedback.py``; docs/control.md records the result).
+FEEDBACK_GAIN = 1.0
+FEEDBACK_THRESHOLD = 0.5
+
+
+class FeedbackController(BaseController):
+    """A per-link feedback rule: the AV headway shortens from the human headway toward the
+    minimum as the link's density approaches critical.
+
+    On every controllable link l, at every decision step (each ``control_interval_steps``
+    steps, held in between, as a learned policy acts)::
+
+        r_l = n_l / n_c^h,l                 n_l = (N^a_l + N^h_l) / d_l,  n_c^h,l = b_l / β^h_l
+        β_l = clip(β^h_l − K (β^h_l − β_min,l) (r_l − r0) / (1 − r0),  β_min,l,  β^h_l)   [m]
+
+    ``n_c^h`` is the critical density of paper eq. 1 with every vehicle at the human headway
+    (the uniform baseline's capacity, independent of the AV share), so below ``r0`` of it the
+    AVs keep the human headway (the uniform baseline), and at K = 1 they reach the minimum
+    headway when the link is at that critical density. K = 0 is the uniform baseline; a large
+    K approaches bang-bang switching to the minimum headway once ``r0`` is passed.
+
+    Args:
+        gain: K >= 0 [-].
+        threshold: r0 in [0, 1) [-].
+        name: label for tables; default ``feedback`` (with the settings if not the defaults).
+    """
+
+    def __init__(self, gain: float = FEEDBACK_GAIN, threshold: float = FEEDBACK_THRESHOLD,
+                 name: str | None = None) -> None:
+        if not (isinstance(gain, int | float) and np.isfinite(gain) and gain >= 0):
+            raise ValueError(f"feedback gain must be a finite number >= 0, got {gain!r}")
+        if not (isinstance(threshold, int | float) and 0.0 <= threshold < 1.0):
+            raise ValueError(f"feedback threshold must be in [0, 1), got {threshold!r}")
+        self.gain = float(gain)
+        self.threshold = float(threshold)
+        default = (gain, threshold) == (FEEDBACK_GAIN, FEEDBACK_THRESHOLD)
+        self.name = name if name is not None else (
+            "feedback" if default else f"feedback:{self.gain:g},{self.threshold:g}")
+
+    def reset(self, params: Params, batch_size: int = 1) -> None:
+        super().reset(params, batch_size)
+        net = params.network
+        self.critical_vpm_ = net.link_lanes / net.link_human_headway_m
+        self.human_m_ = np.asarray(net.link_human_headway_m, dtype=float)
+        self.min_m_ = np.asarray(net.link_av_headway_min_m, dtype=float)
+        self.held_m_: np.ndarray | None = None
+
+    def rule_m(self, density_ratio: np.ndarray) -> np.ndarray:
+        """(B, L) AV headway [m] of the rule for (B, L) ratios ``r = n / n_c^h`` (class doc)."""
+        h, lo = self.human_m_, self.min_m_
+        drop = self.gain * (h - lo) * (density_ratio - self.threshold) / (1.0 - self.threshold)
+        return np.clip(h - drop, np.minimum(lo, h), np.maximum(lo, h))
+
+    def headway_m(self, state: State, step: int) -> np.ndarray:
+        p = self._params()
+        held = self.held_m_
+        if held is None or held.shape[0] != state.batch_size or \
+                int(step) % p.control_interval_steps == 0:
+            density = link_vehicles(state, p).sum(axis=1) / p.network.link_length_m
+            held = np.ascontiguousarray(self.rule_m(density / self.critical_vpm_))
+            self.held_m_ = held
+        return held.copy()

@@ -82,6 +82,10 @@ class OptimizeResult:
         history: progress, one record per batch.
         interrupted: stopped early by Ctrl-C (the best so far is kept).
         initial: for ``cma-es`` started from a best-constant search, that search's result.
+        common_headway_m: for ``method="global"``
+            (:class:`headway.control.best_global.GlobalHeadwayOptimizer`), the single headway
+            searched over [m] (``decisions_m`` holds what each link applies: it clipped to the
+            link's bounds).
     """
 
     method: str
@@ -98,6 +102,7 @@ class OptimizeResult:
     history: tuple[HistoryRecord, ...] = field(default=())
     interrupted: bool = False
     initial: OptimizeResult | None = None
+    common_headway_m: float = math.nan
 
     @property
     def constant_m(self) -> np.ndarray:
@@ -463,5 +468,6 @@ class ScheduleOptimizer:
             if s.best_z is None:
                 raise
         return s.result("cma-es", start_value, t0, self.seed, interrupted or stopped, initial)
+
 
 

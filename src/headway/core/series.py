@@ -1,14 +1,42 @@
-"""Per-cell and per-link series computed from a :class:`headway.core.dynamics.Rollout`: the
-``links.csv`` table of ``headway simulate`` and the link density ratios of the heat maps."""
+"""Per-link quantities: the vehicles on each link of a batched state (:func:`link_vehicles`,
+what the controllers and the per-link agents read), and the series computed from a
+:class:`headway.core.dynamics.Rollout` (the ``links.csv`` table of ``headway simulate``, the
+link density ratios of the heat maps)."""
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 
 from headway.core.dynamics import Rollout
 from headway.core.files import csv_text
+from headway.core.network import Network, readonly_array
+from headway.core.params import Params
+from headway.core.state import State
 
-__all__ = ["link_density_ratio", "links_csv"]
+__all__ = ["link_density_ratio", "link_vehicles", "links_csv"]
+
+
+@functools.lru_cache(maxsize=64)
+def _slots_by_link(network: Network) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Slots sorted by link, the start of each used link's run, and the used links (a Network
+    hashes by identity: one entry per compiled network)."""
+    order = np.argsort(network.slot_link, kind="stable")
+    used, starts = np.unique(network.slot_link[order], return_index=True)
+    return readonly_array(order), readonly_array(starts), readonly_array(used)
+
+
+def link_vehicles(state: State, params: Params) -> np.ndarray:
+    """(B, 2, L) vehicles on each link per class [veh] (class 0 AV, 1 human): the sum over the
+    link's cells of a batched state. Summed in a fixed order (a reduction over the link's
+    slots), so every batch member's value is bit-identical whatever the batch size. Links that
+    no path uses hold 0."""
+    order, starts, used = _slots_by_link(params.network)
+    out = np.zeros((state.batch_size, 2, params.network.num_links))
+    if used.size:
+        out[:, :, used] = np.add.reduceat(state.vehicles[:, :, order], starts, axis=2)
+    return out
 
 
 def link_density_ratio(result: Rollout, index: int = 0) -> np.ndarray:

@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any, Literal
 
 from headway.core.files import json_ready
 
-__all__ = ["EnvConfig", "RewardKind", "env_config"]
+__all__ = ["AGENT_REWARDS", "AgentReward", "EnvConfig", "RewardKind", "env_config"]
 
 RewardKind = Literal["ttt", "density_sum"]
+AgentReward = Literal["global", "local"]
+#: Rewards of the per-link agents (:mod:`headway.envs.agents`).
+AGENT_REWARDS: tuple[str, ...] = ("global", "local")
 
 
 def _range(name: str, value: Sequence[float] | None) -> tuple[float, float] | None:
@@ -41,6 +44,10 @@ class EnvConfig:
         vehicles_scale_range: the same for the initial vehicles on every link.
         reward_scale: the scale c of the reward [veh·s or veh/m per decision]; ``None``
             (default) uses the uniform-headway cost per decision on the nominal scenario.
+        agent_reward: the reward of each per-link agent of the multi-agent environments
+            (:mod:`headway.envs.agents`): ``"global"`` (default: every agent gets the reward
+            above) or ``"local"`` (the vehicle-hours on the agent's link and its neighbours,
+            scaled). The single-agent environments ignore it.
     """
 
     reward: RewardKind = "ttt"
@@ -48,10 +55,13 @@ class EnvConfig:
     demand_scale_range: tuple[float, float] | None = None
     vehicles_scale_range: tuple[float, float] | None = None
     reward_scale: float | None = None
+    agent_reward: AgentReward = "global"
 
     def __post_init__(self) -> None:
         if self.reward not in ("ttt", "density_sum"):
             raise ValueError(f"reward must be 'ttt' or 'density_sum', got {self.reward!r}")
+        if self.agent_reward not in AGENT_REWARDS:
+            raise ValueError(f"agent_reward must be 'global' or 'local', got {self.agent_reward!r}")
         if self.controlled_links is not None:
             if isinstance(self.controlled_links, str):
                 raise ValueError("controlled_links must be a sequence of link ids, not a string")
@@ -75,7 +85,7 @@ class EnvConfig:
 
     def nominal(self) -> EnvConfig:
         """The same config without randomisation (for evaluation on the nominal scenario)."""
-        return EnvConfig(self.reward, self.controlled_links, None, None, self.reward_scale)
+        return replace(self, demand_scale_range=None, vehicles_scale_range=None)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (tuples become lists)."""

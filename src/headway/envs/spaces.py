@@ -27,6 +27,7 @@ from gymnasium import spaces
 
 from headway.core.network import Network, readonly_array
 from headway.core.params import Params
+from headway.core.series import link_vehicles
 from headway.core.state import State
 from headway.envs.config import EnvConfig
 
@@ -49,9 +50,6 @@ class _Layout:
     lo_m: np.ndarray  # (A,)
     hi_m: np.ndarray  # (A,)
     base_headway_m: np.ndarray  # (L,) headway of links the agent does not control
-    slot_order: np.ndarray  # slots sorted by link
-    link_starts: np.ndarray  # start of each used link's run in slot_order
-    used_links: np.ndarray
     inv_storage: np.ndarray  # (L,) 1 / (d_l * jam_l) [1/veh]
     demand_norm: np.ndarray  # (W,) 1 / nominal peak demand [s/veh]
     obs_low: np.ndarray
@@ -85,8 +83,6 @@ def layout(params: Params, config: EnvConfig) -> _Layout:
     net = params.network
     L, W = net.num_links, net.num_ods
     ctrl = controlled_indices(net, config)
-    order = np.argsort(net.slot_link, kind="stable")
-    used, starts = np.unique(net.slot_link[order], return_index=True)
     peak = params.demand_vps.max(axis=0) if params.demand_vps.size else np.zeros(W)
     demand_hi = max(1.0, config.demand_scale_range[1]) if config.demand_scale_range else 1.0
     high = np.concatenate([np.ones(2 * L + 1), np.full(W, demand_hi)]).astype(np.float32)
@@ -97,9 +93,6 @@ def layout(params: Params, config: EnvConfig) -> _Layout:
         lo_m=ro(net.link_av_headway_min_m[ctrl].astype(float)),
         hi_m=ro(net.link_av_headway_max_m[ctrl].astype(float)),
         base_headway_m=ro(net.link_human_headway_m.astype(float)),
-        slot_order=ro(order),
-        link_starts=ro(starts),
-        used_links=ro(used),
         inv_storage=ro(1.0 / (net.link_length_m * net.link_jam_density_vpm)),
         demand_norm=ro(np.where(peak > 0, 1.0 / np.where(peak > 0, peak, 1.0), 0.0)),
         obs_low=ro(np.zeros_like(high)),
@@ -141,12 +134,7 @@ def observe(state: State, params: Params, config: EnvConfig) -> np.ndarray:
     L, W = lay.n_links, lay.n_ods
     T = params.horizon_steps
     obs = np.zeros((B, 2 * L + 1 + W))
-    if lay.used_links.size:
-        # Per-link sums by a fixed-order reduction: bit-identical for any batch size.
-        link_veh = np.add.reduceat(state.vehicles[:, :, lay.slot_order], lay.link_starts, axis=2)
-        dens = np.zeros((B, 2, L))
-        dens[:, :, lay.used_links] = link_veh
-        obs[:, : 2 * L] = (dens * lay.inv_storage).reshape(B, 2 * L)
+    obs[:, : 2 * L] = (link_vehicles(state, params) * lay.inv_storage).reshape(B, 2 * L)
     t = np.minimum(state.step, T)
     obs[:, 2 * L] = (T - t) / T
     obs[:, 2 * L + 1:] = params.demand_vps[t] * state.demand_scale[:, None] * lay.demand_norm

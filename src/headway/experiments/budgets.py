@@ -49,6 +49,8 @@ class Budget:
     n_envs: int | None = None
     lr_schedule: str | None = None
     """PPO learning-rate schedule, ``constant`` or ``linear``; None keeps the preset's."""
+    shared_scenarios: tuple[str, ...] = ()
+    """Table 1 scenarios that also train a shared per-link policy (``train_shared`` runs)."""
     notes: str = ""
 
     def timesteps(self, scenario: str) -> int:

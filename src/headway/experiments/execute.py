@@ -10,8 +10,13 @@ with :func:`execute`, then writes the report from the per-run JSON files
 - ``best_constant``: the best constant headway per link
   (:class:`headway.control.optimize.ConstantOptimizer`);
 - ``cmaes``: the best open-loop schedule (:class:`headway.control.optimize.ScheduleOptimizer`);
+- ``best_global``: the best single headway for all controllable links
+  (:class:`headway.control.best_global.GlobalHeadwayOptimizer`);
+- ``feedback``: the per-link feedback rule (:class:`headway.control.controllers.FeedbackController`,
+  settings ``gain`` and ``threshold``, default the tuned ones);
 - ``train``: a PPO policy (:func:`headway.rl.run.train`), evaluated deterministically on the
-  nominal scenario; one run per seed.
+  nominal scenario; one run per seed;
+- ``train_shared``: the same with one policy shared by every link's agent (``--policy shared``).
 
 Scenario variants (mu, alpha) are written as TOML files under ``DIR/scenarios`` so that every
 run, and every reader of the results, can load exactly what was simulated.
@@ -23,7 +28,8 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from headway.control.evaluation import BASELINES, baselines
+from headway.control.controllers import FEEDBACK_GAIN, FEEDBACK_THRESHOLD, FeedbackController
+from headway.control.evaluation import BASELINES, baselines, simulate
 from headway.core.dynamics import Rollout, rollout
 from headway.core.files import atomic_write_text
 from headway.core.params import make_params
@@ -92,7 +98,22 @@ def execute(spec: RunSpec, out_dir_text: str) -> dict[str, Any]:
             "optimizer_seconds": res.seconds, "schedule_csv": str(sched_path),
             "resimulated_ttt_veh_h": r.summary().ttt_veh_h, **_trace(r),
         }
-    if spec.kind == "train":
+    if spec.kind == "best_global":
+        from headway.control.best_global import GlobalHeadwayOptimizer
+
+        g = GlobalHeadwayOptimizer().optimize(params)
+        r = rollout(params, g.schedule_m)
+        return {"ttt_veh_h": g.ttt_veh_h, "density_sum": g.density_sum,
+                "common_headway_m": g.common_headway_m, "evaluations": g.evaluations,
+                "optimizer_seconds": g.seconds, "resimulated_ttt_veh_h": r.summary().ttt_veh_h,
+                **_trace(r)}
+    if spec.kind == "feedback":
+        ctrl = FeedbackController(float(spec.setting("gain", FEEDBACK_GAIN)),
+                                  float(spec.setting("threshold", FEEDBACK_THRESHOLD)))
+        r = simulate(ctrl, params)
+        return {"ttt_veh_h": r.summary().ttt_veh_h, "density_sum": r.summary().density_sum,
+                "gain": ctrl.gain, "threshold": ctrl.threshold, **_trace(r)}
+    if spec.kind in ("train", "train_shared"):
         return _execute_train(spec, sc, out_dir)
     raise ValueError(f"unknown run kind {spec.kind!r}")
 
@@ -113,8 +134,10 @@ def _execute_train(spec: RunSpec, sc: Scenario, out_dir: Path) -> dict[str, Any]
         str(scenario_ref), "ppo", str(spec.setting("hp")), timesteps=budget_ts,
         seed=spec.seed, eval_freq=int(spec.setting("eval_freq", 0) or 0),
         checkpoint_freq=max(budget_ts, 1),
-        **({"n_envs": int(spec.setting("n_envs"))} if spec.setting("n_envs") else {}),
+        **({"n_envs": int(spec.setting("n_envs"))}
+           if spec.setting("n_envs") and spec.kind == "train" else {}),
         lr_schedule=spec.setting("lr_schedule"),
+        policy="shared" if spec.kind == "train_shared" else "central",
     )
     result = train(cfg, run_dir, progress=False)
     params = make_params(sc)
@@ -123,6 +146,7 @@ def _execute_train(spec: RunSpec, sc: Scenario, out_dir: Path) -> dict[str, Any]
     return {
         "ttt_veh_h": r.summary().ttt_veh_h, "density_sum": r.summary().density_sum,
         "train_steps_per_s": result.steps_per_s, "train_wall_s": result.wall_s,
-        "timesteps": result.timesteps_done, "model_dir": str(run_dir), **_trace(r),
+        "timesteps": result.timesteps_done, "model_dir": str(run_dir),
+        "policy": cfg.policy, **_trace(r),
     }
 

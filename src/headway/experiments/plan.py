@@ -18,9 +18,13 @@ def plan(budget: Budget) -> list[RunSpec]:
     """Every run of a reproduction, in a deterministic order."""
     specs: list[RunSpec] = []
 
-    def entries(scenario: str, mu: float | None = None, alpha: float | None = None) -> None:
+    def entries(scenario: str, mu: float | None = None, alpha: float | None = None,
+                table: bool = False) -> None:
         ts = budget.timesteps(scenario)
         specs.append(RunSpec("baselines", scenario, 0, mu, alpha))
+        if table:  # the baselines a control engineer asks for: Table 1 only
+            specs.append(RunSpec("best_global", scenario, 0, mu, alpha))
+            specs.append(RunSpec("feedback", scenario, 0, mu, alpha))
         specs.append(RunSpec("best_constant", scenario, 0, mu, alpha,
                              (("budget", budget.constant_budget),)))
         specs.append(RunSpec("cmaes", scenario, 0, mu, alpha, (("budget", budget.cma_budget),)))
@@ -31,12 +35,15 @@ def plan(budget: Budget) -> list[RunSpec]:
             train_settings["n_envs"] = budget.n_envs
         if budget.lr_schedule:
             train_settings["lr_schedule"] = budget.lr_schedule
-        for seed in range(budget.seeds):
-            specs.append(RunSpec("train", scenario, seed, mu, alpha,
-                                 tuple(sorted(train_settings.items()))))
+        shared = table and scenario in budget.shared_scenarios
+        kinds = ["train"] + (["train_shared"] if shared else [])
+        for kind in kinds:
+            for seed in range(budget.seeds):
+                specs.append(RunSpec(kind, scenario, seed, mu, alpha,
+                                     tuple(sorted(train_settings.items()))))
 
     for sc in TABLE_SCENARIOS:
-        entries(sc)
+        entries(sc, table=True)
     for mu in budget.mu_values:
         entries(SWEEP_SCENARIO, mu=mu)
     for alpha in budget.alpha_values:

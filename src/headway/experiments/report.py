@@ -76,14 +76,20 @@ class _Results:
         const = self.get("best_constant", scenario, mu, alpha)
         cma = self.get("cmaes", scenario, mu, alpha)
         learned = [r["ttt_veh_h"] for r in self.get("train", scenario, mu, alpha)]
+        shared = [r["ttt_veh_h"] for r in self.get("train_shared", scenario, mu, alpha)]
+        one = {kind: (runs[0]["ttt_veh_h"] if runs else float("nan")) for kind, runs in (
+            (k, self.get(k, scenario, mu, alpha)) for k in ("best_global", "feedback"))}
         e: dict[str, Any] = {
             "uniform": base[0]["uniform"]["ttt_veh_h"] if base else float("nan"),
             "minimum": base[0]["minimum"]["ttt_veh_h"] if base else float("nan"),
             "best_constant": const[0]["ttt_veh_h"] if const else float("nan"),
             "cmaes": cma[0]["ttt_veh_h"] if cma else float("nan"),
             "learned": learned,
+            "shared": shared,
+            **one,
         }
         e["learned_mean"], e["learned_std"] = mean_std(learned)
+        e["shared_mean"], e["shared_std"] = mean_std(shared)
         for ref in ("uniform", "minimum"):
             imps = [improvement_pct(x, e[ref]) for x in learned]
             e[f"learned_vs_{ref}_pct"] = mean_std(imps)
@@ -183,15 +189,25 @@ def _table1(res: _Results, summary: dict[str, Any]) -> list[Block]:
         summary["table1"][name] = e
         pu, pm = PAPER_TABLE1.get(name, (float("nan"), float("nan")))
         rows.append((
-            name, _fmt(e["uniform"]), _fmt(e["minimum"]), _fmt(e["best_constant"]),
-            _fmt(e["cmaes"]), _pm(e["learned_mean"], e["learned_std"]),
+            name, _fmt(e["uniform"]), _fmt(e["minimum"]), _fmt(e["best_global"]),
+            _fmt(e["best_constant"]), _fmt(e["feedback"]), _fmt(e["cmaes"]),
+            _pm(e["learned_mean"], e["learned_std"]),
             _pm(*e["learned_vs_uniform_pct"]), _fmt(pu), _pm(*e["learned_vs_minimum_pct"]),
             _fmt(pm),
         ))
     blocks = [Block("h2", "Table 1: TTT under each controller"), Block("table", header=(
-        "network", "uniform", "minimum", "best constant", "CMA-ES schedule", "learned",
-        "learned vs uniform [%]", "paper [%]", "learned vs minimum [%]", "paper [%]"),
-        rows=tuple(rows))]
+        "network", "uniform", "minimum", "best global", "best constant", "feedback",
+        "CMA-ES schedule", "learned", "learned vs uniform [%]", "paper [%]",
+        "learned vs minimum [%]", "paper [%]"), rows=tuple(rows))]
+    shared = [n for n in TABLE_SCENARIOS if summary["table1"][n]["shared"]]
+    if shared:
+        blocks.append(Block("table", header=("network", "shared per-link policy",
+                                             "vs uniform [%]", "central policy"), rows=tuple(
+            (n, _pm(summary["table1"][n]["shared_mean"], summary["table1"][n]["shared_std"]),
+             _fmt(improvement_pct(summary["table1"][n]["shared_mean"],
+                                  summary["table1"][n]["uniform"])),
+             _pm(summary["table1"][n]["learned_mean"], summary["table1"][n]["learned_std"]))
+            for n in shared)))
     for name in TABLE_SCENARIOS:
         blocks.append(Block("p", f"**{name}.** " + _agreement_table1(name, summary["table1"][name])))
     return blocks
@@ -282,6 +298,24 @@ def _heatmaps(res: _Results, out_dir: Path, fig_dir: Path) -> list[Block]:
     return blocks
 
 
+def _headway_maps(res: _Results, out_dir: Path, fig_dir: Path) -> list[Block]:
+    """The shared policy's headway on the network map at a few times (first seed)."""
+    blocks = []
+    for name in TABLE_SCENARIOS:
+        runs = sorted(res.get("train_shared", name), key=lambda r: r["spec"]["seed"])
+        if not runs:
+            continue
+        sc = load_scenario(name)
+        path = fig_dir / f"headway-map-{name}.png"
+        maps.plot_headway_map(sc, make_params(sc), np.asarray(runs[0]["headway_m"]), path,
+                              title=f"{name}: AV headway of the shared policy "
+                                    f"(seed {runs[0]['spec']['seed']})")
+        blocks.append(Block("img", f"{name}: learned headway on the map",
+                            path=str(path.relative_to(out_dir))))
+    return ([Block("h2", "Learned headway on the network (shared per-link policy)")] + blocks
+            if blocks else [])
+
+
 def _networks(budget: Budget, res: _Results, out_dir: Path, fig_dir: Path) -> list[Block]:
     blocks = [Block("h2", "Networks and demand")]
     for name in TABLE_SCENARIOS:
@@ -333,6 +367,7 @@ def build_report(
     blocks += _table1(res, summary)
     blocks += _sweeps(budget, res, summary, out_dir, fig_dir)
     blocks += _heatmaps(res, out_dir, fig_dir)
+    blocks += _headway_maps(res, out_dir, fig_dir)
     blocks += _networks(budget, res, out_dir, fig_dir)
     blocks += _braess_effect(summary)
     atomic_write_json(out_dir / "results.json", summary)

@@ -7,10 +7,27 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Literal
 
+from headway.core.params import make_params
+from headway.core.parse import resolve_scenario
 from headway.envs.config import EnvConfig
+from headway.envs.spaces import controlled_indices
 from headway.rl.presets import PPOHyperParams, TrainingPreset, preset
 
-__all__ = ["TrainConfig", "load_run_config"]
+__all__ = ["POLICY_KINDS", "TrainConfig", "load_run_config", "shared_episodes"]
+
+#: Kinds of policy: ``central`` (one MLP over the whole network's observation, one action per
+#: controlled link) and ``shared`` (one small network applied to every link's agent).
+POLICY_KINDS: tuple[str, ...] = ("central", "shared")
+#: Keys of ``config.json`` derived from the others (written by the run, not read back).
+_DERIVED_KEYS = ("observation_size",)
+
+
+def shared_episodes(scenario: str, env: EnvConfig, rows: int) -> int:
+    """Episodes of a shared-policy batch whose agents give about ``rows`` rows:
+    ``ceil(rows / agents)``, at least 1."""
+    params = make_params(resolve_scenario(scenario))
+    agents = int(controlled_indices(params.network, env).size)
+    return max(1, -(-int(rows) // agents))
 
 
 @dataclass(frozen=True)
@@ -29,6 +46,10 @@ class TrainConfig:
         tensorboard: write TensorBoard logs to ``DIR/tensorboard``.
         torch_threads: ``torch.set_num_threads`` value.
         env: environment options.
+        policy: ``central`` (default: one MLP over the network, one action per controlled link)
+            or ``shared`` (one network applied to every link's agent, :mod:`headway.envs.agents`;
+            ``training.n_envs`` is then the number of episodes, each giving one row per agent,
+            and ``timesteps`` counts agent decisions).
         training: the preset's settings; default (None) the preset named by ``algo`` and
             ``hp``. When given (e.g. with ``n_envs`` changed, by :meth:`create`), it must be a
             setting of that algorithm and preset: a config never says one preset and holds
@@ -50,8 +71,11 @@ class TrainConfig:
     torch_threads: int = 1
     env: EnvConfig = field(default_factory=EnvConfig)
     training: TrainingPreset = None  # type: ignore[assignment]  # None: resolved from algo, hp
+    policy: str = "central"
 
     def __post_init__(self) -> None:
+        if self.policy not in POLICY_KINDS:
+            raise ValueError(f"unknown policy kind {self.policy!r} (choose central or shared)")
         if self.training is None:
             object.__setattr__(self, "training", preset(self.algo, self.hp))  # validates both
         elif (self.training.algo, self.training.name) != (self.algo, self.hp):
@@ -74,11 +98,16 @@ class TrainConfig:
     def create(
         cls, scenario: str, algo: str = "ppo", hp: str = "fast", *,
         timesteps: int | None = None, n_envs: int | None = None,
-        lr_schedule: Literal["constant", "linear"] | None = None, **kwargs: Any,
+        lr_schedule: Literal["constant", "linear"] | None = None, policy: str = "central",
+        **kwargs: Any,
     ) -> TrainConfig:
         """A config from a preset, with ``timesteps``, ``n_envs`` and the learning-rate
-        schedule defaulting to the preset's."""
+        schedule defaulting to the preset's. For ``policy="shared"`` the default ``n_envs`` is
+        the number of episodes whose agents give about the preset's number of rows
+        (:func:`shared_episodes`: ceil(preset n_envs / agents))."""
         tp = preset(algo, hp)
+        if policy == "shared" and n_envs is None:
+            n_envs = shared_episodes(scenario, kwargs.get("env", EnvConfig()), tp.n_envs)
         if lr_schedule is not None:
             tp = replace(tp, params=replace(tp.params, lr_schedule=lr_schedule))
         if n_envs is not None:
@@ -89,7 +118,7 @@ class TrainConfig:
                 tp = replace(tp, params=replace(p, batch_size=p.n_steps * tp.n_envs))
         return cls(scenario=str(scenario), algo=algo, hp=hp,
                    timesteps=int(timesteps if timesteps is not None else tp.timesteps),
-                   training=tp, **kwargs)
+                   training=tp, policy=policy, **kwargs)
 
     def to_dict(self) -> dict[str, Any]:
         d = {f.name: getattr(self, f.name) for f in fields(self)}
@@ -99,7 +128,9 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
-        d = dict(d)
+        """Inverse of :meth:`to_dict` (the keys a run derives, such as ``observation_size``,
+        are skipped; a config without ``policy`` is a central one)."""
+        d = {k: v for k, v in d.items() if k not in _DERIVED_KEYS}
         d["env"] = EnvConfig.from_dict(d.get("env", {}))
         d["training"] = TrainingPreset.from_dict(d["training"])
         unknown = set(d) - {f.name for f in fields(cls)}

@@ -6,9 +6,16 @@ The format (what ``headway train`` writes into a run folder, docs/control.md):
 - ``normalization.json`` / ``best_normalization.json``: the observation normalisation that
   model expects, ``null`` when none: the policy sees
   ``clip((obs - obs_mean) / sqrt(obs_var + epsilon), -clip_obs, clip_obs)``;
-- ``config.json``: the run's configuration; its ``algo`` names the SB3 algorithm and its
+- ``config.json``: the run's configuration; its ``algo`` names the SB3 algorithm, its
+  ``policy`` the kind (``central``: one MLP over the network's observation, one action per
+  controlled link; ``shared``: one network applied to every link's agent; absent = central),
+  ``observation_size`` the model's observation entries (per agent for a shared policy), and its
   ``env`` the environment options (only ``controlled_links`` and ``demand_scale_range``
   change the observation or the action).
+
+A shared policy does not depend on the network's size: its controller runs on any scenario
+(transfer). There it controls the saved ``controlled_links`` if they are all controllable links
+of that scenario, else every controllable link.
 
 :func:`load_policy` reads it. A model without ``config.json`` (trained elsewhere) is tried with
 each loader of :data:`SB3_ALGORITHMS` and the default environment options. Run folders written
@@ -23,7 +30,7 @@ from __future__ import annotations
 
 import json
 import pickle
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -33,8 +40,16 @@ from headway.control.controllers import BaseController
 from headway.core.files import atomic_write_bytes, atomic_write_json
 from headway.core.params import Params
 from headway.core.state import State
+from headway.envs.agents import N_AGENT_FEATURES, observe_agents
 from headway.envs.config import EnvConfig
-from headway.envs.spaces import action_space, action_to_headway, observation_space, observe
+from headway.envs.spaces import (
+    action_space,
+    action_to_headway,
+    layout,
+    observation_space,
+    observe,
+)
+from headway.rl.config import POLICY_KINDS
 
 __all__ = [
     "SB3_ALGORITHMS",
@@ -138,23 +153,27 @@ def _read_normalizer(model_path: Path) -> ObservationNormalizer | None:
     return ObservationNormalizer.from_vec_normalize(vn)
 
 
-def _read_config(folder: Path) -> tuple[str | None, EnvConfig]:
-    """The algorithm and environment options in ``folder/config.json`` (None, defaults if
-    there is none). Unknown environment options are ignored (a newer version's file)."""
+def _read_config(folder: Path) -> tuple[str | None, EnvConfig, str]:
+    """The algorithm, environment options and policy kind in ``folder/config.json`` (None,
+    defaults and central if there is none). Unknown environment options are ignored (a newer
+    version's file); an unknown policy kind raises ``ValueError``."""
     path = folder / "config.json"
     if not path.is_file():
-        return None, EnvConfig()
+        return None, EnvConfig(), "central"
     try:
         cfg = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise ValueError(f"{path}: not readable JSON ({exc})") from None
     if not isinstance(cfg, dict):
-        return None, EnvConfig()
+        return None, EnvConfig(), "central"
     algo = cfg.get("algo")
     env = cfg.get("env")
+    kind = cfg.get("policy", "central")
+    if kind not in POLICY_KINDS:
+        raise ValueError(f"{path}: unknown policy kind {kind!r} (central or shared)")
     known = {k: v for k, v in env.items() if k in EnvConfig.__dataclass_fields__} if isinstance(
         env, dict) else {}
-    return (algo if isinstance(algo, str) else None), EnvConfig.from_dict(known)
+    return (algo if isinstance(algo, str) else None), EnvConfig.from_dict(known), str(kind)
 
 
 @dataclass(frozen=True, eq=False)
@@ -172,6 +191,8 @@ class LearnedPolicy:
     algorithm: str
     """SB3 class name, e.g. ``"PPO"``."""
     path: Path
+    kind: str = "central"
+    """``central`` or ``shared`` (module doc)."""
 
     def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
         """(B, D) observations -> (B, A) actions (the policy's mean action by default)."""
@@ -202,7 +223,7 @@ def load_policy(path: Path | str, which: Literal["best", "last"] = "best",
     model_path = p / ("best_model.zip" if which == "best" else "model.zip") if p.is_dir() else p
     if not model_path.is_file():
         raise FileNotFoundError(f"{model_path}: no such model file")
-    saved_algo, env = _read_config(model_path.parent)
+    saved_algo, env, kind = _read_config(model_path.parent)
     names = [a.upper() for a in (algorithm, saved_algo) if a is not None][:1]
     names += [a for a in SB3_ALGORITHMS if a not in names]
     errors = []
@@ -213,7 +234,7 @@ def load_policy(path: Path | str, which: Literal["best", "last"] = "best",
         except Exception as exc:  # noqa: BLE001 - any loader failure means "try the next"
             errors.append(f"{name}: {type(exc).__name__}")
             continue
-        return LearnedPolicy(model, _read_normalizer(model_path), env, name, model_path)
+        return LearnedPolicy(model, _read_normalizer(model_path), env, name, model_path, kind)
     raise ValueError(f"{model_path}: no SB3 loader could read it ({'; '.join(errors)})")
 
 
@@ -275,26 +296,60 @@ class LearnedController(BaseController):
 
     def reset(self, params: Params, batch_size: int = 1) -> None:
         super().reset(params, batch_size)
-        model = self.load().model
-        cfg = self.env_config_
+        policy = self.load()
+        model = policy.model
         n_obs = int(np.prod(model.observation_space.shape))
         n_act = int(np.prod(model.action_space.shape))
-        want_obs = int(np.prod(observation_space(params, cfg).shape))
-        want_act = int(np.prod(action_space(params, cfg).shape))
+        if policy.kind == "shared":
+            self.config_ = _transfer_config(self.env_config_, params)
+            if (n_obs, n_act) != (N_AGENT_FEATURES, 1):
+                raise ValueError(
+                    f"{self.model_path}: the shared policy observes {n_obs} entries and sets "
+                    f"{n_act} per agent; this version's agents observe {N_AGENT_FEATURES} and set "
+                    "1 (a model of another version?)")
+            base = layout(params, self.config_).base_headway_m
+            self.held_m_: np.ndarray | None = np.ascontiguousarray(
+                np.broadcast_to(base, (self.batch_size_, base.size)))
+            return
+        self.config_ = self.env_config_
+        want_obs = int(np.prod(observation_space(params, self.config_).shape))
+        want_act = int(np.prod(action_space(params, self.config_).shape))
         if (n_obs, n_act) != (want_obs, want_act):
             raise ValueError(
                 f"{self.model_path}: the model has {n_obs} observations and {n_act} actions, the "
                 f"scenario {want_obs} and {want_act} (trained on another scenario?)"
             )
-        self.held_m_: np.ndarray | None = None
+        self.held_m_ = None
 
     def headway_m(self, state: State, step: int) -> np.ndarray:
         p = self._params()
         B = state.batch_size
         held = self.held_m_
+        policy = self.load()
+        if policy.kind == "shared":
+            assert held is not None
+            if held.shape[0] != B:
+                held = np.repeat(held[:1], B, axis=0)
+            if int(step) % p.control_interval_steps == 0:
+                obs = observe_agents(state, p, self.config_, held)  # (B, A, F)
+                action = policy.act(obs.reshape(-1, N_AGENT_FEATURES), self.deterministic)
+                held = np.ascontiguousarray(
+                    action_to_headway(action.reshape(B, -1), p, self.config_), dtype=float)
+            self.held_m_ = held
+            return held.copy()
         if held is None or held.shape[0] != B or int(step) % p.control_interval_steps == 0:
-            cfg = self.env_config_
-            action = self.load().act(observe(state, p, cfg), self.deterministic).reshape(B, -1)
-            held = np.ascontiguousarray(action_to_headway(action, p, cfg), dtype=float)
+            action = policy.act(observe(state, p, self.config_), self.deterministic).reshape(B, -1)
+            held = np.ascontiguousarray(action_to_headway(action, p, self.config_), dtype=float)
             self.held_m_ = held
         return held.copy()
+
+
+def _transfer_config(config: EnvConfig, params: Params) -> EnvConfig:
+    """A shared policy's options on ``params``: its ``controlled_links`` if they are all
+    controllable links there, else every controllable link (module doc)."""
+    links = config.controlled_links
+    if links is None:
+        return config
+    net = params.network
+    ok = {lid for lid, c in zip(net.link_ids, net.link_controllable, strict=True) if c}
+    return config if set(links) <= ok else replace(config, controlled_links=None)

@@ -32,8 +32,10 @@ from headway.control.evaluation import baselines, improvement_pct
 from headway.core.files import atomic_write_json, atomic_write_text, csv_text
 from headway.core.params import Params, make_params
 from headway.core.parse import resolve_scenario
+from headway.envs.agents import N_AGENT_FEATURES, AgentBatch
 from headway.envs.batch import HeadwayBatch
 from headway.envs.config import EnvConfig
+from headway.envs.spaces import observation_space
 from headway.rl.checkpoints import read_latest, restore_learner, snapshot_learner, write_checkpoint
 from headway.rl.config import TrainConfig
 from headway.rl.policy import LearnedPolicy, ObservationNormalizer, algo_class, save_policy
@@ -69,16 +71,25 @@ class EvalResult:
 
 def evaluate_policy(
     act: Callable[[np.ndarray], np.ndarray], params: Params, config: EnvConfig,
+    kind: str = "central",
 ) -> EvalResult:
-    """Run ``act`` (observations (1, D) -> actions (1, A)) for one episode of the nominal
-    scenario (no randomisation) through the same batched code path as the environments."""
-    batch = HeadwayBatch(params, config.nominal(), 1)
+    """Run ``act`` for one episode of the nominal scenario (no randomisation) through the same
+    batched code path as the environments: observations (1, D) -> actions (1, A) for a central
+    policy, (A, F) agent observations -> (A, 1) actions for a shared one (the return is then
+    the mean over agents)."""
+    nominal = config.nominal()
+    shared = kind == "shared"
+    batch = AgentBatch(params, nominal, 1) if shared else HeadwayBatch(params, nominal, 1)
     obs, _ = batch.reset([0], [np.random.default_rng(0)])
     total = 0.0
     heads = []
     while True:
-        obs, reward, terminated, infos = batch.step(act(obs))
-        total += float(reward[0])
+        if shared:
+            action = act(obs[0]).reshape(1, -1)
+        else:
+            action = act(obs)
+        obs, reward, terminated, infos = batch.step(action)
+        total += float(np.mean(reward[0]))
         heads.append(infos[0]["headway_m"])
         if terminated[0]:
             break
@@ -99,7 +110,8 @@ class TrainResult:
     best_ttt_veh_h: float
     baselines: dict[str, dict[str, float]]
     steps_per_s: float
-    """Environment steps per second inside ``learn``, excluding evaluation and checkpoints."""
+    """Environment steps per second inside ``learn``, excluding evaluation and checkpoints (for
+    a shared policy a step is one agent's decision)."""
     wall_s: float
 
     def vs_baseline_pct(self, ttt_veh_h: float, baseline: str) -> float:
@@ -233,7 +245,12 @@ class _Run:
         from headway.envs.vec_env import HeadwayVecEnv
 
         tp = self.cfg.training
-        self.venv = HeadwayVecEnv(self.scenario, tp.n_envs, config=self.cfg.env)
+        if self.cfg.policy == "shared":
+            from headway.envs.vec_env import AgentVecEnv
+
+            self.venv = AgentVecEnv(self.scenario, tp.n_envs, config=self.cfg.env)
+        else:
+            self.venv = HeadwayVecEnv(self.scenario, tp.n_envs, config=self.cfg.env)
         self.monitor = VecMonitor(self.venv)
         env: Any = self.monitor
         if tp.normalize_obs or tp.normalize_reward:
@@ -285,11 +302,11 @@ class _Run:
     def policy(self) -> LearnedPolicy:
         """The model as it is now, with the current normalisation statistics."""
         return LearnedPolicy(self.model, ObservationNormalizer.from_vec_normalize(self.vecnorm),
-                             self.cfg.env, self.cfg.algo.upper(), self.dir)
+                             self.cfg.env, self.cfg.algo.upper(), self.dir, self.cfg.policy)
 
     def evaluate(self) -> EvalResult:
         t = time.perf_counter()
-        res = evaluate_policy(self.policy().act, self.params, self.cfg.env)
+        res = evaluate_policy(self.policy().act, self.params, self.cfg.env, self.cfg.policy)
         steps = int(self.model.num_timesteps)
         self.eval_rows.append((
             steps, round(self.wall(), 3), res.ttt_veh_h, res.density_sum, res.episode_return,
@@ -389,7 +406,7 @@ class _Run:
         save_policy(self.dir / "model.zip", model, self.vecnorm)
         if not (self.dir / "best_model.zip").exists():
             save_policy(self.dir / "best_model.zip", model, self.vecnorm)
-        final = evaluate_policy(self.policy().act, self.params, cfg.env)
+        final = evaluate_policy(self.policy().act, self.params, cfg.env, cfg.policy)
         result = TrainResult(
             run_dir=self.dir, timesteps_done=steps_done, interrupted=interrupted, final=final,
             best_ttt_veh_h=min(self.best_ttt, final.ttt_veh_h), baselines=self.base,
@@ -400,7 +417,10 @@ class _Run:
             "timesteps": steps_done, "timesteps_target": cfg.timesteps,
             "interrupted": interrupted, "wall_s": result.wall_s, "session_learn_s": learn_s,
             "session_eval_s": self.eval_s, "session_checkpoint_s": self.ckpt_s,
-            "steps_per_s": steps_per_s, "final": final.as_dict(),
+            "steps_per_s": steps_per_s, "policy": cfg.policy,
+            "agent_decisions_per_s": steps_per_s * (
+                1 if cfg.policy == "shared" else self.venv.action_space.shape[0]),
+            "final": final.as_dict(),
             "best_ttt_veh_h": result.best_ttt_veh_h, "baselines": self.base,
             "final_vs_uniform_pct": result.vs_baseline_pct(final.ttt_veh_h, "uniform"),
             "final_vs_minimum_pct": result.vs_baseline_pct(final.ttt_veh_h, "minimum"),
@@ -456,7 +476,10 @@ def train(
     _prepare_dir(run_dir, resume)
     with _Stop() as stop:
         run = _Run(config, run_dir, progress, stop_at_timesteps, stop)
-        atomic_write_json(run_dir / "config.json", config.to_dict())
+        obs_size = (N_AGENT_FEATURES if config.policy == "shared" else
+                    int(observation_space(run.params, config.env).shape[0]))
+        atomic_write_json(run_dir / "config.json",
+                          {**config.to_dict(), "observation_size": obs_size})
         env = run.build_env()
         run.model = run.resume_model(env) if resume else run.new_model(env)
         learn_s = run.learn(resume)

@@ -7,6 +7,7 @@ from pathlib import Path
 from headway.control.controllers import (
     BaseController,
     ConstantController,
+    FeedbackController,
     MaximumController,
     MinimumController,
     ScheduleController,
@@ -19,15 +20,27 @@ from headway.rl.policy import LearnedController
 __all__ = ["SPEC_HELP", "controller_from_spec"]
 
 SPEC_HELP = ("uniform, minimum, maximum, constant:<metres>[,<metres>...], a number of metres, "
-             "a schedule CSV or an SB3 model.zip")
+             "best-global, best-constant, feedback[:<gain>[,<threshold>]], a schedule CSV or an "
+             "SB3 model.zip")
+#: Specs that need an optimisation on the scenario (or ``from_dir``, a ``headway optimize``
+#: folder), and the file of that folder they read.
+_OPTIMISED = {"best-global": "best_global.csv", "best-constant": "best_constant.csv"}
 
 
-def controller_from_spec(spec: str, scenario: Scenario | Params | None = None) -> BaseController:
+def controller_from_spec(spec: str, scenario: Scenario | Params | None = None,
+                         from_dir: Path | str | None = None) -> BaseController:
     """Parse a command-line controller spec.
 
     Specs: ``uniform``; ``minimum`` (``min``); ``maximum`` (``max``); ``constant:<m>`` or a bare
-    number of metres (all links); ``constant:<m1>,<m2>,...`` (one per link); a path to a schedule
-    CSV (``*.csv``); a path to an SB3 model (``*.zip``, or a folder holding ``model.zip``).
+    number of metres (all links); ``constant:<m1>,<m2>,...`` (one per link); ``best-global``
+    (the best single headway for all controllable links,
+    :class:`headway.control.best_global.GlobalHeadwayOptimizer`) and ``best-constant`` (the best
+    constant per link, :class:`headway.control.optimize.ConstantOptimizer`): searched on
+    ``scenario``, or read from ``from_dir`` (a ``headway optimize`` folder: its
+    ``best_global.csv`` / ``best_constant.csv``); ``feedback``, ``feedback:<K>`` or
+    ``feedback:<K>,<r0>`` (:class:`headway.control.controllers.FeedbackController`); a path to a
+    schedule CSV (``*.csv``); a path to an SB3 model (``*.zip``, or a folder holding
+    ``model.zip``; central or shared policy).
 
     With ``scenario`` given, the controller is checked against it (link count, CSV contents,
     model observation size) so that errors show before any simulation. Raises ValueError (with a
@@ -38,7 +51,11 @@ def controller_from_spec(spec: str, scenario: Scenario | Params | None = None) -
     text = spec.strip()
     key = text.lower()
     ctrl: BaseController
-    if key == "uniform":
+    if key in _OPTIMISED:
+        ctrl = _optimised(key, scenario, from_dir)
+    elif key == "feedback" or key.startswith("feedback:"):
+        ctrl = _feedback(text)
+    elif key == "uniform":
         ctrl = UniformController()
     elif key in ("minimum", "min"):
         ctrl = MinimumController()
@@ -66,6 +83,45 @@ def controller_from_spec(spec: str, scenario: Scenario | Params | None = None) -
     if scenario is not None:
         ctrl.reset(as_params(scenario), 1)
     return ctrl
+
+
+def _feedback(text: str) -> FeedbackController:
+    body = text.split(":", 1)[1] if ":" in text else ""
+    try:
+        values = [float(v) for v in body.split(",")] if body else []
+    except ValueError:
+        raise ValueError(f"controller {text!r}: feedback:<gain>[,<threshold>] needs numbers"
+                         ) from None
+    if len(values) > 2:
+        raise ValueError(f"controller {text!r}: feedback takes at most a gain and a threshold")
+    ctrl = FeedbackController()
+    if values:
+        ctrl = FeedbackController(values[0], values[1] if len(values) > 1 else ctrl.threshold)
+    return ctrl
+
+
+def _optimised(key: str, scenario: Scenario | Params | None,
+               from_dir: Path | str | None) -> BaseController:
+    """``best-global`` / ``best-constant``: read from a ``headway optimize`` folder, or searched
+    on the scenario."""
+    if from_dir is not None:
+        folder = Path(from_dir)
+        path = folder / _OPTIMISED[key]
+        if not path.is_file():
+            raise ValueError(f"--from {folder}: no {_OPTIMISED[key]} (written by headway optimize)")
+        return ScheduleController(path, name=f"{key} ({folder})")
+    if scenario is None:
+        raise ValueError(f"controller {key!r} needs the scenario to search on (or --from DIR)")
+    params = as_params(scenario)
+    if key == "best-global":
+        from headway.control.best_global import GlobalHeadwayOptimizer
+
+        res = GlobalHeadwayOptimizer().optimize(params)
+        return ConstantController(res.constant_m, name=f"best-global ({res.common_headway_m:.3g} m)")
+    from headway.control.optimize import ConstantOptimizer
+
+    res = ConstantOptimizer().optimize(params)
+    return ConstantController(res.constant_m, name="best-constant")
 
 
 def _is_number(text: str) -> bool:

@@ -10,10 +10,11 @@ import numpy as np
 
 from headway.core.files import atomic_write_bytes
 from headway.core.network import Network
+from headway.core.params import Params
 from headway.core.scenario import Scenario
 from headway.viz.plots import pyplot, save_png
 
-__all__ = ["animate_densities", "draw_network_axes", "plot_network"]
+__all__ = ["animate_densities", "draw_network_axes", "plot_headway_map", "plot_network"]
 
 
 def _node_positions(scenario: Scenario) -> dict[str, tuple[float, float]]:
@@ -32,9 +33,11 @@ def _node_positions(scenario: Scenario) -> dict[str, tuple[float, float]]:
 
 def draw_network_axes(
     ax: Any, scenario: Scenario, link_values: np.ndarray | None = None, cmap: str = "RdYlGn_r",
+    labels: bool = True,
 ) -> list[Any]:
     """Draw nodes and links (curved so that opposite and parallel links stay apart), coloured by
-    ``link_values`` in [0, 1] if given (e.g. density / jam density). Returns the link arrows."""
+    ``link_values`` in [0, 1] if given (e.g. density / jam density), with link and node ids if
+    ``labels``. Returns the link arrows."""
     import matplotlib
     from matplotlib.patches import FancyArrowPatch
 
@@ -54,14 +57,17 @@ def draw_network_axes(
         )
         ax.add_patch(arrow)
         arrows.append(arrow)
+        if not labels:
+            continue
         (x0, y0), (x1, y1) = pos[lk.from_node], pos[lk.to_node]
         ax.annotate(
             lk.id, ((x0 + x1) / 2, (y0 + y1) / 2), fontsize=9, ha="center", va="center",
             bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8},
         )
     for nid, (x, y) in pos.items():
-        ax.plot(x, y, "o", ms=16, color="#2b4c7e")
-        ax.annotate(nid, (x, y), color="white", ha="center", va="center", fontsize=9)
+        ax.plot(x, y, "o", ms=16 if labels else 4, color="#2b4c7e")
+        if labels:
+            ax.annotate(nid, (x, y), color="white", ha="center", va="center", fontsize=9)
     ax.set_aspect("equal", adjustable="datalim")
     ax.margins(0.15)
     ax.set_xlabel("x [km]")
@@ -114,3 +120,46 @@ def animate_densities(
         anim.save(tmp, writer=PillowWriter(fps=6))
         plt.close(fig)
         atomic_write_bytes(path, tmp.read_bytes())
+
+
+def plot_headway_map(
+    scenario: Scenario, params: Params, headway_m: np.ndarray, path: Path | str,
+    times_s: list[float] | None = None, panels: int = 4, title: str | None = None,
+) -> None:
+    """The AV headway on the network map at a few times: one panel per time, each controllable
+    link coloured by where its headway lies in its range, ``(β − β_min) / (β_max − β_min)``
+    (0 = minimum, 1 = maximum); other links grey.
+
+    Args:
+        headway_m: (T, L) AV headway applied per step [m] (e.g. ``Rollout.headway_m[:, 0]``);
+            or (D, L) one row per decision, taken as held for ``control_interval_steps``.
+        times_s: the times to draw [s]; default ``panels`` times spread over the horizon.
+    """
+    plt = pyplot()
+    import matplotlib
+
+    net = params.network
+    h = np.asarray(headway_m, dtype=float)
+    step_s = params.dt_s if h.shape[0] == params.horizon_steps else (
+        params.dt_s * params.control_interval_steps)
+    if times_s is None:
+        times_s = list(np.linspace(0.0, (h.shape[0] - 1) * step_s, panels))
+    rows = [min(int(t // step_s), h.shape[0] - 1) for t in times_s]
+    span = np.where(net.link_av_headway_max_m > net.link_av_headway_min_m,
+                    net.link_av_headway_max_m - net.link_av_headway_min_m, 1.0)
+    colormap = matplotlib.colormaps["viridis"]
+    labels = net.num_links <= 30
+    fig, axes = plt.subplots(1, len(rows), figsize=(4.2 * len(rows), 4.0), squeeze=False)
+    for ax, row, t in zip(axes[0], rows, times_s, strict=True):
+        frac = (h[row] - net.link_av_headway_min_m) / span
+        arrows = draw_network_axes(ax, scenario, frac, cmap="viridis", labels=labels)
+        for arrow, ctrl in zip(arrows, net.link_controllable, strict=True):
+            if not ctrl:
+                arrow.set_color("0.8")
+        ax.set_title(f"t = {t / 60.0:.1f} min")
+    fig.colorbar(matplotlib.cm.ScalarMappable(cmap=colormap), ax=axes[0].tolist(),
+                 label="AV headway: minimum (0) to maximum (1) of the link's range",
+                 shrink=0.8)
+    if title:
+        fig.suptitle(title)
+    save_png(fig, path)
