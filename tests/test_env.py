@@ -59,7 +59,8 @@ def test_import_headway_stays_light() -> None:
     code = (
         "import sys, headway, gymnasium as gym; "
         "assert 'headway/Braess-v0' in gym.registry; "
-        "bad = [m for m in ('torch', 'stable_baselines3', 'matplotlib') if m in sys.modules]; "
+        "bad = [m for m in ('torch', 'stable_baselines3', 'matplotlib', 'pettingzoo') "
+        "if m in sys.modules]; "
         "assert not bad, bad"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
