@@ -178,7 +178,8 @@ def test_agent_vec_env_rows_are_agents_of_episodes_with_auto_reset() -> None:
                 for e, env in enumerate(envs)]
         for e, (o, r, term, _, _) in enumerate(outs):
             np.testing.assert_allclose(rew[e * A:(e + 1) * A], list(r.values()), rtol=1e-6)
-            assert all(dones[e * A:(e + 1) * A] == (k == p_decisions - 1))
+            assert all(dones[e * A:(e + 1) * A] == (k == p_decisions - 1)) and \
+                all(term.values()) == (k == p_decisions - 1)
             if k == p_decisions - 1:
                 np.testing.assert_array_equal(infos[e * A]["terminal_observation"],
                                               o[envs[e].possible_agents[0]])
@@ -324,9 +325,13 @@ def test_feedback_rule_closed_form_on_one_link(gain: float, threshold: float) ->
 
 def test_search_1d_finds_the_minimum_of_a_known_function() -> None:
     for x0 in (1.0, 3.7, 9.2, 10.0):
-        calls = []
-        x, fx, n = search_1d(lambda x, x0=x0: calls.append(x.size) or (x - x0) ** 2 + 2.0,
-                             1.0, 10.0, 17, 3)
+        calls: list[int] = []
+
+        def f(x: np.ndarray, x0: float = x0, calls: list[int] = calls) -> np.ndarray:
+            calls.append(x.size)
+            return (x - x0) ** 2 + 2.0
+
+        x, fx, n = search_1d(f, 1.0, 10.0, 17, 3)
         assert abs(x - x0) <= 9.0 / 16 / 8 ** 3 + 1e-12 and fx == pytest.approx(2.0, abs=1e-5)
         assert n == sum(calls) == 17 * 4
 
