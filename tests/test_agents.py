@@ -390,3 +390,67 @@ def test_reproduce_kinds_and_headway_map(tmp_path: Path) -> None:
     plot_headway_map(load_scenario("braess8-paper"), p, np.asarray(fb["headway_m"]), path,
                      panels=3)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_plan_and_report_carry_the_new_baselines_and_the_shared_policy(tmp_path: Path) -> None:
+    """Table 1 gets best-global and feedback runs; a budget's ``shared_scenarios`` get
+    shared-policy runs (Table 1 only, not the sweeps), which the report tabulates and draws on
+    the network map."""
+    from dataclasses import replace
+
+    from headway.experiments.budgets import BUDGETS, TABLE_SCENARIOS
+    from headway.experiments.plan import plan
+    from headway.experiments.report import build_report
+
+    budget = replace(BUDGETS["smoke"], shared_scenarios=("braess-paper",))
+    specs = plan(budget)
+    for sc in TABLE_SCENARIOS:
+        kinds = [s.kind for s in specs if s.scenario == sc and s.mu is None and s.av_share is None]
+        assert kinds.count("best_global") == kinds.count("feedback") == 1
+        assert kinds.count("train_shared") == (budget.seeds if sc == "braess-paper" else 0)
+    assert all(s.mu is None and s.av_share is None for s in specs if s.kind == "train_shared")
+    results = {}
+    for s in specs:
+        p = make_params(load_scenario(s.scenario))
+        L, T = p.network.num_links, p.horizon_steps
+        trace = {"density_ratio": np.zeros((L, 4)).tolist(),
+                 "headway_m": np.full((T, L), 2.0).tolist()}
+        r: dict[str, Any] = ({"uniform": {"ttt_veh_h": 100.0, **trace},
+                              "minimum": {"ttt_veh_h": 99.0, **trace}}
+                             if s.kind == "baselines" else {"ttt_veh_h": 90.0, **trace})
+        results[s.run_id] = {"spec": s.as_dict(), **r}
+    summary = build_report(budget, tmp_path, specs, results, "test", 1.0)
+    assert summary["table1"]["braess-paper"]["shared_mean"] == 90.0
+    assert summary["table1"]["braess8-paper"]["feedback"] == 90.0
+    text = (tmp_path / "report.md").read_text()
+    assert "shared per-link policy" in text and "best global" in text and "feedback" in text
+    assert (tmp_path / "figures" / "headway-map-braess-paper.png").is_file()
+    assert not (tmp_path / "figures" / "headway-map-braess8-paper.png").exists()
+
+
+def test_shared_run_interrupted_and_resumed_is_the_uninterrupted_run(tmp_path: Path) -> None:
+    """Exact resume holds for the shared policy too: the checkpoint carries the agents' held
+    headways and link vehicles (the local reward's interval start) with the episodes."""
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3 import PPO
+
+    from headway.rl.config import TrainConfig
+    from headway.rl.presets import PPOHyperParams, TrainingPreset
+    from headway.rl.run import train
+
+    hp = PPOHyperParams(n_steps=8, batch_size=20, n_epochs=1, net_arch=(8,))
+    cfg = TrainConfig(scenario="braess-paper", timesteps=240, eval_freq=80, seed=2,
+                      checkpoint_freq=80, policy="shared",
+                      env=EnvConfig(agent_reward="local", demand_scale_range=(0.8, 1.2)),
+                      training=TrainingPreset("ppo", "fast", 2, True, True, 240, hp))
+    train(cfg, tmp_path / "whole", progress=False)
+    part = train(cfg, tmp_path / "split", progress=False, stop_at_timesteps=100)
+    assert part.interrupted and part.timesteps_done == 80
+    train(cfg, tmp_path / "split", resume=True, progress=False)
+    w = [PPO.load(tmp_path / d / "model.zip", device="cpu").policy.state_dict()
+         for d in ("whole", "split")]
+    for k in w[0]:
+        np.testing.assert_array_equal(w[0][k].numpy(), w[1][k].numpy(), err_msg=k)
+    assert (tmp_path / "whole" / "eval.csv").read_text().splitlines()[1:] and [
+        ln.split(",")[2] for ln in (tmp_path / "whole" / "eval.csv").read_text().splitlines()
+    ] == [ln.split(",")[2] for ln in (tmp_path / "split" / "eval.csv").read_text().splitlines()]

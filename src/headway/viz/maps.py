@@ -149,17 +149,20 @@ def plot_headway_map(
                     net.link_av_headway_max_m - net.link_av_headway_min_m, 1.0)
     colormap = matplotlib.colormaps["viridis"]
     labels = net.num_links <= 30
-    fig, axes = plt.subplots(1, len(rows), figsize=(4.2 * len(rows), 4.0), squeeze=False)
-    for ax, row, t in zip(axes[0], rows, times_s, strict=True):
+    fig, axes = plt.subplots(1, len(rows), figsize=(3.6 * len(rows) + 1.0, 3.4), squeeze=False,
+                             layout="constrained")
+    for k, (ax, row, t) in enumerate(zip(axes[0], rows, times_s, strict=True)):
         frac = (h[row] - net.link_av_headway_min_m) / span
         arrows = draw_network_axes(ax, scenario, frac, cmap="viridis", labels=labels)
         for arrow, ctrl in zip(arrows, net.link_controllable, strict=True):
             if not ctrl:
                 arrow.set_color("0.8")
+        ax.set_aspect("equal", adjustable="box")  # panels side by side: keep each one compact
+        if k:
+            ax.set_ylabel("")
         ax.set_title(f"t = {t / 60.0:.1f} min")
     fig.colorbar(matplotlib.cm.ScalarMappable(cmap=colormap), ax=axes[0].tolist(),
-                 label="AV headway: minimum (0) to maximum (1) of the link's range",
-                 shrink=0.8)
+                 label="AV headway in its range\n(0 = minimum, 1 = maximum)", shrink=0.8)
     if title:
         fig.suptitle(title)
     save_png(fig, path)
