@@ -17,7 +17,7 @@ from headway.core.scenario import Scenario
 from headway.core.spec import ScenarioError
 from headway.core.state import IntervalTotals, State, StepOutput
 from headway.envs.gym_env import make_env
-from headway.envs.registration import register_envs
+from headway.envs.registration import make_parallel_env, register_envs
 
 __version__ = "0.1.0"
 
@@ -38,6 +38,7 @@ __all__ = [
     "initial_state",
     "load_scenario",
     "make_env",
+    "make_parallel_env",
     "make_params",
     "register_envs",
     "rollout",
