@@ -18,6 +18,7 @@ from headway.core.dynamics import initial_state, rollout, step
 from headway.core.kernel import critical_density_vpm, fundamental_flow_vps, link_latency_s
 from headway.core.params import make_params
 from headway.core.parse import parse_scenario
+from headway.core.series import link_vehicles
 from headway.core.spec import CRITICAL_DENSITY_MARGIN
 
 # ------------------------------------------------------------------- eq. 1: capacity formula
@@ -165,20 +166,22 @@ def test_latency_hand_values() -> None:
 
 
 def test_paper_model_one_step_by_hand(braess_paper) -> None:
-    """braess-paper, uniform 3 m headway: every link is in free flow and sends v n dt; each
-    link's vehicles are split evenly among the paths that use it; demand is 0 at step 0."""
+    """braess-paper, uniform 3 m headway: every link is in free flow and sends v n dt; at node V
+    link 0's outflow splits by the current route shares (uniform at the start: half to link 2,
+    half to link 4); demand is 0 at step 0."""
     p = make_params(braess_paper)
     s0 = initial_state(p, 1)
     s1, out = step(s0, np.full(5, 3.0), p)
-    # n = N / d: 0.5, 0.25, 0.45, 0.3, 0.2 veh/m; all below n_c = lanes / 3.
-    np.testing.assert_allclose(out.cell_density_vpm[0], [0.5, 0.25, 0.45, 0.3, 0.2], rtol=1e-14)
+    # Start of the step: n = N / d = 0.5, 0.25, 0.45, 0.3, 0.2 veh/m, all below n_c = lanes / 3,
+    # so each link sends v n [veh/s].
     np.testing.assert_allclose(out.cell_outflow_vps[0], [15.0, 7.5, 13.5, 9.0, 6.0], rtol=1e-13)
-    net = p.network
-    link_veh = np.zeros(5)
-    np.add.at(link_veh, net.slot_link, s1.vehicles[0].sum(axis=0))
-    # Link 0 sends 7.5 to link 2 (path 0-2) and 7.5 to link 4 (path 0-4-3); link 4 sends 6 and
-    # link 1 sends 7.5 to link 3; links 2 and 3 exit 13.5 + 9.
+    link_veh = link_vehicles(s1, p)[0].sum(axis=0)
+    # Link 0 sends 7.5 to link 2 and 7.5 to link 4; link 4 sends 6 and link 1 sends 7.5 to
+    # link 3; links 2 and 3 exit 13.5 + 9.
     np.testing.assert_allclose(link_veh, [1985.0, 992.5, 1794.0, 1204.5, 201.5], rtol=1e-13)
+    # Densities are reported at the end of the step (the states TTT sums).
+    np.testing.assert_allclose(out.cell_density_vpm[0], link_veh / p.network.link_length_m,
+                               rtol=1e-14)
     assert out.vehicles_exited[0] == pytest.approx(22.5, rel=1e-13)
     assert out.vehicles_entered[0] == 0.0
     assert out.ttt_veh_s[0] == pytest.approx(6177.5, rel=1e-13)
@@ -186,8 +189,7 @@ def test_paper_model_one_step_by_hand(braess_paper) -> None:
         1985 / 4000 + 992.5 / 4000 + 1794 / 4000 + 1204.5 / 4000 + 201.5 / 1000, rel=1e-13
     )
     # Class split: 80 % of every flow is AV.
-    av_veh = np.zeros(5)
-    np.add.at(av_veh, net.slot_link, s1.vehicles[0, 0])
+    av_veh = link_vehicles(s1, p)[0, 0]
     np.testing.assert_allclose(av_veh, 0.8 * link_veh, rtol=1e-13)
     # Latency: free-flow times; paths 0-2, 1-3, 0-4-3.
     fft = np.array([4000, 4000, 4000, 4000, 1000]) / 30.0
@@ -221,17 +223,17 @@ def test_paper_model_congested_link_sends_eq3_and_respects_storage() -> None:
     v, nc, jam = 20.0, 0.2, 0.4
     f_up = v * nc * (jam - 0.3) / (jam - nc)  # 2 veh/s
     f_down = v * nc * (jam - 0.39) / (jam - nc)  # 0.2 veh/s
-    np.testing.assert_allclose(out.cell_density_vpm[0], [0.3, 0.39], rtol=1e-14)
     # The downstream link has room 5 >= 2: all of link 0's 2 veh enter; it sends f(0.39).
     np.testing.assert_allclose(out.cell_outflow_vps[0], [f_up, f_down], rtol=1e-12)
+    # End-of-step densities: (300 - 2) / 1000 and (195 + 2 - 0.2) / 500.
+    np.testing.assert_allclose(out.cell_density_vpm[0], [0.298, 0.3936], rtol=1e-12)
     # Now fill the downstream link so that it has room for 1 vehicle only.
     data["links"][1]["initial_human"] = 199.0
     p = make_params(parse_scenario(data, "<congested>"))
     s1, out = step(initial_state(p, 1), np.full(2, 10.0), p)
     room = (jam - 199.0 / 500.0) * 500.0  # 1 veh
     np.testing.assert_allclose(out.cell_outflow_vps[0, 0], room, rtol=1e-9)
-    link_veh = np.zeros(2)
-    np.add.at(link_veh, p.network.slot_link, s1.vehicles[0].sum(axis=0))
+    link_veh = link_vehicles(s1, p)[0].sum(axis=0)
     assert link_veh[1] <= jam * 500.0 * (1 + 1e-12)
 
 
@@ -465,9 +467,10 @@ def test_ctm_free_flow_platoon_moves_one_cell_per_step() -> None:
     p = make_params(sc)
     r = rollout(p, np.full(1, 50.0))
     veh = r.cell_av_veh[:, 0] + r.cell_human_veh[:, 0]
-    # 10 veh spread over 20 cells: 0.5 veh each; after k steps the first k cells are empty.
-    for k in range(21):
-        expect = np.where(np.arange(20) >= k, 0.5, 0.0)
+    # 10 veh spread over 20 cells: 0.5 veh each; at the end of step k (k + 1 steps) the first
+    # k + 1 cells are empty.
+    for k in range(20):
+        expect = np.where(np.arange(20) >= k + 1, 0.5, 0.0)
         np.testing.assert_allclose(veh[k], expect, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(r.vehicles_exited[:20, 0], 0.5, rtol=1e-12)
     assert r.summary().vehicles_exited == pytest.approx(10.0, rel=1e-12)

@@ -132,7 +132,11 @@ def test_tiny_run_writes_expected_files(tmp_path: Path) -> None:
     assert ev["final"]["ttt_veh_h"] == pytest.approx(res.final.ttt_veh_h)
     assert float(rows[-1]["ttt_veh_h"]) == pytest.approx(res.final.ttt_veh_h)
     assert set(ev["baselines"]) == {"uniform", "minimum"}
-    assert ev["baselines"]["uniform"]["ttt_veh_h"] == pytest.approx(704.78, abs=0.01)
+    # The uniform baseline is the scenario's uniform-headway rollout.
+    uniform = rollout(make_params(load_scenario("braess-paper")),
+                      make_params(load_scenario("braess-paper")).network.link_human_headway_m)
+    assert ev["baselines"]["uniform"]["ttt_veh_h"] == pytest.approx(
+        uniform.summary().ttt_veh_h, rel=1e-12)
     assert ev["steps_per_s"] > 0
     assert json.loads((run / "checkpoints" / "latest.json").read_text())["timesteps"] == 96
     # The best model is the one with the lowest evaluated TTT.

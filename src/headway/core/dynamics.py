@@ -1,13 +1,10 @@
-"""Mixed-autonomy network dynamics: one pure, batched step (paper eqs. 1-7; docs/model.md).
+"""Mixed-autonomy network dynamics: one pure, batched step (paper eqs. 1-8).
 
 ``step(state, headway_m, params) -> (state, output)`` advances B independent states by one time
 step of ``params.dt_s`` seconds; ``advance`` takes n steps with the headway held, ``rollout`` a
 whole horizon. Inputs are never mutated. Everything is SI: metres, seconds, vehicles. All three
-run one compiled kernel (:mod:`headway.core.kernel`), which serves single simulations, the
-Gymnasium environments, the batched vector environment, the open-loop optimiser and the
-experiments. It keeps the states on the innermost axis (SIMD across states; docs/benchmarks.md).
-
-Class axis: index 0 is autonomous vehicles (AV), index 1 human-driven vehicles.
+run one compiled kernel (:func:`headway.core.kernel.simulate_kernel`; what one step does
+is in that module's docstring), with the states on the innermost axis (SIMD across states).
 """
 
 from __future__ import annotations
@@ -18,56 +15,15 @@ from typing import Any
 
 import numpy as np
 
-from headway.core.kernel import (
-    _M_DSUM,
-    _M_IN,
-    _M_NET,
-    _M_OUT,
-    _M_QUEUE,
-    _M_TTT,
-    _O_AV,
-    _O_FLOW,
-    _O_HU,
-    _O_LAT,
-    _O_NC,
-    _O_RHO,
-    _simulate_kernel,
-)
+from headway.core import kernel as kn
 from headway.core.params import Params, as_params
 from headway.core.scenario import Scenario
 from headway.core.state import IntervalTotals, Outputs, State, StepOutput
 
-__all__ = [
-    "HeadwayPolicy",
-    "Rollout",
-    "Summary",
-    "advance",
-    "initial_state",
-    "rollout",
-    "step",
-]
+__all__ = ["HeadwayPolicy", "Rollout", "Summary", "advance", "initial_state", "rollout", "step"]
 
-
-def _kernel_constants(p: Params) -> tuple[Any, ...]:
-    """The kernel's parameter arguments, built once per Params (numba dispatch checks every
-    argument's type, so fewer Python look-ups per call matter at B = 1)."""
-    cached = p.__dict__.get("_kernel_constants")
-    if cached is None:
-        net = p.network
-        cached = (
-            p.dt_s, p.link_model == "ctm", p.horizon_steps, p.mu_per_class, p.demand_vps,
-            p.class_share_per_path, p.cell_table, net.cell_link, p.link_table,
-            net.link_controllable, net.slot_cell, net.slot_path, net.slot_next_cell,
-            net.slot_src, p.slot_inv_link_length_per_m, net.path_od, net.path_first_cell,
-            net.path_last_slot, p.od_start_ext,
-        )
-        p.__dict__["_kernel_constants"] = cached  # a cache, not state: Params stays frozen
-    return cached
-
-
-# The kernel works on batch-last arrays (states on the last, contiguous axis: SIMD across
-# states); State and StepOutput show them batch-first, as views, so that no copy is made
-# when one step's output feeds the next.
+# The kernel works on batch-last arrays (states on the last, contiguous axis); State and
+# StepOutput show them batch-first, as views, so that no copy is made between steps.
 _TO_KERNEL = {2: (1, 0), 3: (1, 2, 0)}
 _FROM_KERNEL = {2: (1, 0), 3: (2, 0, 1)}
 
@@ -82,12 +38,59 @@ def _batch_first(a: np.ndarray) -> np.ndarray:
     return a.transpose(_FROM_KERNEL[a.ndim])
 
 
+def initial_state(
+    params: Params, batch_size: int = 1, demand_scale: np.ndarray | float = 1.0,
+    vehicles_scale: np.ndarray | float = 1.0,
+) -> State:
+    """The scenario's initial state, repeated ``batch_size`` times.
+
+    Args:
+        demand_scale: (B,) or scalar multiplier of the demand profile.
+        vehicles_scale: (B,) or scalar multiplier of the initial vehicles.
+    """
+    B = batch_size
+    net = params.network
+    vs = np.broadcast_to(np.asarray(vehicles_scale, dtype=float), (B,))
+    return State(
+        vehicles=_batch_first(params.initial_vehicles[:, :, None] * vs),
+        queue=_batch_first(np.zeros((2, net.num_entries, B))),
+        log_share=_batch_first(np.repeat(params.initial_log_share[:, :, None], B, axis=2)),
+        share=_batch_first(np.repeat(np.exp(params.initial_log_share)[:, :, None], B, axis=2)),
+        stuck_s=_batch_first(np.zeros((net.num_links, B))),
+        step=np.zeros(B, dtype=np.int64),
+        demand_scale=np.broadcast_to(np.asarray(demand_scale, dtype=float), (B,)).copy(),
+    )
+
+
+block_lanes_override: int | None = None
+"""If set, the widest lane block [states] instead of the automatic choice (for tests: results
+must not depend on it)."""
+
+
+def _kernel_constants(p: Params) -> tuple[Any, ...]:
+    """The kernel's parameter arguments, built once per Params, and the lane-block width."""
+    cached = p.__dict__.get("_kernel_constants")
+    if cached is None:
+        net = p.network
+        lanes = kn.block_lanes(
+            net.num_slots, net.num_entries, net.num_paths, net.num_turn_entries,
+            net.num_cells, net.num_links, int(net.oleg_link.shape[0]), net.num_turns,
+            net.num_ods, net.num_destinations, *(int(x) for x in p.sizes[1:]),
+        )
+        cached = (
+            p.dt_s, p.link_model == "ctm", p.horizon_steps, p.update_interval_steps,
+            p.mu_per_class, p.has_class, p.same_split_weights, p.demand_vps, p.od_table, p.cell_table, p.link_table,
+            p.index_flat, p.index_offsets, p.sizes,
+        ), lanes
+        p.__dict__["_kernel_constants"] = cached  # a cache, not state: Params stays frozen
+    return cached
+
+
 def _headway_batch(headway_m: np.ndarray, batch: int, links: int) -> np.ndarray:
     """(B, L), (L,) or scalar headways [m] -> contiguous (1, B or 1, L), held for every step
     (a batch axis of 1 serves every state)."""
     headway = np.asarray(headway_m, dtype=float)
     if headway.ndim != 2 or headway.shape[1] != links or headway.shape[0] not in (1, batch):
-        # np.broadcast_to costs microseconds: only when the shape needs it.
         headway = np.broadcast_to(headway, (1, links) if headway.ndim < 2 else (batch, links))
     return np.ascontiguousarray(headway)[None]
 
@@ -98,30 +101,35 @@ class _KernelRun:
 
     state: State
     totals: np.ndarray
-    """(6, B) metrics summed over the steps."""
+    dest_totals: np.ndarray
     metrics: np.ndarray
-    """(R, 6, B): every step's, or the last step's (R = 1)."""
-    cell_out: np.ndarray
-    path_lat: np.ndarray
+    dest_metrics: np.ndarray
     headway_applied: np.ndarray
+    cell_out: np.ndarray
+    link_out: np.ndarray
+    path_lat: np.ndarray
     ls_trace: np.ndarray
 
     def output(self) -> StepOutput:
         """The last step as a :class:`StepOutput` of batch-first views."""
-        m, c = self.metrics[-1], self.cell_out[-1]
+        m, c, d, lk = self.metrics[-1], self.cell_out[-1], self.dest_metrics[-1], self.link_out[-1]
         return StepOutput(
-            ttt_veh_s=m[_M_TTT],
-            density_sum_vpm=m[_M_DSUM],
-            vehicles_entered=m[_M_IN],
-            vehicles_exited=m[_M_OUT],
-            vehicles_in_network=m[_M_NET],
-            vehicles_queued=m[_M_QUEUE],
-            cell_av_veh=c[_O_AV].T,
-            cell_human_veh=c[_O_HU].T,
-            cell_density_vpm=c[_O_RHO].T,
-            cell_critical_density_vpm=c[_O_NC].T,
-            cell_outflow_vps=c[_O_FLOW].T,
-            cell_latency_s=c[_O_LAT].T,
+            ttt_veh_s=m[kn.M_TTT],
+            density_sum_vpm=m[kn.M_DSUM],
+            vehicles_entered=m[kn.M_IN],
+            vehicles_exited=m[kn.M_OUT],
+            vehicles_in_network=m[kn.M_NET],
+            vehicles_queued=m[kn.M_QUEUE],
+            vehicles_entered_per_destination=d[0].T,
+            vehicles_exited_per_destination=d[1].T,
+            cell_av_veh=c[kn.O_AV].T,
+            cell_human_veh=c[kn.O_HU].T,
+            cell_density_vpm=c[kn.O_RHO].T,
+            cell_critical_density_vpm=c[kn.O_NC].T,
+            cell_outflow_vps=c[kn.O_FLOW].T,
+            cell_latency_s=c[kn.O_LAT].T,
+            link_vehicles=lk[:2].transpose(2, 0, 1),
+            link_stuck_s=lk[kn.K_STUCK].T,
             path_latency_s=self.path_lat[-1].T,
             headway_applied_m=self.headway_applied[-1].T,
         )
@@ -133,26 +141,40 @@ def _run_kernel(
 ) -> _KernelRun:
     """Run ``n_steps`` steps. ``headway`` is (1 or n_steps, B or 1, L), C-contiguous.
     ``record_steps`` keeps every step's metrics and headways (else the last step's),
-    ``record_cells`` every step's cell and path outputs and log shares."""
+    ``record_cells`` every step's cell, link and path outputs and log shares."""
     B = state.batch_size
     net = params.network
-    S, P, K, L = net.num_slots, net.num_paths, net.num_cells, net.num_links
-    R = n_steps if record_steps else 1
+    if not params.has_class.all():
+        absent = ~params.has_class
+        if state.vehicles[:, absent].any() or state.queue[:, absent].any():
+            raise ValueError("the state holds vehicles of a class that the scenario does not "
+                             "have (no demand and no initial vehicles of it)")
+    M, E, P = net.num_slots, net.num_entries, net.num_paths
+    K, L, R = net.num_cells, net.num_links, net.num_destinations
+    Rm = n_steps if record_steps else 1
     Rc = n_steps if record_cells else 1
-    x_new, q_new, ls_new = (np.empty((2, S, B)), np.empty((2, P, B)), np.empty((2, P, B)))
+    x_new, q_new, ls_new = np.empty((2, M, B)), np.empty((2, E, B)), np.empty((2, P, B))
+    sh_new, stuck_new = np.empty((2, P, B)), np.empty((L, B))
     run = _KernelRun(
         State(_batch_first(x_new), _batch_first(q_new), _batch_first(ls_new),
-              state.step + n_steps, state.demand_scale),
-        totals=np.empty((6, B)), metrics=np.empty((R, 6, B)),
-        cell_out=np.empty((Rc, 6, K, B)), path_lat=np.empty((Rc, P, B)),
-        headway_applied=np.empty((R, L, B)),
+              _batch_first(sh_new), _batch_first(stuck_new), state.step + n_steps,
+              state.demand_scale),
+        totals=np.empty((6, B)), dest_totals=np.empty((2, R, B)),
+        metrics=np.empty((Rm, 6, B)), dest_metrics=np.empty((Rm, 2, R, B)),
+        headway_applied=np.empty((Rm, L, B)),
+        cell_out=np.empty((Rc, 6, K, B)), link_out=np.empty((Rc, 3, L, B)),
+        path_lat=np.empty((Rc, P, B)),
         ls_trace=np.empty((n_steps if record_cells else 0, 2, P, B)),
     )
-    _simulate_kernel(  # type: ignore[call-arg]  # numba types a Dispatcher's call without arguments
+    constants, lanes = _kernel_constants(params)
+    kn.simulate_kernel(  # type: ignore[call-arg]  # numba types a Dispatcher's call without arguments
         _kernel_layout(state.vehicles), _kernel_layout(state.queue),
-        _kernel_layout(state.log_share), state.step, state.demand_scale, headway, n_steps,
-        record_cells, *_kernel_constants(params), x_new, q_new, ls_new, run.totals,
-        run.metrics, run.cell_out, run.path_lat, run.headway_applied, run.ls_trace,
+        _kernel_layout(state.log_share), _kernel_layout(state.share),
+        _kernel_layout(state.stuck_s), state.step,
+        state.demand_scale, headway, n_steps, record_cells, *constants,
+        block_lanes_override or lanes, x_new, q_new, ls_new, sh_new, stuck_new, run.totals, run.dest_totals, run.metrics,
+        run.dest_metrics, run.headway_applied, run.cell_out, run.link_out, run.path_lat,
+        run.ls_trace,
     )
     return run
 
@@ -168,18 +190,14 @@ def step(state: State, headway_m: np.ndarray, params: Params) -> tuple[State, St
         params: the scenario's parameters.
 
     Returns:
-        The new state and the step's outputs. Sequence within the step: link aggregates and the
-        fundamental diagram from the current state (eqs. 1, 3), latencies (eqs. 4-5), new
-        demand joins the origin queues with the current route shares, flows are moved with the
-        FIFO node model (eq. 2), then the route shares are updated (eqs. 6-7). Inputs are not
-        modified; every output array is new, except ``demand_scale``, an episode constant that
-        the new state shares with the old. Batched arrays are batch-first views of batch-last
-        storage (not C-contiguous for B > 1).
+        The new state and the step's outputs (sequence within the step: see
+        :mod:`headway.core.kernel`). Inputs are not modified; every output array is new,
+        except ``demand_scale``, an episode constant that the new state shares with the old.
+        Batched arrays are batch-first views of batch-last storage.
     """
     headway = _headway_batch(headway_m, state.batch_size, params.network.num_links)
     run = _run_kernel(state, headway, params, 1)
     return run.state, run.output()
-
 
 
 def advance(
@@ -198,7 +216,8 @@ def advance(
     t = run.totals
     return (
         run.state,
-        IntervalTotals(t[_M_TTT], t[_M_DSUM], t[_M_IN], t[_M_OUT]),
+        IntervalTotals(t[kn.M_TTT], t[kn.M_DSUM], t[kn.M_IN], t[kn.M_OUT],
+                       run.dest_totals[0].T, run.dest_totals[1].T),
         run.output(),
     )
 
@@ -226,9 +245,9 @@ class Summary:
 @dataclass(slots=True, eq=False)
 class Rollout(Outputs):
     """Per-step series of a batch of simulations: every field of :class:`Outputs` with a
-    leading (T,) axis of steps, e.g. ``ttt_veh_s`` (T, B), ``cell_density_vpm`` (T, B, K);
-    the per-cell and per-path series are empty (size 0 on their last axis) when the rollout
-    did not record cells. Read-only by convention."""
+    leading (T,) axis of steps, e.g. ``ttt_veh_s`` (T, B), ``cell_density_vpm`` (T, B, K),
+    ``link_vehicles`` (T, B, 2, L); the per-cell, per-link and per-path series are empty (size 0
+    on their last axis) when the rollout did not record cells. Read-only by convention."""
 
     params: Params
     headway_m: np.ndarray
@@ -255,6 +274,19 @@ class Rollout(Outputs):
 HeadwayPolicy = Callable[[State, int], np.ndarray]
 
 
+def _schedule(headway_schedule: np.ndarray, T: int, L: int) -> np.ndarray:
+    sched = np.asarray(headway_schedule, dtype=float)
+    if sched.ndim == 1:
+        sched = np.broadcast_to(sched, (T, 1, L))
+    elif sched.ndim == 2:
+        sched = sched[:, None, :]
+    if sched.shape[0] != T or sched.shape[2] != L:
+        raise ValueError(f"headway schedule has shape {sched.shape}; expected (T={T}, B, L={L})")
+    if not np.all(np.isfinite(sched)):
+        raise ValueError("headway schedule contains NaN or inf")
+    return sched
+
+
 def rollout(
     scenario_or_params: Scenario | Params,
     headway_schedule: np.ndarray | HeadwayPolicy,
@@ -269,28 +301,18 @@ def rollout(
             one step each, or a callable ``(state, step) -> (B, L)`` (a feedback controller).
         state: initial batched state; default the scenario's initial state with B from the
             schedule (1 for a callable).
-        record_cells: keep per-cell series (set False for fast batched evaluation).
+        record_cells: keep per-cell, per-link and per-path series (set False for fast batched
+            evaluation; per-step metrics and per-destination flows are always kept).
     """
     p = as_params(scenario_or_params)
     T, L = p.horizon_steps, p.network.num_links
     if callable(headway_schedule):
         B = state.batch_size if state is not None else 1
     else:
-        sched = np.asarray(headway_schedule, dtype=float)
-        if sched.ndim == 1:
-            sched = np.broadcast_to(sched, (T, 1, L))
-        elif sched.ndim == 2:
-            sched = sched[:, None, :]
-        if sched.shape[0] != T or sched.shape[2] != L:
-            raise ValueError(
-                f"headway schedule has shape {sched.shape}; expected (T={T}, B, L={L})"
-            )
-        if not np.all(np.isfinite(sched)):
-            raise ValueError("headway schedule contains NaN or inf")
+        sched = _schedule(headway_schedule, T, L)
         B = state.batch_size if state is not None else sched.shape[1]
         if sched.shape[1] not in (1, B):
             raise ValueError(f"headway schedule has batch size {sched.shape[1]}; state has {B}")
-
     if state is None:
         state = initial_state(p, B)
     s0 = state
@@ -310,26 +332,33 @@ def rollout(
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
     metrics, applied = series("metrics"), series("headway_applied")  # (T, 6, B), (T, L, B)
+    dest = series("dest_metrics")  # (T, 2, R, B)
     cells: dict[str, np.ndarray] = {}
     if record_cells:
         cell_out = series("cell_out")  # (T, 6, K, B)
         for name, row in _CELL_FIELDS.items():
             cells[name] = cell_out[:, row].transpose(0, 2, 1)
+        link_out = series("link_out")  # (T, 3, L, B)
+        cells["link_vehicles"] = link_out[:, :2].transpose(0, 3, 1, 2)
+        cells["link_stuck_s"] = link_out[:, kn.K_STUCK].transpose(0, 2, 1)
         cells["path_latency_s"] = series("path_lat").transpose(0, 2, 1)
         path_share = np.exp(series("ls_trace")).transpose(0, 3, 1, 2)
     else:
         empty = np.zeros((T, B, 0))
-        cells = {name: empty for name in (*_CELL_FIELDS, "path_latency_s")}
+        cells = {name: empty for name in (*_CELL_FIELDS, "link_stuck_s", "path_latency_s")}
+        cells["link_vehicles"] = np.zeros((T, B, 2, 0))
         path_share = np.zeros((T, B, 2, 0))
     return Rollout(
         params=p,
         headway_m=applied.transpose(0, 2, 1),
-        ttt_veh_s=metrics[:, _M_TTT],
-        density_sum_vpm=metrics[:, _M_DSUM],
-        vehicles_entered=metrics[:, _M_IN],
-        vehicles_exited=metrics[:, _M_OUT],
-        vehicles_in_network=metrics[:, _M_NET],
-        vehicles_queued=metrics[:, _M_QUEUE],
+        ttt_veh_s=metrics[:, kn.M_TTT],
+        density_sum_vpm=metrics[:, kn.M_DSUM],
+        vehicles_entered=metrics[:, kn.M_IN],
+        vehicles_exited=metrics[:, kn.M_OUT],
+        vehicles_in_network=metrics[:, kn.M_NET],
+        vehicles_queued=metrics[:, kn.M_QUEUE],
+        vehicles_entered_per_destination=dest[:, 0].transpose(0, 2, 1),
+        vehicles_exited_per_destination=dest[:, 1].transpose(0, 2, 1),
         path_share=path_share,
         vehicles_initial=s0.total_vehicles(),
         final_state=state,
@@ -338,32 +367,7 @@ def rollout(
 
 
 _CELL_FIELDS = {
-    "cell_av_veh": _O_AV, "cell_human_veh": _O_HU, "cell_density_vpm": _O_RHO,
-    "cell_critical_density_vpm": _O_NC, "cell_outflow_vps": _O_FLOW, "cell_latency_s": _O_LAT,
+    "cell_av_veh": kn.O_AV, "cell_human_veh": kn.O_HU, "cell_density_vpm": kn.O_RHO,
+    "cell_critical_density_vpm": kn.O_NC, "cell_outflow_vps": kn.O_FLOW,
+    "cell_latency_s": kn.O_LAT,
 }
-
-
-
-def initial_state(
-    params: Params, batch_size: int = 1, demand_scale: np.ndarray | float = 1.0,
-    vehicles_scale: np.ndarray | float = 1.0,
-) -> State:
-    """The scenario's initial state, repeated ``batch_size`` times.
-
-    Args:
-        demand_scale: (B,) or scalar multiplier of the demand profile.
-        vehicles_scale: (B,) or scalar multiplier of the initial vehicles.
-    """
-    B = batch_size
-    net = params.network
-    vs = np.broadcast_to(np.asarray(vehicles_scale, dtype=float), (B,))
-    # Batch-last storage shown batch-first, as step() makes its states (no copy at step 1).
-    return State(
-        vehicles=_batch_first(params.initial_vehicles[:, :, None] * vs),
-        queue=_batch_first(np.zeros((2, net.num_paths, B))),
-        log_share=_batch_first(np.repeat(params.initial_log_share[:, :, None], B, axis=2)),
-        step=np.zeros(B, dtype=np.int64),
-        demand_scale=np.broadcast_to(np.asarray(demand_scale, dtype=float), (B,)).copy(),
-    )
-
-

@@ -1,20 +1,43 @@
-"""The compiled, immutable network: links, cells, paths and the path-slot index arrays.
+"""The compiled network of the destination-based core: read-only index arrays (docs/model.md).
 
-State layout ("path slots", docs/model.md): every path is a contiguous run of slots, one per cell
-it crosses. Vehicles keep the path they entered on, so moving forward is a shift along the run,
-and cell totals are a sum over the slots that sit in the cell. All index arrays are built once
-here; the dynamics only gathers and sums with them (through :mod:`headway.core.ops`).
+State layout. Vehicles are stored per *slot* = (cell, destination) and class, not per path:
+
+- Cells ``k = 0..K-1``: link ``l`` has ``cells[l]`` consecutive cells (one in the paper model).
+- ``D_l``: the sorted set of destinations of the paths that use link ``l``. A (link,
+  destination) pair is a *link-destination entry* ``g`` (G in all), numbered link by link.
+- Slots of link ``l``: for each of its cells, one slot per destination of ``D_l``, contiguous:
+  ``slot = link_slot_start[l] + cell_in_link * |D_l| + r``. So the slots of one cell are
+  contiguous too (``cell_slot_start``), and the slot of the same destination one cell
+  downstream is ``slot + |D_l|``. M slots in all.
+- *Origin entries* ``e = (OD w, first link j)``: one point queue per entry and class. Entries
+  are grouped by their first link into *origin legs* (all the entries that feed link ``j`` from
+  its tail node): an origin leg is one incoming leg of the node model.
+- *Turns* ``(leg -> link)``: consecutive links of some path (``l -> j``), and each origin leg
+  into its first link. *Turn entries* ``te = (g, j)``: a link-destination entry ``g = (l, d)``
+  and a next link ``j`` that some path of destination ``d`` takes after ``l``. A turn entry
+  moves vehicles from the last-cell slot of ``(l, d)`` to the first-cell slot of ``(j, d)``.
+- Paths (route choice, paper eqs. 5-7) stay per path: path -> link incidences (CSR) for the
+  path latency, path -> turn-entry incidences (CSR) for the node split weights, and the origin
+  entry of every path.
+- Node model incidence, per node: incoming legs (links ending at the node, and the node's origin
+  legs) and outgoing links (links starting at the node); turns grouped by node with the local
+  row (leg) and column (outgoing link) of each. Vehicles whose link ends at their destination
+  leave to the node's sink, which is unlimited.
+
+Everything is built with vectorised numpy from a scenario and a path table, so that the path
+enumerator is independent of it (:class:`headway.core.paths.PathTable`). All arrays are read-only.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
+from headway.core.paths import PathTable
 from headway.core.scenario import Scenario
-
-__all__ = ["Network", "readonly_array"]
+from headway.core.spec import LinkSpec, ScenarioError
 
 IntArray = np.ndarray
 FloatArray = np.ndarray
@@ -27,24 +50,26 @@ def readonly_array(a: np.ndarray, dtype: type | None = None) -> np.ndarray:
     return a
 
 
-#: LinkSpec numbers the network holds as ``link_<name>`` arrays.
-_LINK_NUMBERS = ("lanes", "free_flow_speed_mps", "jam_density_vpm", "human_headway_m",
-                 "av_headway_min_m", "av_headway_max_m")
+def _starts(counts: np.ndarray) -> np.ndarray:
+    """CSR row starts from row counts: (n + 1,) int64."""
+    out = np.zeros(counts.shape[0] + 1, dtype=np.int64)
+    np.cumsum(counts, out=out[1:])
+    return out
 
 
 @dataclass(frozen=True, eq=False)
 class Network:
-    """Index arrays of a scenario's network. Build with :meth:`from_scenario`.
+    """Index arrays of the destination-based core. Build with :meth:`build`.
 
-    Shapes: L links, K cells, P paths, W OD pairs, S path slots. Arrays are read-only.
+    Sizes: N nodes, L links, K cells, R destinations, W OD pairs, P paths, G link-destination
+    entries, M slots, E origin entries, O origin legs, Λ = L + O node legs, T turns, TE turn
+    entries. Leg ``i < L`` is link ``i`` (its last cell); leg ``L + o`` is origin leg ``o``.
     """
 
     link_ids: tuple[str, ...]
     node_ids: tuple[str, ...]
     od_names: tuple[str, ...]
-    paths: tuple[tuple[int, ...], ...]
-    """Each path as a tuple of link indices."""
-    # links
+    # links (L,)
     link_length_m: FloatArray
     link_lanes: FloatArray
     link_free_flow_speed_mps: FloatArray
@@ -56,136 +81,390 @@ class Network:
     link_cells: IntArray
     link_from: IntArray
     link_to: IntArray
-    # cells
+    link_first_cell: IntArray
+    """(L + 1,) first cell of each link, then K."""
+    link_ld_start: IntArray
+    """(L + 1,) first link-destination entry of each link; |D_l| = difference."""
+    link_slot_start: IntArray
+    """(L + 1,) first slot of each link."""
+    # cells (K,)
     cell_link: IntArray
     cell_length_m: FloatArray
-    cell_index_in_link: IntArray
-    # paths and ODs
-    path_od: IntArray
-    od_path_start: IntArray
-    """First path index of each OD (paths of an OD are contiguous)."""
-    od_av_share: FloatArray
-    # slots
-    slot_path: IntArray
-    slot_cell: IntArray
-    slot_link: IntArray
-    slot_src: IntArray
-    """Where a slot's inflow comes from: index into ``concat(slot_outflow, queue_outflow)``."""
-    slot_next_cell: IntArray
-    """Cell a slot's outflow enters; ``K`` (the sink) at a path's end."""
-    path_first_slot: IntArray
-    path_last_slot: IntArray
-    path_first_cell: IntArray
+    cell_slot_start: IntArray
+    """(K + 1,) first slot of each cell."""
     cell_default_av_share: FloatArray
     """AV share assumed on an empty cell: demand-weighted share of the ODs whose paths use it."""
-    num_links: int
-    num_cells: int
-    num_paths: int
-    num_ods: int
-    num_slots: int
+    # destinations (R,) and OD pairs (W,)
+    dest_node: IntArray
+    od_origin: IntArray
+    od_dest: IntArray
+    """(W,) destination index (into ``dest_node``) of each OD."""
+    od_path_start: IntArray
+    """(W + 1,) first path of each OD, then P."""
+    # link-destination entries (G,)
+    ld_link: IntArray
+    ld_dest: IntArray
+    ld_exits: np.ndarray
+    """True where the link ends at the destination: those vehicles leave to the sink."""
+    ld_first_slot: IntArray
+    ld_last_slot: IntArray
+    ld_te_start: IntArray
+    """(G + 1,) first turn entry of each link-destination entry (none when it exits)."""
+    # slots (M,)
+    slot_cell: IntArray
+    slot_ld: IntArray
+    # origin entries (E,) and origin legs (O,)
+    entry_od: IntArray
+    entry_link: IntArray
+    entry_slot: IntArray
+    """First-cell slot of (first link, destination) that the entry's vehicles enter."""
+    oleg_link: IntArray
+    """(O,) the first link that each origin leg feeds."""
+    oleg_entry_start: IntArray
+    """(O + 1,) first entry of each origin leg."""
+    # turns (T,), grouped by node; turn entries (TE,), grouped by link-destination entry
+    turn_leg: IntArray
+    turn_link: IntArray
+    turn_in_local: IntArray
+    """Row of the turn's leg in its node's leg list."""
+    turn_out_local: IntArray
+    """Column of the turn's link in its node's outgoing-link list."""
+    te_ld: IntArray
+    te_turn: IntArray
+    te_src_slot: IntArray
+    te_dst_slot: IntArray
+    # node model incidence
+    node_leg_start: IntArray
+    """(N + 1,) legs of each node in ``node_legs``."""
+    node_legs: IntArray
+    node_out_start: IntArray
+    """(N + 1,) outgoing links of each node in ``node_out_links``."""
+    node_out_links: IntArray
+    node_turn_start: IntArray
+    """(N + 1,) turns of each node (turns are sorted by node)."""
+    node_out_cell: IntArray
+    """First cell of each outgoing link, in ``node_out_links`` order (its receiving flow)."""
+    node_merges: np.ndarray
+    """(N,) whether some outgoing link of the node is fed by two or more legs."""
+    # paths (P,)
+    path_od: IntArray
+    path_entry: IntArray
+    path_link_start: IntArray
+    path_links: IntArray
+    path_te_start: IntArray
+    path_te: IntArray
+    """Turn entries of each path, in travel order (len(path) - 1 of them)."""
+
+    # ------------------------------------------------------------------------------ sizes
+    @property
+    def num_links(self) -> int:
+        return len(self.link_ids)
+
+    @property
+    def num_nodes(self) -> int:
+        return len(self.node_ids)
+
+    @property
+    def num_cells(self) -> int:
+        return int(self.cell_link.shape[0])
+
+    @property
+    def num_destinations(self) -> int:
+        return int(self.dest_node.shape[0])
+
+    @property
+    def num_ods(self) -> int:
+        return len(self.od_names)
+
+    @property
+    def num_paths(self) -> int:
+        return int(self.path_od.shape[0])
+
+    @property
+    def num_slots(self) -> int:
+        return int(self.slot_cell.shape[0])
+
+    @property
+    def num_entries(self) -> int:
+        return int(self.entry_od.shape[0])
+
+    @property
+    def num_legs(self) -> int:
+        return self.num_links + int(self.oleg_link.shape[0])
+
+    @property
+    def num_turns(self) -> int:
+        return int(self.turn_leg.shape[0])
+
+    @property
+    def num_turn_entries(self) -> int:
+        return int(self.te_ld.shape[0])
+
+    @property
+    def cell_index_in_link(self) -> IntArray:
+        """(K,) position of each cell in its link, from 0 at the link's start."""
+        return np.arange(self.num_cells) - self.link_first_cell[self.cell_link]
+
+    def path_link_ids(self, p: int) -> tuple[str, ...]:
+        """The link ids of path ``p`` in travel order."""
+        a, b = self.path_link_start[p], self.path_link_start[p + 1]
+        return tuple(self.link_ids[i] for i in self.path_links[a:b])
 
     def path_names(self) -> list[str]:
         """Readable path labels, e.g. ``"0-4-3"`` (link ids joined by dashes)."""
-        return ["-".join(self.link_ids[i] for i in p) for p in self.paths]
+        return ["-".join(self.path_link_ids(p)) for p in range(self.num_paths)]
 
+    # ------------------------------------------------------------------------------ build
     @classmethod
     def from_scenario(cls, s: Scenario) -> Network:
-        """Compile the index arrays of a scenario (its path sets were enumerated when it was
-        validated)."""
+        """The network of a validated scenario, over the path sets its validation enumerated
+        (``Scenario.paths``)."""
+        return cls.build(s, s.paths)
+
+    @classmethod
+    def build(cls, s: Scenario, paths: PathTable) -> Network:
+        """Compile the index arrays of a validated scenario and its path set.
+
+        Raises:
+            ScenarioError: an OD pair without a path, or a path that does not run from its
+                origin to its destination, is not connected, or passes through its
+                destination before its end (the destination-based state lets vehicles leave
+                where their link reaches their destination).
+        """
+        L, W, P = len(s.links), len(s.demand), paths.num_paths
         nidx = {n.id: i for i, n in enumerate(s.nodes)}
-        L = len(s.links)
+        N = len(nidx)
+        link_from = np.array([nidx[lk.from_node] for lk in s.links], dtype=np.int64)
+        link_to = np.array([nidx[lk.to_node] for lk in s.links], dtype=np.int64)
         link_cells = np.array([lk.cells for lk in s.links], dtype=np.int64)
-        first_cell = np.concatenate([[0], np.cumsum(link_cells)[:-1]]).astype(np.int64)
-        K = int(link_cells.sum())
-        cell_link = np.repeat(np.arange(L), link_cells)
-        cell_index_in_link = np.arange(K) - first_cell[cell_link]
+        link_first_cell = _starts(link_cells)
+        K = int(link_first_cell[-1])
+        cell_link = np.repeat(np.arange(L, dtype=np.int64), link_cells)
         length = np.array([lk.length_m for lk in s.links], dtype=float)
-        cell_length = length[cell_link] / link_cells[cell_link]
 
-        paths: list[tuple[int, ...]] = []
-        path_od: list[int] = []
-        od_start: list[int] = []
-        od_names: list[str] = []
-        for w, d in enumerate(s.demand):
-            od_start.append(len(paths))
-            od_names.append(f"{d.origin}->{d.destination}")
-            for p in s.paths.od_paths(w):
-                paths.append(tuple(int(x) for x in s.paths.path(p)))
-                path_od.append(w)
+        od_origin = np.array([nidx[d.origin] for d in s.demand], dtype=np.int64)
+        od_dest_node = np.array([nidx[d.destination] for d in s.demand], dtype=np.int64)
+        dest_node, od_dest = np.unique(od_dest_node, return_inverse=True)
+        R = dest_node.shape[0]
+        od_dest = od_dest.astype(np.int64)
 
-        slots = _slots(paths, link_cells, first_cell, K)
-        slot_path_a, slot_cell_a = slots["slot_path"], slots["slot_cell"]
-        S = int(slot_path_a.shape[0])
-        path_od_a = np.array(path_od, dtype=np.int64)
+        path_od = np.asarray(paths.od, dtype=np.int64)
+        path_link_start = np.asarray(paths.offsets, dtype=np.int64)
+        path_links = np.asarray(paths.links, dtype=np.int64)
+        path_len = np.diff(path_link_start)
+        _check_paths(s, path_od, path_len, path_links, path_link_start, link_from, link_to,
+                     od_origin, od_dest_node)
+        od_path_start = _starts(np.bincount(path_od, minlength=W))
 
-        # Empty-cell AV share: demand-weighted over the ODs using the cell.
-        od_share = np.array([d.av_share for d in s.demand], dtype=float)
-        od_weight = np.array(
-            [max(sum(d.rates_vps), 1e-12) for d in s.demand], dtype=float
-        )
-        # A simple path crosses a cell at most once: one slot per (cell, path) pair.
-        slot_od = path_od_a[slot_path_a]
-        num = np.zeros(K)
-        den = np.zeros(K)
-        np.add.at(num, slot_cell_a, od_weight[slot_od] * od_share[slot_od])
-        np.add.at(den, slot_cell_a, od_weight[slot_od])
-        fallback = float(np.average(od_share, weights=od_weight))
-        default_share = np.where(den > 0, num / np.maximum(den, 1e-300), fallback)
+        # Path-link incidences.
+        inc_path = np.repeat(np.arange(P, dtype=np.int64), path_len)
+        inc_link = path_links
+        inc_dest = od_dest[path_od][inc_path]
+        inc_last = np.zeros(inc_link.shape[0], dtype=bool)
+        inc_last[path_link_start[1:] - 1] = True
+        inc_first = np.zeros(inc_link.shape[0], dtype=bool)
+        inc_first[path_link_start[:-1]] = True
+
+        # Link-destination entries, sorted by link then destination.
+        ld_key, inc_ld = np.unique(inc_link * R + inc_dest, return_inverse=True)
+        inc_ld = inc_ld.astype(np.int64)
+        ld_link, ld_dest = ld_key // R, ld_key % R
+        link_nd = np.bincount(ld_link, minlength=L)
+        link_ld_start = _starts(link_nd)
+        ld_exits = link_to[ld_link] == dest_node[ld_dest]
+        if np.any(ld_exits[inc_ld] & ~inc_last):
+            p = int(inc_path[np.flatnonzero(ld_exits[inc_ld] & ~inc_last)[0]])
+            w = int(path_od[p])
+            raise ScenarioError(
+                s.source, f"demand[{w}].paths",
+                f"path {'-'.join(s.links[i].id for i in path_links[path_link_start[p]:path_link_start[p + 1]])}"
+                " passes through its destination before its end",
+            )
+
+        # Slots: per link, cell-major then destination.
+        link_slot_start = _starts(link_cells * link_nd)
+        M = int(link_slot_start[-1])
+        slot_link = np.repeat(np.arange(L, dtype=np.int64), link_cells * link_nd)
+        local = np.arange(M, dtype=np.int64) - link_slot_start[slot_link]
+        nd_of_slot = link_nd[slot_link]
+        slot_cell = link_first_cell[slot_link] + local // np.maximum(nd_of_slot, 1)
+        slot_ld = link_ld_start[slot_link] + local % np.maximum(nd_of_slot, 1)
+        cell_slot_start = _starts(np.bincount(slot_cell, minlength=K))
+        ld_first_slot = link_slot_start[ld_link] + (np.arange(ld_key.shape[0]) - link_ld_start[ld_link])
+        ld_last_slot = ld_first_slot + (link_cells[ld_link] - 1) * link_nd[ld_link]
+
+        # Turn entries (g, next link) from consecutive incidences.
+        nxt = np.flatnonzero(~inc_last)
+        te_key_inc = inc_ld[nxt] * L + inc_link[nxt + 1]
+        te_key, path_te = np.unique(te_key_inc, return_inverse=True)
+        path_te = path_te.astype(np.int64)
+        te_ld = te_key // L
+        te_next = te_key % L
+        ld_te_start = _starts(np.bincount(te_ld, minlength=ld_key.shape[0]))
+        te_dst_ld = np.empty(te_key.shape[0], dtype=np.int64)
+        te_dst_ld[path_te] = inc_ld[nxt + 1]
+        te_src_slot = ld_last_slot[te_ld]
+        te_dst_slot = ld_first_slot[te_dst_ld]
+        path_te_start = _starts(path_len - 1)
+
+        # Origin entries (first link j, OD w), grouped into origin legs by j.
+        first = np.flatnonzero(inc_first)
+        entry_key, path_entry = np.unique(inc_link[first] * W + path_od, return_inverse=True)
+        path_entry = path_entry.astype(np.int64)
+        entry_link, entry_od = entry_key // W, entry_key % W
+        entry_ld = np.empty(entry_key.shape[0], dtype=np.int64)
+        entry_ld[path_entry] = inc_ld[first]
+        entry_slot = ld_first_slot[entry_ld]
+        oleg_link, entry_oleg = np.unique(entry_link, return_inverse=True)
+        n_olegs = oleg_link.shape[0]
+        oleg_entry_start = _starts(np.bincount(entry_oleg, minlength=n_olegs))
+
+        # Node legs: used links (at their head node) and origin legs (at their tail node).
+        used = link_nd > 0
+        legs = np.concatenate([np.flatnonzero(used), L + np.arange(n_olegs, dtype=np.int64)])
+        leg_node_all = np.concatenate([link_to, link_from[oleg_link]])
+        order = np.argsort(leg_node_all[legs], kind="stable")
+        node_legs = legs[order]
+        node_leg_start = _starts(np.bincount(leg_node_all[node_legs], minlength=N))
+        leg_local = np.full(L + n_olegs, -1, dtype=np.int64)
+        leg_local[node_legs] = np.arange(node_legs.shape[0]) - node_leg_start[
+            leg_node_all[node_legs]]
+        outs = np.flatnonzero(used)
+        outs = outs[np.argsort(link_from[outs], kind="stable")]
+        node_out_start = _starts(np.bincount(link_from[outs], minlength=N))
+        out_local = np.full(L, -1, dtype=np.int64)
+        out_local[outs] = np.arange(outs.shape[0]) - node_out_start[link_from[outs]]
+
+        # Turns: link turns (l -> j) from the turn entries, then origin-leg turns; by node.
+        link_turn_key, te_turn_link = np.unique(ld_link[te_ld] * L + te_next, return_inverse=True)
+        t_leg = np.concatenate([link_turn_key // L, L + np.arange(n_olegs, dtype=np.int64)])
+        t_link = np.concatenate([link_turn_key % L, oleg_link])
+        t_order = np.lexsort((out_local[t_link], leg_local[t_leg], link_from[t_link]))
+        rank = np.empty_like(t_order)
+        rank[t_order] = np.arange(t_order.shape[0])
+        turn_leg, turn_link = t_leg[t_order], t_link[t_order]
+        node_turn_start = _starts(np.bincount(link_from[turn_link], minlength=N))
+        feeders = np.bincount(turn_link, minlength=L)  # legs feeding each link
+        node_merges = np.zeros(N, dtype=bool)
+        node_merges[link_from[feeders > 1]] = True
+        te_turn = rank[te_turn_link]
+
+        default_share = _default_av_share(s, inc_link, path_od[inc_path], L, cell_link)
+
+        def lk_arr(f: Callable[[LinkSpec], float]) -> np.ndarray:
+            return np.array([f(lk) for lk in s.links], dtype=float)
 
         ro = readonly_array
         return cls(
             link_ids=tuple(lk.id for lk in s.links),
             node_ids=tuple(n.id for n in s.nodes),
-            od_names=tuple(od_names),
-            paths=tuple(paths),
+            od_names=tuple(f"{d.origin}->{d.destination}" for d in s.demand),
             link_length_m=ro(length),
-            **{f"link_{name}": ro(np.array([getattr(lk, name) for lk in s.links], dtype=float))
-               for name in _LINK_NUMBERS},
+            link_lanes=ro(lk_arr(lambda lk: lk.lanes)),
+            link_free_flow_speed_mps=ro(lk_arr(lambda lk: lk.free_flow_speed_mps)),
+            link_jam_density_vpm=ro(lk_arr(lambda lk: lk.jam_density_vpm)),
+            link_human_headway_m=ro(lk_arr(lambda lk: lk.human_headway_m)),
+            link_av_headway_min_m=ro(lk_arr(lambda lk: lk.av_headway_min_m)),
+            link_av_headway_max_m=ro(lk_arr(lambda lk: lk.av_headway_max_m)),
             link_controllable=ro(np.array([lk.controllable for lk in s.links], dtype=bool)),
             link_cells=ro(link_cells),
-            link_from=ro(np.array([nidx[lk.from_node] for lk in s.links], dtype=np.int64)),
-            link_to=ro(np.array([nidx[lk.to_node] for lk in s.links], dtype=np.int64)),
+            link_from=ro(link_from),
+            link_to=ro(link_to),
+            link_first_cell=ro(link_first_cell),
+            link_ld_start=ro(link_ld_start),
+            link_slot_start=ro(link_slot_start),
             cell_link=ro(cell_link),
-            cell_length_m=ro(cell_length),
-            cell_index_in_link=ro(cell_index_in_link),
-            path_od=ro(path_od_a),
-            od_path_start=ro(np.array(od_start, dtype=np.int64)),
-            od_av_share=ro(od_share),
-            slot_link=ro(cell_link[slot_cell_a]),
-            **{name: ro(a) for name, a in slots.items()},
+            cell_length_m=ro(length[cell_link] / link_cells[cell_link]),
+            cell_slot_start=ro(cell_slot_start),
             cell_default_av_share=ro(default_share),
-            num_links=L, num_cells=K, num_paths=len(paths), num_ods=len(od_names), num_slots=S,
+            dest_node=ro(dest_node.astype(np.int64)),
+            od_origin=ro(od_origin),
+            od_dest=ro(od_dest),
+            od_path_start=ro(od_path_start),
+            ld_link=ro(ld_link),
+            ld_dest=ro(ld_dest),
+            ld_exits=ro(ld_exits),
+            ld_first_slot=ro(ld_first_slot),
+            ld_last_slot=ro(ld_last_slot),
+            ld_te_start=ro(ld_te_start),
+            slot_cell=ro(slot_cell),
+            slot_ld=ro(slot_ld),
+            entry_od=ro(entry_od),
+            entry_link=ro(entry_link),
+            entry_slot=ro(entry_slot),
+            oleg_link=ro(oleg_link),
+            oleg_entry_start=ro(oleg_entry_start),
+            turn_leg=ro(turn_leg),
+            turn_link=ro(turn_link),
+            turn_in_local=ro(leg_local[turn_leg]),
+            turn_out_local=ro(out_local[turn_link]),
+            te_ld=ro(te_ld),
+            te_turn=ro(te_turn),
+            te_src_slot=ro(te_src_slot),
+            te_dst_slot=ro(te_dst_slot),
+            node_leg_start=ro(node_leg_start),
+            node_legs=ro(node_legs),
+            node_out_start=ro(node_out_start),
+            node_out_links=ro(outs),
+            node_turn_start=ro(node_turn_start),
+            node_out_cell=ro(link_first_cell[outs]),
+            node_merges=ro(node_merges),
+            path_od=ro(path_od),
+            path_entry=ro(path_entry),
+            path_link_start=ro(path_link_start),
+            path_links=ro(path_links),
+            path_te_start=ro(path_te_start),
+            path_te=ro(path_te),
         )
 
 
-def _slots(paths: list[tuple[int, ...]], link_cells: np.ndarray, first_cell: np.ndarray,
-           num_cells: int) -> dict[str, np.ndarray]:
-    """The path-slot index arrays (module doc): every path a contiguous run of slots, one per
-    cell it crosses; where each slot's inflow comes from and where its outflow goes."""
-    slot_path: list[int] = []
-    slot_cell: list[int] = []
-    first: list[int] = []
-    last: list[int] = []
-    for pi, links in enumerate(paths):
-        first.append(len(slot_path))
-        for li in links:
-            for c in range(int(link_cells[li])):
-                slot_path.append(pi)
-                slot_cell.append(int(first_cell[li]) + c)
-        last.append(len(slot_path) - 1)
-    S = len(slot_path)
-    path_a = np.array(slot_path, dtype=np.int64)
-    cell_a = np.array(slot_cell, dtype=np.int64)
-    first_a = np.array(first, dtype=np.int64)
-    last_a = np.array(last, dtype=np.int64)
-    is_first = np.zeros(S, dtype=bool)
-    is_first[first_a] = True
-    is_last = np.zeros(S, dtype=bool)
-    is_last[last_a] = True
-    return {
-        "slot_path": path_a, "slot_cell": cell_a,
-        "slot_src": np.where(is_first, S + path_a, np.arange(S) - 1),
-        "slot_next_cell": np.where(is_last, num_cells, np.roll(cell_a, -1)),
-        "path_first_slot": first_a, "path_last_slot": last_a,
-        "path_first_cell": np.array([int(first_cell[p[0]]) for p in paths], dtype=np.int64),
-    }
+def _check_paths(
+    s: Scenario, path_od: IntArray, path_len: IntArray, links: IntArray, start: IntArray,
+    link_from: IntArray, link_to: IntArray, od_origin: IntArray, od_dest_node: IntArray,
+) -> None:
+    """Raise :class:`ScenarioError` for a path set the core cannot use (vectorised)."""
+    W = len(s.demand)
+    if path_od.shape[0] and np.any(np.diff(path_od) < 0):
+        raise ValueError("PathTable.od must be non-decreasing (an OD's paths contiguous)")
+    if np.any(path_len < 1):
+        raise ValueError("PathTable: every path needs at least one link")
+    counts = np.bincount(path_od, minlength=W)
+    if np.any(counts == 0):
+        w = int(np.flatnonzero(counts == 0)[0])
+        d = s.demand[w]
+        raise ScenarioError(s.source, f"demand[{w}]",
+                            f"no path from {d.origin!r} to {d.destination!r}")
+    bad = np.flatnonzero(
+        (link_from[links[start[:-1]]] != od_origin[path_od])
+        | (link_to[links[start[1:] - 1]] != od_dest_node[path_od])
+    )
+    within = np.ones(links.shape[0], dtype=bool)
+    within[start[1:] - 1] = False
+    idx = np.flatnonzero(within)
+    broken = idx[link_to[links[idx]] != link_from[links[idx + 1]]]
+    if broken.shape[0]:
+        bad = np.union1d(bad, np.searchsorted(start, broken, side="right") - 1)
+    if bad.shape[0]:
+        p = int(bad[0])
+        raise ScenarioError(
+            s.source, f"demand[{int(path_od[p])}].paths",
+            f"path {'-'.join(s.links[i].id for i in links[start[p]:start[p + 1]])} does not "
+            "run from the OD's origin to its destination along consecutive links",
+        )
+
+
+def _default_av_share(
+    s: Scenario, inc_link: IntArray, inc_od: IntArray, L: int, cell_link: IntArray
+) -> FloatArray:
+    """Per cell: the AV share of the ODs whose paths use the cell's link, weighted by the OD's
+    demand (sum of its rate breakpoints, as the path-slot core) and counted once per path;
+    the network-wide share where no path uses the link (docs/model.md, deviation 7)."""
+    od_share = np.array([d.av_share for d in s.demand], dtype=float)
+    od_weight = np.array([max(sum(d.rates_vps), 1e-12) for d in s.demand], dtype=float)
+    num = np.zeros(L)
+    den = np.zeros(L)
+    np.add.at(num, inc_link, od_weight[inc_od] * od_share[inc_od])
+    np.add.at(den, inc_link, od_weight[inc_od])
+    fallback = float(np.average(od_share, weights=od_weight))
+    per_link = np.where(den > 0, num / np.maximum(den, 1e-300), fallback)
+    return per_link[cell_link]

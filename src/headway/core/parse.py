@@ -52,7 +52,7 @@ _TOP_FIELDS = frozenset(
 _SIM_FIELDS = frozenset(
     {"dt_s", "horizon_steps", "control_interval_steps", "link_model", "max_latency_factor"}
 )
-_RC_FIELDS = frozenset({"mu_human", "mu_av", "max_paths_per_od"})
+_RC_FIELDS = frozenset({"mu_human", "mu_av", "max_paths_per_od", "update_interval_steps"})
 _DEMAND_FIELDS = frozenset(
     {"origin", "destination", "av_share", "times_s", "rates_vps", "paths"}
 )
@@ -181,6 +181,9 @@ def _parse_route_choice(src: str, raw: Any) -> RouteChoiceSpec:
         mu_av=read_number(src, "route_choice.mu_av", rc_raw.get("mu_av", 0.1), nonneg=True),
         max_paths_per_od=read_int(
             src, "route_choice.max_paths_per_od", rc_raw.get("max_paths_per_od", 8)
+        ),
+        update_interval_steps=read_int(
+            src, "route_choice.update_interval_steps", rc_raw.get("update_interval_steps", 1)
         ),
     )
 

@@ -5,37 +5,27 @@ link density ratios of the heat maps)."""
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 
 from headway.core.dynamics import Rollout
 from headway.core.files import csv_text
-from headway.core.network import Network, readonly_array
 from headway.core.params import Params
 from headway.core.state import State
 
 __all__ = ["link_density_ratio", "link_vehicles", "links_csv"]
 
 
-@functools.lru_cache(maxsize=64)
-def _slots_by_link(network: Network) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Slots sorted by link, the start of each used link's run, and the used links (a Network
-    hashes by identity: one entry per compiled network)."""
-    order = np.argsort(network.slot_link, kind="stable")
-    used, starts = np.unique(network.slot_link[order], return_index=True)
-    return readonly_array(order), readonly_array(starts), readonly_array(used)
-
-
 def link_vehicles(state: State, params: Params) -> np.ndarray:
     """(B, 2, L) vehicles on each link per class [veh] (class 0 AV, 1 human): the sum over the
-    link's cells of a batched state. Summed in a fixed order (a reduction over the link's
-    slots), so every batch member's value is bit-identical whatever the batch size. Links that
-    no path uses hold 0."""
-    order, starts, used = _slots_by_link(params.network)
-    out = np.zeros((state.batch_size, 2, params.network.num_links))
+    link's (cell, destination) slots of a batched state. A link's slots are contiguous, so this
+    is one fixed-order reduction per link: every batch member's value is bit-identical
+    whatever the batch size. Links that no path uses hold 0."""
+    net = params.network
+    starts = net.link_slot_start
+    out = np.zeros((state.batch_size, 2, net.num_links))
+    used = np.flatnonzero(np.diff(starts) > 0)
     if used.size:
-        out[:, :, used] = np.add.reduceat(state.vehicles[:, :, order], starts, axis=2)
+        out[:, :, used] = np.add.reduceat(state.vehicles, starts[used], axis=2)
     return out
 
 

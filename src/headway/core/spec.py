@@ -69,13 +69,17 @@ class RouteChoiceSpec:
     Attributes:
         mu_human: rationality of human drivers, mu^h [1/s]; multiplies a path latency [s].
         mu_av: rationality of autonomous vehicles, mu^a [1/s].
-        max_paths_per_od: with ``paths = "auto"``, all simple paths are used when there are at
-            most this many; otherwise the this-many shortest by free-flow time.
+        max_paths_per_od: with ``paths = "auto"``, the this-many shortest loopless paths by
+            free-flow time (all of them when there are fewer).
+        update_interval_steps: the route shares are updated at the end of every this-many
+            steps [steps], with the exponent taken this many times (eqs. 6-7 applied k steps at
+            once); 1 (the default) is the paper's update every step.
     """
 
     mu_human: float = 0.1
     mu_av: float = 0.1
     max_paths_per_od: int = 8
+    update_interval_steps: int = 1
 
 
 @dataclass(frozen=True)

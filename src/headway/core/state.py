@@ -1,7 +1,9 @@
 """The dynamics' batched values: :class:`State` (what evolves), :class:`StepOutput` (what one
 step produced) and :class:`IntervalTotals` (sums over several steps). Leading axis B: the batch.
 
-Class axis: index 0 is autonomous vehicles (AV), index 1 human-driven vehicles.
+State, StepOutput and IntervalTotals are slotted, not frozen, dataclasses: a frozen
+dataclass's constructor costs about 7x more, paid on every step at B = 1. Class axis: index 0
+is autonomous vehicles (AV), index 1 human-driven vehicles.
 """
 
 from __future__ import annotations
@@ -10,20 +12,28 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["STATE_FIELDS", "IntervalTotals", "Outputs", "State", "StepOutput"]
+__all__ = ["AV", "HUMAN", "STATE_FIELDS", "IntervalTotals", "Outputs", "State", "StepOutput"]
+
+AV, HUMAN = 0, 1
+STATE_FIELDS = ("vehicles", "queue", "log_share", "share", "stuck_s", "step", "demand_scale")
+
+
+def _per_state_sum(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a).reshape(a.shape[0], -1).sum(axis=1)
 
 
 @dataclass(slots=True, eq=False)
 class State:
     """Batched simulation state (leading axis B). Immutable by convention: never written to.
 
-    State, StepOutput and IntervalTotals are slotted, not frozen, dataclasses: a frozen
-    dataclass's constructor costs about 7x more, paid on every step at B = 1.
-
     Attributes:
-        vehicles: (B, 2, S) vehicles per path slot and class [veh].
-        queue: (B, 2, P) origin point-queue per path and class [veh].
-        log_share: (B, 2, P) log route shares for new demand, normalised per OD (eqs. 6-7).
+        vehicles: (B, 2, M) vehicles per slot (cell, destination) and class [veh].
+        queue: (B, 2, E) origin point queue per origin entry (OD, first link) and class [veh].
+        log_share: (B, 2, P) log route shares, normalised per OD and class (eqs. 6-7).
+        share: (B, 2, P) the route shares themselves, exp(log_share) as the last update
+            computed them (0 below e^-300), which the demand and the node splits use: kept
+            beside the log shares so that each update computes its exponentials once.
+        stuck_s: (B, L) how long each link has held more than 0.5 veh without sending any [s].
         step: (B,) integer step index since the episode start.
         demand_scale: (B,) multiplier of the scenario demand [dimensionless].
     """
@@ -31,6 +41,8 @@ class State:
     vehicles: np.ndarray
     queue: np.ndarray
     log_share: np.ndarray
+    share: np.ndarray
+    stuck_s: np.ndarray
     step: np.ndarray
     demand_scale: np.ndarray
 
@@ -52,22 +64,17 @@ class State:
         return State(*(getattr(self, f)[index] for f in STATE_FIELDS))
 
 
-STATE_FIELDS = ("vehicles", "queue", "log_share", "step", "demand_scale")
-
-
-def _per_state_sum(a: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(a).reshape(a.shape[0], -1).sum(axis=1)
-
-
 @dataclass(slots=True, eq=False)
 class Outputs:
     """The quantities a simulation step produces: per-state metrics of shape (B,), per-cell
-    (B, K), per-path (B, P). A :class:`StepOutput` holds one step's; a
-    :class:`headway.core.dynamics.Rollout` the series of every step, with a leading (T,) axis.
+    (B, K), per-link (B, L), per-destination (B, R), per-path (B, P). A :class:`StepOutput`
+    holds one step's; a :class:`headway.core.dynamics.Rollout` the series of every step, with a
+    leading (T,) axis.
 
-    Cell quantities describe the state at the start of the step, from which the flows were
-    computed; the metrics ``vehicles_in_network``, ``vehicles_queued`` and ``ttt_veh_s`` the
-    state at its end (paper eq. 8 sums t = 1..T).
+    Vehicles, densities and the metrics ``vehicles_in_network``, ``vehicles_queued`` and
+    ``ttt_veh_s`` describe the state at the END of the step (the states that TTT sums, paper
+    eq. 8 sums t = 1..T); flows are those during the step; critical density and latency are
+    those that set the step's flows (computed from the state at its start).
     """
 
     ttt_veh_s: np.ndarray
@@ -82,18 +89,27 @@ class Outputs:
     """(B,) vehicles on links at the end of the step [veh]."""
     vehicles_queued: np.ndarray
     """(B,) vehicles waiting at the origins at the end of the step [veh]."""
+    vehicles_entered_per_destination: np.ndarray
+    """(B, R) demand that arrived at the origins during the step, by destination [veh]."""
+    vehicles_exited_per_destination: np.ndarray
+    """(B, R) vehicles that reached each destination during the step [veh]."""
     cell_av_veh: np.ndarray
-    """(B, K) AVs in the cell [veh]."""
+    """(B, K) AVs in the cell at the end of the step [veh]."""
     cell_human_veh: np.ndarray
-    """(B, K) human-driven vehicles in the cell [veh]."""
+    """(B, K) human-driven vehicles in the cell at the end of the step [veh]."""
     cell_density_vpm: np.ndarray
-    """(B, K) density [veh/m]."""
+    """(B, K) density at the end of the step [veh/m]."""
     cell_critical_density_vpm: np.ndarray
-    """(B, K) critical density, paper eq. 1 (clamped below jam) [veh/m]."""
+    """(B, K) critical density that set the step's flows, paper eq. 1 (clamped below jam)
+    [veh/m]."""
     cell_outflow_vps: np.ndarray
     """(B, K) flow leaving the cell during the step [veh/s]."""
     cell_latency_s: np.ndarray
     """(B, K) cell latency, paper eq. 4 [s]."""
+    link_vehicles: np.ndarray
+    """(B, 2, L) vehicles per link and class (AV, human) at the end of the step [veh]."""
+    link_stuck_s: np.ndarray
+    """(B, L) how long the link has held > 0.5 veh without sending any, at the end [s]."""
     path_latency_s: np.ndarray
     """(B, P) path latency, paper eq. 5 [s]."""
 
@@ -108,12 +124,17 @@ class StepOutput(Outputs):
 
 @dataclass(slots=True, eq=False)
 class IntervalTotals:
-    """Sums over the steps of :func:`advance`, each (B,)."""
+    """Sums over the steps of :func:`advance`, each (B,) unless noted."""
 
     ttt_veh_s: np.ndarray
     """Vehicles in the network and queued, summed over the steps x dt [veh·s]."""
     density_sum_vpm: np.ndarray
     """Paper eq. 8 over the steps: sum of link densities [veh/m · steps]."""
     vehicles_entered: np.ndarray
+    """Demand that arrived at the origins during the steps [veh]."""
     vehicles_exited: np.ndarray
-
+    """Vehicles that reached their destination during the steps [veh]."""
+    vehicles_entered_per_destination: np.ndarray
+    """(B, R) demand that arrived, by destination [veh]."""
+    vehicles_exited_per_destination: np.ndarray
+    """(B, R) vehicles that arrived, by destination [veh]."""

@@ -121,6 +121,12 @@ def _check_explicit_paths(s: ScenarioFields) -> None:
                     )
             if len(set(p)) != len(p):
                 raise ScenarioError(s.source, where, "a path may not use a link twice")
+            if any(by_id[x].to_node == d.destination for x in p[:-1]):
+                # The state is per destination: vehicles leave where a link reaches it.
+                raise ScenarioError(
+                    s.source, where,
+                    f"passes through its destination {d.destination!r} before its end",
+                )
 
 
 def _check_backward_wave(s: ScenarioFields, where: str, lk: LinkSpec, av_reachable: bool) -> None:

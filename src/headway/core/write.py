@@ -154,7 +154,8 @@ def scenario_files(
         for k in ("dt_s", "horizon_steps", "control_interval_steps", "link_model",
                   "max_latency_factor")
     ] + ["", "[route_choice]"] + [
-        f"{k} = {_toml_value(getattr(rc, k))}" for k in ("mu_human", "mu_av", "max_paths_per_od")
+        f"{k} = {_toml_value(getattr(rc, k))}"
+        for k in ("mu_human", "mu_av", "max_paths_per_od", "update_interval_steps")
     ] + [""]
     for name, (times, factors) in profiles.items():
         lines += [f"[demand_profiles.{name}]", f"times_s = {_toml_value(list(times))}",
