@@ -27,7 +27,7 @@ __all__ = ["DEMAND_SCALE", "data_dir", "siouxfalls_result", "siouxfalls_toml"]
 
 #: Factor on the TNTP trip table (360,600 veh/h): congested but not gridlocked under uniform
 #: headway (see ``docs/networks.md``: how it was chosen, and with which dynamics core).
-DEMAND_SCALE = 0.3
+DEMAND_SCALE = 0.38
 
 
 def data_dir() -> Path:
