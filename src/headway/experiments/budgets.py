@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
-__all__ = ["ALPHA_VALUES", "BUDGETS", "MU_VALUES", "PAPER_TABLE1", "SWEEP_SCENARIO",
-           "TABLE_SCENARIOS", "Budget"]
+__all__ = ["ALPHA_VALUES", "BUDGETS", "MU_VALUES", "NETWORK_SCENARIOS", "PAPER_TABLE1",
+           "SWEEP_SCENARIO", "TABLE_SCENARIOS", "Budget", "NetworkBudget"]
 
 #: Scenarios of Table 1 (the paper's two networks and our Braess-like case).
 TABLE_SCENARIOS: tuple[str, ...] = ("braess-paper", "braess8-paper", "braess-paradox")
+#: Table 1's network row: a real network, controlled by the shared per-link policy.
+NETWORK_SCENARIOS: tuple[str, ...] = ("siouxfalls",)
 #: The scenario of the sensitivity sweeps (the paper uses the classic Braess network).
 SWEEP_SCENARIO = "braess-paper"
 
@@ -17,6 +20,29 @@ PAPER_TABLE1: dict[str, tuple[float, float]] = {
     "braess-paper": (4.03, 11.16),
     "braess8-paper": (2.80, 0.20),
 }
+
+
+@dataclass(frozen=True)
+class NetworkBudget:
+    """How much work Table 1's network row does (:data:`NETWORK_SCENARIOS`): the baselines,
+    the best constant headway per link, and the shared per-link policy of ``headway train
+    SCENARIO --policy shared`` (its defaults, except the number of decisions).
+
+    Attributes:
+        seeds: shared-policy training seeds.
+        timesteps: agent decisions per training run [decisions].
+        constant_budget: evaluations of the best-constant search.
+    """
+
+    seeds: int
+    timesteps: int
+    constant_budget: int
+
+    def __post_init__(self) -> None:
+        for name in ("seeds", "timesteps", "constant_budget"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"NetworkBudget.{name} must be a positive integer, got {v!r}")
 
 
 @dataclass(frozen=True)
@@ -34,6 +60,17 @@ class Budget:
         cma_budget: schedule evaluations of each CMA-ES run.
         constant_budget: evaluations of each best-constant search.
         gif_frames: frames of the animated density GIF.
+        eval_freq: evaluate every this many decisions during training (0 = only at the end).
+        n_envs: batched environments of a central training run (None: the preset's).
+        lr_schedule: PPO learning-rate schedule, ``constant`` or ``linear`` (None: the
+            preset's).
+        ppo: PPO arguments that replace the preset's, as sorted (name, value) pairs of
+            :class:`headway.rl.presets.PPOHyperParams` fields (central runs).
+        sweep_seeds: seeds per entry of the mu and alpha sweeps (None: ``seeds``).
+        sweep_timesteps: decisions per training run of the sweeps (None: as Table 1's
+            ``braess-paper``).
+        shared_scenarios: Table 1 scenarios that also train a shared per-link policy.
+        network: the network row's work (None: no network row).
     """
 
     name: str
@@ -48,12 +85,15 @@ class Budget:
     eval_freq: int = 0
     n_envs: int | None = None
     lr_schedule: str | None = None
-    """PPO learning-rate schedule, ``constant`` or ``linear``; None keeps the preset's."""
+    ppo: tuple[tuple[str, Any], ...] = ()
+    sweep_seeds: int | None = None
+    sweep_timesteps: int | None = None
     shared_scenarios: tuple[str, ...] = ()
-    """Table 1 scenarios that also train a shared per-link policy (``train_shared`` runs)."""
+    network: NetworkBudget | None = None
     notes: str = ""
 
     def timesteps(self, scenario: str) -> int:
+        """Decisions per Table 1 training run on ``scenario``."""
         return self.train_timesteps.get(scenario, self.train_timesteps["*"])
 
 

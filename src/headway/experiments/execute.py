@@ -119,8 +119,11 @@ def execute(spec: RunSpec, out_dir_text: str) -> dict[str, Any]:
 
 
 def _execute_train(spec: RunSpec, sc: Scenario, out_dir: Path) -> dict[str, Any]:
+    from dataclasses import fields, replace
+
     from headway.rl.config import TrainConfig
     from headway.rl.policy import load_policy
+    from headway.rl.presets import PPOHyperParams
     from headway.rl.run import train
 
     scenario_ref = variant_path(out_dir, spec)
@@ -139,6 +142,11 @@ def _execute_train(spec: RunSpec, sc: Scenario, out_dir: Path) -> dict[str, Any]
         lr_schedule=spec.setting("lr_schedule"),
         policy="shared" if spec.kind == "train_shared" else "central",
     )
+    ppo = {f.name: spec.setting(f.name) for f in fields(PPOHyperParams)
+           if spec.setting(f.name) is not None}
+    if ppo:  # the budget's PPO arguments (Budget.ppo) replace the preset's
+        cfg = replace(cfg, training=replace(cfg.training,
+                                            params=replace(cfg.training.params, **ppo)))
     result = train(cfg, run_dir, progress=False)
     params = make_params(sc)
     policy = load_policy(run_dir, "best")

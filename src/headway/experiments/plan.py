@@ -1,5 +1,6 @@
-"""The runs of a reproduction of the paper's results section (:func:`plan`): Table 1, the
-sweeps over mu and alpha. Each run is a :class:`headway.experiments.runner.RunSpec`, executed by
+"""The runs of a reproduction of the paper's results section (:func:`plan`): Table 1 and its
+network row, the sweeps over mu and alpha. Each run is a
+:class:`headway.experiments.runner.RunSpec`, executed by
 :func:`headway.experiments.execute.execute`.
 """
 
@@ -7,41 +8,67 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
-from headway.experiments.budgets import BUDGETS, SWEEP_SCENARIO, TABLE_SCENARIOS, Budget
+from headway.experiments.budgets import (
+    BUDGETS,
+    NETWORK_SCENARIOS,
+    SWEEP_SCENARIO,
+    TABLE_SCENARIOS,
+    Budget,
+)
 from headway.experiments.runner import RunSpec
 
 __all__ = ["Reproduction", "plan"]
 
 
 def plan(budget: Budget) -> list[RunSpec]:
-    """Every run of a reproduction, in a deterministic order."""
+    """Every run of a reproduction, in a deterministic order: the network row first (its
+    training runs are the longest, so a parallel run does not end on them), then Table 1, the
+    mu sweep and the alpha sweep."""
     specs: list[RunSpec] = []
 
-    def entries(scenario: str, mu: float | None = None, alpha: float | None = None,
-                table: bool = False) -> None:
-        ts = budget.timesteps(scenario)
+    def train_settings(timesteps: int) -> tuple[tuple[str, Any], ...]:
+        settings: dict[str, Any] = {"hp": budget.hp, "timesteps": timesteps, **dict(budget.ppo)}
+        if budget.eval_freq:
+            settings["eval_freq"] = budget.eval_freq
+        if budget.n_envs:
+            settings["n_envs"] = budget.n_envs
+        if budget.lr_schedule:
+            settings["lr_schedule"] = budget.lr_schedule
+        return tuple(sorted(settings.items()))
+
+    def baselines(scenario: str, mu: float | None, alpha: float | None, table: bool,
+                  constant_budget: int) -> None:
         specs.append(RunSpec("baselines", scenario, 0, mu, alpha))
         if table:  # the baselines a control engineer asks for: Table 1 only
             specs.append(RunSpec("best_global", scenario, 0, mu, alpha))
             specs.append(RunSpec("feedback", scenario, 0, mu, alpha))
         specs.append(RunSpec("best_constant", scenario, 0, mu, alpha,
-                             (("budget", budget.constant_budget),)))
+                             (("budget", constant_budget),)))
+
+    def entries(scenario: str, mu: float | None = None, alpha: float | None = None,
+                table: bool = False) -> None:
+        baselines(scenario, mu, alpha, table, budget.constant_budget)
         specs.append(RunSpec("cmaes", scenario, 0, mu, alpha, (("budget", budget.cma_budget),)))
-        train_settings = {"hp": budget.hp, "timesteps": ts}
-        if budget.eval_freq:
-            train_settings["eval_freq"] = budget.eval_freq
-        if budget.n_envs:
-            train_settings["n_envs"] = budget.n_envs
-        if budget.lr_schedule:
-            train_settings["lr_schedule"] = budget.lr_schedule
+        sweep = not table
+        seeds = (budget.sweep_seeds or budget.seeds) if sweep else budget.seeds
+        ts = budget.sweep_timesteps if sweep and budget.sweep_timesteps else (
+            budget.timesteps(scenario))
         shared = table and scenario in budget.shared_scenarios
         kinds = ["train"] + (["train_shared"] if shared else [])
         for kind in kinds:
-            for seed in range(budget.seeds):
-                specs.append(RunSpec(kind, scenario, seed, mu, alpha,
-                                     tuple(sorted(train_settings.items()))))
+            for seed in range(seeds):
+                specs.append(RunSpec(kind, scenario, seed, mu, alpha, train_settings(ts)))
 
+    if budget.network is not None:
+        net = budget.network
+        for sc in NETWORK_SCENARIOS:
+            # The shared policy of `headway train SCENARIO --policy shared`: its defaults.
+            for seed in range(net.seeds):
+                specs.append(RunSpec("train_shared", sc, seed, settings=(
+                    ("hp", "fast"), ("timesteps", net.timesteps))))
+            baselines(sc, None, None, True, net.constant_budget)
     for sc in TABLE_SCENARIOS:
         entries(sc, table=True)
     for mu in budget.mu_values:
@@ -49,7 +76,6 @@ def plan(budget: Budget) -> list[RunSpec]:
     for alpha in budget.alpha_values:
         entries(SWEEP_SCENARIO, alpha=alpha)
     return specs
-
 
 
 @dataclass

@@ -20,7 +20,13 @@ from headway.control.evaluation import improvement_pct
 from headway.core.files import atomic_write_json, atomic_write_text
 from headway.core.params import make_params
 from headway.core.parse import load_scenario
-from headway.experiments.budgets import PAPER_TABLE1, SWEEP_SCENARIO, TABLE_SCENARIOS, Budget
+from headway.experiments.budgets import (
+    NETWORK_SCENARIOS,
+    PAPER_TABLE1,
+    SWEEP_SCENARIO,
+    TABLE_SCENARIOS,
+    Budget,
+)
 from headway.experiments.render import Block, render_html, render_markdown
 from headway.experiments.runner import RunSpec
 from headway.viz import maps, plots
@@ -210,7 +216,44 @@ def _table1(res: _Results, summary: dict[str, Any]) -> list[Block]:
             for n in shared)))
     for name in TABLE_SCENARIOS:
         blocks.append(Block("p", f"**{name}.** " + _agreement_table1(name, summary["table1"][name])))
-    return blocks
+    return blocks + _network_row(res, summary)
+
+
+def _network_row(res: _Results, summary: dict[str, Any]) -> list[Block]:
+    """Table 1's network row: the baselines and the shared per-link policy on a real network
+    (no CMA-ES schedule or central policy there: one action per link and decision is too many
+    for either at this scale)."""
+    rows, notes = [], []
+    for name in NETWORK_SCENARIOS:
+        e = res.entry(name)
+        if not np.isfinite(e["uniform"]):
+            continue
+        summary["network"][name] = e
+        gain = e["uniform"] - e["best_constant"]
+        share = 100.0 * (e["uniform"] - e["shared_mean"]) / gain if gain > 0 else float("nan")
+        e["shared_share_of_best_constant_pct"] = share
+        rows.append((name, _fmt(e["uniform"]), _fmt(e["minimum"]), _fmt(e["best_global"]),
+                     _fmt(e["best_constant"]), _fmt(e["feedback"]),
+                     _pm(e["shared_mean"], e["shared_std"]),
+                     _fmt(improvement_pct(e["shared_mean"], e["uniform"])),
+                     _fmt(improvement_pct(e["shared_mean"], e["minimum"])), _fmt(share, 0)))
+        others = {k: e[k] for k in ("uniform", "minimum", "best_global", "best_constant",
+                                    "feedback") if np.isfinite(e[k])}
+        beaten = [k.replace("_", " ") for k, v in others.items() if e["shared_mean"] < v]
+        notes.append(f"**{name}.** The shared policy ({len(e['shared'])} seed(s)) has a lower "
+                     f"mean TTT than {', '.join(beaten) if beaten else 'none of the baselines'} "
+                     f"and reaches {_fmt(share, 0)}% of the best constant headway's improvement "
+                     "over uniform.")
+    if not rows:
+        return []
+    return [Block("p", "**Network row**: the shared per-link policy of `headway train SCENARIO "
+                       "--policy shared` on a real network (TTT [veh·h]; no CMA-ES schedule or "
+                       "central policy at this scale)."),
+            Block("table", header=("network", "uniform", "minimum", "best global",
+                                   "best constant", "feedback", "shared policy",
+                                   "shared vs uniform [%]", "shared vs minimum [%]",
+                                   "% of best-constant improvement"), rows=tuple(rows)),
+            *(Block("p", n) for n in notes)]
 
 
 def _mu_finding(entries: list[dict[str, Any]]) -> str:
@@ -301,7 +344,7 @@ def _heatmaps(res: _Results, out_dir: Path, fig_dir: Path) -> list[Block]:
 def _headway_maps(res: _Results, out_dir: Path, fig_dir: Path) -> list[Block]:
     """The shared policy's headway on the network map at a few times (first seed)."""
     blocks = []
-    for name in TABLE_SCENARIOS:
+    for name in (*NETWORK_SCENARIOS, *TABLE_SCENARIOS):
         runs = sorted(res.get("train_shared", name), key=lambda r: r["spec"]["seed"])
         if not runs:
             continue
@@ -361,7 +404,8 @@ def build_report(
     fig_dir.mkdir(parents=True, exist_ok=True)
     res = _Results(specs, results)
     summary: dict[str, Any] = {"budget": budget.name, "command": command, "wall_s": wall_s,
-                               "versions": versions(), "table1": {}, "mu_sweep": {},
+                               "versions": versions(), "table1": {}, "network": {},
+                               "mu_sweep": {},
                                "alpha_sweep": {}}
     blocks = _header(budget, command, wall_s)
     blocks += _table1(res, summary)
