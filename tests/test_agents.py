@@ -226,7 +226,7 @@ def test_shared_policy_files_and_transfer(shared_run: Path) -> None:
         ev["final"]["ttt_veh_h"], rel=1e-12)
     res = _cli(["evaluate", "braess8-paper", "-c", str(shared_run / "model.zip"), "--json"])
     assert res.exit_code == 0, res.output
-    ttt8 = json.loads(res.stdout)[0]["ttt_veh_h"]
+    (ttt8,) = [r["ttt_veh_h"] for r in json.loads(res.stdout) if not r["baseline"]]
     p8 = make_params(load_scenario("braess8-paper"))
     assert ttt8 == rollout(p8, pol.controller(p8)).summary().ttt_veh_h
     assert np.isfinite(ttt8)
@@ -360,7 +360,8 @@ def test_evaluate_runs_the_baselines_or_reads_them_from_optimize(tmp_path: Path)
     res = _cli(["evaluate", "braess-paradox", "-c", "best-global", "-c", "best-constant", "-c",
                 "feedback", "--json"])
     assert res.exit_code == 0, res.output
-    rows = {r["controller"].split(" ")[0]: r["ttt_veh_h"] for r in json.loads(res.stdout)}
+    rows = {r["controller"].split(" ")[0]: r["ttt_veh_h"] for r in json.loads(res.stdout)
+            if not r["baseline"]}
     assert set(rows) == {"best-global", "best-constant", "feedback"}
     assert rows["best-constant"] <= rows["best-global"] + 1e-9
     out = tmp_path / "opt"
@@ -369,7 +370,8 @@ def test_evaluate_runs_the_baselines_or_reads_them_from_optimize(tmp_path: Path)
     assert doc["best_global_ttt_veh_h"] == pytest.approx(rows["best-global"], rel=1e-12)
     res = _cli(["evaluate", "braess-paradox", "-c", "best-global", "--from", str(out), "--json"])
     assert res.exit_code == 0, res.output
-    assert json.loads(res.stdout)[0]["ttt_veh_h"] == pytest.approx(rows["best-global"], rel=1e-12)
+    assert json.loads(res.stdout)[-1]["ttt_veh_h"] == pytest.approx(rows["best-global"],
+                                                                     rel=1e-12)
     _one_error_line(_cli(["evaluate", "braess-paper", "-c", "best-global", "--from", str(out)]),
                     "optimised for scenario 'braess-paradox'")
     _one_error_line(_cli(["evaluate", "braess-paper", "-c", "best-global", "--from",

@@ -41,7 +41,7 @@ from headway.rl.policy import LearnedController
 from headway.rl.specs import controller_from_spec
 
 JSON_KEYS = {"controller", "ttt_veh_h", "density_sum", "improvement_vs_uniform_pct",
-             "improvement_vs_minimum_pct"}
+             "improvement_vs_minimum_pct", "label", "baseline", "clipped_links"}
 
 
 @pytest.fixture(scope="module")
@@ -338,6 +338,7 @@ def test_cli_evaluate_table_and_json(app: typer.Typer) -> None:
     assert res.exit_code == 0, res.output
     rows = json.loads(res.stdout)
     assert [r["controller"] for r in rows] == ["uniform", "minimum"]
+    assert [r["baseline"] for r in rows] == [True, True]
     assert all(set(r) == JSON_KEYS for r in rows)
     res = CliRunner().invoke(app, ["evaluate", "two-route", "-c", "uniform", "-c", "3"])
     assert res.exit_code == 0, res.output

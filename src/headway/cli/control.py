@@ -28,6 +28,7 @@ from headway.core.params import Params
 from headway.core.scenario import Scenario
 from headway.core.schedule import schedule_to_csv
 from headway.rl.specs import controller_from_spec
+from headway.viz import text
 from headway.viz.plots import plot_convergence
 
 __all__ = ["evaluate", "evaluation_table", "optimize", "optimize_report"]
@@ -179,28 +180,33 @@ def _check_optimize_options(objective: str, budget: int, constant_budget: int, p
 def _optimize_with_progress(opt: ScheduleOptimizer, params: Params, budget: int,
                             constant_budget: int) -> OptimizeResult:
     """Run the optimiser with two progress bars on stderr (best constant, CMA-ES)."""
-    from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     progress = Progress(
         TextColumn("[bold]{task.description:<14}"), BarColumn(),
         TextColumn("{task.completed:>6.0f}/{task.total:.0f} evals  best {task.fields[best]:.3f}"),
-        TimeElapsedColumn(), console=Console(stderr=True), transient=False,
+        TimeElapsedColumn(), console=text.console(stderr=True), transient=False,
     )
     t_const = progress.add_task("best constant", total=constant_budget, best=float("nan"))
     t_cma = progress.add_task("CMA-ES", total=budget, best=float("nan"), start=False)
+    used = [0]
 
     def on_constant(rec: HistoryRecord) -> None:
+        used[0] = rec.evaluations
         progress.update(t_const, completed=rec.evaluations, best=rec.best_value)
 
     def on_cma(rec: HistoryRecord) -> None:
         if rec.stage == "start":
-            progress.update(t_const, completed=constant_budget)
+            # The search may stop before its budget (no improvement left): show what it used.
+            progress.update(t_const, completed=used[0], total=used[0])
             progress.start_task(t_cma)
         progress.update(t_cma, completed=rec.evaluations, best=rec.best_value)
 
     with progress:
-        return opt.optimize(params, progress=on_cma, constant_progress=on_constant)
+        result = opt.optimize(params, progress=on_cma, constant_progress=on_constant)
+        # CMA-ES may stop early too (no restart left): the bar ends at what it used.
+        progress.update(t_cma, total=result.evaluations, completed=result.evaluations)
+    return result
 
 
 def _print_optimize_summary(doc: dict[str, Any], result: OptimizeResult, params: Params,
@@ -215,13 +221,16 @@ def _print_optimize_summary(doc: dict[str, Any], result: OptimizeResult, params:
     if result.initial is not None:
         rows.append(("best constant", result.initial.ttt_veh_h))
     rows.append(("CMA-ES schedule", result.ttt_veh_h))
-    typer.echo(f"  {'':16s} {'TTT [veh·h]':>12s} {'vs uniform':>11s} {'vs minimum':>11s}")
+    width = max(len(label) for label, _ in rows)
+    typer.echo(f"  {'':{width}s} {'TTT [veh·h]':>12s} {'vs uniform':>11s} {'vs minimum':>11s}")
     for label, ttt in rows:
-        typer.echo(f"  {label:16s} {ttt:12.3f} "
+        typer.echo(f"  {label:{width}s} {ttt:12.3f} "
                    f"{improvement_pct(ttt, doc['uniform_ttt_veh_h']):10.2f}%"
                    f" {improvement_pct(ttt, doc['minimum_ttt_veh_h']):10.2f}%")
+    also = (f"; best global: {doc['best_global_evaluations']} more"
+            if "best_global_evaluations" in doc else "")
     typer.echo(f"  evaluations {doc['total_evaluations']} ({doc['constant_evaluations']} best "
-               f"constant + {doc['evaluations']} CMA-ES) in {doc['seconds']:.1f} s "
+               f"constant + {doc['evaluations']} CMA-ES{also}) in {doc['seconds']:.1f} s "
                f"({doc['evaluations_per_s'] or float('nan'):.0f} CMA-ES evals/s), "
                f"seed {result.seed}" + (" [interrupted: best so far]" if result.interrupted else ""))
     typer.echo(f"  wrote {', '.join(doc['files'])} to {out_dir}")
@@ -231,10 +240,12 @@ def _print_optimize_summary(doc: dict[str, Any], result: OptimizeResult, params:
 
 
 def evaluation_table(rows: list[Evaluation]) -> str:
-    """Plain-text table of :func:`headway.control.evaluation.evaluate_controllers` rows; the last column is
-    the gap to the best controller in the table [%] (0 for the best)."""
+    """Plain-text table of :func:`headway.control.evaluation.evaluate_controllers` rows, each
+    labelled by :attr:`Evaluation.label` (the applied headway when a request was clipped,
+    ``(baseline)`` for a baseline); the last column is the gap to the best row of the table [%]
+    (0 for the best)."""
     best = min((r.ttt_veh_h for r in rows), default=math.nan)
-    width = max([len("controller")] + [len(r.controller) for r in rows])
+    width = max([len("controller")] + [len(r.label) for r in rows])
     head = (f"{'controller':<{width}s}  {'TTT [veh·h]':>12s}  {'density sum':>12s}  "
             f"{'vehicles left':>13s}  {'vs uniform':>10s}  {'vs minimum':>10s}  {'gap to best':>11s}")
     lines = [head, "-" * len(head)]
@@ -242,7 +253,7 @@ def evaluation_table(rows: list[Evaluation]) -> str:
         # -improvement over the best (+ 0.0: the best row shows 0.00, not -0.00).
         gap = -improvement_pct(r.ttt_veh_h, best) + 0.0
         lines.append(
-            f"{r.controller:<{width}s}  {r.ttt_veh_h:12.3f}  {r.density_sum:12.3f}  "
+            f"{r.label:<{width}s}  {r.ttt_veh_h:12.3f}  {r.density_sum:12.3f}  "
             f"{r.vehicles_left:13.1f}  {r.improvement_vs_uniform_pct:9.2f}%  "
             f"{r.improvement_vs_minimum_pct:9.2f}%  {gap:10.2f}%"
         )
@@ -257,7 +268,8 @@ def evaluate(
             "--controller", "-c",
             help="uniform | minimum | maximum | constant:<m>[,<m>...] | <m> | best-global | "
                  "best-constant | feedback[:<gain>[,<threshold>]] | schedule.csv | "
-                 "DIR/model.zip (repeatable; default: uniform and minimum).",
+                 "DIR/model.zip (repeatable; the uniform and minimum baselines are always "
+                 "shown).",
         ),
     ] = None,
     from_dir: Annotated[
@@ -271,27 +283,34 @@ def evaluate(
 ) -> None:
     """Compare controllers on a scenario: TTT, density sum, vehicles left, % vs the baselines.
 
-    Improvements are 100 (baseline - TTT) / baseline: positive means fewer veh·h than the
-    baseline. Pass the optimiser's schedule.csv to see how close a policy gets to that bound.
+    The uniform and minimum baselines are always rows of the table, and the gap to best is
+    taken over every row. Improvements are 100 (baseline - TTT) / baseline: positive means
+    fewer veh·h than the baseline. A headway clipped to a link's bounds is warned about on
+    stderr and its row shows the applied value ("0.5 → 1 m"). Pass the optimiser's schedule.csv to see how close a policy gets to that bound.
     best-global and best-constant run their search (or read --from DIR); a shared policy's
     model.zip runs on any scenario.
     """
     sc, params = load_or_fail(scenario)
-    specs = list(controller) if controller else ["uniform", "minimum"]
+    specs = list(controller) if controller else []
     if from_dir is not None:
         _check_from_dir(from_dir, sc.name)
     try:
         rows = evaluate_controllers(
-            params, [controller_from_spec(s, params, from_dir) for s in specs])
+            params, [controller_from_spec(s, params, from_dir) for s in specs],
+            with_baselines=True)
     except ImportError as exc:
         raise fail(f"a learned controller needs stable-baselines3 (the rl extra): {exc}") from None
     except (ValueError, TypeError) as exc:
         raise fail(str(exc)) from None
+    for r in rows:
+        if r.clipping is not None and r.clipping.clipped:
+            typer.echo(r.clipping.warning(), err=True)
     if json_out:
         typer.echo(json.dumps([r.as_json() for r in rows]))
         return
     typer.echo(f"scenario {sc.name}: {params.horizon_steps} steps of {params.dt_s:g} s; "
-               "improvement = 100 (baseline - TTT) / baseline")
+               "improvement = 100 (baseline - TTT) / baseline; the uniform and minimum "
+               "baselines are always shown")
     typer.echo(evaluation_table(rows))
 
 

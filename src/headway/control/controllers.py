@@ -19,7 +19,7 @@ parses the command-line specs of all of them.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
@@ -145,28 +145,48 @@ class MaximumController(_FixedRowController):
 
 
 class ConstantController(_FixedRowController):
-    """A constant AV headway: one value for all links or one per link [m].
+    """A constant AV headway: one value for all links, one per link, or values for named links
+    (the others keep the human headway, as under the uniform baseline) [m].
 
     Values outside a link's ``[av_headway_min_m, av_headway_max_m]`` are clipped by the dynamics.
 
     Args:
-        headway_m: a positive scalar, or an (L,) array in the scenario's link order [m].
+        headway_m: a positive scalar, an (L,) array in the scenario's link order, or a mapping
+            link id -> headway [m].
         name: label for tables; default ``constant:<values>``.
     """
 
-    def __init__(self, headway_m: float | Sequence[float] | np.ndarray,
+    def __init__(self, headway_m: float | Sequence[float] | np.ndarray | Mapping[str, float],
                  name: str | None = None) -> None:
-        h = np.atleast_1d(np.asarray(headway_m, dtype=float))
+        self.by_link_m: dict[str, float] | None = None
+        if isinstance(headway_m, Mapping):
+            self.by_link_m = {str(k): float(v) for k, v in headway_m.items()}
+            h = np.array(list(self.by_link_m.values()), dtype=float)
+        else:
+            h = np.atleast_1d(np.asarray(headway_m, dtype=float))
         if h.ndim != 1 or h.size == 0:
             raise ValueError(f"constant headway must be a scalar or a 1-D array, got shape {h.shape}")
         if not np.all(np.isfinite(h)) or np.any(h <= 0):
             raise ValueError(f"constant headway must be positive and finite [m], got {h.tolist()}")
         self.headway_values_m = h
-        self.name = name if name is not None else "constant:" + ",".join(f"{v:g}" for v in h)
+        default = ",".join(f"{k}={v:g}" for k, v in self.by_link_m.items()) if (
+            self.by_link_m is not None) else ",".join(f"{v:g}" for v in h)
+        self.name = name if name is not None else "constant:" + default
 
     def _row(self, params: Params) -> np.ndarray:
-        L = params.network.num_links
+        net = params.network
+        L = net.num_links
         h = self.headway_values_m
+        if self.by_link_m is not None:
+            index = {lid: i for i, lid in enumerate(net.link_ids)}
+            unknown = [lid for lid in self.by_link_m if lid not in index]
+            if unknown:
+                raise ValueError(f"{self.name}: unknown link {unknown[0]!r} (links: "
+                                 f"{', '.join(net.link_ids[:20])}{', ...' if L > 20 else ''})")
+            row = np.array(net.link_human_headway_m, dtype=float)
+            for lid, value in self.by_link_m.items():
+                row[index[lid]] = value
+            return row
         if h.size == 1:
             return np.full(L, float(h[0]))
         if h.size != L:

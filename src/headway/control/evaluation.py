@@ -14,7 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from headway.control.controllers import Controller
+from headway.control.clipping import ClipMonitor, Clipping
+from headway.control.controllers import Controller, MinimumController, UniformController
 from headway.core.dynamics import Rollout, Summary, initial_state, rollout
 from headway.core.files import json_ready
 from headway.core.params import Params, as_params
@@ -31,6 +32,7 @@ __all__ = [
     "expand_decisions",
     "improvement_pct",
     "simulate",
+    "simulate_with_clipping",
 ]
 
 #: Candidates per batched rollout at most (bounds memory on long horizons).
@@ -90,6 +92,15 @@ def simulate(controller: Controller, scenario_or_params: Scenario | Params,
     return rollout(p, controller, state=initial_state(p, batch_size), record_cells=record_cells)
 
 
+def simulate_with_clipping(controller: Controller, scenario_or_params: Scenario | Params,
+                           record_cells: bool = True) -> tuple[Rollout, Clipping]:
+    """:func:`simulate` (one state), and how the controller's requested headways were clipped
+    to the links' bounds (:class:`headway.control.clipping.Clipping`)."""
+    monitor = ClipMonitor(controller)
+    result = simulate(monitor, scenario_or_params, record_cells=record_cells)
+    return result, monitor.report()
+
+
 def expand_decisions(decisions_m: np.ndarray, params: Params) -> np.ndarray:
     """(..., D, L) one headway per decision [m] -> (..., T, L) per step: each decision is held for
     ``params.control_interval_steps`` steps (the last one is cut at the horizon)."""
@@ -142,31 +153,64 @@ class Evaluation:
     """Vehicles still in the network or queued at the origins at the horizon [veh]."""
     improvement_vs_uniform_pct: float
     improvement_vs_minimum_pct: float
+    baseline: bool = False
+    """One of the paper's baselines (:data:`BASELINES`)."""
+    clipping: Clipping | None = None
+    """How its requested headways were clipped to the links' bounds (None: not watched)."""
+
+    @property
+    def label(self) -> str:
+        """The row's label: the name with the applied headway if a request was clipped
+        (``"0.5 → 1 m"``), marked ``(baseline)`` for a baseline."""
+        text = self.clipping.label() if self.clipping is not None else self.controller
+        return f"{text} (baseline)" if self.baseline else text
 
     def as_json(self) -> dict[str, Any]:
         """The ``headway evaluate --json`` object (non-finite numbers become null)."""
-        fields = ("controller", "ttt_veh_h", "density_sum", "improvement_vs_uniform_pct",
-                  "improvement_vs_minimum_pct")
-        return json_ready({f: getattr(self, f) for f in fields})
+        fields = ("controller", "label", "baseline", "ttt_veh_h", "density_sum",
+                  "improvement_vs_uniform_pct", "improvement_vs_minimum_pct")
+        doc = {f: getattr(self, f) for f in fields}
+        doc["clipped_links"] = list(self.clipping.links_clipped) if self.clipping else []
+        return json_ready(doc)
 
 
 def evaluate_controllers(
     scenario_or_params: Scenario | Params, controllers: Sequence[Controller],
+    with_baselines: bool = False,
 ) -> list[Evaluation]:
     """Simulate each controller once on the scenario and compare its TTT with the uniform and
     minimum-headway baselines (always simulated). Controllers from command-line specs:
-    :func:`headway.rl.specs.controller_from_spec`."""
+    :func:`headway.rl.specs.controller_from_spec`.
+
+    Args:
+        with_baselines: put the two baselines first, as rows marked ``baseline`` (a given
+            uniform or minimum controller is then not repeated).
+
+    Returns:
+        One row per controller, in order (after the baselines), each with its
+        :class:`headway.control.clipping.Clipping`.
+    """
     p = as_params(scenario_or_params)
     base = baselines(p)
     rows = []
+    if with_baselines:
+        rows = [_row(name, base.summary(name), base, None, baseline=True) for name in BASELINES]
+        controllers = [c for c in controllers
+                       if type(c) not in (UniformController, MinimumController)]
     for ctrl in controllers:
-        s = simulate(ctrl, p, record_cells=False).summary(0)
-        rows.append(Evaluation(
-            controller=ctrl.name,
-            ttt_veh_h=s.ttt_veh_h,
-            density_sum=s.density_sum,
-            vehicles_left=s.vehicles_in_network + s.vehicles_queued,
-            improvement_vs_uniform_pct=improvement_pct(s.ttt_veh_h, base.uniform.ttt_veh_h),
-            improvement_vs_minimum_pct=improvement_pct(s.ttt_veh_h, base.minimum.ttt_veh_h),
-        ))
+        result, clipping = simulate_with_clipping(ctrl, p, record_cells=False)
+        rows.append(_row(ctrl.name, result.summary(0), base, clipping))
     return rows
+
+
+def _row(name: str, s: Summary, base: Baselines, clipping: Clipping | None,
+         baseline: bool = False) -> Evaluation:
+    return Evaluation(
+        controller=name,
+        ttt_veh_h=s.ttt_veh_h,
+        density_sum=s.density_sum,
+        vehicles_left=s.vehicles_in_network + s.vehicles_queued,
+        improvement_vs_uniform_pct=improvement_pct(s.ttt_veh_h, base.uniform.ttt_veh_h),
+        improvement_vs_minimum_pct=improvement_pct(s.ttt_veh_h, base.minimum.ttt_veh_h),
+        baseline=baseline, clipping=clipping,
+    )

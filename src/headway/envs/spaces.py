@@ -173,14 +173,17 @@ def clip_action(action: np.ndarray, n_actions: int) -> tuple[np.ndarray, np.ndar
     return np.clip(a, -1.0, 1.0), n_clipped
 
 
-def action_to_headway(action: np.ndarray, params: Params, config: EnvConfig) -> np.ndarray:
+def action_to_headway(action: np.ndarray, params: Params, config: EnvConfig,
+                      clip: bool = True) -> np.ndarray:
     """Map actions to AV headways on every link (pure function).
 
     ``β^a_l = β_min,l + (a_l + 1)(β_max,l - β_min,l) / 2`` on controlled links, ``β^h_l`` on the
     others [m].
 
     Args:
-        action: (B, A) or (A,) actions; clipped to [-1, 1].
+        action: (B, A) or (A,) actions; clipped to [-1, 1] (unless ``clip`` is False: then an
+            action outside [-1, 1] maps to a headway outside the bounds, the headway the policy
+            asked for).
 
     Returns:
         (B, L) AV headway per link [m].
@@ -190,6 +193,8 @@ def action_to_headway(action: np.ndarray, params: Params, config: EnvConfig) -> 
     """
     lay = layout(params, config)
     a, _ = clip_action(action, lay.controlled.size)
+    if not clip:
+        a = np.asarray(action, dtype=float).reshape(a.shape)
     head = np.repeat(lay.base_headway_m[None], a.shape[0], axis=0)
     head[:, lay.controlled] = lay.lo_m + (a + 1.0) * 0.5 * (lay.hi_m - lay.lo_m)
     return head

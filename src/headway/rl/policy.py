@@ -194,13 +194,36 @@ class LearnedPolicy:
     kind: str = "central"
     """``central`` or ``shared`` (module doc)."""
 
-    def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
-        """(B, D) observations -> (B, A) actions (the policy's mean action by default)."""
+    def act(self, obs: np.ndarray, deterministic: bool = True,
+            clip: bool = True) -> np.ndarray:
+        """(B, D) observations -> (B, A) actions (the policy's mean action by default).
+
+        Args:
+            clip: clip to the action space [-1, 1], as SB3's ``predict`` does; False gives the
+                action the policy computed (a Gaussian policy's mean may lie outside).
+        """
         o = np.asarray(obs, dtype=np.float32)
         if self.normalizer is not None:
             o = self.normalizer(o)
-        action, _ = self.model.predict(o, deterministic=deterministic)
+        if clip:
+            action, _ = self.model.predict(o, deterministic=deterministic)
+        else:
+            action = self._unclipped(o, deterministic)
         return np.asarray(action, dtype=float).reshape(o.shape[0], -1)
+
+    def _unclipped(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
+        """SB3's ``predict`` without its final clip to the action space (a squashed policy,
+        SAC or TD3, is mapped onto the space as ``predict`` maps it, so it never leaves it)."""
+        import torch
+
+        policy = self.model.policy
+        policy.set_training_mode(False)
+        obs_t, _ = policy.obs_to_tensor(obs)
+        with torch.no_grad():
+            action = policy._predict(obs_t, deterministic=deterministic).cpu().numpy()
+        if getattr(policy, "squash_output", False):
+            action = policy.unscale_action(action)
+        return np.asarray(action)
 
     def controller(self, params: Params) -> LearnedController:
         """A :class:`LearnedController` of this policy, reset for ``params``."""
@@ -245,6 +268,9 @@ class LearnedController(BaseController):
     observation (:func:`headway.envs.spaces.observe`) to an action in [-1, 1] per controlled
     link, which :func:`headway.envs.spaces.action_to_headway` maps to AV headways [m]; the
     headway is held until the next decision, as in the environment it was trained in.
+    ``requested_m_`` holds the (B, L) headways of the last decision before the action's clip
+    to [-1, 1] [m] (:class:`headway.control.clipping.ClipMonitor` reports when they leave the
+    bounds).
 
     Args:
         model_path: a model file, or a run folder (its ``model.zip``); loaded at the first
@@ -296,6 +322,7 @@ class LearnedController(BaseController):
 
     def reset(self, params: Params, batch_size: int = 1) -> None:
         super().reset(params, batch_size)
+        self.requested_m_: np.ndarray | None = None
         policy = self.load()
         model = policy.model
         n_obs = int(np.prod(model.observation_space.shape))
@@ -332,16 +359,24 @@ class LearnedController(BaseController):
                 held = np.repeat(held[:1], B, axis=0)
             if int(step) % p.control_interval_steps == 0:
                 obs = observe_agents(state, p, self.config_, held)  # (B, A, F)
-                action = policy.act(obs.reshape(-1, N_AGENT_FEATURES), self.deterministic)
-                held = np.ascontiguousarray(
-                    action_to_headway(action.reshape(B, -1), p, self.config_), dtype=float)
+                action = policy.act(obs.reshape(-1, N_AGENT_FEATURES), self.deterministic,
+                                    clip=False)
+                held = self._decide(action.reshape(B, -1), p)
             self.held_m_ = held
             return held.copy()
         if held is None or held.shape[0] != B or int(step) % p.control_interval_steps == 0:
-            action = policy.act(observe(state, p, self.config_), self.deterministic).reshape(B, -1)
-            held = np.ascontiguousarray(action_to_headway(action, p, self.config_), dtype=float)
+            action = policy.act(observe(state, p, self.config_), self.deterministic,
+                                clip=False).reshape(B, -1)
+            held = self._decide(action, p)
             self.held_m_ = held
         return held.copy()
+
+    def _decide(self, action: np.ndarray, params: Params) -> np.ndarray:
+        """The (B, L) headway of a (B, A) action not yet clipped to [-1, 1] [m] (the clip is
+        :func:`headway.envs.spaces.action_to_headway`'s, the one SB3's ``predict`` makes);
+        keeps the headway the policy asked for in :attr:`requested_m_`."""
+        self.requested_m_ = action_to_headway(action, params, self.config_, clip=False)
+        return np.ascontiguousarray(action_to_headway(action, params, self.config_), dtype=float)
 
 
 def _transfer_config(config: EnvConfig, params: Params) -> EnvConfig:

@@ -19,9 +19,10 @@ from headway.rl.policy import LearnedController
 
 __all__ = ["SPEC_HELP", "controller_from_spec"]
 
-SPEC_HELP = ("uniform, minimum, maximum, constant:<metres>[,<metres>...], a number of metres, "
-             "best-global, best-constant, feedback[:<gain>[,<threshold>]], a schedule CSV or an "
-             "SB3 model.zip")
+SPEC_HELP = ("uniform, minimum, maximum, a number of metres (every link), "
+             "constant:<metres>,<metres>,... (one per link), constant:<link>=<metres>,... (named "
+             "links; the others keep the human headway), best-global, best-constant, "
+             "feedback[:<gain>[,<threshold>]], a schedule CSV or an SB3 model.zip")
 #: Specs that need an optimisation on the scenario (or ``from_dir``, a ``headway optimize``
 #: folder), and the file of that folder they read.
 _OPTIMISED = {"best-global": "best_global.csv", "best-constant": "best_constant.csv"}
@@ -32,7 +33,8 @@ def controller_from_spec(spec: str, scenario: Scenario | Params | None = None,
     """Parse a command-line controller spec.
 
     Specs: ``uniform``; ``minimum`` (``min``); ``maximum`` (``max``); ``constant:<m>`` or a bare
-    number of metres (all links); ``constant:<m1>,<m2>,...`` (one per link); ``best-global``
+    number of metres (all links); ``constant:<m1>,<m2>,...`` (one per link);
+    ``constant:<link>=<m>,...`` (named links, the others at the human headway); ``best-global``
     (the best single headway for all controllable links,
     :class:`headway.control.best_global.GlobalHeadwayOptimizer`) and ``best-constant`` (the best
     constant per link, :class:`headway.control.optimize.ConstantOptimizer`): searched on
@@ -63,11 +65,7 @@ def controller_from_spec(spec: str, scenario: Scenario | Params | None = None,
         ctrl = MaximumController()
     elif key.startswith("constant:") or _is_number(text):
         body = text.split(":", 1)[1] if key.startswith("constant:") else text
-        try:
-            values = [float(v) for v in body.split(",")]
-        except ValueError:
-            raise ValueError(f"controller {spec!r}: constant:<metres> needs numbers") from None
-        ctrl = ConstantController(values if len(values) > 1 else values[0], name=text)
+        ctrl = ConstantController(_constant_values(spec, body), name=text)
     else:
         path = Path(text)
         if path.suffix.lower() == ".zip" or path.is_dir():
@@ -83,6 +81,32 @@ def controller_from_spec(spec: str, scenario: Scenario | Params | None = None,
     if scenario is not None:
         ctrl.reset(as_params(scenario), 1)
     return ctrl
+
+
+def _constant_values(spec: str, body: str) -> float | list[float] | dict[str, float]:
+    """The values of ``constant:<body>``: one number, one per link, or ``link=metres`` pairs."""
+    items = [v.strip() for v in body.split(",")]
+    bad = ValueError(f"controller {spec!r}: constant:<metres>[,<metres>...] or "
+                     "constant:<link>=<metres>[,...] needs numbers")
+    if not any("=" in v for v in items):
+        try:
+            values = [float(v) for v in items]
+        except ValueError:
+            raise bad from None
+        return values if len(values) > 1 else values[0]
+    named: dict[str, float] = {}
+    for item in items:
+        link, _, value = item.partition("=")
+        try:
+            named_value = float(value)
+        except ValueError:
+            raise bad from None
+        if not link.strip():
+            raise bad
+        if link.strip() in named:
+            raise ValueError(f"controller {spec!r}: link {link.strip()!r} is named twice")
+        named[link.strip()] = named_value
+    return named
 
 
 def _feedback(text: str) -> FeedbackController:
