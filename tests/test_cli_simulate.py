@@ -21,10 +21,12 @@ from headway.core.params import make_params
 from headway.core.parse import load_scenario
 from headway.core.schedule import read_schedule_csv, schedule_to_csv
 
-SUMMARY_KEYS = {"ttt_veh_h", "density_sum", "vehicles_initial", "vehicles_entered",
-                "vehicles_exited", "vehicles_in_network", "vehicles_queued"}
+TOTALS_KEYS = {"ttt_veh_h", "density_sum", "vehicles_initial", "vehicles_entered",
+               "vehicles_exited", "vehicles_in_network", "vehicles_queued"}
+SUMMARY_KEYS = TOTALS_KEYS | {"scenario", "headway"}
 LINKS_COLUMNS = ["step", "time_s", "link", "cell", "av_veh", "human_veh", "density_vpm",
-                 "critical_density_vpm", "flow_vps", "latency_s"]
+                 "critical_density_vpm", "flow_vps", "speed_mps", "latency_s", "av_headway_m",
+                 "av_share"]
 
 
 @pytest.fixture
@@ -51,17 +53,23 @@ def test_simulate_two_route_writes_outputs(runner, tmp_path) -> None:
     assert res.exit_code == 0, res.output
     assert res.stderr == ""
     assert "total travel time" in res.stdout
-    assert sorted(p.name for p in out.iterdir()) == ["heatmap.png", "links.csv", "summary.json"]
-    # summary.json: exactly the documented keys, equal to rollout's summary (uniform headway).
+    assert sorted(p.name for p in out.iterdir()) == [
+        "heatmap.png", "links.csv", "network.csv", "scenario.toml", "summary.json"]
+    # summary.json: the totals, equal to rollout's summary (uniform headway), and what ran.
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary) == SUMMARY_KEYS
+    assert summary["scenario"] == "two-route" and summary["headway"] == "uniform"
     sc = load_scenario("two-route")
     p = make_params(sc)
     r = rollout(p, p.network.link_human_headway_m)
     expect = r.summary(0).as_dict()
-    assert summary == pytest.approx(expect, rel=1e-12, abs=1e-12)
+    assert {k: summary[k] for k in TOTALS_KEYS} == pytest.approx(expect, rel=1e-12, abs=1e-12)
     assert summary["vehicles_entered"] > 0 and summary["ttt_veh_h"] > 0
-    # links.csv: long format, T x K rows, the documented columns, values of the rollout.
+    # scenario.toml: exactly what was simulated.
+    assert load_scenario(out / "scenario.toml").links == sc.links
+    # links.csv: long format, T x K rows, the documented columns, values of the rollout:
+    # vehicles at the end of each step (the start of the next, the final state for the last),
+    # the flow, critical density and latency of the step.
     with (out / "links.csv").open(newline="") as fh:
         rows = list(csv.DictReader(fh))
     with (out / "links.csv").open(newline="") as fh:
@@ -71,19 +79,51 @@ def test_simulate_two_route_writes_outputs(runner, tmp_path) -> None:
     assert len(rows) == T * K
     steps = np.array([int(rw["step"]) for rw in rows])
     np.testing.assert_array_equal(steps, np.repeat(np.arange(T), K))
-    np.testing.assert_allclose([float(rw["time_s"]) for rw in rows], steps * p.dt_s)
+    np.testing.assert_allclose([float(rw["time_s"]) for rw in rows], (steps + 1) * p.dt_s)
     assert [rw["link"] for rw in rows[:K]] == list(p.network.link_ids)
     assert {rw["cell"] for rw in rows} == {"0"}
-    for col, arr in (("av_veh", r.cell_av_veh), ("human_veh", r.cell_human_veh),
-                     ("density_vpm", r.cell_density_vpm),
-                     ("critical_density_vpm", r.cell_critical_density_vpm),
-                     ("flow_vps", r.cell_outflow_vps), ("latency_s", r.cell_latency_s)):
+    final = r.final_state.vehicles[0]  # (2, S): one slot per (path, cell)
+    end_av = np.vstack([r.cell_av_veh[1:, 0], np.bincount(
+        p.network.slot_cell, final[0], minlength=K)])
+    for col, arr in (("av_veh", end_av), ("density_vpm", np.vstack(
+                         [r.cell_density_vpm[1:, 0], np.bincount(
+                             p.network.slot_cell, final.sum(axis=0), minlength=K)
+                          / p.cell_length_m])),
+                     ("critical_density_vpm", r.cell_critical_density_vpm[:, 0]),
+                     ("flow_vps", r.cell_outflow_vps[:, 0]), ("latency_s", r.cell_latency_s[:, 0])):
         got = np.array([float(rw[col]) for rw in rows]).reshape(T, K)
-        np.testing.assert_allclose(got, arr[:, 0], rtol=1e-9, atol=1e-300, err_msg=col)
+        np.testing.assert_allclose(got, arr, rtol=1e-9, atol=1e-300, err_msg=col)
     # heatmap.png: a PNG file.
     assert (out / "heatmap.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # No temporary files left behind by the atomic writes.
     assert not [q for q in out.iterdir() if q.name.startswith(".")]
+
+
+@pytest.mark.parametrize("scenario", ["braess-paper", "braess-highway"])
+def test_the_series_sums_to_the_summarys_ttt(runner, tmp_path, scenario) -> None:
+    """links.csv and network.csv hold the states TTT sums (the end of every step):
+    sum over rows of (av_veh + human_veh) dt, plus sum of vehicles_queued dt, is the TTT of
+    summary.json. (links.csv used to hold the start of every step: 703.07 against 704.78
+    veh·h on braess-paper.)"""
+    out = tmp_path / "o"
+    res = _invoke(runner, "simulate", scenario, "--headway", "minimum", "--out", str(out))
+    assert res.exit_code == 0, res.output
+    dt = load_scenario(scenario).simulation.dt_s
+    with (out / "links.csv").open(newline="") as fh:
+        on_links = sum(float(r["av_veh"]) + float(r["human_veh"]) for r in csv.DictReader(fh))
+    with (out / "network.csv").open(newline="") as fh:
+        net = list(csv.DictReader(fh))
+    queued = sum(float(r["vehicles_queued"]) for r in net)
+    ttt = json.loads((out / "summary.json").read_text())["ttt_veh_h"]
+    assert (on_links + queued) * dt / 3600.0 == pytest.approx(ttt, rel=1e-8)
+    assert float(net[-1]["ttt_so_far_veh_h"]) == pytest.approx(ttt, rel=1e-9)
+    # The rows of a step sum to that step's vehicles in the network.
+    with (out / "links.csv").open(newline="") as fh:
+        per_step = np.zeros(len(net))
+        for r in csv.DictReader(fh):
+            per_step[int(r["step"])] += float(r["av_veh"]) + float(r["human_veh"])
+    np.testing.assert_allclose(per_step, [float(r["vehicles_in_network"]) for r in net],
+                               rtol=1e-8, atol=1e-6)
 
 
 def test_simulate_ctm_builtin_cells_in_links_csv(runner, tmp_path) -> None:
@@ -103,7 +143,7 @@ def test_simulate_ctm_builtin_cells_in_links_csv(runner, tmp_path) -> None:
     assert len(rows) == 7 * 6
     assert [(rw["link"], rw["cell"]) for rw in rows[:6]] == [
         ("ab", "0"), ("ab", "1"), ("ab", "2"), ("bc", "0"), ("ac", "0"), ("ac", "1")]
-    assert [float(rw["time_s"]) for rw in rows[::6]] == [5.0 * k for k in range(7)]
+    assert [float(rw["time_s"]) for rw in rows[::6]] == [5.0 * (k + 1) for k in range(7)]
 
 
 @pytest.mark.parametrize("spec", ["minimum", "2.5", "schedule"])
@@ -129,13 +169,13 @@ def test_simulate_headway_options_match_rollout(runner, tmp_path, spec) -> None:
     res = _invoke(runner, "simulate", "two-route", "--headway", arg, "--out", str(out))
     assert res.exit_code == 0, res.output
     summary = json.loads((out / "summary.json").read_text())
-    assert summary == pytest.approx(rollout(p, sched).summary().as_dict(), rel=1e-12,
-                                    abs=1e-12)
+    assert {k: summary[k] for k in TOTALS_KEYS} == pytest.approx(
+        rollout(p, sched).summary().as_dict(), rel=1e-12, abs=1e-12)
 
 
 def test_links_csv_quotes_link_ids(runner, tmp_path) -> None:
     """links.csv is CSV: a link id with a comma or a quote (any TOML string is a valid id) is
-    quoted, so that every row parses to the 10 columns."""
+    quoted, so that every row parses to the 13 columns."""
     doc = minimal_scenario_dict()
     doc["simulation"]["horizon_steps"] = 3
     doc["links"][0]["id"] = "A,B"
@@ -148,7 +188,7 @@ def test_links_csv_quotes_link_ids(runner, tmp_path) -> None:
     with (out / "links.csv").open(newline="") as fh:
         rows = list(csv.reader(fh))
     assert rows[0] == LINKS_COLUMNS
-    assert all(len(rw) == len(LINKS_COLUMNS) for rw in rows), [rw for rw in rows if len(rw) != 10]
+    assert all(len(rw) == len(LINKS_COLUMNS) for rw in rows), [rw for rw in rows if len(rw) != 13]
     assert [rw[2] for rw in rows[1:4]] == ["A,B", "bc", 'the "direct" road']
 
 

@@ -294,7 +294,9 @@ def test_a_clicked_link_keeps_its_box_and_follows_the_clock(browser: Any, pages:
         text = shown(p, "av_share")
         assert abs(float(text) - rows[(step, "1", 0)]["av_share"] * 100) <= display_tolerance(
             text, 100 / 65534)
-        assert f"t = 0:{step // 60:02d}:{step % 60:02d}" in p.page.locator(
+        end_s = int(rows[(step, "1", 0)]["time_s"])  # the row is the state at the step's end
+        assert end_s == step + 1
+        assert f"t = 0:{end_s // 60:02d}:{end_s % 60:02d}" in p.page.locator(
             "#hw-tip .hw-tip-sub").inner_text()
     box = p.page.locator("#hw-maps canvas").bounding_box()
     p.page.mouse.click(box["x"] + 3, box["y"] + 3)  # a click on no link closes it

@@ -17,7 +17,7 @@ from headway.cli.control import evaluate, optimize
 from headway.cli.errors import ErrorReportingGroup
 from headway.cli.experiments import paradox, reproduce
 from headway.cli.network_import import import_app
-from headway.cli.simulate import scenarios, simulate
+from headway.cli.simulate import scenarios_app, simulate
 from headway.cli.train import train
 from headway.cli.view import view
 
@@ -31,7 +31,6 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     cls=ErrorReportingGroup,
 )
-app.command("scenarios")(scenarios)
 app.command("simulate")(simulate)
 app.command("assign", help="Static user-equilibrium assignment of a TNTP network.")(assign)
 app.command("optimize")(optimize)
@@ -41,6 +40,7 @@ app.command("paradox")(paradox)
 app.command("reproduce")(reproduce)
 app.command("view")(view)
 app.add_typer(import_app, name="import")
+app.add_typer(scenarios_app, name="scenarios")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,4 +1,4 @@
-"""``headway simulate`` and ``headway scenarios``."""
+"""``headway simulate``, ``headway scenarios`` and ``headway scenarios show NAME``."""
 
 from __future__ import annotations
 
@@ -8,43 +8,76 @@ from typing import Annotated
 import typer
 
 from headway.cli.errors import fail, load_or_fail
-from headway.core.builtins import builtin_descriptions
-from headway.core.dynamics import rollout
-from headway.core.files import atomic_write_json, atomic_write_text
-from headway.core.series import links_csv
-from headway.rl.specs import controller_from_spec
+from headway.control.evaluation import simulate_with_clipping
+from headway.core.builtins import builtin_descriptions, builtin_names, builtin_path
+from headway.core.series import run_series
+from headway.rl.specs import SPEC_HELP, controller_from_spec
+from headway.viz.viewer import RunFolderError, read_run_folder, write_run_folder, write_viewer
 
-__all__ = ["scenarios", "simulate"]
+__all__ = ["scenarios_app", "simulate"]
+
+scenarios_app = typer.Typer(
+    help="List the built-in scenarios; `headway scenarios show NAME` prints one's TOML.",
+    invoke_without_command=True, no_args_is_help=False, add_completion=False,
+)
 
 
-def scenarios() -> None:
-    """List the built-in scenarios with a one-line description."""
-    for name, desc in builtin_descriptions().items():
-        typer.echo(f"{name:16s} {desc}")
+@scenarios_app.callback()
+def scenarios(ctx: typer.Context) -> None:
+    """List the built-in scenarios with a one-line description
+    (`headway scenarios show NAME` prints one's TOML, to start your own from)."""
+    if ctx.invoked_subcommand is None:
+        for name, desc in builtin_descriptions().items():
+            typer.echo(f"{name:16s} {desc}")
+
+
+@scenarios_app.command("show")
+def show(name: Annotated[str, typer.Argument(help="A built-in scenario's name.")]) -> None:
+    """Print a built-in scenario's TOML file (save it, edit it, simulate it:
+    `headway scenarios show braess-paper > my.toml`)."""
+    if name not in builtin_names():
+        raise fail(f"no built-in scenario {name!r} (built-ins: {', '.join(builtin_names())})")
+    typer.echo(builtin_path(name).read_text(encoding="utf-8"), nl=False)
 
 
 def simulate(
     scenario: Annotated[str, typer.Argument(help="Built-in scenario name or TOML path.")],
-    headway: Annotated[
-        str, typer.Option(
-            help="uniform | minimum | <metres> | schedule.csv (step,link,av_headway_m) | model.zip"
-        )
-    ] = "uniform",
-    out: Annotated[Path | None, typer.Option(help="Write summary.json, links.csv here.")] = None,
-    plot: Annotated[bool, typer.Option(help="Also write DIR/heatmap.png.")] = False,
+    headway: Annotated[str, typer.Option(help=SPEC_HELP + ".")] = "uniform",
+    out: Annotated[Path | None, typer.Option(
+        help="Run folder to write: summary.json, scenario.toml, links.csv (links.parquet "
+             "above 250,000 rows), network.csv (docs/viewer.md).")] = None,
+    record_every: Annotated[int, typer.Option(
+        help="Keep every N-th step in links.csv / links.parquet.")] = 1,
+    links_format: Annotated[str, typer.Option(
+        help="auto (CSV up to 250,000 rows, else Parquet) | csv | parquet.")] = "auto",
+    plot: Annotated[bool, typer.Option(
+        "--plot", help="Also write DIR/heatmap.png (and heatmap-cells.png for CTM cells).")
+    ] = False,
+    html: Annotated[bool, typer.Option(
+        "--html", help="Also write DIR/view.html, the run viewer (headway view).")] = False,
 ) -> None:
-    """Simulate a scenario under a headway schedule; print TTT and vehicle counts."""
+    """Simulate a scenario under a headway schedule; print TTT and vehicle counts.
+
+    A requested AV headway outside a link's bounds is clipped by the dynamics: the command
+    warns on stderr and shows the applied value ("5 → 18 m")."""
     sc, params = load_or_fail(scenario)
     try:
         controller = controller_from_spec(headway, params)
     except ValueError as exc:  # includes ScheduleError from a bad schedule CSV
         raise fail(f"--headway: {exc}") from None
-    if plot and out is None:
-        raise fail("--plot needs --out DIR to write heatmap.png into")
+    for flag, given in (("--plot", plot), ("--html", html)):
+        if given and out is None:
+            raise fail(f"{flag} needs --out DIR to write into")
+    if links_format not in ("auto", "csv", "parquet"):
+        raise fail(f"--links-format must be auto, csv or parquet, got {links_format!r}")
+    if record_every < 1:
+        raise fail(f"--record-every must be a positive number of steps, got {record_every}")
     if out is not None and out.exists() and not out.is_dir():
         raise fail(f"--out: {out} exists and is not a directory")
-    result = rollout(params, controller)
-    label = controller.name
+    result, clipping = simulate_with_clipping(controller, params)
+    if clipping.clipped:
+        typer.echo(clipping.warning(), err=True)
+    label = clipping.label()
     summary = result.summary().as_dict()
     typer.echo(f"scenario {sc.name}, AV headway {label}, {params.horizon_steps} steps of "
                f"{params.dt_s:g} s ({params.horizon_s / 3600.0:.2f} h)")
@@ -55,13 +88,26 @@ def simulate(
     typer.echo(f"  vehicles exited     {summary['vehicles_exited']:12.1f} veh")
     typer.echo(f"  still in network    {summary['vehicles_in_network']:12.1f} veh")
     typer.echo(f"  queued at origins   {summary['vehicles_queued']:12.1f} veh")
-    if out is not None:
-        atomic_write_json(out / "summary.json", summary)
-        atomic_write_text(out / "links.csv", links_csv(result))
-        written = ["summary.json", "links.csv"]
-        if plot:
-            from headway.viz.plots import plot_heatmap
+    if out is None:
+        return
+    links, network = run_series(result, record_every=record_every)
+    written = write_run_folder(out, sc, {"scenario": sc.name, "headway": label, **summary},
+                               links, network, links_format, header_comment=(
+                                   f"simulated by: headway simulate {scenario} --headway "
+                                   f"{headway}"))
+    if plot:
+        from headway.viz.plots import plot_cell_heatmap, plot_heatmap
 
-            plot_heatmap(result, out / "heatmap.png", f"{sc.name}: AV headway {label}")
-            written.append("heatmap.png")
-        typer.echo(f"  wrote {', '.join(written)} to {out}")
+        plot_heatmap(result, out / "heatmap.png", f"{sc.name}: AV headway {label}")
+        written.append("heatmap.png")
+        if params.network.num_cells > params.network.num_links:
+            plot_cell_heatmap(result, out / "heatmap-cells.png",
+                              f"{sc.name}: AV headway {label}, per cell")
+            written.append("heatmap-cells.png")
+    if html:
+        try:
+            write_viewer([read_run_folder(out)], out / "view.html")
+        except RunFolderError as exc:  # pragma: no cover - the folder was just written
+            raise fail(str(exc)) from None
+        written.append("view.html")
+    typer.echo(f"  wrote {', '.join(written)} to {out}")

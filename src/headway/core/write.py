@@ -22,6 +22,8 @@ __all__ = ["DEFAULT_INLINE_LIMIT", "scenario_files", "scenario_to_files", "scena
 DEFAULT_INLINE_LIMIT = 200
 #: More distinct demand profiles than this keep the demand inline (a CSV would not be shorter).
 _MAX_PROFILES = 32
+#: Demand profiles by name: (times [s], factors [-]).
+_Profiles = dict[str, tuple[tuple[float, ...], tuple[float, ...]]]
 
 
 def _toml_value(v: Any) -> str:
@@ -117,36 +119,21 @@ def _demand_table(
 
 
 def scenario_files(
-    s: Scenario, inline_limit: float = DEFAULT_INLINE_LIMIT, header_comment: str = ""
+    s: Scenario, inline_limit: float = DEFAULT_INLINE_LIMIT, header_comment: str = "",
+    table_prefix: str = "",
 ) -> tuple[str, dict[str, str]]:
     """The TOML text of ``s`` and the CSV tables it references, by file name.
 
     Tables with more than ``inline_limit`` rows become ``nodes.csv``, ``links.csv`` or
-    ``demand.csv`` (``inline_limit = math.inf``: one self-contained TOML). Demand stays inline if
-    it has explicit paths or no exact profile form. Loading the result gives a scenario equal to
-    ``s`` (floats are written with ``repr``, which round-trips).
+    ``demand.csv``, each name preceded by ``table_prefix`` (``inline_limit = math.inf``: one
+    self-contained TOML). Demand stays inline if it has explicit paths or no exact profile
+    form. Loading the result gives a scenario equal to ``s`` (floats are written with ``repr``,
+    which round-trips).
     """
-    tables: dict[str, str] = {}
-    if len(s.nodes) > inline_limit:
-        tables["nodes.csv"] = _csv(
-            ("id", "x", "y", "through"), ((n.id, n.x_m, n.y_m, n.through) for n in s.nodes))
-    if len(s.links) > inline_limit:
-        tables["links.csv"] = _csv(
-            ("id", "from", "to", *LINK_VALUE_FIELDS),
-            ((lk.id, lk.from_node, lk.to_node, *(getattr(lk, k) for k in LINK_VALUE_FIELDS))
-             for lk in s.links))
-    profiles: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {}
-    demand_table = _demand_table(s.demand) if len(s.demand) > inline_limit else None
-    if demand_table is not None:
-        profiles, rows = demand_table
-        with_profile = any(r[4] is not None for r in rows)
-        header = ("origin", "destination", "av_share", "rate_vps") + (
-            ("profile",) if with_profile else ())
-        tables["demand.csv"] = _csv(header, (r if with_profile else r[:4] for r in rows))
-
+    tables, profiles = _tables(s, inline_limit)
     lines = [f"# {ln}" if ln else "#" for ln in header_comment.splitlines()]
     lines += [f"name = {_toml_value(s.name)}", f"description = {_toml_value(s.description)}"]
-    lines += [f'{file[:-4]} = {{ file = "{file}" }}' for file in tables]
+    lines += [f'{file[:-4]} = {{ file = "{table_prefix}{file}" }}' for file in tables]
     lines.append("")
     sim, rc = s.simulation, s.route_choice
     lines += ["[simulation]"] + [
@@ -165,7 +152,30 @@ def scenario_files(
         lines += [ln for lk in s.links for ln in _link_lines(lk)] + [""]
     if "demand.csv" not in tables:
         lines += [ln for d in s.demand for ln in _demand_lines(d)]
-    return "\n".join(lines) + "\n", tables
+    return "\n".join(lines) + "\n", {table_prefix + f: t for f, t in tables.items()}
+
+
+def _tables(s: Scenario, inline_limit: float) -> tuple[dict[str, str], _Profiles]:
+    """The CSV text of every table of ``s`` longer than ``inline_limit`` rows, by file name,
+    and the demand profiles that ``demand.csv`` names."""
+    tables: dict[str, str] = {}
+    profiles: _Profiles = {}
+    if len(s.nodes) > inline_limit:
+        tables["nodes.csv"] = _csv(
+            ("id", "x", "y", "through"), ((n.id, n.x_m, n.y_m, n.through) for n in s.nodes))
+    if len(s.links) > inline_limit:
+        tables["links.csv"] = _csv(
+            ("id", "from", "to", *LINK_VALUE_FIELDS),
+            ((lk.id, lk.from_node, lk.to_node, *(getattr(lk, k) for k in LINK_VALUE_FIELDS))
+             for lk in s.links))
+    demand_table = _demand_table(s.demand) if len(s.demand) > inline_limit else None
+    if demand_table is not None:
+        profiles, rows = demand_table
+        with_profile = any(r[4] is not None for r in rows)
+        header = ("origin", "destination", "av_share", "rate_vps") + (
+            ("profile",) if with_profile else ())
+        tables["demand.csv"] = _csv(header, (r if with_profile else r[:4] for r in rows))
+    return tables, profiles
 
 
 def scenario_to_files(
@@ -174,10 +184,11 @@ def scenario_to_files(
     inline_limit: float = DEFAULT_INLINE_LIMIT,
     header_comment: str = "",
     toml_name: str = "scenario.toml",
+    table_prefix: str = "",
 ) -> list[Path]:
     """Write ``out_dir/scenario.toml`` and its CSV tables (see :func:`scenario_files`), each file
     atomically; return the paths written, the TOML first."""
-    text, tables = scenario_files(s, inline_limit, header_comment)
+    text, tables = scenario_files(s, inline_limit, header_comment, table_prefix)
     out_dir = Path(out_dir)
     written = []
     # Tables first, so that a reader of the TOML never finds a table missing.

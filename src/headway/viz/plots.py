@@ -17,7 +17,7 @@ import numpy as np
 from headway.core.dynamics import Rollout
 from headway.core.files import atomic_write_bytes
 from headway.core.params import Params
-from headway.core.series import link_density_ratio
+from headway.core.series import cell_density_ratio, link_density_ratio
 
 
 def pyplot() -> Any:
@@ -39,45 +39,78 @@ def save_png(fig: Any, path: Path | str, dpi: int = 120) -> None:
 
 
 def heatmap_axes(
-    ax: Any, ratio: np.ndarray, link_ids: Sequence[str], dt_s: float, title: str = ""
+    ax: Any, ratio: np.ndarray, link_ids: Sequence[str], dt_s: float, title: str = "",
+    paper_time_factor: float | None = None, row_labels: Sequence[str] | None = None,
 ) -> Any:
-    """Draw the paper-style density heat map of ``ratio`` (L, T) = link density / jam density:
-    links x time, green free flow to red jam."""
+    """Draw the paper-style density heat map of ``ratio`` (rows, T) = density / jam density at
+    the end of each step: links (or cells) x time, green free flow to red jam.
+
+    Args:
+        paper_time_factor: if given, a second time axis on top in the paper's minutes, this
+            factor times ours (``braess-paper`` is the paper's system with time rescaled by 60,
+            docs/model.md).
+        row_labels: labels of the rows; default ``link <id>``.
+    """
     T = ratio.shape[1]
     extent = (0.0, T * dt_s / 60.0, ratio.shape[0] - 0.5, -0.5)
     im = ax.imshow(
         ratio, aspect="auto", cmap="RdYlGn_r", vmin=0.0, vmax=1.0, extent=extent,
         interpolation="nearest",
     )
-    ax.set_yticks(range(len(link_ids)))
-    ax.set_yticklabels([f"link {lid}" for lid in link_ids])
+    labels = list(row_labels) if row_labels is not None else [f"link {lid}" for lid in link_ids]
+    ax.set_yticks(range(len(labels)))
+    ax.set_yticklabels(labels)
     ax.set_xlabel("time [min]")
+    if paper_time_factor is not None:
+        k = float(paper_time_factor)
+        top = ax.secondary_xaxis("top", functions=(lambda t: t * k, lambda t: t / k))
+        top.set_xlabel(f"the paper's time [min] = ours × {k:g} (time rescaled, docs/model.md)",
+                       fontsize=8)
     if title:
-        ax.set_title(title)
+        ax.set_title(title, fontsize=10)
     return im
 
 
-def plot_heatmap(result: Rollout, path: Path | str, title: str = "", index: int = 0) -> None:
+def plot_heatmap(result: Rollout, path: Path | str, title: str = "", index: int = 0,
+                 paper_time_factor: float | None = None) -> None:
     """Write a density heat map PNG: link density / jam density over time."""
     p = result.params
-    plot_heatmaps([link_density_ratio(result, index)], [title], p.network.link_ids, p.dt_s, path)
+    plot_heatmaps([link_density_ratio(result, index)], [title], p.network.link_ids, p.dt_s, path,
+                  paper_time_factor=paper_time_factor)
+
+
+def plot_cell_heatmap(result: Rollout, path: Path | str, title: str = "",
+                      index: int = 0) -> None:
+    """Write a per-cell density heat map PNG (one row per cell, upstream cell first within
+    each link): under CTM a queue spilling back cell by cell shows, where the per-link map
+    averages it away."""
+    net = result.params.network
+    labels = [f"link {net.link_ids[li]} cell {c}"
+              for li, c in zip(net.cell_link, net.cell_index_in_link, strict=True)]
+    plot_heatmaps([cell_density_ratio(result, index)], [title], net.link_ids,
+                  result.params.dt_s, path, row_labels=labels)
 
 
 def plot_heatmaps(
     ratios: Sequence[np.ndarray], labels: Sequence[str], link_ids: Sequence[str], dt_s: float,
-    path: Path | str, title: str = "",
+    path: Path | str, title: str = "", paper_time_factor: float | None = None,
+    row_labels: Sequence[str] | None = None,
 ) -> None:
-    """Stack heat maps of (L, T) density ratios (e.g. constant vs learned headway, the
-    paper's Fig. 5) with one colour bar."""
+    """Stack heat maps of (rows, T) density ratios (e.g. constant vs learned headway, the
+    paper's Fig. 5) with one colour bar (arguments: :func:`heatmap_axes`)."""
     plt = pyplot()
-    n_links = len(link_ids)
+    n_rows = len(row_labels) if row_labels is not None else len(link_ids)
+    extra = 0.6 if paper_time_factor is not None else 0.0
     fig, axes = plt.subplots(
-        len(ratios), 1, figsize=(8, (0.45 * n_links + 1.2) * len(ratios)), squeeze=False,
-        sharex=True,
+        len(ratios), 1, figsize=(8, (0.45 * n_rows + 1.2 + extra) * len(ratios)), squeeze=False,
+        sharex=True, layout="constrained",
     )
     im = None
-    for ax, ratio, label in zip(axes[:, 0], ratios, labels, strict=True):
-        im = heatmap_axes(ax, np.asarray(ratio), link_ids, dt_s, label)
+    for i, (ax, ratio, label) in enumerate(zip(axes[:, 0], ratios, labels, strict=True)):
+        im = heatmap_axes(ax, np.asarray(ratio), link_ids, dt_s, label, paper_time_factor,
+                          row_labels)
+        if i < len(ratios) - 1:
+            ax.set_xlabel("")  # one time axis at the bottom
     fig.colorbar(im, ax=axes[:, 0].tolist(), label="density / jam density")
     if title:
         fig.suptitle(title)
@@ -120,13 +153,18 @@ def plot_demand(params: Params, path: Path | str, title: str = "") -> None:
 def plot_sweep(
     x: Sequence[float], learned_mean: Sequence[float], learned_std: Sequence[float],
     baselines: dict[str, Sequence[float]], path: Path | str, xlabel: str, title: str,
-    logx: bool = False, extra: dict[str, Sequence[float]] | None = None,
+    logx: bool = False, extra: dict[str, Sequence[float]] | None = None, seeds: int = 2,
 ) -> None:
-    """TTT [veh·h] against a swept parameter: learned policy mean ± std, baselines dashed."""
+    """TTT [veh·h] against a swept parameter: learned policy mean ± std over ``seeds`` seeds
+    (no error bars with one seed), baselines dashed."""
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.6))
     mean, std = np.asarray(learned_mean), np.asarray(learned_std)
-    ax.errorbar(x, mean, yerr=std, marker="o", capsize=3, label="learned policy (mean ± std)")
+    if seeds < 2:
+        ax.plot(x, mean, marker="o", label="learned policy (one seed)")
+    else:
+        ax.errorbar(x, mean, yerr=std, marker="o", capsize=3,
+                    label=f"learned policy (mean ± std over {seeds} seeds)")
     for name, ys in baselines.items():
         ax.plot(x, ys, "--", marker=".", label=name)
     for name, ys in (extra or {}).items():

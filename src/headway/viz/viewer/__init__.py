@@ -7,6 +7,7 @@ only for a network without node coordinates, pyarrow only for ``links.parquet``.
 
 from .build import ViewerOptions, ViewerPage, build_viewer, write_viewer
 from .run_folder import (
+    CSV_MAX_ROWS,
     LINK_COLUMNS,
     NETWORK_COLUMNS,
     LinkSeries,
@@ -14,11 +15,13 @@ from .run_folder import (
     RunFolder,
     RunFolderError,
     check_same_network,
+    links_format_for,
     read_run_folder,
     write_run_folder,
 )
 
 __all__ = [
+    "CSV_MAX_ROWS",
     "LINK_COLUMNS",
     "NETWORK_COLUMNS",
     "LinkSeries",
@@ -29,6 +32,7 @@ __all__ = [
     "ViewerPage",
     "build_viewer",
     "check_same_network",
+    "links_format_for",
     "read_run_folder",
     "write_run_folder",
     "write_viewer",

@@ -5,9 +5,11 @@ A run folder holds (``docs/viewer.md``):
 - ``summary.json``: the run's totals (a JSON object).
 - ``scenario.toml`` (with its CSV tables, if any): exactly the scenario that was simulated.
 - ``links.csv`` or ``links.parquet``: one row per recorded step and cell, columns
-  :data:`LINK_COLUMNS` (vehicles at the end of the step; flows during it). Large runs may record
-  every n-th step only.
+  :data:`LINK_COLUMNS` (vehicles at the end of the step; flows during it; timing of every
+  column: :mod:`headway.core.series`). Large runs may record every n-th step only.
 - ``network.csv``: one row per step, columns :data:`NETWORK_COLUMNS`.
+
+The series come from a rollout through :func:`headway.core.series.run_series`.
 
 All quantities are SI (m, s, veh), except TTT in veh·h as its column name says.
 """
@@ -28,10 +30,12 @@ import numpy as np
 from headway.core.files import atomic_write_bytes, atomic_write_json, atomic_write_text
 from headway.core.parse import load_scenario
 from headway.core.scenario import Scenario
+from headway.core.series import LINK_COLUMNS, NETWORK_COLUMNS, LinkSeries, NetworkSeries
 from headway.core.spec import ScenarioError
-from headway.core.write import scenario_to_toml
+from headway.core.write import DEFAULT_INLINE_LIMIT, scenario_to_files
 
 __all__ = [
+    "CSV_MAX_ROWS",
     "LINK_COLUMNS",
     "NETWORK_COLUMNS",
     "LinkSeries",
@@ -39,6 +43,7 @@ __all__ = [
     "RunFolder",
     "RunFolderError",
     "check_same_network",
+    "links_format_for",
     "read_run_folder",
     "write_run_folder",
 ]
@@ -48,66 +53,6 @@ class RunFolderError(ValueError):
     """A folder that is not a readable run; the message names the file and the reason."""
 
 
-@dataclass(frozen=True, eq=False)
-class LinkSeries:
-    """Per-cell series of a run: arrays (F, C) for F recorded steps and C cells, the cells in
-    scenario link order and, within a link, from its upstream end (cell 0) downstream."""
-
-    step: np.ndarray
-    """(F,) recorded step numbers, increasing."""
-    time_s: np.ndarray
-    """(F,) simulated time of each recorded step [s]."""
-    av_veh: np.ndarray
-    """Autonomous vehicles in the cell [veh]."""
-    human_veh: np.ndarray
-    """Human-driven vehicles in the cell [veh]."""
-    density_vpm: np.ndarray
-    """Density of all lanes [veh/m]."""
-    critical_density_vpm: np.ndarray
-    """Critical density (paper eq. 1) [veh/m]."""
-    flow_vps: np.ndarray
-    """Outflow of the cell [veh/s]."""
-    speed_mps: np.ndarray
-    """Mean speed [m/s]."""
-    latency_s: np.ndarray
-    """Cell latency (paper eq. 4) [s]."""
-    av_headway_m: np.ndarray
-    """AV space headway applied on the link [m]."""
-    av_share: np.ndarray
-    """AV fraction of the vehicles in the cell [0-1]; NaN where the cell is empty."""
-
-    @property
-    def num_frames(self) -> int:
-        """F, the number of recorded steps."""
-        return int(self.step.shape[0])
-
-
-@dataclass(frozen=True, eq=False)
-class NetworkSeries:
-    """Network totals per step, arrays (T,)."""
-
-    step: np.ndarray
-    """Step numbers, increasing."""
-    time_s: np.ndarray
-    """Simulated time [s]."""
-    ttt_so_far_veh_h: np.ndarray
-    """Total travel time accumulated up to and including this step [veh·h]."""
-    vehicles_in_network: np.ndarray
-    """Vehicles on links [veh]."""
-    vehicles_queued: np.ndarray
-    """Vehicles waiting at origins [veh]."""
-    vehicles_entered: np.ndarray
-    """Vehicles that entered during the step [veh]."""
-    vehicles_exited: np.ndarray
-    """Vehicles that reached their destination during the step [veh]."""
-
-
-#: Columns of ``links.csv`` / ``links.parquet`` (``link`` is text, ``step``/``cell`` integers).
-LINK_COLUMNS: tuple[str, ...] = ("step", "time_s", "link", "cell") + tuple(
-    f.name for f in fields(LinkSeries) if f.name not in ("step", "time_s")
-)
-#: Columns of ``network.csv``.
-NETWORK_COLUMNS: tuple[str, ...] = tuple(f.name for f in fields(NetworkSeries))
 _INT_COLUMNS = frozenset({"step", "cell"})
 _TEXT_COLUMNS = frozenset({"link"})
 
@@ -361,21 +306,41 @@ def check_same_network(a: RunFolder, b: RunFolder) -> None:
 # ----------------------------------------------------------------------------- writing
 
 
+#: ``links_format="auto"`` writes ``links.csv`` up to this many rows (recorded steps x cells),
+#: ``links.parquet`` above: about 28 MB of CSV, written in about 4 s (docs/viewer.md).
+CSV_MAX_ROWS = 250_000
+#: Prefix of the scenario's CSV tables in a run folder (``links.csv`` is the series).
+SCENARIO_TABLE_PREFIX = "scenario-"
+
+
+def links_format_for(rows: int, links_format: str = "auto") -> str:
+    """``"csv"`` or ``"parquet"``: ``links_format`` itself, or for ``"auto"`` CSV up to
+    :data:`CSV_MAX_ROWS` rows."""
+    if links_format == "auto":
+        return "csv" if rows <= CSV_MAX_ROWS else "parquet"
+    if links_format not in ("csv", "parquet"):
+        raise ValueError(f"links_format must be auto, csv or parquet, got {links_format!r}")
+    return links_format
+
+
 def write_run_folder(
     path: Path | str, scenario: Scenario, summary: dict[str, Any], links: LinkSeries,
-    network: NetworkSeries, links_format: str = "csv", header_comment: str = "",
-) -> None:
-    """Write a run folder that :func:`read_run_folder` reads back.
+    network: NetworkSeries, links_format: str = "auto", header_comment: str = "",
+) -> list[str]:
+    """Write a run folder that :func:`read_run_folder` reads back; return the names of the
+    files written.
+
+    ``scenario.toml`` keeps tables of more than 200 rows as CSV beside it
+    (``scenario-links.csv``, ...; :func:`headway.core.write.scenario_to_files`).
 
     Args:
-        links_format: ``"csv"`` (``links.csv``) or ``"parquet"`` (``links.parquet``, needs
-            pyarrow).
+        links_format: ``"csv"`` (``links.csv``), ``"parquet"`` (``links.parquet``, needs
+            pyarrow) or ``"auto"`` (:func:`links_format_for`).
     """
-    if links_format not in ("csv", "parquet"):
-        raise ValueError(f"links_format must be csv or parquet, got {links_format!r}")
     path = Path(path)
     cell_link, cell_in_link = cell_layout(scenario)
     F, C = links.num_frames, cell_link.size
+    links_format = links_format_for(F * C, links_format)
     if links.density_vpm.shape != (F, C):
         raise ValueError(f"link series have shape {links.density_vpm.shape}, expected ({F}, {C})")
     ids = np.array([lk.id for lk in scenario.links], dtype=object)
@@ -385,7 +350,12 @@ def write_run_folder(
     }
     for name in LINK_COLUMNS[4:]:
         table[name] = getattr(links, name).reshape(-1)
-    atomic_write_text(path / "scenario.toml", scenario_to_toml(scenario, header_comment))
+    written = [p.name for p in scenario_to_files(
+        scenario, path, DEFAULT_INLINE_LIMIT, header_comment, table_prefix=SCENARIO_TABLE_PREFIX)]
+    for stale in ("nodes", "links", "demand"):
+        name = f"{SCENARIO_TABLE_PREFIX}{stale}.csv"
+        if name not in written:
+            (path / name).unlink(missing_ok=True)
     atomic_write_json(path / "summary.json", summary)
     atomic_write_text(path / "network.csv", _csv(
         {name: getattr(network, name) for name in NETWORK_COLUMNS}))
@@ -395,6 +365,7 @@ def write_run_folder(
     else:
         atomic_write_bytes(path / "links.parquet", _parquet_bytes(table))
         (path / "links.csv").unlink(missing_ok=True)
+    return [*written, "summary.json", "network.csv", f"links.{links_format}"]
 
 
 def _cell_text(v: Any) -> str:
