@@ -207,6 +207,9 @@ def test_reproduce_smoke_end_to_end_and_resume(tmp_path: Path, capsys: pytest.Ca
     assert "4.03" in md and "11.16" in md  # the paper's numbers beside ours
     html = (out / "report.html").read_text()
     assert "data:image/png;base64," in html and "<img src=\"figures/" not in html
+    for sc in TABLE_SCENARIOS:  # a run viewer page per network, linked from the report
+        assert (out / "viewer" / f"{sc}.html").read_text().startswith("<!doctype html>")
+        assert f'href="viewer/{sc}.html"' in html
     n_runs = len(list((out / "runs").glob("*.json")))
     assert n_runs == len(plan(BUDGETS["smoke"]))
     # Rerunning resumes: nothing is recomputed, the table is identical.
@@ -214,6 +217,9 @@ def test_reproduce_smoke_end_to_end_and_resume(tmp_path: Path, capsys: pytest.Ca
     assert main(["reproduce", "--budget", "smoke", "--jobs", "2", "--out", str(out)]) == 0
     assert {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*.json")} == stamps
     again = json.loads((out / "results.json").read_text())
+    assert again["runs_reused"] == n_runs and again["compute_s"] == pytest.approx(
+        results["compute_s"])
+    assert f"read {n_runs} finished run(s) from an earlier one" in (out / "report.md").read_text()
     assert np.allclose(
         [again["table1"][s]["cmaes"] for s in TABLE_SCENARIOS],
         [results["table1"][s]["cmaes"] for s in TABLE_SCENARIOS],

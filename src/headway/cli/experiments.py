@@ -12,6 +12,7 @@ from headway.cli.errors import fail
 from headway.core.files import atomic_write_json, atomic_write_text, csv_text
 from headway.core.parse import load_scenario
 from headway.core.write import scenario_to_toml
+from headway.viz import text
 
 __all__ = ["paradox", "reproduce"]
 
@@ -34,7 +35,7 @@ def paradox(
     if link_model not in ("paper", "ctm"):
         raise fail(f"--link-model must be paper or ctm, got {link_model!r}")
     space = SearchSpace(link_model="ctm" if link_model == "ctm" else "paper")
-    with Progress(transient=True) as bar:
+    with Progress(transient=True, console=text.console()) as bar:
         task = bar.add_task("simulating variants", total=samples)
         result = search(samples, seed, space, progress=lambda i, n: bar.update(task, completed=i))
     base = load_scenario("braess-paper")
@@ -76,7 +77,8 @@ def paradox(
 
 def reproduce(
     budget: Annotated[str, typer.Option(help="smoke | quick | paper")] = "quick",
-    jobs: Annotated[int, typer.Option(help="Parallel worker processes.")] = 0,
+    jobs: Annotated[int, typer.Option(
+        help="Parallel worker processes; 0 = one per core.")] = 0,
     out: Annotated[Path, typer.Option(help="Output folder (rerun to resume).")] = Path(
         "runs/reproduce"
     ),
@@ -91,7 +93,7 @@ def reproduce(
     from headway.experiments.execute import execute
     from headway.experiments.plan import Reproduction
     from headway.experiments.report import build_report
-    from headway.experiments.runner import default_jobs, run_all
+    from headway.experiments.runner import default_jobs, result_path, run_all
 
     if backend not in ("local", "ray"):
         raise fail(f"--backend must be local or ray, got {backend!r}")
@@ -104,10 +106,12 @@ def reproduce(
     n_jobs = jobs or default_jobs()
     command = "headway reproduce " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else (
         f"headway reproduce --budget {budget}")
+    reused = len({s.run_id for s in rep.specs if result_path(out, s).is_file()})
     t0 = time.perf_counter()
     with Progress(
         TextColumn("[bold]reproduce[/bold] {task.description}"), BarColumn(),
         TextColumn("{task.completed}/{task.total} runs"), TimeRemainingColumn(),
+        console=text.console(),
     ) as bar:
         task = bar.add_task(f"({budget}, {n_jobs} jobs)", total=len(rep.specs))
 
@@ -117,11 +121,14 @@ def reproduce(
         results = run_all(rep.specs, execute, out, n_jobs, "ray" if backend == "ray" else "local",
                           address, on_progress)
     summary = build_report(rep.budget, out, rep.specs, results, command,
-                           time.perf_counter() - t0)
+                           time.perf_counter() - t0, runs_reused=reused)
     for name, e in summary["table1"].items():
         typer.echo(f"{name:16s} uniform {e['uniform']:9.2f}  minimum {e['minimum']:9.2f}  "
                    f"CMA-ES {e['cmaes']:9.2f}  learned {e['learned_mean']:9.2f} veh·h")
     typer.echo(f"wrote {out / 'report.md'}, {out / 'report.html'}, {out / 'results.json'}")
+    pages = summary.get("viewer_pages", {})
+    if pages:
+        typer.echo(f"run viewer pages: {', '.join(str(out / p) for p in pages.values())}")
 
 
 #: click's UsageError (typer vendors click; BadParameter is its public subclass).

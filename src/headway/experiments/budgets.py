@@ -4,13 +4,18 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["ALPHA_VALUES", "BUDGETS", "MU_VALUES", "PAPER_TABLE1", "SWEEP_SCENARIO",
-           "TABLE_SCENARIOS", "Budget"]
+__all__ = ["ALPHA_VALUES", "BUDGETS", "MU_VALUES", "PAPER_TABLE1", "PAPER_TIME_FACTOR",
+           "SWEEP_SCENARIO", "TABLE_SCENARIOS", "Budget"]
 
 #: Scenarios of Table 1 (the paper's two networks and our Braess-like case).
 TABLE_SCENARIOS: tuple[str, ...] = ("braess-paper", "braess8-paper", "braess-paradox")
 #: The scenario of the sensitivity sweeps (the paper uses the classic Braess network).
 SWEEP_SCENARIO = "braess-paper"
+
+#: The paper's minutes per second of ours on the Table 1 networks: its text has one-minute
+#: steps and 240 km links, the authors' notebook (and our scenarios) 1 s steps and 4 km links,
+#: the same system with time rescaled by 60 (docs/model.md).
+PAPER_TIME_FACTOR = 60.0
 
 #: The paper's Table 1: policy improvement [%] vs (uniform, minimum) headway.
 PAPER_TABLE1: dict[str, tuple[float, float]] = {
@@ -34,6 +39,8 @@ class Budget:
         cma_budget: schedule evaluations of each CMA-ES run.
         constant_budget: evaluations of each best-constant search.
         gif_frames: frames of the animated density GIF.
+        conclusive: whether the budget can support findings; the report of one that cannot
+            says so once and draws no verdicts (agrees / disagrees) from its numbers.
     """
 
     name: str
@@ -52,6 +59,7 @@ class Budget:
     shared_scenarios: tuple[str, ...] = ()
     """Table 1 scenarios that also train a shared per-link policy (``train_shared`` runs)."""
     notes: str = ""
+    conclusive: bool = True
 
     def timesteps(self, scenario: str) -> int:
         return self.train_timesteps.get(scenario, self.train_timesteps["*"])
@@ -65,7 +73,7 @@ BUDGETS: dict[str, Budget] = {
         name="smoke", seeds=1, train_timesteps={"*": 256}, hp="fast",
         mu_values=(1e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0), alpha_values=ALPHA_VALUES,
         cma_budget=64, constant_budget=16, gif_frames=8, n_envs=8,
-        notes="pipeline check only: policies are barely trained",
+        notes="pipeline check only: policies are barely trained", conclusive=False,
     ),
     "quick": Budget(
         name="quick", seeds=5, train_timesteps={"*": 30_000}, hp="fast",

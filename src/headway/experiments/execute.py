@@ -36,11 +36,12 @@ from headway.core.params import make_params
 from headway.core.parse import load_scenario
 from headway.core.scenario import Scenario
 from headway.core.schedule import schedule_to_csv
-from headway.core.series import link_density_ratio
+from headway.core.series import link_density_ratio, run_series
 from headway.core.write import scenario_to_toml
 from headway.experiments.runner import RunSpec
+from headway.viz.viewer import write_run_folder
 
-__all__ = ["execute", "scenario_of", "variant_path"]
+__all__ = ["execute", "scenario_of", "variant_path", "viewer_run_path"]
 
 
 def scenario_of(spec: RunSpec) -> Scenario:
@@ -61,6 +62,31 @@ def variant_path(out_dir: Path, spec: RunSpec) -> Path:
     return out_dir / "scenarios" / f"{Path(spec.scenario).stem}-{tag}.toml"
 
 
+def viewer_run_path(out_dir: Path, spec: RunSpec, member: str = "") -> Path:
+    """The run folder (``headway simulate --out`` format) that a run of a Table 1 network
+    writes for the report's viewer pages: ``DIR/viewer/runs/<run_id>[/<member>]``."""
+    path = out_dir / "viewer" / "runs" / spec.run_id
+    return path / member if member else path
+
+
+def _shows_in_viewer(spec: RunSpec) -> bool:
+    """The runs the viewer pages show: the baselines and the first seed's policy of each
+    network, not the sweep variants."""
+    return spec.mu is None and spec.av_share is None and (
+        spec.kind == "baselines" or (spec.kind == "train" and spec.seed == 0))
+
+
+def _write_viewer_run(out_dir: Path, spec: RunSpec, sc: Scenario, result: Rollout,
+                      index: int = 0, member: str = "") -> str:
+    """Write batch member ``index`` of ``result`` as a run folder; return its path."""
+    path = viewer_run_path(out_dir, spec, member)
+    links, network = run_series(result, index)
+    write_run_folder(path, sc, {"scenario": sc.name, "headway": member or spec.kind,
+                                **result.summary(index).as_dict()}, links, network,
+                     header_comment=f"written for {spec.run_id}")
+    return str(path)
+
+
 def _trace(result: Rollout, index: int = 0) -> dict[str, Any]:
     """What the report draws from batch member ``index`` of a rollout: headways per step, link
     density ratios."""
@@ -77,8 +103,13 @@ def execute(spec: RunSpec, out_dir_text: str) -> dict[str, Any]:
     params = make_params(sc)
     if spec.kind == "baselines":
         base = baselines(params, record_cells=True)
-        return {name: {**base.summary(name).as_dict(), **_trace(base.result, i)}
-                for i, name in enumerate(BASELINES)}
+        out = {name: {**base.summary(name).as_dict(), **_trace(base.result, i)}
+               for i, name in enumerate(BASELINES)}
+        if _shows_in_viewer(spec):
+            for i, name in enumerate(BASELINES):
+                out[name]["run_folder"] = _write_viewer_run(out_dir, spec, sc, base.result, i,
+                                                            name)
+        return out
     if spec.kind in ("best_constant", "cmaes"):
         from headway.control.optimize import ConstantOptimizer, ScheduleOptimizer
 
@@ -95,6 +126,7 @@ def execute(spec: RunSpec, out_dir_text: str) -> dict[str, Any]:
         return {
             "ttt_veh_h": res.ttt_veh_h, "density_sum": res.density_sum,
             "evaluations": res.evaluations + (res.initial.evaluations if res.initial else 0),
+            "constant_evaluations": res.initial.evaluations if res.initial else 0,
             "optimizer_seconds": res.seconds, "schedule_csv": str(sched_path),
             "resimulated_ttt_veh_h": r.summary().ttt_veh_h, **_trace(r),
         }
@@ -143,10 +175,12 @@ def _execute_train(spec: RunSpec, sc: Scenario, out_dir: Path) -> dict[str, Any]
     params = make_params(sc)
     policy = load_policy(run_dir, "best")
     r = rollout(params, policy.controller(params))
+    folder = {"run_folder": _write_viewer_run(out_dir, spec, sc, r, member="learned")} if (
+        _shows_in_viewer(spec)) else {}
     return {
         "ttt_veh_h": r.summary().ttt_veh_h, "density_sum": r.summary().density_sum,
         "train_steps_per_s": result.steps_per_s, "train_wall_s": result.wall_s,
-        "timesteps": result.timesteps_done, "model_dir": str(run_dir),
-        "policy": cfg.policy, **_trace(r),
+        "timesteps": result.timesteps_done, "timesteps_target": cfg.timesteps,
+        "model_dir": str(run_dir), "policy": cfg.policy, **folder, **_trace(r),
     }
 

@@ -14,7 +14,7 @@ __all__ = ["Block", "render_html", "render_markdown"]
 class Block:
     """One piece of the report: heading, paragraph, table or figure."""
 
-    kind: str  # "h1" | "h2" | "p" | "table" | "img"
+    kind: str  # "h1" | "h2" | "p" | "table" | "img" | "link" (a file beside the report)
     text: str = ""
     header: tuple[str, ...] = ()
     rows: tuple[tuple[str, ...], ...] = ()
@@ -38,6 +38,8 @@ def render_markdown(blocks: list[Block]) -> str:
             out.append("")
         elif b.kind == "img":
             out.append(f"![{b.text}]({b.path})\n")
+        elif b.kind == "link":
+            out.append(f"- [{b.text}]({b.path})\n")
     return "\n".join(out)
 
 
@@ -51,7 +53,8 @@ def _inline_md(text: str) -> str:
 
 
 def render_html(blocks: list[Block], out_dir: Path) -> str:
-    """A self-contained HTML page: figures embedded as data URIs."""
+    """A self-contained HTML page: figures embedded as data URIs; ``link`` blocks point to
+    files beside it (the viewer pages)."""
     body = []
     for b in blocks:
         if b.kind in ("h1", "h2"):
@@ -70,6 +73,8 @@ def render_html(blocks: list[Block], out_dir: Path) -> str:
             uri = f"data:{mime};base64,{base64.b64encode(data).decode('ascii')}"
             body.append(f'<figure><img src="{uri}" alt="{html.escape(b.text)}">'
                         f"<figcaption>{html.escape(b.text)}</figcaption></figure>")
+        elif b.kind == "link":
+            body.append(f'<p><a href="{html.escape(b.path)}">{html.escape(b.text)}</a></p>')
     style = ("body{font-family:sans-serif;max-width:1000px;margin:2em auto;line-height:1.4}"
              "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #bbb;"
              "padding:3px 6px;font-size:90%}img{max-width:100%}code{background:#f3f3f3}")

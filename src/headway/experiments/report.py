@@ -20,7 +20,13 @@ from headway.control.evaluation import improvement_pct
 from headway.core.files import atomic_write_json, atomic_write_text
 from headway.core.params import make_params
 from headway.core.parse import load_scenario
-from headway.experiments.budgets import PAPER_TABLE1, SWEEP_SCENARIO, TABLE_SCENARIOS, Budget
+from headway.experiments.budgets import (
+    PAPER_TABLE1,
+    PAPER_TIME_FACTOR,
+    SWEEP_SCENARIO,
+    TABLE_SCENARIOS,
+    Budget,
+)
 from headway.experiments.render import Block, render_html, render_markdown
 from headway.experiments.runner import RunSpec
 from headway.viz import maps, plots
@@ -32,8 +38,23 @@ def _fmt(x: float, nd: int = 2) -> str:
     return "n/a" if x is None or not np.isfinite(x) else f"{x:.{nd}f}"
 
 
-def _pm(mean: float, std: float, nd: int = 2) -> str:
-    return f"{_fmt(mean, nd)} ± {_fmt(std, nd)}"
+class _Style:
+    """How the report words its numbers: a spread only with more than one seed, verdicts
+    (agrees / disagrees, shares of a bound) only at a budget that can support them."""
+
+    def __init__(self, budget: Budget) -> None:
+        self.seeds = budget.seeds
+        self.conclusive = budget.conclusive
+
+    def pm(self, mean: float, std: float, nd: int = 2) -> str:
+        """``mean ± std``, or the mean alone with one seed (no spread to show)."""
+        return _fmt(mean, nd) if self.seeds < 2 else f"{_fmt(mean, nd)} ± {_fmt(std, nd)}"
+
+    def verdict(self, agrees: bool) -> str:
+        """`` (agrees)`` / `` (disagrees)``, or nothing at an inconclusive budget."""
+        if not self.conclusive:
+            return ""
+        return " (agrees)" if agrees else " (disagrees)"
 
 
 def mean_std(values: list[float]) -> tuple[float, float]:
@@ -68,6 +89,14 @@ class _Results:
     def get(self, kind: str, scenario: str, mu: float | None = None,
             alpha: float | None = None) -> list[dict[str, Any]]:
         return self.by_key.get((kind, scenario, mu, alpha), [])
+
+    def runs(self, kind: str) -> list[dict[str, Any]]:
+        """Every finished run of ``kind``, on any scenario variant."""
+        return [r for key, rs in self.by_key.items() if key[0] == kind for r in rs]
+
+    def all_runs(self) -> list[dict[str, Any]]:
+        """Every finished run."""
+        return [r for rs in self.by_key.values() for r in rs]
 
     def entry(self, scenario: str, mu: float | None = None,
               alpha: float | None = None) -> dict[str, Any]:
@@ -107,45 +136,51 @@ def _minimum_effect(e: dict[str, Any]) -> str:
     return f"lowers TTT by {-change:.2f}% below uniform"
 
 
-def _agreement_table1(name: str, e: dict[str, Any]) -> str:
-    """Plain statement of agreement with the paper's Table 1 row."""
+def _agreement_table1(name: str, e: dict[str, Any], style: _Style) -> str:
+    """Our Table 1 row beside the paper's; with a conclusive budget, whether we agree."""
     ours_u = e["learned_vs_uniform_pct"][0]
     ours_m = e["learned_vs_minimum_pct"][0]
     bound_u, bound_m = e["cmaes_vs_uniform_pct"], e["cmaes_vs_minimum_pct"]
     parts = []
     if name in PAPER_TABLE1:
         pu, pm = PAPER_TABLE1[name]
-        agree_u = np.sign(ours_u) == np.sign(pu)
-        agree_m = np.sign(ours_m) == np.sign(pm)
-        parts.append(
-            f"Paper: {pu:+.2f}% vs uniform, {pm:+.2f}% vs minimum. Ours: {ours_u:+.2f}% and "
-            f"{ours_m:+.2f}%. Direction vs uniform: {'agrees' if agree_u else 'disagrees'}; "
-            f"vs minimum: {'agrees' if agree_m else 'disagrees'}."
-        )
+        text = (f"Paper: {pu:+.2f}% vs uniform, {pm:+.2f}% vs minimum. Ours: {ours_u:+.2f}% and "
+                f"{ours_m:+.2f}%.")
+        if style.conclusive:
+            agree_u = np.sign(ours_u) == np.sign(pu)
+            agree_m = np.sign(ours_m) == np.sign(pm)
+            text += (f" Direction vs uniform: {'agrees' if agree_u else 'disagrees'}; "
+                     f"vs minimum: {'agrees' if agree_m else 'disagrees'}.")
+        parts.append(text)
     parts.append(
         f"The CMA-ES open-loop schedule improves {bound_u:+.2f}% on uniform and {bound_m:+.2f}% "
         f"on minimum."
     )
-    if np.isfinite(e["learned_mean"]) and e["learned_mean"] < e["cmaes"] - 1e-9:
+    beats = np.isfinite(e["learned_mean"]) and e["learned_mean"] < e["cmaes"] - 1e-9
+    if style.conclusive and beats:
         parts.append(
             "The learned policy beats that schedule: on a deterministic scenario a policy is "
             "equivalent to the open-loop schedule it produces, so CMA-ES stopped at a local "
             "optimum here and is not a bound."
         )
-    elif np.isfinite(bound_u) and bound_u > 1e-9:
+    elif style.conclusive and np.isfinite(bound_u) and bound_u > 1e-9:
         parts.append(
             f"On this deterministic scenario the schedule bounds what a policy can reach (if "
             f"CMA-ES found the optimum); the policy reaches {100 * ours_u / bound_u:.0f}% of its "
             f"improvement over uniform."
         )
     if name == "braess-paper" and e["minimum"] < e["uniform"]:
-        parts.append(
-            "Why we differ from the paper: in our implementation of the paper's equations the "
-            f"minimum headway {_minimum_effect(e)} on this network (the authors' published "
-            "notebook shows the same direction, docs/model.md), so there is no Braess-like loss "
-            "for the policy to avoid; the paper's 11.16% over minimum cannot appear when the "
-            f"best schedule itself is only {bound_m:+.2f}% better than minimum."
-        )
+        if style.conclusive:
+            parts.append(
+                "Why we differ from the paper: in our implementation of the paper's equations "
+                f"the minimum headway {_minimum_effect(e)} on this network (the authors' "
+                "published notebook shows the same direction, docs/model.md), so there is no "
+                "Braess-like loss for the policy to avoid; the paper's 11.16% over minimum "
+                f"cannot appear when the best schedule itself is only {bound_m:+.2f}% better "
+                "than minimum.")
+        else:
+            parts.append(f"The minimum headway {_minimum_effect(e)} on this network (both "
+                         "baselines are exact simulations, whatever the budget).")
     if name == "braess8-paper":
         parts.append("The 8-link network is our reconstruction (its figure is missing from the "
                      "paper's source; docs/scenarios.md), so only the qualitative comparison is "
@@ -167,33 +202,86 @@ def _trend(values: list[float]) -> float:
     return float(np.corrcoef(r, pos)[0, 1])
 
 
-def _header(budget: Budget, command: str, wall_s: float) -> list[Block]:
-    return [
-        Block("h1", "headway: reproduction of Ma & Mehr (ICRA 2023)"),
+def _header(budget: Budget, res: _Results, command: str, wall_s: float,
+            runs_reused: int, style: _Style) -> list[Block]:
+    blocks = [Block("h1", "headway: reproduction of Ma & Mehr (ICRA 2023)")]
+    if not budget.conclusive:
+        blocks.append(Block("p", f"**The {budget.name} budget is too small to conclude "
+                                 "anything**: it checks that the pipeline runs end to end. "
+                                 "The numbers below are not findings, so the report draws no "
+                                 "comparison with the paper from them."))
+    runs = res.all_runs()
+    compute_s = sum(float(r.get("wall_s", 0.0)) for r in runs)
+    timing = (f"Compute: {compute_s / 60:.1f} min, summed over the {len(runs)} runs (each "
+              f"run's own wall time); this invocation took {wall_s / 60:.1f} min")
+    timing += (f" and read {runs_reused} finished run(s) from an earlier one." if runs_reused
+               else ".")
+    seeds = ("one seed per entry (no spread to show)" if style.seeds < 2
+             else f"{style.seeds} seeds per entry; mean ± std over seeds")
+    blocks += [
         Block("p", f"Command: `{command}`. Budget: **{budget.name}** ({budget.notes}). "
-                   f"Wall time: {wall_s / 60:.1f} min on {platform.machine()} with "
-                   f"{os.cpu_count()} cores, Python {platform.python_version()}. Training: PPO, "
-                   f"`--hp {budget.hp}`, {budget.seeds} seed(s) per entry, "
-                   f"{budget.timesteps('*')} decisions per run by default."),
+                   f"{timing} Machine: {platform.machine()} with {os.cpu_count()} cores, "
+                   f"Python {platform.python_version()}."),
+        Block("p", _budgets_used(budget, res) + f" Learned policies: {seeds}."),
         Block("p", "Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items()) + "."),
         Block("p", "TTT is the total travel time including origin queues [veh·h]; improvements "
                    "are (baseline − controller) / baseline × 100. Learned policies are evaluated "
-                   "deterministically on the nominal scenario; mean ± std over seeds."),
+                   "deterministically on the nominal scenario."),
     ]
+    return blocks
 
 
-def _table1(res: _Results, summary: dict[str, Any]) -> list[Block]:
+def _span(values: list[int]) -> str:
+    """``"512"`` or ``"512–1,024"``."""
+    lo, hi = min(values), max(values)
+    return f"{lo:,}" if lo == hi else f"{lo:,}–{hi:,}"
+
+
+def _budgets_used(budget: Budget, res: _Results) -> str:
+    """The work each method did, as the runs recorded it: evaluations of every optimiser,
+    decisions of every training run (PPO trains whole rollouts, so it may exceed the budget)."""
+    parts = []
+    for kind, label, planned in (
+            ("best_constant", "best constant per link", budget.constant_budget),
+            ("cmaes", "CMA-ES schedule", budget.cma_budget),
+            ("best_global", "best global headway", None)):
+        done = [int(r["evaluations"]) for r in res.runs(kind) if "evaluations" in r]
+        if not done:
+            continue
+        text = f"{label} {_span(done)} evaluations"
+        if kind == "cmaes":
+            start = [int(r["constant_evaluations"]) for r in res.runs(kind)
+                     if "constant_evaluations" in r]
+            if start:
+                text = (f"{label} {_span([d - c for d, c in zip(done, start, strict=True)])} "
+                        f"evaluations (+ {_span(start)} for its best-constant start)")
+        parts.append(text + (f" (budget {planned:,})" if planned is not None else ""))
+    sentence = ("Optimisers (simulated episodes per run): " + "; ".join(parts) + ".") if parts \
+        else ""
+    trained = [int(r["timesteps"]) for kind in ("train", "train_shared") for r in res.runs(kind)
+               if "timesteps" in r]
+    target = f"{budget.timesteps('*'):,}" if len(set(budget.train_timesteps.values())) == 1 \
+        else ", ".join(f"{k}: {v:,}" for k, v in budget.train_timesteps.items())
+    if trained:
+        sentence += (f" Training: PPO, `--hp {budget.hp}`, budget {target} decisions per run; "
+                     f"the runs trained {_span(trained)} (whole rollouts of n_steps × n_envs "
+                     "decisions).")
+    return sentence.strip()
+
+
+def _table1(res: _Results, summary: dict[str, Any], style: _Style) -> list[Block]:
     rows = []
+    pm = style.pm
     for name in TABLE_SCENARIOS:
         e = res.entry(name)
         summary["table1"][name] = e
-        pu, pm = PAPER_TABLE1.get(name, (float("nan"), float("nan")))
+        pu, pmin = PAPER_TABLE1.get(name, (float("nan"), float("nan")))
         rows.append((
             name, _fmt(e["uniform"]), _fmt(e["minimum"]), _fmt(e["best_global"]),
             _fmt(e["best_constant"]), _fmt(e["feedback"]), _fmt(e["cmaes"]),
-            _pm(e["learned_mean"], e["learned_std"]),
-            _pm(*e["learned_vs_uniform_pct"]), _fmt(pu), _pm(*e["learned_vs_minimum_pct"]),
-            _fmt(pm),
+            pm(e["learned_mean"], e["learned_std"]),
+            pm(*e["learned_vs_uniform_pct"]), _fmt(pu), pm(*e["learned_vs_minimum_pct"]),
+            _fmt(pmin),
         ))
     blocks = [Block("h2", "Table 1: TTT under each controller"), Block("table", header=(
         "network", "uniform", "minimum", "best global", "best constant", "feedback",
@@ -201,48 +289,54 @@ def _table1(res: _Results, summary: dict[str, Any]) -> list[Block]:
         "learned vs minimum [%]", "paper [%]"), rows=tuple(rows))]
     shared = [n for n in TABLE_SCENARIOS if summary["table1"][n]["shared"]]
     if shared:
+        t1 = summary["table1"]
         blocks.append(Block("table", header=("network", "shared per-link policy",
                                              "vs uniform [%]", "central policy"), rows=tuple(
-            (n, _pm(summary["table1"][n]["shared_mean"], summary["table1"][n]["shared_std"]),
-             _fmt(improvement_pct(summary["table1"][n]["shared_mean"],
-                                  summary["table1"][n]["uniform"])),
-             _pm(summary["table1"][n]["learned_mean"], summary["table1"][n]["learned_std"]))
+            (n, pm(t1[n]["shared_mean"], t1[n]["shared_std"]),
+             _fmt(improvement_pct(t1[n]["shared_mean"], t1[n]["uniform"])),
+             pm(t1[n]["learned_mean"], t1[n]["learned_std"]))
             for n in shared)))
     for name in TABLE_SCENARIOS:
-        blocks.append(Block("p", f"**{name}.** " + _agreement_table1(name, summary["table1"][name])))
+        blocks.append(Block("p", f"**{name}.** " + _agreement_table1(
+            name, summary["table1"][name], style)))
     return blocks
 
 
-def _mu_finding(entries: list[dict[str, Any]]) -> str:
-    t = _trend([e["learned_mean"] for e in entries])
-    g = _trend([e["learned_vs_uniform_pct"][0] for e in entries])
+def _mu_finding(entries: list[dict[str, Any]], style: _Style) -> str:
     lo = min(e["uniform"] for e in entries)
     hi = max(e["uniform"] for e in entries)
     spread = -improvement_pct(hi, lo)  # how much higher the highest is [%]
-    text = (
-        "Paper: TTT decreases and the improvement grows as μ increases. Ours: rank "
-        f"correlation of learned TTT with μ = {t:+.2f} ({'agrees' if t < 0 else 'disagrees'}), "
-        f"of the improvement over uniform with μ = {g:+.2f} "
-        f"({'agrees' if g > 0 else 'disagrees'}). Over this μ range the uniform-headway TTT "
-        f"spans {_fmt(lo)}–{_fmt(hi)} veh·h ({_fmt(spread)}% of its lowest value)"
-    )
+    text = "Paper: TTT decreases and the improvement grows as μ increases."
+    if style.conclusive:
+        t = _trend([e["learned_mean"] for e in entries])
+        g = _trend([e["learned_vs_uniform_pct"][0] for e in entries])
+        text += (f" Ours: rank correlation of learned TTT with μ = {t:+.2f}"
+                 f"{style.verdict(t < 0)}, of the improvement over uniform with μ = {g:+.2f}"
+                 f"{style.verdict(g > 0)}.")
+    text += (f" Over this μ range the uniform-headway TTT spans {_fmt(lo)}–{_fmt(hi)} veh·h "
+             f"({_fmt(spread)}% of its lowest value)")
     if spread < 1.0:
         return text + ", so on this network route choice moves TTT by under 1%, which limits " \
                       "what any headway policy can gain through it."
     return text + "."
 
 
-def _alpha_finding(entries: list[dict[str, Any]]) -> str:
+def _alpha_finding(entries: list[dict[str, Any]], style: _Style) -> str:
+    text = "Paper: the savings grow with the autonomy share, with more variance at low α."
+    if not style.conclusive:
+        return text
     g = _trend([e["learned_vs_uniform_pct"][0] for e in entries])
+    text += f" Ours: rank correlation of the improvement over uniform with α = {g:+.2f}" \
+            f"{style.verdict(g > 0)}"
+    if style.seeds < 2:
+        return text + "."
     stds = [e["learned_std"] for e in entries]
-    return ("Paper: the savings grow with the autonomy share, with more variance at low α. "
-            f"Ours: rank correlation of the improvement over uniform with α = {g:+.2f} "
-            f"({'agrees' if g > 0 else 'disagrees'}); std over seeds at the lowest α "
-            f"{_fmt(stds[0])} vs the highest {_fmt(stds[-1])} veh·h.")
+    return text + (f"; std over seeds at the lowest α {_fmt(stds[0])} vs the highest "
+                   f"{_fmt(stds[-1])} veh·h.")
 
 
 def _sweeps(budget: Budget, res: _Results, summary: dict[str, Any], out_dir: Path,
-            fig_dir: Path) -> list[Block]:
+            fig_dir: Path, style: _Style) -> list[Block]:
     blocks = []
     for key, label, values, xlabel, logx in (
         ("mu_sweep", "TTT vs driver rationality μ (μ^a = μ^h)", budget.mu_values, "μ [1/s]", True),
@@ -259,22 +353,29 @@ def _sweeps(budget: Budget, res: _Results, summary: dict[str, Any], out_dir: Pat
             list(values), [e["learned_mean"] for e in entries], [e["learned_std"] for e in entries],
             {"uniform": [e["uniform"] for e in entries], "minimum": [e["minimum"] for e in entries]},
             path, xlabel, f"{SWEEP_SCENARIO}: {label}", logx=logx,
-            extra={"CMA-ES schedule": [e["cmaes"] for e in entries]},
+            extra={"CMA-ES schedule": [e["cmaes"] for e in entries]}, seeds=style.seeds,
         )
         blocks.append(Block("img", label, path=str(path.relative_to(out_dir))))
         blocks.append(Block("table", header=(
             xlabel, "uniform", "minimum", "CMA-ES", "learned", "learned vs uniform [%]"),
             rows=tuple((f"{v:g}", _fmt(e["uniform"]), _fmt(e["minimum"]), _fmt(e["cmaes"]),
-                        _pm(e["learned_mean"], e["learned_std"]),
-                        _pm(*e["learned_vs_uniform_pct"])) for v, e in zip(values, entries,
-                                                                           strict=True))))
-        finding = _mu_finding(entries) if key == "mu_sweep" else _alpha_finding(entries)
+                        style.pm(e["learned_mean"], e["learned_std"]),
+                        style.pm(*e["learned_vs_uniform_pct"])) for v, e in zip(
+                            values, entries, strict=True))))
+        finding = (_mu_finding(entries, style) if key == "mu_sweep"
+                   else _alpha_finding(entries, style))
         blocks.append(Block("p", finding))
     return blocks
 
 
 def _heatmaps(res: _Results, out_dir: Path, fig_dir: Path) -> list[Block]:
-    blocks = [Block("h2", "Density heat maps: constant vs learned headway (paper Fig. 5)")]
+    k = PAPER_TIME_FACTOR
+    blocks = [Block("h2", "Density heat maps: constant vs learned headway (paper Fig. 5)"),
+              Block("p", f"Time axes: these networks run 1 s steps where the paper's text uses "
+                         f"one-minute steps, the same system with time rescaled by {k:g} "
+                         "(docs/model.md), so the paper's 200 minutes are our 200 s = 3.3 min. "
+                         f"Each heat map shows our minutes below and the paper's (× {k:g}) "
+                         "above.")]
     for name in TABLE_SCENARIOS:
         params = make_params(load_scenario(name))
         base = res.get("baselines", name)
@@ -287,7 +388,7 @@ def _heatmaps(res: _Results, out_dir: Path, fig_dir: Path) -> list[Block]:
              learned[0]["density_ratio"]],
             ["uniform constant headway", "minimum constant headway",
              f"learned headway (seed {learned[0]['spec']['seed']})"],
-            params.network.link_ids, params.dt_s, path, name)
+            params.network.link_ids, params.dt_s, path, name, paper_time_factor=k)
         blocks.append(Block("img", f"{name}: density / jam density", path=str(
             path.relative_to(out_dir))))
         hpath = fig_dir / f"headways-{name}.png"
@@ -295,6 +396,48 @@ def _heatmaps(res: _Results, out_dir: Path, fig_dir: Path) -> list[Block]:
                             params.dt_s, hpath, f"{name}: AV headway chosen by the policy")
         blocks.append(Block("img", f"{name}: headway per link", path=str(
             hpath.relative_to(out_dir))))
+    return blocks
+
+
+def _viewer_links(res: _Results, out_dir: Path, summary: dict[str, Any]) -> list[Block]:
+    """One run-viewer page per network of Table 1 (``DIR/viewer/<network>.html``): the uniform
+    headway beside the first seed's learned policy (or beside the minimum headway, without a
+    learned run), from the run folders the runs wrote."""
+    from headway.viz.viewer import RunFolderError, read_run_folder, write_viewer
+
+    links, notes = [], []
+    summary["viewer_pages"] = {}
+    for name in TABLE_SCENARIOS:
+        base = res.get("baselines", name)
+        learned = sorted(res.get("train", name), key=lambda r: r["spec"]["seed"])
+        folders = [base[0]["uniform"].get("run_folder")] if base else []
+        second = learned[0].get("run_folder") if learned else None
+        if second is None and base:
+            second = base[0]["minimum"].get("run_folder")
+        folders.append(second)
+        if len(folders) < 2 or None in folders:
+            notes.append(name)
+            continue
+        page = out_dir / "viewer" / f"{name}.html"
+        try:
+            write_viewer([read_run_folder(f) for f in folders], page)
+        except RunFolderError as exc:
+            notes.append(f"{name} ({exc})")
+            continue
+        rel = str(page.relative_to(out_dir))
+        summary["viewer_pages"][name] = rel
+        what = "learned policy (seed 0)" if learned and learned[0].get("run_folder") else (
+            "minimum headway")
+        links.append(Block("link", f"{name}: uniform headway beside the {what}", path=rel))
+    if not links and not notes:
+        return []
+    blocks = [Block("h2", "Run viewer"), Block(
+        "p", "Each page plays a network's runs on its map, side by side on one clock (density, "
+             "speed, flow, AV headway and AV share per link over time; docs/viewer.md). The "
+             "pages sit in this folder beside the report.")] + links
+    if notes:
+        blocks.append(Block("p", "No viewer page for " + ", ".join(notes) + ": their runs "
+                                 "wrote no run folder (results of an older version)."))
     return blocks
 
 
@@ -354,18 +497,29 @@ def _braess_effect(summary: dict[str, Any]) -> list[Block]:
 
 def build_report(
     budget: Budget, out_dir: Path, specs: list[RunSpec], results: dict[str, dict[str, Any]],
-    command: str, wall_s: float,
+    command: str, wall_s: float, runs_reused: int = 0,
 ) -> dict[str, Any]:
-    """Write figures, results.json, report.md and report.html; return the results summary."""
+    """Write figures, results.json, report.md, report.html and the viewer pages; return the
+    results summary.
+
+    Args:
+        wall_s: this invocation's wall time [s].
+        runs_reused: finished runs this invocation read from an earlier one (a resumed
+            reproduction); the report gives their time summed over runs beside ``wall_s``.
+    """
     fig_dir = out_dir / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     res = _Results(specs, results)
+    style = _Style(budget)
+    compute_s = sum(float(r.get("wall_s", 0.0)) for r in res.all_runs())
     summary: dict[str, Any] = {"budget": budget.name, "command": command, "wall_s": wall_s,
+                               "compute_s": compute_s, "runs_reused": runs_reused,
                                "versions": versions(), "table1": {}, "mu_sweep": {},
                                "alpha_sweep": {}}
-    blocks = _header(budget, command, wall_s)
-    blocks += _table1(res, summary)
-    blocks += _sweeps(budget, res, summary, out_dir, fig_dir)
+    blocks = _header(budget, res, command, wall_s, runs_reused, style)
+    blocks += _viewer_links(res, out_dir, summary)
+    blocks += _table1(res, summary, style)
+    blocks += _sweeps(budget, res, summary, out_dir, fig_dir, style)
     blocks += _heatmaps(res, out_dir, fig_dir)
     blocks += _headway_maps(res, out_dir, fig_dir)
     blocks += _networks(budget, res, out_dir, fig_dir)
