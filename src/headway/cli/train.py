@@ -21,6 +21,7 @@ from headway.envs.config import AGENT_REWARDS, env_config
 from headway.envs.spaces import controlled_indices
 from headway.rl.config import POLICY_KINDS, TrainConfig, load_run_config
 from headway.rl.presets import ALGOS, PRESETS
+from headway.viz import text
 
 __all__ = ["train"]
 
@@ -105,7 +106,7 @@ def train(
     batch); its model.zip runs on other networks (headway evaluate OTHER -c DIR/model.zip)."""
     from headway.rl.run import train as run_training
 
-    console = Console()
+    console = text.console()
     if policy is not None and policy not in POLICY_KINDS:
         raise fail(f"unknown --policy {policy!r} (choose central or shared)")
     agent_reward = None
@@ -140,6 +141,12 @@ def train(
                               policy or "central")
             run_dir = Path(out) if out is not None else _default_out(scenario, cfg.algo, cfg.hp,
                                                                       cfg.seed, cfg.policy)
+            from headway.rl.run import check_run_dir
+
+            try:
+                check_run_dir(run_dir, resume=False)
+            except FileExistsError as exc:
+                raise fail(str(exc)) from None
         console.print(
             f"[bold]headway train[/] {cfg.scenario}: {cfg.policy} {cfg.algo}/{cfg.hp}, "
             f"{cfg.timesteps:,} steps, {cfg.training.n_envs} envs, seed {cfg.seed} -> {run_dir}"

@@ -38,7 +38,8 @@ class TrainConfig:
         scenario: built-in scenario name or TOML path (as given).
         algo: algorithm.
         hp: preset name (``paper``/``fast``); ``training`` holds the resolved values.
-        timesteps: total environment steps (decisions) [steps].
+        timesteps: total environment steps (decisions) [steps]; default (None) the preset's.
+            The config holds one number: ``training.timesteps`` is set to it.
         seed: seed of the model, the environments (member i gets ``seed + i``) and the RNGs.
         eval_freq: evaluate the deterministic policy on the nominal scenario every this many
             environment steps (at the next rollout boundary; 0 = only at the end).
@@ -63,7 +64,7 @@ class TrainConfig:
     scenario: str
     algo: str = "ppo"
     hp: str = "fast"
-    timesteps: int = 300_000
+    timesteps: int = None  # type: ignore[assignment]  # None: the preset's
     seed: int = 0
     eval_freq: int = 10_000
     checkpoint_freq: int = 50_000
@@ -83,10 +84,15 @@ class TrainConfig:
                 f"training holds the {self.training.algo}/{self.training.name} preset's "
                 f"settings but the config says algo={self.algo!r}, hp={self.hp!r}"
             )
+        if self.timesteps is None:
+            object.__setattr__(self, "timesteps", self.training.timesteps)
         for name in ("timesteps", "torch_threads"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
+        if self.training.timesteps != self.timesteps:
+            # One number of steps: the run's (the preset's is only the default of create).
+            object.__setattr__(self, "training", replace(self.training, timesteps=self.timesteps))
         for name in ("eval_freq", "checkpoint_freq", "seed"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
@@ -121,18 +127,22 @@ class TrainConfig:
                    training=tp, policy=policy, **kwargs)
 
     def to_dict(self) -> dict[str, Any]:
+        """The ``config.json`` document; ``timesteps`` appears once, at the top level (the
+        ``training`` entry leaves out the preset's default)."""
         d = {f.name: getattr(self, f.name) for f in fields(self)}
         d["env"] = self.env.to_dict()
-        d["training"] = self.training.to_dict()
+        d["training"] = {k: v for k, v in self.training.to_dict().items() if k != "timesteps"}
         return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
         """Inverse of :meth:`to_dict` (the keys a run derives, such as ``observation_size``,
-        are skipped; a config without ``policy`` is a central one)."""
+        are skipped; a config without ``policy`` is a central one; an older config's
+        ``training.timesteps`` gives way to the run's ``timesteps``)."""
         d = {k: v for k, v in d.items() if k not in _DERIVED_KEYS}
         d["env"] = EnvConfig.from_dict(d.get("env", {}))
-        d["training"] = TrainingPreset.from_dict(d["training"])
+        d["training"] = TrainingPreset.from_dict(
+            {"timesteps": d.get("timesteps", 1), **d["training"]})
         unknown = set(d) - {f.name for f in fields(cls)}
         if unknown:
             raise ValueError(f"unknown config keys: {sorted(unknown)}")

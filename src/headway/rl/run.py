@@ -39,8 +39,9 @@ from headway.envs.spaces import observation_space
 from headway.rl.checkpoints import read_latest, restore_learner, snapshot_learner, write_checkpoint
 from headway.rl.config import TrainConfig
 from headway.rl.policy import LearnedPolicy, ObservationNormalizer, algo_class, save_policy
+from headway.viz import text
 
-__all__ = ["EvalResult", "TrainResult", "evaluate_policy", "train"]
+__all__ = ["EvalResult", "TrainResult", "check_run_dir", "evaluate_policy", "train"]
 
 _EVAL_HEADER = ("timesteps", "wall_s", "ttt_veh_h", "density_sum", "episode_return",
                 "vs_uniform_pct", "vs_minimum_pct")
@@ -177,7 +178,7 @@ class _ProgressBar:
             TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
             TextColumn("{task.fields[rate]} steps/s"), TimeElapsedColumn(),
             TimeRemainingColumn(), TextColumn("{task.fields[eval]}"),
-            refresh_per_second=4,
+            refresh_per_second=4, console=text.console(),
         )
         self.bar.start()
         cfg = run.cfg
@@ -200,8 +201,8 @@ class _ProgressBar:
             u, m = (run.base[b]["ttt_veh_h"] for b in ("uniform", "minimum"))
             ev = (f"TTT {run.eval_rows[-1][2]:.2f} veh·h (best {run.best_ttt:.2f}, "
                   f"uniform {u:.2f}, min {m:.2f})")
-        self.bar.update(self.task, completed=min(steps, run.cfg.timesteps), rate=f"{rate:,.0f}",
-                        eval=ev)
+        # PPO trains whole rollouts: the count may pass the budget; show the steps done.
+        self.bar.update(self.task, completed=steps, rate=f"{rate:,.0f}", eval=ev)
 
     def stop(self) -> None:
         self.update(force=True)
@@ -428,7 +429,15 @@ class _Run:
         return result
 
 
-def _prepare_dir(run_dir: Path, resume: bool) -> None:
+def check_run_dir(run_dir: Path, resume: bool) -> None:
+    """Raise unless ``run_dir`` can take the run: on resume, a run with a checkpoint; else a
+    new or empty folder.
+
+    Raises:
+        FileNotFoundError: resume from a folder without a run or a checkpoint.
+        FileExistsError: a new run into a folder holding a run, or any other files (e.g. a
+            ``headway simulate`` run folder, which training would mix its files into).
+    """
     if resume:
         if not (run_dir / "config.json").exists():
             raise FileNotFoundError(f"{run_dir}: not a training run directory (no config.json)")
@@ -441,6 +450,15 @@ def _prepare_dir(run_dir: Path, resume: bool) -> None:
         raise FileExistsError(
             f"{run_dir} already holds a training run; use --resume {run_dir} or another --out"
         )
+    if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
+        raise FileExistsError(
+            f"{run_dir} is not an empty folder and holds no training run; give a new or empty "
+            "--out folder"
+        )
+
+
+def _prepare_dir(run_dir: Path, resume: bool) -> None:
+    check_run_dir(run_dir, resume)
     run_dir.mkdir(parents=True, exist_ok=True)
 
 
@@ -467,7 +485,7 @@ def train(
         The final evaluation and bookkeeping; ``interrupted`` is True after Ctrl-C.
 
     Raises:
-        FileExistsError, FileNotFoundError: see ``_prepare_dir``.
+        FileExistsError, FileNotFoundError: see :func:`check_run_dir`.
     """
     import torch
 
