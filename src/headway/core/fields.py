@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from headway.core.spec import ScenarioError
+from headway.core.spec import ScenarioError, unknown_name_reason
 
 __all__ = ["read_ident", "read_int", "read_number", "read_table"]
 
@@ -38,7 +38,8 @@ def read_table(src: str, where: str, value: Any, allowed: frozenset[str]) -> dic
     unknown = sorted(set(value) - allowed)
     if unknown:
         raise ScenarioError(
-            src, f"{where}.{unknown[0]}" if where else unknown[0], "unknown field"
+            src, f"{where}.{unknown[0]}" if where else unknown[0],
+            unknown_name_reason(unknown[0], allowed),
         )
     return value
 

@@ -8,7 +8,8 @@ All quantities are SI: metres, seconds, vehicles. The file schema is in ``docs/s
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import difflib
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -22,6 +23,7 @@ __all__ = [
     "ScenarioError",
     "ScenarioFields",
     "SimulationSpec",
+    "unknown_name_reason",
 ]
 
 LinkModel = Literal["paper", "ctm"]
@@ -39,6 +41,16 @@ class ScenarioError(ValueError):
         self.field_name = field_name
         self.reason = reason
         super().__init__(f"{source}: {field_name}: {reason}")
+
+
+def unknown_name_reason(name: str, known: Iterable[str], what: str = "field") -> str:
+    """The reason of an unknown field or column: the closest known name (``unknown field
+    (did you mean 'length_m'?)``), or the known names when none is close."""
+    names = sorted(known)
+    close = difflib.get_close_matches(name, names, n=1, cutoff=0.6)
+    if close:
+        return f"unknown {what} (did you mean {close[0]!r}?)"
+    return f"unknown {what} (known: {', '.join(names)})"
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from headway.core.fields import read_number
-from headway.core.spec import ScenarioError
+from headway.core.spec import ScenarioError, unknown_name_reason
 
 __all__ = ["LINK_VALUE_FIELDS", "TableOrigins", "locate_row_error", "resolve_tables"]
 
@@ -139,7 +139,8 @@ def _read_profiles(raw: Any, src: str) -> dict[str, tuple[tuple[float, ...], tup
             raise ScenarioError(src, where, "expected a table with times_s and factors")
         unknown = sorted(set(prof) - {"times_s", "factors"})
         if unknown:
-            raise ScenarioError(src, f"{where}.{unknown[0]}", "unknown field")
+            raise ScenarioError(src, f"{where}.{unknown[0]}",
+                                unknown_name_reason(unknown[0], ("times_s", "factors")))
         arrays = {}
         for key in ("times_s", "factors"):
             arr = prof.get(key)
@@ -200,7 +201,7 @@ def _typed_rows(
     for col in header:
         if col not in columns:
             raise ScenarioError(src, f"line 1: {col or '<empty>'}",
-                                f"unknown column (known: {', '.join(columns)})")
+                                unknown_name_reason(col, columns, "column"))
         if col in seen:
             raise ScenarioError(src, f"line 1: {col}", "column given twice")
         seen.add(col)
