@@ -8,9 +8,11 @@ Three files describe a static assignment instance:
 * ``*_trips.tntp`` — the origin-destination demand: ``Origin o`` blocks of ``d : flow;`` entries.
 * ``*_flow.tntp`` — a published solution: ``From To Volume Cost`` rows, tab separated.
 
-Units are whatever the file uses; the collection's convention (and that of every network shipped
-in ``data/tntp``) is capacity and demand in veh/h and free-flow time in **minutes**. Lengths vary
-(miles for SiouxFalls and Chicago-Sketch, feet for Anaheim). Nothing here converts units.
+Units are whatever the file uses; the collection's convention is capacity and demand in veh/h
+and free-flow time in minutes, but each network documents its own (SiouxFalls' README gives its
+times in 0.01 hours; lengths are miles for Chicago-Sketch, feet for Anaheim):
+:mod:`headway.assignment.units` says which unit applies to which network. Nothing here converts
+units.
 
 Format details handled (see ``data/tntp/SOURCE.md``):
 

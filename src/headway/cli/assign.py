@@ -9,23 +9,20 @@ from typing import Annotated
 
 import numpy as np
 import typer
-from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from headway.assignment.equilibrium import AssignmentResult, IterationRecord, user_equilibrium
 from headway.assignment.tntp import TntpNetwork, read_tntp_network, read_tntp_trips
+from headway.assignment.units import TIME_UNITS_S, tntp_time_unit
 from headway.cli.errors import fail
 from headway.core.files import atomic_write_text
+from headway.viz import text
 
 __all__ = ["assign", "write_flows_csv"]
 
-# TNTP link times are in minutes; TSTT = sum_l x_l [veh/h] * t_l [min] is veh·min per hour of
-# demand, shown to people in veh·h.
-_MINUTES_PER_HOUR = 60.0
-
-
 def write_flows_csv(path: Path, network: TntpNetwork, result: AssignmentResult) -> None:
-    """Write ``from,to,volume,cost`` (veh/h, minutes) atomically; ``repr`` of a float
+    """Write ``from,to,volume,cost`` (veh/h, and the network's time unit,
+    :func:`headway.assignment.units.tntp_time_unit`) atomically; ``repr`` of a float
     round-trips exactly, so the CSV loses nothing."""
     rows = zip(network.init_node.tolist(), network.term_node.tolist(),
                result.link_flow.tolist(), result.link_cost.tolist(), strict=True)
@@ -43,7 +40,9 @@ def assign(
         float, typer.Option("--max-seconds", min=0.0, help="Wall-clock limit, in seconds.")
     ] = 600,
     out: Annotated[
-        Path | None, typer.Option("--out", help="Write link flows as CSV from,to,volume,cost.")
+        Path | None, typer.Option(
+            "--out", help="Write link flows as CSV from,to,volume,cost (veh/h, the file's time "
+                          "unit).")
     ] = None,
 ) -> None:
     """Static user equilibrium (BPR costs) by the paper's exponential-weights route choice."""
@@ -55,7 +54,7 @@ def assign(
     if out is not None and not Path(out).parent.is_dir():
         raise fail(f"{out}: output directory does not exist")
 
-    console = Console(stderr=True)
+    console = text.console(stderr=True)
     progress = Progress(
         TextColumn("[bold]assign[/bold]"),
         BarColumn(),
@@ -91,18 +90,18 @@ def assign(
         raise fail(f"{net}: assignment produced non-finite flows")
 
     status = "reached" if result.converged else "NOT reached: time or iteration limit, or round-off"
-    tstt_min = result.tstt
+    # TSTT = sum_l x_l [veh/h] * t_l [unit] is veh·unit per hour of demand, shown in veh·h.
+    unit, why = tntp_time_unit(network)
+    tstt_unit = result.tstt
     print(f"network: {net.name} ({network.num_links} links, {demand.num_pairs} OD pairs)")
     print(f"iterations: {result.iterations}")
     print(f"relative gap: {result.relative_gap:.6e} (target {gap:g} {status})")
     print(
-        f"total system travel time: {tstt_min / _MINUTES_PER_HOUR:,.4f} veh·h "
-        f"({tstt_min:,.2f} veh·min)"
+        f"total system travel time: {tstt_unit * TIME_UNITS_S[unit] / 3600.0:,.4f} veh·h "
+        f"({tstt_unit:,.2f} veh·{unit})"
     )
-    print(
-        "  = sum over links of flow [veh/h] x time [min], i.e. one hour of demand; "
-        "TNTP link times are minutes, veh·h = veh·min / 60"
-    )
+    print(f"  = sum over links of flow [veh/h] x time [{unit}], i.e. one hour of demand; "
+          f"{why}")
     print(f"paths: {result.num_paths}   elapsed: {result.elapsed_s:.2f} s")
     if out is not None:
         try:

@@ -14,6 +14,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Literal
 
+from headway.assignment.units import TIME_UNITS_S
+
 __all__ = [
     "FLOW_UNITS_VPS",
     "LENGTH_UNITS_M",
@@ -25,8 +27,6 @@ __all__ = [
 
 #: Metres per length unit.
 LENGTH_UNITS_M: dict[str, float] = {"m": 1.0, "km": 1000.0, "ft": 0.3048, "mi": 1609.344}
-#: Seconds per time unit.
-TIME_UNITS_S: dict[str, float] = {"s": 1.0, "min": 60.0, "h": 3600.0}
 #: Metres per second per speed unit.
 SPEED_UNITS_MPS: dict[str, float] = {
     "m/s": 1.0, "km/h": 1000.0 / 3600.0, "mph": 1609.344 / 3600.0, "ft/min": 0.3048 / 60.0,

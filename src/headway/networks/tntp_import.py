@@ -17,6 +17,12 @@ from pathlib import Path
 import numpy as np
 
 from headway.assignment.tntp import TntpNetwork, read_tntp_network, read_tntp_trips
+from headway.assignment.units import (
+    KNOWN_COORDINATE_UNITS,
+    KNOWN_LENGTH_UNITS,
+    header_unit,
+    tntp_time_unit,
+)
 from headway.networks.build import (
     ImportResult,
     NetworkFileError,
@@ -34,44 +40,6 @@ from headway.networks.options import (
 
 __all__ = ["read_tntp_nodes", "tntp_length_unit", "tntp_time_unit", "tntp_to_scenario"]
 
-#: Length units the collection's READMEs give, for files whose header names none (lower-case
-#: file name -> unit, where it is documented).
-KNOWN_LENGTH_UNITS: dict[str, tuple[str, str]] = {
-    "siouxfalls_net.tntp": (
-        "mi", "SiouxFalls README: lengths are set equal to the free-flow times, no unit given; "
-        "read as miles with times in minutes they give 60 mph"),
-    "anaheim_net.tntp": ("ft", "Anaheim README: Distance: feet"),
-    "chicagosketch_net.tntp": ("mi", "Chicago-Sketch README: Distance: miles"),
-}
-#: Free-flow time units the collection's READMEs give, for files whose header names none.
-KNOWN_TIME_UNITS: dict[str, tuple[str, str]] = {
-    "siouxfalls_net.tntp": (
-        "min", "SiouxFalls README: units of 0.01 hours, 'often viewed as if they were minutes'"),
-    "braess_net.tntp": (
-        "min", "Braess-Example README gives no unit: its times are abstract; read as minutes"),
-}
-#: Coordinate units the collection's READMEs give for node files.
-KNOWN_COORDINATE_UNITS: dict[str, tuple[str, str]] = {
-    "chicagosketch_node.tntp": ("ft", "Chicago-Sketch README: Illinois State Plane, feet"),
-}
-_HEADER_UNITS = {
-    "ft": "ft", "feet": "ft", "foot": "ft", "mi": "mi", "mile": "mi", "miles": "mi",
-    "km": "km", "kilometers": "km", "kilometres": "km", "m": "m", "meters": "m", "metres": "m",
-    "min": "min", "mins": "min", "minutes": "min", "h": "h", "hr": "h", "hours": "h",
-    "s": "s", "sec": "s", "seconds": "s",
-}
-
-
-def _header_unit(net: TntpNetwork, keywords: tuple[str, ...]) -> str | None:
-    """The unit in parentheses after a column name of ``<ORIGINAL HEADER>`` (``Length (ft)``)."""
-    for column in re.split(r"[\t~;]", net.metadata.get("ORIGINAL HEADER", "")):
-        col = column.strip().lower()
-        if any(k in col for k in keywords):
-            m = re.search(r"\(([^)]*)\)", col)
-            if m and m.group(1).strip() in _HEADER_UNITS:
-                return _HEADER_UNITS[m.group(1).strip()]
-    return None
-
 
 def tntp_length_unit(net: TntpNetwork, option: str = "auto") -> tuple[str, str]:
     """The length unit of ``net`` and why: ``option`` unless ``auto``, else the unit its
@@ -82,7 +50,7 @@ def tntp_length_unit(net: TntpNetwork, option: str = "auto") -> tuple[str, str]:
     """
     if option != "auto":
         return option, f"lengths in {option} (length_unit given)"
-    if (found := _header_unit(net, ("length",))) is not None:
+    if (found := header_unit(net, ("length",))) is not None:
         return found, f"lengths in {found} (the file's <ORIGINAL HEADER>)"
     if net.path.name.lower() in KNOWN_LENGTH_UNITS:
         unit, why = KNOWN_LENGTH_UNITS[net.path.name.lower()]
@@ -92,20 +60,6 @@ def tntp_length_unit(net: TntpNetwork, option: str = "auto") -> tuple[str, str]:
         "unit unknown: the file's header names none and the collection documents none for this "
         "file; pass -o length_unit=mi|ft|km|m",
     )
-
-
-def tntp_time_unit(net: TntpNetwork, option: str = "auto") -> tuple[str, str]:
-    """The free-flow time unit of ``net`` and why: ``option`` unless ``auto``, else the unit its
-    ``<ORIGINAL HEADER>`` names, else what the collection's README says for that file, else
-    minutes (the collection's convention)."""
-    if option != "auto":
-        return option, f"free-flow times in {option} (time_unit given)"
-    if (found := _header_unit(net, ("free flow time", "fftt", "free_flow_time"))) is not None:
-        return found, f"free-flow times in {found} (the file's <ORIGINAL HEADER>)"
-    if net.path.name.lower() in KNOWN_TIME_UNITS:
-        unit, why = KNOWN_TIME_UNITS[net.path.name.lower()]
-        return unit, f"free-flow times in {unit} ({why})"
-    return "min", "free-flow times in min (the collection's convention; the file names no unit)"
 
 
 def read_tntp_nodes(path: str | Path, num_nodes: int) -> tuple[np.ndarray, list[int]]:
