@@ -55,6 +55,7 @@ class ErrorReportingGroup(TyperGroup):
     def main(self, args: Any = None, prog_name: str | None = None,  # type: ignore[override]
              complete_var: str | None = None, standalone_mode: bool = True,
              **extra: Any) -> Any:
+        _tidy_help(self)
         try:
             rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
             code = rv if isinstance(rv, int) else 0
@@ -67,3 +68,20 @@ class ErrorReportingGroup(TyperGroup):
         if standalone_mode:
             sys.exit(code)
         return code
+
+
+def _tidy_help(command: Any) -> None:
+    """What ``--help`` shows, made plain: on/off flags without a type tag (typer's help would
+    print ``--plot <bool>``, although a flag takes no value), and each paragraph of a command's
+    docstring as one paragraph (typer's rich help would keep the docstring's line breaks).
+    ``command`` is a command or a group of typer's click (parameters with ``is_flag``, groups
+    with ``commands``)."""
+    if command.help:
+        paragraphs = command.help.strip().split("\n\n")
+        command.help = "\n\n".join(" ".join(p.split()) for p in paragraphs)
+    help_option = command.get_help_option(typer.Context(command))
+    for param in [*command.params, *([help_option] if help_option is not None else [])]:
+        if getattr(param, "is_flag", False):
+            param.metavar = ""
+    for sub in getattr(command, "commands", {}).values():
+        _tidy_help(sub)
