@@ -20,6 +20,11 @@ from headway.core.params import Params
 from headway.core.series import cell_density_ratio, link_density_ratio
 
 
+#: Rows of a heat map that get a label each; beyond, every n-th row is labelled and the rows
+#: get thinner, so that a large network's figure stays a page high.
+_MAX_ROW_LABELS = 40
+
+
 def pyplot() -> Any:
     """matplotlib.pyplot with the Agg backend (imported on first use)."""
     import matplotlib
@@ -58,8 +63,9 @@ def heatmap_axes(
         interpolation="nearest",
     )
     labels = list(row_labels) if row_labels is not None else [f"link {lid}" for lid in link_ids]
-    ax.set_yticks(range(len(labels)))
-    ax.set_yticklabels(labels)
+    every = -(-len(labels) // _MAX_ROW_LABELS)  # past that many rows, label every n-th
+    ax.set_yticks(range(0, len(labels), every))
+    ax.set_yticklabels(labels[::every])
     ax.set_xlabel("time [min]")
     if paper_time_factor is not None:
         k = float(paper_time_factor)
@@ -101,8 +107,9 @@ def plot_heatmaps(
     plt = pyplot()
     n_rows = len(row_labels) if row_labels is not None else len(link_ids)
     extra = 0.6 if paper_time_factor is not None else 0.0
+    rows_in = min(0.45 * n_rows, 0.45 * _MAX_ROW_LABELS)  # big networks: thinner rows
     fig, axes = plt.subplots(
-        len(ratios), 1, figsize=(8, (0.45 * n_rows + 1.2 + extra) * len(ratios)), squeeze=False,
+        len(ratios), 1, figsize=(8, (rows_in + 1.2 + extra) * len(ratios)), squeeze=False,
         sharex=True, layout="constrained",
     )
     im = None
