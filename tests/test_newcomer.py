@@ -101,6 +101,20 @@ def test_evaluate_labels_clipped_rows_by_the_applied_headway() -> None:
     assert len(_warnings(res)) == 2
 
 
+def test_a_uniform_baseline_outside_the_av_range_is_labelled(tmp_path) -> None:
+    """The uniform baseline asks for the human headway; where that lies above the AV range,
+    its row says what was applied too."""
+    d = minimal_scenario_dict()
+    d["defaults"]["av_headway_max_m"] = 3.0  # the human headway is 4 m
+    path = tmp_path / "s.toml"
+    path.write_text(to_toml(d))
+    res = _run("evaluate", str(path))
+    assert res.exit_code == 0, res.output
+    assert list(_table(res.stdout)) == ["uniform → 3 m (baseline)", "minimum (baseline)"]
+    (warning,) = _warnings(res)
+    assert warning.startswith("warning: uniform: ") and "3 of 3 controllable link" in warning
+
+
 def test_a_learned_policy_asking_outside_its_range_is_reported(tiny_run, tmp_path) -> None:
     """A policy whose raw action leaves [-1, 1] asks for a headway beyond the bounds: SB3 and
     the action map clip it silently; the command warns and labels the row."""

@@ -20,7 +20,7 @@ from headway.control.controllers import Controller
 from headway.core.params import Params
 from headway.core.state import State
 
-__all__ = ["ClipMonitor", "Clipping", "format_m"]
+__all__ = ["ClipMonitor", "Clipping", "constant_clipping", "format_m"]
 
 
 def format_m(values_m: np.ndarray) -> str:
@@ -87,6 +87,15 @@ class Clipping:
                 f"clipped by up to {self.max_clip_m:.3g} m")
 
 
+def constant_clipping(name: str, row_m: np.ndarray, params: Params) -> Clipping:
+    """The :class:`Clipping` of an (L,) headway row held for the whole horizon [m] (e.g. a
+    baseline simulated as a schedule), without simulating it."""
+    row = np.asarray(row_m, dtype=float)
+    monitor = ClipMonitor(_Row(name, row))
+    monitor.reset(params)
+    return monitor.report_of(row[None], params.horizon_steps)
+
+
 def _ids(ids: tuple[str, ...], shown: int = 5) -> str:
     text = ", ".join(ids[:shown])
     return text + (f", ... {len(ids) - shown} more" if len(ids) > shown else "")
@@ -123,19 +132,28 @@ class ClipMonitor:
         headway = self.controller.headway_m(state, step)
         requested = getattr(self.controller, "requested_m_", None)
         req = np.asarray(headway if requested is None else requested, dtype=float)
-        req = np.broadcast_to(req, headway.shape)[:, self._ctrl]
+        self._record(np.broadcast_to(req, headway.shape))
+        return headway
+
+    def _record(self, requested_m: np.ndarray, steps: int = 1) -> None:
+        """Fold a (B, L) request held for ``steps`` steps into the counters."""
+        req = requested_m[:, self._ctrl]
         clip = np.maximum(np.maximum(self._lo - req, req - self._hi), 0.0)  # (B, n)
         outside = clip > 0.0
-        self._steps += 1
+        self._steps += steps
         if outside.any():
             self._clipped |= outside.any(axis=0)
             self._max_clip_m = max(self._max_clip_m, float(clip.max()))
-            self._steps_clipped += 1
+            self._steps_clipped += steps
         if self._first is None:
             self._first = req.copy()
         elif self._constant and not np.array_equal(req, self._first):
             self._constant = False
-        return headway
+
+    def report_of(self, requested_m: np.ndarray, steps: int) -> Clipping:
+        """The report of a (B, L) request held for ``steps`` steps (after :meth:`reset`)."""
+        self._record(requested_m, steps)
+        return self.report()
 
     def __call__(self, state: State, step: int) -> np.ndarray:
         return self.headway_m(state, step)
@@ -152,3 +170,20 @@ class ClipMonitor:
             max_clip_m=self._max_clip_m, steps_clipped=self._steps_clipped, steps=self._steps,
             applied_m=applied,
         )
+
+
+class _Row:
+    """A fixed (L,) headway row as the minimal controller :class:`ClipMonitor` wraps."""
+
+    def __init__(self, name: str, row_m: np.ndarray) -> None:
+        self.name = name
+        self.row_m = row_m
+
+    def reset(self, params: Params, batch_size: int = 1) -> None:
+        pass
+
+    def headway_m(self, state: State, step: int) -> np.ndarray:
+        return np.broadcast_to(self.row_m, (state.batch_size, self.row_m.size)).copy()
+
+    def __call__(self, state: State, step: int) -> np.ndarray:
+        return self.headway_m(state, step)

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from headway.control.clipping import ClipMonitor, Clipping
+from headway.control.clipping import ClipMonitor, Clipping, constant_clipping
 from headway.control.controllers import Controller, MinimumController, UniformController
 from headway.core.dynamics import Rollout, Summary, initial_state, rollout
 from headway.core.files import json_ready
@@ -78,10 +78,15 @@ class Baselines:
 def baselines(scenario_or_params: Scenario | Params, record_cells: bool = False) -> Baselines:
     """Simulate the uniform and the minimum headway in one batched rollout (B = 2)."""
     p = as_params(scenario_or_params)
-    net = p.network
-    rows = np.stack([net.link_human_headway_m, net.link_av_headway_min_m])  # (2, L)
+    rows = _baseline_rows(p)
     schedule = np.broadcast_to(rows, (p.horizon_steps, *rows.shape))  # (T, 2, L)
     return Baselines(rollout(p, schedule, record_cells=record_cells))
+
+
+def _baseline_rows(p: Params) -> np.ndarray:
+    """(2, L) AV headways of the baselines, in :data:`BASELINES` order [m]."""
+    net = p.network
+    return np.stack([net.link_human_headway_m, net.link_av_headway_min_m])
 
 
 def simulate(controller: Controller, scenario_or_params: Scenario | Params,
@@ -194,7 +199,9 @@ def evaluate_controllers(
     base = baselines(p)
     rows = []
     if with_baselines:
-        rows = [_row(name, base.summary(name), base, None, baseline=True) for name in BASELINES]
+        requested = _baseline_rows(p)
+        rows = [_row(name, base.summary(name), base, constant_clipping(name, requested[i], p),
+                     baseline=True) for i, name in enumerate(BASELINES)]
         controllers = [c for c in controllers
                        if type(c) not in (UniformController, MinimumController)]
     for ctrl in controllers:

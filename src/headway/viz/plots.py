@@ -19,7 +19,6 @@ from headway.core.files import atomic_write_bytes
 from headway.core.params import Params
 from headway.core.series import cell_density_ratio, link_density_ratio
 
-
 #: Rows of a heat map that get a label each; beyond, every n-th row is labelled and the rows
 #: get thinner, so that a large network's figure stays a page high.
 _MAX_ROW_LABELS = 40
