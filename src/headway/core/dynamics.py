@@ -256,6 +256,8 @@ class Rollout(Outputs):
     """(T, B, 2, P) route shares used for the demand of each step [0-1]."""
     vehicles_initial: np.ndarray
     """(B,) vehicles on links and queued at the start [veh]."""
+    initial_state: State
+    """The state the rollout started from."""
     final_state: State
 
     def summary(self, index: int = 0) -> Summary:
@@ -361,6 +363,7 @@ def rollout(
         vehicles_exited_per_destination=dest[:, 1].transpose(0, 2, 1),
         path_share=path_share,
         vehicles_initial=s0.total_vehicles(),
+        initial_state=s0,
         final_state=state,
         **cells,
     )
