@@ -10,8 +10,18 @@ import typer
 from headway.cli.errors import fail, load_or_fail
 from headway.control.evaluation import simulate_with_clipping
 from headway.core.builtins import builtin_descriptions, builtin_names, builtin_path
+from headway.core.dynamics import Rollout
+from headway.core.scenario import Scenario
 from headway.core.series import run_series
 from headway.rl.specs import SPEC_HELP, controller_from_spec
+from headway.viz.network_map import (
+    DEFAULT_MAP_TIMES,
+    animate_density_map,
+    density_frames,
+    map_times_s,
+    plot_density_map,
+)
+from headway.viz.text import StepProgress
 from headway.viz.viewer import RunFolderError, read_run_folder, write_run_folder, write_viewer
 
 __all__ = ["scenarios_app", "simulate"]
@@ -55,26 +65,45 @@ def simulate(
     ] = False,
     html: Annotated[bool, typer.Option(
         "--html", help="Also write DIR/view.html, the run viewer (headway view).")] = False,
+    map_png: Annotated[bool, typer.Option(
+        "--map", help="Also write DIR/map.png: link density / jam density on the network map "
+                      "at the --map-times.")] = False,
+    map_times: Annotated[str, typer.Option(
+        help="Times of the --map panels: fractions of the horizon (0.25,0.5) or times with a "
+             "unit (30min,1h,900s).")] = DEFAULT_MAP_TIMES,
+    gif: Annotated[bool, typer.Option(
+        "--gif", help="Also write DIR/map.gif: the density map over the whole horizon.")
+    ] = False,
+    gif_frames: Annotated[int, typer.Option(
+        help="Frames of the --gif, evenly spread over the horizon (8 per second).")] = 60,
 ) -> None:
     """Simulate a scenario under a headway schedule; print TTT and vehicle counts.
 
     A requested AV headway outside a link's bounds is clipped by the dynamics: the command
-    warns on stderr and shows the applied value ("5 → 18 m")."""
+    warns on stderr and shows the applied value ("5 → 18 m"). A run expected to take more than
+    a few seconds shows its progress on stderr."""
     sc, params = load_or_fail(scenario)
     try:
         controller = controller_from_spec(headway, params)
     except ValueError as exc:  # includes ScheduleError from a bad schedule CSV
         raise fail(f"--headway: {exc}") from None
-    for flag, given in (("--plot", plot), ("--html", html)):
+    for flag, given in (("--plot", plot), ("--html", html), ("--map", map_png), ("--gif", gif)):
         if given and out is None:
             raise fail(f"{flag} needs --out DIR to write into")
+    try:
+        panel_times_s = map_times_s(map_times, params.horizon_s)
+    except ValueError as exc:
+        raise fail(f"--map-times: {exc}") from None
+    if gif_frames < 1:
+        raise fail(f"--gif-frames must be a positive number of frames, got {gif_frames}")
     if links_format not in ("auto", "csv", "parquet"):
         raise fail(f"--links-format must be auto, csv or parquet, got {links_format!r}")
     if record_every < 1:
         raise fail(f"--record-every must be a positive number of steps, got {record_every}")
     if out is not None and out.exists() and not out.is_dir():
         raise fail(f"--out: {out} exists and is not a directory")
-    result, clipping = simulate_with_clipping(controller, params)
+    with StepProgress("simulate", "steps") as progress:
+        result, clipping = simulate_with_clipping(controller, params, progress=progress)
     if clipping.clipped:
         typer.echo(clipping.warning(), err=True)
     label = clipping.label()
@@ -104,6 +133,9 @@ def simulate(
             plot_cell_heatmap(result, out / "heatmap-cells.png",
                               f"{sc.name}: AV headway {label}, per cell")
             written.append("heatmap-cells.png")
+    if map_png or gif:
+        written += _write_maps(sc, result, out, f"{sc.name}: AV headway {label}",
+                               panel_times_s if map_png else None, gif_frames if gif else 0)
     if html:
         try:
             write_viewer([read_run_folder(out)], out / "view.html")
@@ -111,3 +143,24 @@ def simulate(
             raise fail(str(exc)) from None
         written.append("view.html")
     typer.echo(f"  wrote {', '.join(written)} to {out}")
+
+
+def _write_maps(sc: Scenario, result: Rollout, out: Path, title: str,
+                panel_times_s: tuple[float, ...] | None, gif_frames: int) -> list[str]:
+    """DIR/map.png at ``panel_times_s`` (if given) and DIR/map.gif of ``gif_frames`` frames
+    (if > 0); notes (an automatic layout) on stderr. Returns the names written."""
+    frames = density_frames(result)
+    written: list[str] = []
+    notes: set[str] = set()
+    if panel_times_s is not None:
+        notes.update(plot_density_map(sc, frames, out / "map.png", panel_times_s, title).notes)
+        written.append("map.png")
+    if gif_frames:
+        with StepProgress("map.gif", "frames") as progress:
+            drawn, _ = animate_density_map(sc, frames, out / "map.gif", gif_frames,
+                                           title=title, progress=progress)
+        notes.update(drawn.notes)
+        written.append("map.gif")
+    for note in sorted(notes):
+        typer.echo(f"note: {note}", err=True)
+    return written

@@ -16,7 +16,7 @@ import numpy as np
 
 from headway.control.clipping import ClipMonitor, Clipping, constant_clipping
 from headway.control.controllers import Controller, MinimumController, UniformController
-from headway.core.dynamics import Rollout, Summary, initial_state, rollout
+from headway.core.dynamics import ProgressCallback, Rollout, Summary, initial_state, rollout
 from headway.core.files import json_ready
 from headway.core.params import Params, as_params
 from headway.core.scenario import Scenario
@@ -90,19 +90,23 @@ def _baseline_rows(p: Params) -> np.ndarray:
 
 
 def simulate(controller: Controller, scenario_or_params: Scenario | Params,
-             batch_size: int = 1, record_cells: bool = True) -> Rollout:
-    """Reset ``controller`` and simulate the scenario's horizon with it as the feedback callable."""
+             batch_size: int = 1, record_cells: bool = True,
+             progress: ProgressCallback | None = None) -> Rollout:
+    """Reset ``controller`` and simulate the scenario's horizon with it as the feedback callable
+    (``progress``: :func:`headway.core.dynamics.rollout`)."""
     p = as_params(scenario_or_params)
     controller.reset(p, batch_size)
-    return rollout(p, controller, state=initial_state(p, batch_size), record_cells=record_cells)
+    return rollout(p, controller, state=initial_state(p, batch_size), record_cells=record_cells,
+                   progress=progress)
 
 
 def simulate_with_clipping(controller: Controller, scenario_or_params: Scenario | Params,
-                           record_cells: bool = True) -> tuple[Rollout, Clipping]:
+                           record_cells: bool = True, progress: ProgressCallback | None = None,
+                           ) -> tuple[Rollout, Clipping]:
     """:func:`simulate` (one state), and how the controller's requested headways were clipped
     to the links' bounds (:class:`headway.control.clipping.Clipping`)."""
     monitor = ClipMonitor(controller)
-    result = simulate(monitor, scenario_or_params, record_cells=record_cells)
+    result = simulate(monitor, scenario_or_params, record_cells=record_cells, progress=progress)
     return result, monitor.report()
 
 

@@ -20,7 +20,8 @@ from headway.core.params import Params, as_params
 from headway.core.scenario import Scenario
 from headway.core.state import IntervalTotals, Outputs, State, StepOutput
 
-__all__ = ["HeadwayPolicy", "Rollout", "Summary", "advance", "initial_state", "rollout", "step"]
+__all__ = ["HeadwayPolicy", "ProgressCallback", "Rollout", "Summary", "advance", "initial_state",
+           "rollout", "step"]
 
 # The kernel works on batch-last arrays (states on the last, contiguous axis); State and
 # StepOutput show them batch-first, as views, so that no copy is made between steps.
@@ -275,6 +276,12 @@ class Rollout(Outputs):
 
 HeadwayPolicy = Callable[[State, int], np.ndarray]
 
+ProgressCallback = Callable[[int, int], None]
+"""``progress(steps_done, steps_total)``, called by :func:`rollout` after each chunk of steps."""
+
+#: Progress reports per rollout by default (the chunks of kernel calls of an array schedule).
+PROGRESS_CHUNKS = 100
+
 
 def _schedule(headway_schedule: np.ndarray, T: int, L: int) -> np.ndarray:
     sched = np.asarray(headway_schedule, dtype=float)
@@ -294,6 +301,8 @@ def rollout(
     headway_schedule: np.ndarray | HeadwayPolicy,
     state: State | None = None,
     record_cells: bool = True,
+    progress: ProgressCallback | None = None,
+    progress_every_steps: int | None = None,
 ) -> Rollout:
     """Simulate a whole horizon.
 
@@ -305,6 +314,11 @@ def rollout(
             schedule (1 for a callable).
         record_cells: keep per-cell, per-link and per-path series (set False for fast batched
             evaluation; per-step metrics and per-destination flows are always kept).
+        progress: if given, called as ``progress(steps_done, T)`` after every
+            ``progress_every_steps`` steps (default T / 100, rounded up) and after the last.
+            An array schedule then runs as consecutive kernel calls of that many steps, as
+            :func:`advance` does, which is bit-identical to the one call made without
+            ``progress``.
     """
     p = as_params(scenario_or_params)
     T, L = p.horizon_steps, p.network.num_links
@@ -318,16 +332,24 @@ def rollout(
     if state is None:
         state = initial_state(p, B)
     s0 = state
+    chunk = T if progress is None else _progress_chunk(T, progress_every_steps)
+    runs = []
     if callable(headway_schedule):
         # A feedback controller sees every state: one kernel call per step.
-        runs = []
         for k in range(T):
             head = _headway_batch(headway_schedule(state, k), state.batch_size, L)
             runs.append(_run_kernel(state, head, p, 1, True, record_cells))
             state = runs[-1].state
+            if progress is not None and ((k + 1) % chunk == 0 or k + 1 == T):
+                progress(k + 1, T)
     else:
-        runs = [_run_kernel(state, np.ascontiguousarray(sched), p, T, True, record_cells)]
-        state = runs[0].state
+        for lo in range(0, T, chunk):
+            n = min(chunk, T - lo)
+            part = np.ascontiguousarray(sched[lo:lo + n])
+            runs.append(_run_kernel(state, part, p, n, True, record_cells))
+            state = runs[-1].state
+            if progress is not None:
+                progress(lo + n, T)
 
     def series(field: str) -> np.ndarray:
         parts = [getattr(r, field) for r in runs]
@@ -367,6 +389,15 @@ def rollout(
         final_state=state,
         **cells,
     )
+
+
+def _progress_chunk(T: int, every_steps: int | None) -> int:
+    """Steps between two progress reports."""
+    if every_steps is None:
+        return max(1, -(-T // PROGRESS_CHUNKS))
+    if isinstance(every_steps, bool) or not isinstance(every_steps, int) or every_steps < 1:
+        raise ValueError(f"progress_every_steps must be a positive integer, got {every_steps!r}")
+    return every_steps
 
 
 _CELL_FIELDS = {

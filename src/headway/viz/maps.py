@@ -2,17 +2,15 @@
 
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from headway.core.files import atomic_write_bytes
 from headway.core.network import Network
 from headway.core.params import Params
 from headway.core.scenario import Scenario
-from headway.viz.plots import pyplot, save_png
+from headway.viz.plots import pyplot, save_gif, save_png
 
 __all__ = ["animate_densities", "draw_network_axes", "plot_headway_map", "plot_network"]
 
@@ -90,15 +88,14 @@ def plot_network(scenario: Scenario, network: Network, path: Path | str) -> None
 def animate_densities(
     scenario: Scenario, ratio: np.ndarray, dt_s: float, path: Path | str, frames: int = 40,
 ) -> None:
-    """Animated GIF of link density / jam density, ``ratio`` (L, T), on the network drawing."""
+    """Animated GIF of link density / jam density, ``ratio`` (L, T), on the network drawing
+    (small networks: labelled, curved links; big ones: :mod:`headway.viz.network_map`)."""
     plt = pyplot()
-    from matplotlib.animation import FuncAnimation, PillowWriter
+    import matplotlib
 
     ratio = np.asarray(ratio)
     T = ratio.shape[1]
     picks = np.unique(np.linspace(0, T - 1, min(frames, T)).astype(int))
-    import matplotlib
-
     colormap = matplotlib.colormaps["RdYlGn_r"]
     fig, ax = plt.subplots(figsize=(6, 4))
     arrows = draw_network_axes(ax, scenario, ratio[:, 0])
@@ -113,13 +110,7 @@ def animate_densities(
         minutes = k * dt_s / 60.0
         ax.set_title(f"{scenario.name}: t = {minutes:.1f} min")
 
-    anim = FuncAnimation(fig, draw, frames=list(picks), interval=150)
-    # PillowWriter writes to a file name: render into a scratch folder, then write atomically.
-    with tempfile.TemporaryDirectory() as scratch:
-        tmp = Path(scratch) / "animation.gif"
-        anim.save(tmp, writer=PillowWriter(fps=6))
-        plt.close(fig)
-        atomic_write_bytes(path, tmp.read_bytes())
+    save_gif(fig, draw, [int(k) for k in picks], path, fps=6.0)
 
 
 def plot_headway_map(

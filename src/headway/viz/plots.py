@@ -1,5 +1,6 @@
-"""Figures: heat maps, headways, demand, sweeps and optimiser convergence. matplotlib is
-imported inside each function (Agg backend), never at package import.
+"""Figures: heat maps, headways, demand, sweeps and optimiser convergence, and the two writers
+of every figure, :func:`save_png` and :func:`save_gif`. matplotlib is imported inside each
+function (Agg backend), never at package import.
 
 Every figure is rendered to memory and written with :func:`headway.core.files.atomic_write_bytes`.
 """
@@ -8,7 +9,7 @@ from __future__ import annotations
 
 import io
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +41,69 @@ def save_png(fig: Any, path: Path | str, dpi: int = 120) -> None:
     fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
     atomic_write_bytes(path, buf.getvalue())
     pyplot().close(fig)
+
+
+def gif_palette(cmap: str, levels: int = 175, greys: int = 80,
+                extra_rgb: Sequence[tuple[int, int, int]] = ()) -> np.ndarray:
+    """(n, 3) uint8 GIF palette (n <= 256): ``levels`` colours of the colour map ``cmap``,
+    ``greys`` greys from black to white (text, frames, antialiased edges) and ``extra_rgb``.
+    One palette for every frame keeps a value's colour the same in all of them."""
+    import matplotlib
+
+    ramp = matplotlib.colormaps[cmap](np.linspace(0.0, 1.0, levels))[:, :3]
+    grey = np.repeat(np.linspace(0.0, 1.0, greys)[:, None], 3, axis=1)
+    rgb = np.concatenate([np.round(np.vstack([ramp, grey]) * 255.0),
+                          np.asarray(extra_rgb, dtype=float).reshape(-1, 3)])
+    if rgb.shape[0] > 256:
+        raise ValueError(f"a GIF palette holds at most 256 colours, got {rgb.shape[0]}")
+    return rgb.astype(np.uint8)
+
+
+def save_gif(
+    fig: Any, draw: Callable[[int], None], frames: Sequence[int], path: Path | str,
+    fps: float = 8.0, palette_rgb: np.ndarray | None = None, dpi: int = 100,
+    progress: Callable[[int, int], None] | None = None,
+) -> int:
+    """Render an animated GIF in memory and write it atomically (honouring the umask), then
+    close ``fig``. Each frame is ``draw(k)`` for k in ``frames``, then a redraw of the canvas.
+
+    Args:
+        fps: frames per second [1/s] (GIF stores whole hundredths of a second per frame).
+        palette_rgb: (n, 3) uint8 colours every frame is mapped to (:func:`gif_palette`);
+            default an adaptive palette per frame.
+        progress: called as ``progress(frames_done, frames_total)`` after each frame.
+
+    Returns:
+        The size of the file written [bytes].
+    """
+    from PIL import Image
+
+    fig.set_dpi(dpi)
+    pal = None
+    if palette_rgb is not None:
+        pal = Image.new("P", (1, 1))
+        flat = np.zeros((256, 3), dtype=np.uint8)
+        flat[: len(palette_rgb)] = palette_rgb
+        flat[len(palette_rgb):] = palette_rgb[-1]  # pad with a used colour, never picked alone
+        pal.putpalette(flat.ravel().tolist())
+    images = []
+    for i, k in enumerate(frames):
+        draw(k)
+        fig.canvas.draw()
+        rgb = Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3])
+        images.append(rgb.quantize(palette=pal, dither=Image.Dither.NONE) if pal is not None
+                      else rgb.quantize(256, dither=Image.Dither.NONE))
+        if progress is not None:
+            progress(i + 1, len(frames))
+    pyplot().close(fig)
+    if not images:
+        raise ValueError("an animation needs at least one frame")
+    buf = io.BytesIO()
+    images[0].save(buf, format="GIF", save_all=True, append_images=images[1:], loop=0,
+                   duration=max(20, round(1000.0 / fps / 10.0) * 10))
+    data = buf.getvalue()
+    atomic_write_bytes(path, data)
+    return len(data)
 
 
 def heatmap_axes(

@@ -1,11 +1,15 @@
 """Text for people on a terminal or a pipe: the rich console that progress lines and tables
-are printed to (rich is imported inside the function)."""
+are printed to, and :class:`StepProgress`, the progress display of long runs (rich is imported
+inside the functions)."""
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable
+from types import TracebackType
 from typing import Any
 
-__all__ = ["PIPE_WIDTH", "console"]
+__all__ = ["PIPE_WIDTH", "StepProgress", "console"]
 
 #: Columns of the console when the output is not a terminal (a pipe, a file, a CI log): rich
 #: would otherwise assume 80 and cut progress lines short with "…".
@@ -18,3 +22,116 @@ def console(stderr: bool = False) -> Any:
 
     out = Console(stderr=stderr)
     return out if out.is_terminal else Console(stderr=stderr, width=PIPE_WIDTH)
+
+
+class StepProgress:
+    """Progress of a job of known length on stderr, shown only when the job is expected to take
+    more than ``show_after_s`` seconds: a rich bar on a terminal; on a pipe (a log file, CI) one
+    whole line at every tenth of the job and one at the end.
+
+    Call it as ``progress(done, total)`` (e.g. the ``progress`` callback of
+    :func:`headway.core.dynamics.rollout`); use it as a context manager so that the bar is
+    closed. The expected duration is projected from the rate since the first report, which
+    leaves out the start-up of the first chunk (loading the compiled kernel).
+
+    Args:
+        label: what is running (``"simulate"``).
+        unit: what ``done`` counts (``"steps"``).
+        show_after_s: the expected duration above which progress is shown [s].
+        clock: seconds since an arbitrary origin (for tests).
+        out: the rich console (default :func:`console` on stderr).
+    """
+
+    def __init__(self, label: str, unit: str = "steps", show_after_s: float = 3.0,
+                 clock: Callable[[], float] = time.monotonic, out: Any = None) -> None:
+        self.label = label
+        self.unit = unit
+        self.show_after_s = show_after_s
+        self._clock = clock
+        self._out = out
+        self._t0 = clock()
+        self._first: tuple[float, int] | None = None
+        self._bar: Any = None
+        self._task: Any = None
+        self._shown = False
+        self._next_tenth = 1
+
+    @property
+    def shown(self) -> bool:
+        """Whether the progress has been shown."""
+        return self._shown
+
+    def __call__(self, done: int, total: int) -> None:
+        now = self._clock()
+        if self._first is None:
+            self._first = (now, done)
+        if not self._shown and not self._expected_long(now, done, total):
+            return
+        if not self._shown:
+            self._start(total)
+        if self._bar is not None:
+            self._bar.update(self._task, completed=done, total=total)
+        else:
+            self._print_line(now, done, total)
+
+    def _expected_long(self, now: float, done: int, total: int) -> bool:
+        elapsed = now - self._t0
+        if elapsed >= self.show_after_s:
+            return True
+        assert self._first is not None
+        t1, d1 = self._first
+        if done <= d1 or now <= t1:
+            return False
+        rate = (done - d1) / (now - t1)
+        return elapsed + (total - done) / rate > self.show_after_s
+
+    def _start(self, total: int) -> None:
+        self._shown = True
+        out = self._out if self._out is not None else console(stderr=True)
+        self._out = out
+        if not out.is_terminal:
+            return
+        from rich.progress import (
+            BarColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        self._bar = Progress(
+            TextColumn(f"[bold]{self.label}[/bold]"), BarColumn(),
+            TextColumn(f"{{task.completed:,.0f}}/{{task.total:,.0f}} {self.unit}"),
+            TimeElapsedColumn(), TimeRemainingColumn(), console=out, transient=False,
+        )
+        self._task = self._bar.add_task(self.label, total=total)
+        self._bar.start()
+
+    def _print_line(self, now: float, done: int, total: int) -> None:
+        elapsed = now - self._t0
+        if done >= total:
+            self._out.print(f"{self.label}: done, {total:,} {self.unit} in {elapsed:.1f} s",
+                            markup=False, highlight=False)
+            self._next_tenth = 11
+            return
+        tenth = 10 * done // max(total, 1)
+        if tenth < self._next_tenth:
+            return
+        self._next_tenth = tenth + 1
+        rate = done / elapsed if elapsed > 0 else float("inf")
+        left = f", about {(total - done) / rate:.0f} s left" if rate > 0 else ""
+        self._out.print(f"{self.label}: {100 * done // total:3d}% ({done:,} of {total:,} "
+                        f"{self.unit}), {elapsed:.1f} s{left}", markup=False, highlight=False)
+
+    def close(self) -> None:
+        """Stop the bar (its last state stays on the terminal)."""
+        if self._bar is not None:
+            self._bar.stop()
+            self._bar = None
+
+    def __enter__(self) -> StepProgress:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from headway.core.files import atomic_write_text
+from headway.viz.network_map import node_layout
 
 from .run_folder import RunFolder, RunFolderError, cell_layout, check_same_network
 
@@ -108,27 +109,10 @@ class ViewerPage:
 
 def node_positions_m(run: RunFolder) -> tuple[np.ndarray, bool]:
     """(N, 2) node positions [m] in scenario node order, and whether they were laid out
-    automatically (when any node lacks coordinates)."""
-    nodes = run.scenario.nodes
-    if all(n.x_m is not None and n.y_m is not None for n in nodes):
-        return np.array([[n.x_m, n.y_m] for n in nodes], dtype=float), False
-    import networkx as nx
-
-    g = nx.Graph()
-    g.add_nodes_from(n.id for n in nodes)
-    g.add_edges_from((lk.from_node, lk.to_node) for lk in run.scenario.links)
-    # Kamada-Kawai draws small networks well; it is quadratic, so big ones get a spring layout.
-    if len(nodes) <= 200 and nx.is_connected(g):
-        pos = nx.kamada_kawai_layout(g)
-    else:
-        pos = nx.spring_layout(g, seed=0)
-    xy = np.array([pos[n.id] for n in nodes], dtype=float)
-    # Scale so that the mean link is drawn at its mean length (a rough sense of size).
-    index = {n.id: i for i, n in enumerate(nodes)}
-    ends = np.array([[index[lk.from_node], index[lk.to_node]] for lk in run.scenario.links])
-    drawn = np.linalg.norm(xy[ends[:, 0]] - xy[ends[:, 1]], axis=1).mean()
-    real = np.mean([lk.length_m for lk in run.scenario.links])
-    return xy * (real / drawn if drawn > 0 else 1.0), True
+    automatically (when any node lacks coordinates; :func:`headway.viz.network_map.node_layout`,
+    the layout of the static maps too)."""
+    layout = node_layout(run.scenario)
+    return layout.xy_m, layout.automatic
 
 
 # ----------------------------------------------------------------------------- encoding
