@@ -261,13 +261,13 @@ def _grid(layout: MapLayout, panels: int, links: int, panel_w_in: float | None) 
 
 def _segments(geom: _Geometry, grid: _Grid, dpi: float) -> tuple[np.ndarray, np.ndarray]:
     """(C, 2, 2) segments [m], offset to the right of travel, and (C,) line widths [pt]; lines
-    at least a pixel wide and the two directions of a road at least a pixel apart at ``dpi``."""
+    at least a pixel wide and the two directions of a road 1.5 pixels apart at ``dpi``."""
     ppm = grid.points_per_m
     median_pt = float(np.median(geom.drawn_length_m)) * ppm if geom.drawn_length_m.size else 1.0
     base = float(np.clip(median_pt / 14.0, 0.5, 4.5))
     width = base * (0.45 + 0.55 * np.sqrt(geom.lanes / max(float(geom.lanes.max()), 1e-9)))
     width = np.maximum(width, 72.0 / dpi)  # at least a pixel
-    gap = np.maximum(72.0 / dpi, 0.15 * width)
+    gap = np.maximum(1.5 * 72.0 / dpi, 0.15 * width)
     off_m = (width / 2 + gap / 2 + geom.rank * (width + gap)) / ppm
     shift = geom.right * off_m[:, None]
     return np.stack([geom.start_m + shift, geom.end_m + shift], axis=1), width
@@ -310,6 +310,7 @@ class DensityMap:
         collections: each map's ``LineCollection`` of the cells (colour array: density / jam
             density [%] per cell, :data:`COLOUR_LABEL`).
         titles: each map's title text (its time).
+        nodes: each map's node dots (and ids), drawn over the lines.
         frames: the frame of ``DensityFrames`` each map shows.
         notes: what to tell the user (e.g. :data:`AUTO_LAYOUT_NOTE`).
     """
@@ -318,6 +319,7 @@ class DensityMap:
     axes: list[Any]
     collections: list[Any]
     titles: list[Any]
+    nodes: list[list[Any]]
     frames: list[int]
     notes: tuple[str, ...]
 
@@ -361,7 +363,7 @@ def density_map_figure(
              + (grid.rows - 1) * _GAP_IN + _NOTE_IN)
     fig = plt.figure(figsize=(fig_w, fig_h))
     norm = Normalize(0.0, 100.0)
-    out = DensityMap(fig, [], [], [], [], ())
+    out = DensityMap(fig, [], [], [], [], [], ())
     few_nodes = len(scenario.nodes) <= 30
     # Few nodes: dots big enough for their ids; many: dots about a line wide.
     node_pt = max(10.0, 2.6 * float(np.median(width))) if few_nodes else (
@@ -381,12 +383,13 @@ def density_map_figure(
         lc = LineCollection(list(segments), linewidths=width, cmap=CMAP, norm=norm,
                             capstyle="butt", antialiased=antialiased)
         ax.add_collection(lc)
-        ax.scatter(layout.xy_m[:, 0], layout.xy_m[:, 1], s=node_pt**2,
-                   color=np.array(NODE_RGB) / 255.0, linewidths=0, zorder=3)
+        nodes = [ax.scatter(layout.xy_m[:, 0], layout.xy_m[:, 1], s=node_pt**2,
+                            color=np.array(NODE_RGB) / 255.0, linewidths=0, zorder=3)]
         if few_nodes:
-            for n, (x, y) in zip(scenario.nodes, layout.xy_m, strict=True):
-                ax.annotate(n.id, (x, y), color="white", ha="center", va="center",
-                            fontsize=min(6.5, 0.6 * node_pt), zorder=4)
+            nodes += [ax.annotate(n.id, (x, y), color="white", ha="center", va="center",
+                                  fontsize=min(6.5, 0.6 * node_pt), zorder=4)
+                      for n, (x, y) in zip(scenario.nodes, layout.xy_m, strict=True)]
+        out.nodes.append(nodes)
         if not layout.automatic:
             _scale_bar(ax, grid)
         out.axes.append(ax)
@@ -438,5 +441,6 @@ def animate_density_map(
                                panel_width_in, antialiased=False, dpi=dpi)
     palette = gif_palette(CMAP, extra_rgb=[NODE_RGB])
     size = save_gif(drawn.figure, lambda k: drawn.show_frame(0, frames, k), picks, path,
-                    fps=fps, palette_rgb=palette, dpi=dpi, progress=progress)
+                    fps=fps, palette_rgb=palette, dpi=dpi, progress=progress,
+                    animated=[drawn.collections[0], *drawn.nodes[0], drawn.titles[0]])
     return drawn, size

@@ -62,7 +62,7 @@ def gif_palette(cmap: str, levels: int = 175, greys: int = 80,
 def save_gif(
     fig: Any, draw: Callable[[int], None], frames: Sequence[int], path: Path | str,
     fps: float = 8.0, palette_rgb: np.ndarray | None = None, dpi: int = 100,
-    progress: Callable[[int, int], None] | None = None,
+    progress: Callable[[int, int], None] | None = None, animated: Sequence[Any] = (),
 ) -> int:
     """Render an animated GIF in memory and write it atomically (honouring the umask), then
     close ``fig``. Each frame is ``draw(k)`` for k in ``frames``, then a redraw of the canvas.
@@ -72,6 +72,8 @@ def save_gif(
         palette_rgb: (n, 3) uint8 colours every frame is mapped to (:func:`gif_palette`);
             default an adaptive palette per frame.
         progress: called as ``progress(frames_done, frames_total)`` after each frame.
+        animated: if given, the only artists ``draw`` changes: the rest of the figure is
+            drawn once and each frame redraws just these over it (several times faster).
 
     Returns:
         The size of the file written [bytes].
@@ -86,11 +88,23 @@ def save_gif(
         flat[: len(palette_rgb)] = palette_rgb
         flat[len(palette_rgb):] = palette_rgb[-1]  # pad with a used colour, never picked alone
         pal.putpalette(flat.ravel().tolist())
+    canvas = fig.canvas
+    background = None
+    if animated:
+        for artist in animated:
+            artist.set_animated(True)  # left out of a full draw
+        canvas.draw()
+        background = canvas.copy_from_bbox(fig.bbox)
     images = []
     for i, k in enumerate(frames):
         draw(k)
-        fig.canvas.draw()
-        rgb = Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3])
+        if background is None:
+            canvas.draw()
+        else:
+            canvas.restore_region(background)
+            for artist in animated:
+                fig.draw_artist(artist)
+        rgb = Image.fromarray(np.asarray(canvas.buffer_rgba())[..., :3])
         images.append(rgb.quantize(palette=pal, dither=Image.Dither.NONE) if pal is not None
                       else rgb.quantize(256, dither=Image.Dither.NONE))
         if progress is not None:
