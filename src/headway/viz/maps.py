@@ -10,23 +10,17 @@ import numpy as np
 from headway.core.network import Network
 from headway.core.params import Params
 from headway.core.scenario import Scenario
+from headway.viz.network_map import node_layout
 from headway.viz.plots import pyplot, save_gif, save_png
 
 __all__ = ["animate_densities", "draw_network_axes", "plot_headway_map", "plot_network"]
 
 
 def _node_positions(scenario: Scenario) -> dict[str, tuple[float, float]]:
-    """Node coordinates [km]: from the scenario, else a spring layout."""
-    placed = {n.id: (n.x_m, n.y_m) for n in scenario.nodes}
-    if all(x is not None and y is not None for x, y in placed.values()):
-        return {nid: (float(x or 0.0) / 1000.0, float(y or 0.0) / 1000.0)
-                for nid, (x, y) in placed.items()}
-    import networkx as nx
-
-    g = nx.DiGraph()
-    g.add_edges_from((lk.from_node, lk.to_node) for lk in scenario.links)
-    pos = nx.spring_layout(g, seed=0)
-    return {k: (float(v[0]), float(v[1])) for k, v in pos.items()}
+    """Node coordinates [km]: from the scenario, else laid out automatically
+    (:func:`headway.viz.network_map.node_layout`)."""
+    xy_km = node_layout(scenario).xy_m / 1000.0
+    return {n.id: (float(x), float(y)) for n, (x, y) in zip(scenario.nodes, xy_km, strict=True)}
 
 
 def draw_network_axes(
