@@ -359,10 +359,15 @@ def test_demand_profile_is_piecewise_linear() -> None:
     assert d.rate_vps(0.0) == 0.0  # held before the first breakpoint
     assert d.rate_vps(10.0) == 0.0
     assert d.rate_vps(15.0) == pytest.approx(5.0)
-    assert d.rate_vps(20.0) == pytest.approx(10.0)  # a step at duplicate times
+    assert d.rate_vps(19.999) == pytest.approx(10.0, rel=1e-3)
+    assert d.rate_vps(20.0) == 4.0  # a step at duplicate times: the later value from then on
     assert d.rate_vps(30.0) == pytest.approx(6.0)
     assert d.rate_vps(40.0) == pytest.approx(8.0)
     assert d.rate_vps(1e6) == 8.0  # held after the last
+    # A window [0, 3600) s at r veh/s releases r * 3600 vehicles at dt = 5 s, not one step more.
+    window = DemandSpec("A", "B", 0.5, (0.0, 3600.0, 3600.0), (0.25, 0.25, 0.0))
+    released = sum(window.rate_vps(k * 5.0) * 5.0 for k in range(1440))
+    assert released == pytest.approx(0.25 * 3600.0, rel=1e-12)
     one = DemandSpec("A", "B", 0.5, (0.0,), (3.0,))
     assert one.rate_vps(0.0) == one.rate_vps(99.0) == 3.0
 

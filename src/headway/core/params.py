@@ -100,7 +100,8 @@ class Params:
 
 def demand_table_vps(scenario: Scenario, times_s: np.ndarray) -> np.ndarray:
     """(len(times_s), W) demand of every OD [veh/s]: :meth:`DemandSpec.rate_vps` (linear
-    between breakpoints, held outside them), compiled, with the same floating-point operations."""
+    between breakpoints, held outside them, right-continuous at a repeated time), compiled,
+    with the same floating-point operations."""
     counts = np.array([len(d.times_s) for d in scenario.demand], dtype=np.int64)
     start = np.zeros(counts.shape[0] + 1, dtype=np.int64)
     np.cumsum(counts, out=start[1:])
@@ -114,25 +115,25 @@ def _piecewise_linear(
     t: np.ndarray, times: np.ndarray, rates: np.ndarray, start: np.ndarray
 ) -> np.ndarray:
     """Per OD w (breakpoints ``times[start[w]:start[w + 1]]``), :meth:`DemandSpec.rate_vps` at
-    the increasing times ``t``: the first breakpoint i >= 1 with t <= times[i] interpolates."""
+    the increasing times ``t``: from the last breakpoint i with times[i] <= t towards the next
+    (right-continuous at a repeated time)."""
     W = start.shape[0] - 1
     out = np.empty((t.shape[0], W))
     for w in range(W):
         a, b = start[w], start[w + 1]
-        i = a + 1
+        i = a
         for k in range(t.shape[0]):
             tk = t[k]
-            if tk <= times[a]:
+            if tk < times[a]:
                 out[k, w] = rates[a]
                 continue
-            while i < b and tk > times[i]:
+            while i + 1 < b and times[i + 1] <= tk:
                 i += 1
-            if i == b:
+            if i == b - 1:
                 out[k, w] = rates[b - 1]
                 continue
-            span = times[i] - times[i - 1]
-            frac = (tk - times[i - 1]) / span if span > 0 else 1.0
-            out[k, w] = rates[i - 1] + frac * (rates[i] - rates[i - 1])
+            frac = (tk - times[i]) / (times[i + 1] - times[i])
+            out[k, w] = rates[i] + frac * (rates[i + 1] - rates[i])
     return out
 
 

@@ -164,16 +164,22 @@ class DemandSpec:
     paths: tuple[tuple[str, ...], ...] | None = None
 
     def rate_vps(self, time_s: float) -> float:
-        """Demand at ``time_s`` [veh/s], linear between breakpoints, held outside them."""
+        """Demand at ``time_s`` [veh/s]: linear between breakpoints, held outside them, and
+        right-continuous where a time repeats (a step: ``times_s = [0, 3600, 3600]``,
+        ``rates_vps = [r, r, 0]`` is ``r`` on [0, 3600) and 0 from 3600 s on), so a window
+        releases exactly its rate times its length."""
         times, rates = self.times_s, self.rates_vps
-        if time_s <= times[0]:
+        if time_s < times[0]:
             return rates[0]
-        for i in range(1, len(times)):
-            if time_s <= times[i]:
-                span = times[i] - times[i - 1]
-                frac = (time_s - times[i - 1]) / span if span > 0 else 1.0
-                return rates[i - 1] + frac * (rates[i] - rates[i - 1])
-        return rates[-1]
+        # The last breakpoint at or before time_s; past it the profile interpolates towards the
+        # next one (strictly later, so the span is positive).
+        i = len(times) - 1
+        while times[i] > time_s:
+            i -= 1
+        if i == len(times) - 1:
+            return rates[-1]
+        frac = (time_s - times[i]) / (times[i + 1] - times[i])
+        return rates[i] + frac * (rates[i + 1] - rates[i])
 
 
 class ScenarioFields(Protocol):
