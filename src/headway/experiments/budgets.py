@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from typing import Any
 
 __all__ = ["ALPHA_VALUES", "BUDGETS", "MU_VALUES", "NETWORK_SCENARIOS", "PAPER_TABLE1",
-           "SWEEP_SCENARIO", "TABLE_SCENARIOS", "Budget", "NetworkBudget"]
+           "PAPER_TIME_FACTOR", "SWEEP_SCENARIO", "TABLE_SCENARIOS", "Budget", "NetworkBudget"]
 
 #: Scenarios of Table 1 (the paper's two networks and our Braess-like case).
 TABLE_SCENARIOS: tuple[str, ...] = ("braess-paper", "braess8-paper", "braess-paradox")
@@ -14,6 +14,11 @@ TABLE_SCENARIOS: tuple[str, ...] = ("braess-paper", "braess8-paper", "braess-par
 NETWORK_SCENARIOS: tuple[str, ...] = ("siouxfalls",)
 #: The scenario of the sensitivity sweeps (the paper uses the classic Braess network).
 SWEEP_SCENARIO = "braess-paper"
+
+#: The paper's minutes per second of ours on the Table 1 networks: its text has one-minute
+#: steps and 240 km links, the authors' notebook (and our scenarios) 1 s steps and 4 km links,
+#: the same system with time rescaled by 60 (docs/model.md).
+PAPER_TIME_FACTOR = 60.0
 
 #: The paper's Table 1: policy improvement [%] vs (uniform, minimum) headway.
 PAPER_TABLE1: dict[str, tuple[float, float]] = {
@@ -71,6 +76,8 @@ class Budget:
             ``braess-paper``).
         shared_scenarios: Table 1 scenarios that also train a shared per-link policy.
         network: the network row's work (None: no network row).
+        conclusive: whether the budget can support findings; the report of one that cannot
+            says so once and draws no verdicts (agrees / disagrees) from its numbers.
     """
 
     name: str
@@ -91,6 +98,7 @@ class Budget:
     shared_scenarios: tuple[str, ...] = ()
     network: NetworkBudget | None = None
     notes: str = ""
+    conclusive: bool = True
 
     def timesteps(self, scenario: str) -> int:
         """Decisions per Table 1 training run on ``scenario``."""
@@ -105,7 +113,7 @@ BUDGETS: dict[str, Budget] = {
         name="smoke", seeds=1, train_timesteps={"*": 256}, hp="fast",
         mu_values=(1e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0), alpha_values=ALPHA_VALUES,
         cma_budget=64, constant_budget=16, gif_frames=8, n_envs=8,
-        notes="pipeline check only: policies are barely trained",
+        notes="pipeline check only: policies are barely trained", conclusive=False,
     ),
     "quick": Budget(
         name="quick", seeds=5, train_timesteps={"*": 30_000}, hp="fast",
