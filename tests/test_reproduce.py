@@ -10,7 +10,7 @@ import pytest
 
 from headway.cli.app import main
 from headway.core.parse import load_scenario
-from headway.experiments.budgets import BUDGETS, TABLE_SCENARIOS
+from headway.experiments.budgets import BUDGETS, NETWORK_SCENARIOS, TABLE_SCENARIOS
 from headway.experiments.execute import execute
 from headway.experiments.paradox import (
     SearchSpace,
@@ -199,12 +199,20 @@ def test_reproduce_smoke_end_to_end_and_resume(tmp_path: Path, capsys: pytest.Ca
         assert e["cmaes"] <= e["best_constant"] + 1e-9
         assert e["best_constant"] <= min(e["uniform"], e["minimum"]) + 1e-9
     assert len(results["mu_sweep"]) >= 6 and len(results["alpha_sweep"]) >= 5
+    assert set(results["network"]) == set(NETWORK_SCENARIOS)
+    for name, e in results["network"].items():  # the network row: baselines and shared policy
+        assert len(e["shared"]) == BUDGETS["smoke"].network.seeds, name
+        assert e["best_global"] <= min(e["uniform"], e["minimum"]) + 1e-9
+        assert e["best_constant"] <= min(e["uniform"], e["minimum"]) + 1e-9
+        assert np.isfinite([e["feedback"], e["shared_mean"]]).all()
     figures = {p.name for p in (out / "figures").iterdir()}
     for sc in TABLE_SCENARIOS:
         assert {f"heatmap-{sc}.png", f"headways-{sc}.png", f"network-{sc}.png"} <= figures
     assert {"mu_sweep.png", "alpha_sweep.png", "demand.png", "densities-braess-paper.gif"} <= figures
     md = (out / "report.md").read_text()
     assert "4.03" in md and "11.16" in md  # the paper's numbers beside ours
+    assert "**Network row**" in md
+    assert {f"headway-map-{sc}.png" for sc in NETWORK_SCENARIOS} <= figures
     html = (out / "report.html").read_text()
     assert "data:image/png;base64," in html and "<img src=\"figures/" not in html
     for sc in TABLE_SCENARIOS:  # a run viewer page per network, linked from the report

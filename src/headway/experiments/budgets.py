@@ -31,23 +31,33 @@ PAPER_TABLE1: dict[str, tuple[float, float]] = {
 class NetworkBudget:
     """How much work Table 1's network row does (:data:`NETWORK_SCENARIOS`): the baselines,
     the best constant headway per link, and the shared per-link policy of ``headway train
-    SCENARIO --policy shared`` (its defaults, except the number of decisions).
+    SCENARIO --policy shared`` (its defaults, except the number of decisions and, for the
+    smoke budget, the steps per update).
 
     Attributes:
         seeds: shared-policy training seeds.
         timesteps: agent decisions per training run [decisions].
         constant_budget: evaluations of the best-constant search.
+        n_steps: PPO steps per agent row between two updates (None: the preset's); the smoke
+            budget shortens it so that one update is a few network steps.
+        global_grid: the best-global search's (grid points, refinements)
+            (:class:`headway.control.best_global.GlobalHeadwayOptimizer`; None: its defaults).
     """
 
     seeds: int
     timesteps: int
     constant_budget: int
+    n_steps: int | None = None
+    global_grid: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
         for name in ("seeds", "timesteps", "constant_budget"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"NetworkBudget.{name} must be a positive integer, got {v!r}")
+        if self.n_steps is not None and (not isinstance(self.n_steps, int) or self.n_steps < 1):
+            raise ValueError(f"NetworkBudget.n_steps must be None or a positive integer, got "
+                             f"{self.n_steps!r}")
 
 
 @dataclass(frozen=True)
@@ -113,6 +123,9 @@ BUDGETS: dict[str, Budget] = {
         name="smoke", seeds=1, train_timesteps={"*": 256}, hp="fast",
         mu_values=(1e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0), alpha_values=ALPHA_VALUES,
         cma_budget=64, constant_budget=16, gif_frames=8, n_envs=8,
+        # One PPO update of 4 steps x siouxfalls' 76 agents; a 3-point best-global grid.
+        network=NetworkBudget(seeds=1, timesteps=4 * 76, constant_budget=4, n_steps=4,
+                              global_grid=(3, 0)),
         notes="pipeline check only: policies are barely trained", conclusive=False,
     ),
     "quick": Budget(
@@ -122,6 +135,7 @@ BUDGETS: dict[str, Budget] = {
         # 16 environments and a constant learning rate: at 30k decisions these trained better
         # policies on all three Table 1 networks than the fast preset's 32 environments with a
         # linearly decaying rate (tuned for 300k decisions); figures in docs/benchmarks.md.
+        network=NetworkBudget(seeds=2, timesteps=30_000, constant_budget=30),
         notes=("minutes-scale: 30k decisions per training run, where the paper trains 4M time "
                "steps (Training details)"),
     ),
@@ -130,6 +144,7 @@ BUDGETS: dict[str, Budget] = {
         train_timesteps={"*": 4_000_000, "braess8-paper": 10_000_000},
         hp="paper", mu_values=MU_VALUES, alpha_values=ALPHA_VALUES, cma_budget=6000,
         constant_budget=300, gif_frames=60, eval_freq=50_000,
+        network=NetworkBudget(seeds=5, timesteps=300_000, constant_budget=300),
         notes=("the paper's step counts: 4M environment steps (Braess) and 10M (8-link) per "
                "training run with its PPO settings; hours per run at the --hp paper throughput of "
                "docs/benchmarks.md (benchmarks/bench_training.py), so meant for --jobs on a large "

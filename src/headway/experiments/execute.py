@@ -133,7 +133,10 @@ def execute(spec: RunSpec, out_dir_text: str) -> dict[str, Any]:
     if spec.kind == "best_global":
         from headway.control.best_global import GlobalHeadwayOptimizer
 
-        g = GlobalHeadwayOptimizer().optimize(params)
+        d = GlobalHeadwayOptimizer()
+        g = GlobalHeadwayOptimizer(int(spec.setting("grid_points", d.grid_points)),
+                                   int(spec.setting("refinements", d.refinements))
+                                   ).optimize(params)
         r = rollout(params, g.schedule_m)
         return {"ttt_veh_h": g.ttt_veh_h, "density_sum": g.density_sum,
                 "common_headway_m": g.common_headway_m, "evaluations": g.evaluations,

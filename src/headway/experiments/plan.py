@@ -39,10 +39,10 @@ def plan(budget: Budget) -> list[RunSpec]:
         return tuple(sorted(settings.items()))
 
     def baselines(scenario: str, mu: float | None, alpha: float | None, table: bool,
-                  constant_budget: int) -> None:
+                  constant_budget: int, global_grid: tuple[tuple[str, Any], ...] = ()) -> None:
         specs.append(RunSpec("baselines", scenario, 0, mu, alpha))
         if table:  # the baselines a control engineer asks for: Table 1 only
-            specs.append(RunSpec("best_global", scenario, 0, mu, alpha))
+            specs.append(RunSpec("best_global", scenario, 0, mu, alpha, global_grid))
             specs.append(RunSpec("feedback", scenario, 0, mu, alpha))
         specs.append(RunSpec("best_constant", scenario, 0, mu, alpha,
                              (("budget", constant_budget),)))
@@ -63,12 +63,18 @@ def plan(budget: Budget) -> list[RunSpec]:
 
     if budget.network is not None:
         net = budget.network
+        shared = {"hp": "fast", "timesteps": net.timesteps}
+        if net.n_steps is not None:
+            shared["n_steps"] = net.n_steps
+        grid: tuple[tuple[str, Any], ...] = ()
+        if net.global_grid is not None:  # validated by GlobalHeadwayOptimizer when it runs
+            grid = (("grid_points", net.global_grid[0]), ("refinements", net.global_grid[1]))
         for sc in NETWORK_SCENARIOS:
             # The shared policy of `headway train SCENARIO --policy shared`: its defaults.
             for seed in range(net.seeds):
-                specs.append(RunSpec("train_shared", sc, seed, settings=(
-                    ("hp", "fast"), ("timesteps", net.timesteps))))
-            baselines(sc, None, None, True, net.constant_budget)
+                specs.append(RunSpec("train_shared", sc, seed,
+                                     settings=tuple(sorted(shared.items()))))
+            baselines(sc, None, None, True, net.constant_budget, grid)
     for sc in TABLE_SCENARIOS:
         entries(sc, table=True)
     for mu in budget.mu_values:
