@@ -13,9 +13,17 @@ Sections:
   of ``train`` on their own network and transferred to the other networks (a shared policy's
   model.zip runs anywhere; a central one only on its own network). Short training: these
   policies show the pipeline, not the learning quality.
+- ``targets`` (issue 10's targets; not in the default ``--only``): the shared policy of the
+  default ``headway train siouxfalls --policy shared`` (trained here, or ``--model DIR`` of such a
+  run) against uniform, minimum, best-global, best-constant and feedback on siouxfalls, the share
+  of best-constant's improvement over uniform it reaches, its training wall time and
+  agent-decisions/s inside ``learn``; then the same model file, unchanged, on Anaheim imported
+  with ``headway import tntp``'s default conversion (``--anaheim DIR`` of the TNTP files,
+  default ``../shared/data/tntp/Anaheim``) against uniform and minimum.
 
     python benchmarks/bench_control.py [--timesteps 60000] [--scenarios braess-paper,braess8-paper]
-                                       [--only env,train,evaluate] [--json out.json] [--workdir DIR]
+                                       [--only env,train,evaluate,targets] [--json out.json]
+                                       [--workdir DIR] [--model DIR] [--anaheim DIR]
 """
 
 from __future__ import annotations
@@ -110,6 +118,76 @@ def bench_evaluate(names: list[str], trained: list[dict[str, Any]]) -> list[dict
     return rows
 
 
+#: Issue 10's targets for the siouxfalls shared policy.
+TARGET_SHARE_PCT = 90.0
+TARGET_TRAIN_S = 15 * 60.0
+
+
+def _train_default_shared(workdir: Path) -> Path:
+    """``headway train siouxfalls --policy shared`` with its defaults, into ``workdir``."""
+    from headway.rl.config import TrainConfig
+    from headway.rl.run import train
+
+    out = workdir / "siouxfalls-shared"
+    train(TrainConfig.create("siouxfalls", "ppo", "fast", policy="shared"), out, progress=False)
+    return out
+
+
+def _import_anaheim(tntp_dir: Path, workdir: Path) -> Path:
+    """``headway import tntp`` of Anaheim with the default conversion; the scenario file."""
+    from headway.cli.app import main as cli
+
+    out = workdir / "anaheim"
+    if not (out / "scenario.toml").is_file():
+        code = cli(["import", "tntp", str(tntp_dir / "Anaheim_net.tntp"),
+                    str(tntp_dir / "Anaheim_trips.tntp"), "--out", str(out)])
+        if code != 0:
+            raise SystemExit(f"headway import tntp failed ({code})")
+    return out / "scenario.toml"
+
+
+def _evaluate(scenario: str, specs: list[tuple[str, str]]) -> dict[str, float]:
+    params = make_params(load_scenario(scenario))
+    ctrls = [controller_from_spec(s, params) for _, s in specs]
+    evals = evaluate_controllers(params, ctrls)
+    return {label: ev.ttt_veh_h for (label, _), ev in zip(specs, evals, strict=True)}
+
+
+def bench_targets(model_dir: Path | None, anaheim: Path, workdir: Path) -> dict[str, Any]:
+    """Issue 10's targets (module doc, ``targets``); prints each with whether it is met."""
+    t0 = time.perf_counter()
+    run = model_dir or _train_default_shared(workdir)
+    ev = json.loads((run / "evaluation.json").read_text())
+    cfg = json.loads((run / "config.json").read_text())
+    model = str(run / "model.zip")
+    print(f"  policy {model}: {ev['timesteps']} decisions, {cfg['training']['n_envs']} "
+          f"episode(s), training {ev['wall_s']:.0f} s, {ev['agent_decisions_per_s']:.0f} "
+          f"agent-decisions/s in learn (load {_load()})")
+    ttt = _evaluate("siouxfalls", [(s, s) for s in SPECS] + [("shared", model)])
+    for k, v in ttt.items():
+        print(f"  siouxfalls {k:14s} {v:12.2f} veh·h")
+    gain = ttt["uniform"] - ttt["best-constant"]
+    share = 100.0 * (ttt["uniform"] - ttt["shared"]) / gain if gain > 0 else float("nan")
+    beaten = {k: ttt["shared"] < ttt[k] for k in ("uniform", "minimum", "best-global",
+                                                   "feedback")}
+    print(f"  shared beats {', '.join(k for k, b in beaten.items() if b) or 'none'}; "
+          f"misses {', '.join(k for k, b in beaten.items() if not b) or 'none'}")
+    print(f"  share of best-constant's improvement over uniform: {share:.1f}% (target >= "
+          f"{TARGET_SHARE_PCT:.0f}%: {'met' if share >= TARGET_SHARE_PCT else 'missed'})")
+    print(f"  training {ev['wall_s']:.0f} s (target <= {TARGET_TRAIN_S:.0f} s: "
+          f"{'met' if ev['wall_s'] <= TARGET_TRAIN_S else 'missed'})")
+    scen = _import_anaheim(anaheim, workdir)
+    ana = _evaluate(str(scen), [("uniform", "uniform"), ("minimum", "minimum"),
+                                ("shared (siouxfalls)", model)])
+    for k, v in ana.items():
+        print(f"  Anaheim {k:20s} {v:12.2f} veh·h")
+    print(f"  transfer beats uniform: {'yes' if ana['shared (siouxfalls)'] < ana['uniform'] else 'no'}")
+    return {"model": model, "train_wall_s": ev["wall_s"], "timesteps": ev["timesteps"],
+            "agent_decisions_per_s": ev["agent_decisions_per_s"], "siouxfalls": ttt,
+            "share_of_best_constant_pct": share, "beats": beaten, "anaheim": ana,
+            "anaheim_scenario": str(scen), "bench_s": time.perf_counter() - t0, "load": _load()}
+
+
 def _table(rows: list[dict[str, Any]], cols: list[str]) -> None:
     print("| " + " | ".join(cols) + " |")
     print("|" + "---|" * len(cols))
@@ -125,6 +203,11 @@ def main() -> None:
     ap.add_argument("--only", default="env,train,evaluate")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--workdir", type=Path, default=None)
+    ap.add_argument("--model", type=Path, default=None,
+                    help="targets: a finished `headway train siouxfalls --policy shared` run")
+    ap.add_argument("--anaheim", type=Path,
+                    default=Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "tntp"
+                    / "Anaheim")
     args = ap.parse_args()
     names = args.scenarios.split(",")
     only = set(args.only.split(","))
@@ -132,7 +215,8 @@ def main() -> None:
 
     torch.set_num_threads(1)
     out: dict[str, Any] = {"command": "benchmarks/bench_control.py", "args": vars(args) | {
-        "json": str(args.json), "workdir": str(args.workdir)}}
+        "json": str(args.json), "workdir": str(args.workdir), "model": str(args.model),
+        "anaheim": str(args.anaheim)}}
     work = args.workdir or Path(tempfile.mkdtemp(prefix="bench_control-"))
     if "env" in only:
         print("## environment alone (random actions)")
@@ -150,6 +234,9 @@ def main() -> None:
         out["evaluate"] = bench_evaluate(names, trained)
         _table(out["evaluate"], ["scenario", "controller", "name", "ttt_veh_h",
                                  "vs_uniform_pct", "vs_minimum_pct"])
+    if "targets" in only:
+        print("## targets: siouxfalls shared policy, transfer to Anaheim")
+        out["targets"] = bench_targets(args.model, args.anaheim, work)
     if args.json is not None:
         args.json.write_text(json.dumps(out, indent=1, default=str))
 

@@ -80,7 +80,7 @@ class Budget:
         lr_schedule: PPO learning-rate schedule, ``constant`` or ``linear`` (None: the
             preset's).
         ppo: PPO arguments that replace the preset's, as sorted (name, value) pairs of
-            :class:`headway.rl.presets.PPOHyperParams` fields (central runs).
+            :class:`headway.rl.presets.PPOHyperParams` fields (Table 1 and sweep runs).
         sweep_seeds: seeds per entry of the mu and alpha sweeps (None: ``seeds``).
         sweep_timesteps: decisions per training run of the sweeps (None: as Table 1's
             ``braess-paper``).
@@ -129,15 +129,20 @@ BUDGETS: dict[str, Budget] = {
         notes="pipeline check only: policies are barely trained", conclusive=False,
     ),
     "quick": Budget(
-        name="quick", seeds=5, train_timesteps={"*": 30_000}, hp="fast",
+        name="quick", seeds=5,
+        train_timesteps={"*": 100_000, "braess8-paper": 200_000}, hp="fast",
         mu_values=(1e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0), alpha_values=ALPHA_VALUES,
         cma_budget=1500, constant_budget=150, gif_frames=30, n_envs=16, lr_schedule="constant",
+        eval_freq=2000, sweep_seeds=3, sweep_timesteps=30_000,
         # 16 environments and a constant learning rate: at 30k decisions these trained better
         # policies on all three Table 1 networks than the fast preset's 32 environments with a
-        # linearly decaying rate (tuned for 300k decisions); figures in docs/benchmarks.md.
-        network=NetworkBudget(seeds=2, timesteps=30_000, constant_budget=30),
-        notes=("minutes-scale: 30k decisions per training run, where the paper trains 4M time "
-               "steps (Training details)"),
+        # linearly decaying rate (tuned for 300k decisions). At 30k decisions braess8-paper
+        # stops at 17% of the CMA-ES improvement; 100k reach 88% there and >= 99% on the other
+        # two (benchmarks/tune_training.py, docs/benchmarks.md), so Table 1 trains longer and
+        # keeps the best of an evaluation every 2000 decisions; the sweeps stay at 30k, 3 seeds.
+        network=NetworkBudget(seeds=2, timesteps=60_000, constant_budget=30),
+        notes=("minutes-scale: 100k decisions per Table 1 training run (200k on braess8-paper) "
+               "and 30k per sweep run, where the paper trains 4M time steps (Training details)"),
     ),
     "paper": Budget(
         name="paper", seeds=5,

@@ -219,6 +219,10 @@ def _header(budget: Budget, res: _Results, command: str, wall_s: float,
                else ".")
     seeds = ("one seed per entry (no spread to show)" if style.seeds < 2
              else f"{style.seeds} seeds per entry; mean ± std over seeds")
+    if budget.sweep_seeds and budget.sweep_seeds != budget.seeds:
+        seeds += f" ({budget.sweep_seeds} per sweep entry)"
+    if budget.network is not None:
+        seeds += f"; {budget.network.seeds} for the network row"
     blocks += [
         Block("p", f"Command: `{command}`. Budget: **{budget.name}** ({budget.notes}). "
                    f"{timing} Machine: {platform.machine()} with {os.cpu_count()} cores, "
@@ -263,6 +267,11 @@ def _budgets_used(budget: Budget, res: _Results) -> str:
                if "timesteps" in r]
     target = f"{budget.timesteps('*'):,}" if len(set(budget.train_timesteps.values())) == 1 \
         else ", ".join(f"{k}: {v:,}" for k, v in budget.train_timesteps.items())
+    if budget.sweep_timesteps:
+        target = f"Table 1 {target}, the μ and α sweeps {budget.sweep_timesteps:,}"
+    if budget.network is not None:
+        target += (f", the network row's shared policy {budget.network.timesteps:,} (its "
+                   f"best constant {budget.network.constant_budget:,} evaluations)")
     if trained:
         sentence += (f" Training: PPO, `--hp {budget.hp}`, budget {target} decisions per run; "
                      f"the runs trained {_span(trained)} (whole rollouts of n_steps × n_envs "
