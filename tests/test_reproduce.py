@@ -125,6 +125,51 @@ def test_train_runs_apply_the_budgets_environment_count_and_lr_schedule(tmp_path
     assert cfg["hp"] == "fast"  # the fast preset's schedule is linear: the setting overrides it
 
 
+def test_train_runs_apply_the_budgets_ppo_arguments(tmp_path: Path) -> None:
+    """PPO arguments in a run's settings (Budget.ppo, NetworkBudget.n_steps) replace the
+    preset's in the trained model's config; the others keep the preset's."""
+    spec = RunSpec("train_shared", "two-route", 0, settings=(
+        ("hp", "fast"), ("n_steps", 4), ("timesteps", 8)))
+    out = execute(spec, str(tmp_path))
+    cfg = json.loads((Path(out["model_dir"]) / "config.json").read_text())
+    assert cfg["policy"] == "shared" and cfg["training"]["params"]["n_steps"] == 4
+    from headway.rl.presets import preset
+
+    assert cfg["training"]["params"]["learning_rate"] == preset("ppo", "fast").params.learning_rate
+
+
+def test_plan_sweeps_and_network_row_follow_the_budget() -> None:
+    b = BUDGETS["quick"]
+    specs = plan(b)
+    sweep = [s for s in specs if s.kind == "train" and (s.mu is not None or s.av_share is not None)]
+    table = [s for s in specs if s.kind == "train" and s.mu is None and s.av_share is None]
+    assert b.sweep_seeds is not None and b.sweep_timesteps is not None
+    assert {s.seed for s in sweep} == set(range(b.sweep_seeds))
+    assert {s.setting("timesteps") for s in sweep} == {b.sweep_timesteps}
+    assert {s.setting("timesteps") for s in table} == {b.timesteps(n) for n in TABLE_SCENARIOS}
+    assert {s.setting("eval_freq") for s in table + sweep} == {b.eval_freq}
+    for sc in NETWORK_SCENARIOS:
+        mine = [s for s in specs if s.scenario == sc]
+        shared = [s for s in mine if s.kind == "train_shared"]
+        assert len(shared) == b.network.seeds
+        assert {s.setting("timesteps") for s in shared} == {b.network.timesteps}
+        assert {"baselines", "best_global", "feedback", "best_constant"} <= {s.kind for s in mine}
+        assert "cmaes" not in {s.kind for s in mine} and "train" not in {s.kind for s in mine}
+    smoke = [s for s in plan(BUDGETS["smoke"]) if s.kind == "best_global"
+             and s.scenario in NETWORK_SCENARIOS]
+    assert [s.setting("grid_points") for s in smoke] == [3]
+
+
+@pytest.mark.parametrize("bad", [{"seeds": 0}, {"timesteps": 1.5}, {"constant_budget": True},
+                                 {"n_steps": 0}])
+def test_network_budget_rejects_bad_numbers(bad: dict) -> None:
+    from headway.experiments.budgets import NetworkBudget
+
+    args = {"seeds": 1, "timesteps": 8, "constant_budget": 4, **bad}
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        NetworkBudget(**args)
+
+
 # --------------------------------------------------------------------------- paradox
 
 
