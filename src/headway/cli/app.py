@@ -14,7 +14,7 @@ import typer
 
 from headway.cli.assign import assign
 from headway.cli.control import evaluate, optimize
-from headway.cli.errors import ErrorReportingGroup
+from headway.cli.errors import ErrorReportingGroup, command_group
 from headway.cli.experiments import paradox, reproduce
 from headway.cli.network_import import import_app
 from headway.cli.simulate import scenarios_app, simulate
@@ -23,14 +23,9 @@ from headway.cli.view import view
 
 __all__ = ["app", "console", "main"]
 
-app = typer.Typer(
-    name="headway",
-    help="Mixed-autonomy traffic networks: simulate, assign, optimise and learn AV headways.",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-    cls=ErrorReportingGroup,
-)
+app = command_group(
+    "headway", "Mixed-autonomy traffic networks: simulate, assign, optimise and learn AV headways.",
+    cls=ErrorReportingGroup)
 app.command("simulate")(simulate)
 app.command("assign", help="Static user-equilibrium assignment of a TNTP network.")(assign)
 app.command("optimize")(optimize)

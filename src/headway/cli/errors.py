@@ -21,7 +21,7 @@ from headway.core.parse import load_scenario
 from headway.core.scenario import Scenario
 from headway.core.spec import ScenarioError
 
-__all__ = ["CliError", "ErrorReportingGroup", "fail", "load_or_fail"]
+__all__ = ["CliError", "ErrorReportingGroup", "command_group", "fail", "load_or_fail"]
 
 
 class CliError(typer.BadParameter):
@@ -85,3 +85,12 @@ def _tidy_help(command: Any) -> None:
             param.metavar = ""
     for sub in getattr(command, "commands", {}).values():
         _tidy_help(sub)
+
+
+def command_group(name: str | None, help: str, **settings: Any) -> typer.Typer:
+    """A typer command group with the house settings: no shell-completion commands and plain
+    tracebacks (errors reach the user as one ``error:`` line from :class:`ErrorReportingGroup`
+    at the top), help when called without a command unless ``settings`` say otherwise."""
+    settings.setdefault("no_args_is_help", True)
+    return typer.Typer(name=name, help=help, add_completion=False,
+                       pretty_exceptions_enable=False, **settings)

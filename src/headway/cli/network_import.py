@@ -15,19 +15,14 @@ from typing import Annotated
 
 import typer
 
-from headway.cli.errors import fail
+from headway.cli.errors import command_group, fail
 from headway.core.write import DEFAULT_INLINE_LIMIT
 from headway.networks import ImportOptions, ImportResult, write_scenario_dir
 
 __all__ = ["import_app"]
 
-import_app = typer.Typer(
-    name="import",
-    help="Convert TNTP or GMNS network files into a scenario folder (docs/networks.md).",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-)
+import_app = command_group(
+    "import", "Convert TNTP or GMNS network files into a scenario folder (docs/networks.md).")
 
 _OPTION_HELP = "Conversion option KEY=VALUE, repeatable; `headway import options` lists them."
 Out = Annotated[Path, typer.Option("--out", help="Folder to write (must not exist or be empty).")]

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from headway.cli.errors import fail, load_or_fail
+from headway.cli.errors import command_group, fail, load_or_fail
 from headway.control.evaluation import simulate_with_clipping
 from headway.core.builtins import builtin_descriptions, builtin_names, builtin_path
 from headway.core.dynamics import Rollout
@@ -26,10 +26,9 @@ from headway.viz.viewer import RunFolderError, read_run_folder, write_run_folder
 
 __all__ = ["scenarios_app", "simulate"]
 
-scenarios_app = typer.Typer(
-    help="List the built-in scenarios; `headway scenarios show NAME` prints one's TOML.",
-    invoke_without_command=True, no_args_is_help=False, add_completion=False,
-)
+scenarios_app = command_group(
+    None, "List the built-in scenarios; `headway scenarios show NAME` prints one's TOML.",
+    invoke_without_command=True, no_args_is_help=False)
 
 
 @scenarios_app.callback()

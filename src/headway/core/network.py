@@ -158,46 +158,57 @@ class Network:
     # ------------------------------------------------------------------------------ sizes
     @property
     def num_links(self) -> int:
+        """Links L [links]."""
         return len(self.link_ids)
 
     @property
     def num_nodes(self) -> int:
+        """Nodes [nodes]."""
         return len(self.node_ids)
 
     @property
     def num_cells(self) -> int:
+        """Cells K over all links [cells]."""
         return int(self.cell_link.shape[0])
 
     @property
     def num_destinations(self) -> int:
+        """Destination nodes of the demand [nodes]."""
         return int(self.dest_node.shape[0])
 
     @property
     def num_ods(self) -> int:
+        """OD pairs W [pairs]."""
         return len(self.od_names)
 
     @property
     def num_paths(self) -> int:
+        """Paths over all OD pairs [paths]."""
         return int(self.path_od.shape[0])
 
     @property
     def num_slots(self) -> int:
+        """State slots M, one per (cell, destination of its link) [slots]."""
         return int(self.slot_cell.shape[0])
 
     @property
     def num_entries(self) -> int:
+        """Origin entries E, one per (OD, first link of its paths) [entries]."""
         return int(self.entry_od.shape[0])
 
     @property
     def num_legs(self) -> int:
+        """Node model legs Λ = L + O: every link, then every origin leg (the entries feeding one first link) [legs]."""
         return self.num_links + int(self.oleg_link.shape[0])
 
     @property
     def num_turns(self) -> int:
+        """Turns T (node leg -> next link) over all nodes [turns]."""
         return int(self.turn_leg.shape[0])
 
     @property
     def num_turn_entries(self) -> int:
+        """Turn entries TE, one per link-destination entry and next link on its paths [entries]."""
         return int(self.te_ld.shape[0])
 
     @property

@@ -31,12 +31,7 @@ from headway.networks.build import (
     coordinate_unit,
     coordinates_m,
 )
-from headway.networks.options import (
-    FLOW_UNITS_VPS,
-    LENGTH_UNITS_M,
-    SPEED_UNITS_MPS,
-    ImportOptions,
-)
+from headway.networks.options import FLOW_UNITS_VPS, LENGTH_UNITS_M, SPEED_UNITS_MPS, ImportOptions
 
 __all__ = ["gmns_to_scenario"]
 

@@ -31,12 +31,7 @@ from headway.networks.build import (
     coordinate_unit,
     coordinates_m,
 )
-from headway.networks.options import (
-    FLOW_UNITS_VPS,
-    LENGTH_UNITS_M,
-    TIME_UNITS_S,
-    ImportOptions,
-)
+from headway.networks.options import FLOW_UNITS_VPS, LENGTH_UNITS_M, TIME_UNITS_S, ImportOptions
 
 __all__ = ["read_tntp_nodes", "tntp_length_unit", "tntp_time_unit", "tntp_to_scenario"]
 

@@ -71,9 +71,11 @@ class _LinearSchedule:
         return self.start * progress_remaining
 
 
+@dataclass(frozen=True)
 class _SB3Arguments:
     """What the hyper-parameter classes share: validation on construction, the SB3 keyword
-    arguments (fields named as SB3 names them), the environment steps per update."""
+    arguments (fields named as SB3 names them), the environment steps per update, and the
+    fields every algorithm has (SB3's defaults; a subclass overrides the ones it changes)."""
 
     POSITIVE: ClassVar[tuple[str, ...]]
     """Fields that must be positive numbers."""
@@ -83,9 +85,11 @@ class _SB3Arguments:
     """Fields that go to SB3's ``policy_kwargs``."""
     PER_UPDATE: ClassVar[str] = "train_freq"
     """The field that, times the number of environments, gives the steps per update."""
-    learning_rate: float
-    lr_schedule: Literal["constant", "linear"]
-    net_arch: tuple[int, ...]
+    learning_rate: float = 3e-4
+    lr_schedule: Literal["constant", "linear"] = "constant"
+    gamma: float = 0.99
+    net_arch: tuple[int, ...] = (64, 64)
+    """Hidden layer widths of the policy and value (or critic) networks [units]."""
 
     def __post_init__(self) -> None:
         _check_positive(self, *self.POSITIVE)
@@ -119,18 +123,13 @@ class _OnPolicyArguments(_SB3Arguments):
     PER_UPDATE: ClassVar[str] = "n_steps"
     POLICY: ClassVar[tuple[str, ...]] = ("net_arch", "log_std_init")
 
-    learning_rate: float = 3e-4
-    lr_schedule: Literal["constant", "linear"] = "constant"
     n_steps: int = 2048
     """Environment steps (decisions) per environment between two updates [steps]."""
-    gamma: float = 0.99
     gae_lambda: float = 0.95
     ent_coef: float = 0.0
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
     """Gradients are clipped to this global norm [-]."""
-    net_arch: tuple[int, ...] = (64, 64)
-    """Hidden layer widths of the policy and value networks [units]."""
     log_std_init: float = 0.0
 
 
@@ -168,8 +167,6 @@ class A2CHyperParams(_OnPolicyArguments):
 class _OffPolicyArguments(_SB3Arguments):
     """Arguments SB3's off-policy algorithms (SAC, TD3) share (SB3's ``OffPolicyAlgorithm``)."""
 
-    learning_rate: float = 3e-4
-    lr_schedule: Literal["constant", "linear"] = "constant"
     buffer_size: int = 1_000_000
     """Replay buffer capacity [transitions]."""
     learning_starts: int = 100
@@ -178,7 +175,6 @@ class _OffPolicyArguments(_SB3Arguments):
     """Transitions per gradient step."""
     tau: float = 0.005
     """Soft target-network update coefficient [-]."""
-    gamma: float = 0.99
     train_freq: int = 1
     """Environment steps per environment between two learning phases [steps]."""
     gradient_steps: int = 1

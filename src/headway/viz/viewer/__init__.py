@@ -5,35 +5,9 @@ same network side by side (``docs/viewer.md``). numpy and the standard library o
 only for a network without node coordinates, pyarrow only for ``links.parquet``.
 """
 
+from . import run_folder
 from .build import ViewerOptions, ViewerPage, build_viewer, write_viewer
-from .run_folder import (
-    CSV_MAX_ROWS,
-    LINK_COLUMNS,
-    NETWORK_COLUMNS,
-    LinkSeries,
-    NetworkSeries,
-    RunFolder,
-    RunFolderError,
-    check_same_network,
-    links_format_for,
-    read_run_folder,
-    write_run_folder,
-)
+from .run_folder import *  # noqa: F403  (the run-folder API is the viewer's too)
 
-__all__ = [
-    "CSV_MAX_ROWS",
-    "LINK_COLUMNS",
-    "NETWORK_COLUMNS",
-    "LinkSeries",
-    "NetworkSeries",
-    "RunFolder",
-    "RunFolderError",
-    "ViewerOptions",
-    "ViewerPage",
-    "build_viewer",
-    "check_same_network",
-    "links_format_for",
-    "read_run_folder",
-    "write_run_folder",
-    "write_viewer",
-]
+__all__ = ["ViewerOptions", "ViewerPage", "build_viewer", "write_viewer"]
+__all__ += run_folder.__all__
