@@ -415,3 +415,26 @@ def test_learned_controller_matches_the_env(tmp_path: Path) -> None:
     # A model for another scenario is refused.
     with pytest.raises(ValueError, match="observations"):
         controller_from_spec(str(tmp_path / "model.zip"), load_scenario("braess-paper"))
+
+
+def test_constant_controllers_run_open_loop_with_the_step_by_step_result() -> None:
+    """simulate() runs a constant controller as one open-loop schedule: bit for bit the rollout
+    that calls it at every step, and its clipping is still reported for the whole horizon."""
+    import headway
+    from headway.control.clipping import ClipMonitor
+    from headway.control.controllers import ConstantController, MinimumController
+    from headway.control.evaluation import simulate
+    from headway.core.dynamics import rollout
+
+    p = headway.make_params(headway.load_scenario("braess-highway"))
+    for ctrl in (MinimumController(), ConstantController({"0": 5.0})):
+        fast = simulate(ctrl, p, batch_size=2)
+        ctrl.reset(p, 2)
+        slow = rollout(p, ctrl.headway_m, state=headway.initial_state(p, 2))
+        for field in ("ttt_veh_s", "cell_av_veh", "path_share", "link_stuck_s", "headway_m"):
+            assert np.array_equal(getattr(fast, field), getattr(slow, field)), field
+    monitor = ClipMonitor(ConstantController({"0": 5.0}))
+    simulate(monitor, p)
+    report = monitor.report()
+    assert report.links_clipped == ("0",)
+    assert report.steps_clipped == report.steps == p.horizon_steps

@@ -127,6 +127,16 @@ class ClipMonitor:
         self._steps = 0
         self._first: np.ndarray | None = None
         self._constant = True
+        self._horizon_steps = params.horizon_steps
+
+    def constant_headway_m(self) -> np.ndarray | None:
+        """The wrapped controller's constant headways (``constant_headway_m``), recorded as held
+        for the whole horizon; None if it has none (then it runs step by step)."""
+        constant = getattr(self.controller, "constant_headway_m", None)
+        headway = constant() if constant is not None else None
+        if headway is not None:
+            self._record(np.asarray(headway, dtype=float), self._horizon_steps)
+        return headway
 
     def headway_m(self, state: State, step: int) -> np.ndarray:
         headway = self.controller.headway_m(state, step)

@@ -87,6 +87,12 @@ class BaseController:
     def __call__(self, state: State, step: int) -> np.ndarray:
         return self.headway_m(state, step)
 
+    def constant_headway_m(self) -> np.ndarray | None:
+        """The (B, L) headways [m] this controller returns at every step whatever the state
+        (after :meth:`reset`), or None when they depend on the state or the step. A constant
+        controller then runs as one open-loop schedule (a few kernel calls, not one per step)."""
+        return None
+
     def _params(self) -> Params:
         p = getattr(self, "params_", None)
         if p is None:
@@ -115,6 +121,10 @@ class _FixedRowController(BaseController):
     def headway_m(self, state: State, step: int) -> np.ndarray:
         self._params()
         return self._tile(self.row_m_, state.batch_size)
+
+    def constant_headway_m(self) -> np.ndarray | None:
+        self._params()
+        return self._tile(self.row_m_, self.batch_size_)
 
 
 class UniformController(_FixedRowController):

@@ -93,11 +93,18 @@ def simulate(controller: Controller, scenario_or_params: Scenario | Params,
              batch_size: int = 1, record_cells: bool = True,
              progress: ProgressCallback | None = None) -> Rollout:
     """Reset ``controller`` and simulate the scenario's horizon with it as the feedback callable
-    (``progress``: :func:`headway.core.dynamics.rollout`)."""
+    (``progress``: :func:`headway.core.dynamics.rollout`). A controller whose headways are
+    constant (``constant_headway_m``) runs as the same open-loop schedule instead: the same
+    result, without one kernel call per step."""
     p = as_params(scenario_or_params)
     controller.reset(p, batch_size)
-    return rollout(p, controller, state=initial_state(p, batch_size), record_cells=record_cells,
-                   progress=progress)
+    state = initial_state(p, batch_size)
+    constant = getattr(controller, "constant_headway_m", None)
+    headway = constant() if constant is not None else None
+    if headway is not None:
+        schedule = np.broadcast_to(headway, (p.horizon_steps, *np.shape(headway)))
+        return rollout(p, schedule, state=state, record_cells=record_cells, progress=progress)
+    return rollout(p, controller, state=state, record_cells=record_cells, progress=progress)
 
 
 def simulate_with_clipping(controller: Controller, scenario_or_params: Scenario | Params,

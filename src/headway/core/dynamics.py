@@ -96,6 +96,21 @@ def _headway_batch(headway_m: np.ndarray, batch: int, links: int) -> np.ndarray:
     return np.ascontiguousarray(headway)[None]
 
 
+#: What a chunk's state is replaced by once taken (see ``_take_state``).
+_NO_STATE = State(np.empty((0, 2, 0)), np.empty((0, 2, 0)), np.empty((0, 2, 0)),
+                  np.empty((0, 2, 0)), np.empty((0, 0)), np.empty(0, dtype=np.int64), np.empty(0))
+#: What a joined chunk's array is replaced by (see ``rollout``).
+_DROPPED = np.empty(0)
+
+
+def _take_state(run: _KernelRun) -> State:
+    """The run's final state, no longer held by the run: a rollout keeps its chunks' series
+    until it joins them, not every chunk's state (one per step under feedback control, 1.5 MB
+    each on Chicago-Sketch)."""
+    state, run.state = run.state, _NO_STATE
+    return state
+
+
 @dataclass(slots=True, eq=False)
 class _KernelRun:
     """What one kernel call produced; arrays are batch-last as the kernel wrote them."""
@@ -339,7 +354,7 @@ def rollout(
         for k in range(T):
             head = _headway_batch(headway_schedule(state, k), state.batch_size, L)
             runs.append(_run_kernel(state, head, p, 1, True, record_cells))
-            state = runs[-1].state
+            state = _take_state(runs[-1])
             if progress is not None and ((k + 1) % chunk == 0 or k + 1 == T):
                 progress(k + 1, T)
     else:
@@ -347,12 +362,16 @@ def rollout(
             n = min(chunk, T - lo)
             part = np.ascontiguousarray(sched[lo:lo + n])
             runs.append(_run_kernel(state, part, p, n, True, record_cells))
-            state = runs[-1].state
+            state = _take_state(runs[-1])
             if progress is not None:
                 progress(lo + n, T)
 
     def series(field: str) -> np.ndarray:
+        # Each chunk's array is dropped once joined, so a recorded run of a big network (path
+        # shares of Chicago-Sketch: 1 GiB) is held about once, not twice.
         parts = [getattr(r, field) for r in runs]
+        for r in runs:
+            setattr(r, field, _DROPPED)
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
     metrics, applied = series("metrics"), series("headway_applied")  # (T, 6, B), (T, L, B)
@@ -366,7 +385,8 @@ def rollout(
         cells["link_vehicles"] = link_out[:, :2].transpose(0, 3, 1, 2)
         cells["link_stuck_s"] = link_out[:, kn.K_STUCK].transpose(0, 2, 1)
         cells["path_latency_s"] = series("path_lat").transpose(0, 2, 1)
-        path_share = np.exp(series("ls_trace")).transpose(0, 3, 1, 2)
+        log_share = series("ls_trace")
+        path_share = np.exp(log_share, out=log_share).transpose(0, 3, 1, 2)
     else:
         empty = np.zeros((T, B, 0))
         cells = {name: empty for name in (*_CELL_FIELDS, "link_stuck_s", "path_latency_s")}

@@ -30,14 +30,13 @@ enumerator is independent of it (:class:`headway.core.paths.PathTable`). All arr
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from headway.core.paths import PathTable
 from headway.core.scenario import Scenario
-from headway.core.spec import LinkSpec, ScenarioError
+from headway.core.spec import ScenarioError
 
 IntArray = np.ndarray
 FloatArray = np.ndarray
@@ -244,12 +243,10 @@ class Network:
         """
         L, W, P = len(s.links), len(s.demand), paths.num_paths
         nidx = {n.id: i for i, n in enumerate(s.nodes)}
-        N = len(nidx)
         link_from = np.array([nidx[lk.from_node] for lk in s.links], dtype=np.int64)
         link_to = np.array([nidx[lk.to_node] for lk in s.links], dtype=np.int64)
         link_cells = np.array([lk.cells for lk in s.links], dtype=np.int64)
         link_first_cell = _starts(link_cells)
-        K = int(link_first_cell[-1])
         cell_link = np.repeat(np.arange(L, dtype=np.int64), link_cells)
         length = np.array([lk.length_m for lk in s.links], dtype=float)
 
@@ -265,168 +262,159 @@ class Network:
         path_len = np.diff(path_link_start)
         _check_paths(s, path_od, path_len, path_links, path_link_start, link_from, link_to,
                      od_origin, od_dest_node)
-        od_path_start = _starts(np.bincount(path_od, minlength=W))
 
         # Path-link incidences.
-        inc_path = np.repeat(np.arange(P, dtype=np.int64), path_len)
-        inc_link = path_links
-        inc_dest = od_dest[path_od][inc_path]
-        inc_last = np.zeros(inc_link.shape[0], dtype=bool)
-        inc_last[path_link_start[1:] - 1] = True
-        inc_first = np.zeros(inc_link.shape[0], dtype=bool)
-        inc_first[path_link_start[:-1]] = True
+        inc = _Incidences(
+            path=np.repeat(np.arange(P, dtype=np.int64), path_len), link=path_links,
+            last=np.zeros(path_links.shape[0], dtype=bool),
+            first=np.zeros(path_links.shape[0], dtype=bool), ld=np.empty(0, dtype=np.int64))
+        inc.last[path_link_start[1:] - 1] = True
+        inc.first[path_link_start[:-1]] = True
 
         # Link-destination entries, sorted by link then destination.
-        ld_key, inc_ld = np.unique(inc_link * R + inc_dest, return_inverse=True)
-        inc_ld = inc_ld.astype(np.int64)
+        ld_key, inc_ld = np.unique(inc.link * R + od_dest[path_od][inc.path], return_inverse=True)
+        inc.ld = inc_ld.astype(np.int64)
         ld_link, ld_dest = ld_key // R, ld_key % R
-        link_nd = np.bincount(ld_link, minlength=L)
-        link_ld_start = _starts(link_nd)
         ld_exits = link_to[ld_link] == dest_node[ld_dest]
-        if np.any(ld_exits[inc_ld] & ~inc_last):
-            p = int(inc_path[np.flatnonzero(ld_exits[inc_ld] & ~inc_last)[0]])
-            w = int(path_od[p])
-            raise ScenarioError(
-                s.source, f"demand[{w}].paths",
-                f"path {'-'.join(s.links[i].id for i in path_links[path_link_start[p]:path_link_start[p + 1]])}"
-                " passes through its destination before its end",
-            )
+        if np.any(ld_exits[inc.ld] & ~inc.last):
+            p = int(inc.path[np.flatnonzero(ld_exits[inc.ld] & ~inc.last)[0]])
+            ids = "-".join(s.links[i].id for i in path_links[path_link_start[p]:path_link_start[p + 1]])
+            raise ScenarioError(s.source, f"demand[{int(path_od[p])}].paths",
+                                f"path {ids} passes through its destination before its end")
 
-        # Slots: per link, cell-major then destination.
-        link_slot_start = _starts(link_cells * link_nd)
-        M = int(link_slot_start[-1])
-        slot_link = np.repeat(np.arange(L, dtype=np.int64), link_cells * link_nd)
-        local = np.arange(M, dtype=np.int64) - link_slot_start[slot_link]
-        nd_of_slot = link_nd[slot_link]
-        slot_cell = link_first_cell[slot_link] + local // np.maximum(nd_of_slot, 1)
-        slot_ld = link_ld_start[slot_link] + local % np.maximum(nd_of_slot, 1)
-        cell_slot_start = _starts(np.bincount(slot_cell, minlength=K))
-        ld_first_slot = link_slot_start[ld_link] + (np.arange(ld_key.shape[0]) - link_ld_start[ld_link])
-        ld_last_slot = ld_first_slot + (link_cells[ld_link] - 1) * link_nd[ld_link]
-
-        # Turn entries (g, next link) from consecutive incidences.
-        nxt = np.flatnonzero(~inc_last)
-        te_key_inc = inc_ld[nxt] * L + inc_link[nxt + 1]
-        te_key, path_te = np.unique(te_key_inc, return_inverse=True)
-        path_te = path_te.astype(np.int64)
-        te_ld = te_key // L
-        te_next = te_key % L
-        ld_te_start = _starts(np.bincount(te_ld, minlength=ld_key.shape[0]))
-        te_dst_ld = np.empty(te_key.shape[0], dtype=np.int64)
-        te_dst_ld[path_te] = inc_ld[nxt + 1]
-        te_src_slot = ld_last_slot[te_ld]
-        te_dst_slot = ld_first_slot[te_dst_ld]
-        path_te_start = _starts(path_len - 1)
-
-        # Origin entries (first link j, OD w), grouped into origin legs by j.
-        first = np.flatnonzero(inc_first)
-        entry_key, path_entry = np.unique(inc_link[first] * W + path_od, return_inverse=True)
-        path_entry = path_entry.astype(np.int64)
-        entry_link, entry_od = entry_key // W, entry_key % W
-        entry_ld = np.empty(entry_key.shape[0], dtype=np.int64)
-        entry_ld[path_entry] = inc_ld[first]
-        entry_slot = ld_first_slot[entry_ld]
-        oleg_link, entry_oleg = np.unique(entry_link, return_inverse=True)
-        n_olegs = oleg_link.shape[0]
-        oleg_entry_start = _starts(np.bincount(entry_oleg, minlength=n_olegs))
-
-        # Node legs: used links (at their head node) and origin legs (at their tail node).
-        used = link_nd > 0
-        legs = np.concatenate([np.flatnonzero(used), L + np.arange(n_olegs, dtype=np.int64)])
-        leg_node_all = np.concatenate([link_to, link_from[oleg_link]])
-        order = np.argsort(leg_node_all[legs], kind="stable")
-        node_legs = legs[order]
-        node_leg_start = _starts(np.bincount(leg_node_all[node_legs], minlength=N))
-        leg_local = np.full(L + n_olegs, -1, dtype=np.int64)
-        leg_local[node_legs] = np.arange(node_legs.shape[0]) - node_leg_start[
-            leg_node_all[node_legs]]
-        outs = np.flatnonzero(used)
-        outs = outs[np.argsort(link_from[outs], kind="stable")]
-        node_out_start = _starts(np.bincount(link_from[outs], minlength=N))
-        out_local = np.full(L, -1, dtype=np.int64)
-        out_local[outs] = np.arange(outs.shape[0]) - node_out_start[link_from[outs]]
-
-        # Turns: link turns (l -> j) from the turn entries, then origin-leg turns; by node.
-        link_turn_key, te_turn_link = np.unique(ld_link[te_ld] * L + te_next, return_inverse=True)
-        t_leg = np.concatenate([link_turn_key // L, L + np.arange(n_olegs, dtype=np.int64)])
-        t_link = np.concatenate([link_turn_key % L, oleg_link])
-        t_order = np.lexsort((out_local[t_link], leg_local[t_leg], link_from[t_link]))
-        rank = np.empty_like(t_order)
-        rank[t_order] = np.arange(t_order.shape[0])
-        turn_leg, turn_link = t_leg[t_order], t_link[t_order]
-        node_turn_start = _starts(np.bincount(link_from[turn_link], minlength=N))
-        feeders = np.bincount(turn_link, minlength=L)  # legs feeding each link
-        node_merges = np.zeros(N, dtype=bool)
-        node_merges[link_from[feeders > 1]] = True
-        te_turn = rank[te_turn_link]
-
-        default_share = _default_av_share(s, inc_link, path_od[inc_path], L, cell_link)
-
-        def lk_arr(f: Callable[[LinkSpec], float]) -> np.ndarray:
-            return np.array([f(lk) for lk in s.links], dtype=float)
-
-        ro = readonly_array
+        arrays: dict[str, np.ndarray] = {
+            name: np.array([getattr(lk, attr) for lk in s.links], dtype=float)
+            for name, attr in _LINK_FIELDS.items()}
+        arrays.update(
+            link_length_m=length, link_cells=link_cells, link_from=link_from, link_to=link_to,
+            link_first_cell=link_first_cell, cell_link=cell_link,
+            cell_length_m=length[cell_link] / link_cells[cell_link],
+            link_controllable=np.array([lk.controllable for lk in s.links], dtype=bool),
+            cell_default_av_share=_default_av_share(s, inc.link, path_od[inc.path], L, cell_link),
+            dest_node=dest_node.astype(np.int64), od_origin=od_origin, od_dest=od_dest,
+            od_path_start=_starts(np.bincount(path_od, minlength=W)),
+            ld_link=ld_link, ld_dest=ld_dest, ld_exits=ld_exits,
+            path_od=path_od, path_link_start=path_link_start, path_links=path_links,
+            path_te_start=_starts(path_len - 1))
+        _add_slot_and_entry_tables(arrays, inc, W)
+        _add_node_tables(arrays, len(nidx))
         return cls(
             link_ids=tuple(lk.id for lk in s.links),
             node_ids=tuple(n.id for n in s.nodes),
             od_names=tuple(f"{d.origin}->{d.destination}" for d in s.demand),
-            link_length_m=ro(length),
-            link_lanes=ro(lk_arr(lambda lk: lk.lanes)),
-            link_free_flow_speed_mps=ro(lk_arr(lambda lk: lk.free_flow_speed_mps)),
-            link_jam_density_vpm=ro(lk_arr(lambda lk: lk.jam_density_vpm)),
-            link_human_headway_m=ro(lk_arr(lambda lk: lk.human_headway_m)),
-            link_av_headway_min_m=ro(lk_arr(lambda lk: lk.av_headway_min_m)),
-            link_av_headway_max_m=ro(lk_arr(lambda lk: lk.av_headway_max_m)),
-            link_controllable=ro(np.array([lk.controllable for lk in s.links], dtype=bool)),
-            link_cells=ro(link_cells),
-            link_from=ro(link_from),
-            link_to=ro(link_to),
-            link_first_cell=ro(link_first_cell),
-            link_ld_start=ro(link_ld_start),
-            link_slot_start=ro(link_slot_start),
-            cell_link=ro(cell_link),
-            cell_length_m=ro(length[cell_link] / link_cells[cell_link]),
-            cell_slot_start=ro(cell_slot_start),
-            cell_default_av_share=ro(default_share),
-            dest_node=ro(dest_node.astype(np.int64)),
-            od_origin=ro(od_origin),
-            od_dest=ro(od_dest),
-            od_path_start=ro(od_path_start),
-            ld_link=ro(ld_link),
-            ld_dest=ro(ld_dest),
-            ld_exits=ro(ld_exits),
-            ld_first_slot=ro(ld_first_slot),
-            ld_last_slot=ro(ld_last_slot),
-            ld_te_start=ro(ld_te_start),
-            slot_cell=ro(slot_cell),
-            slot_ld=ro(slot_ld),
-            entry_od=ro(entry_od),
-            entry_link=ro(entry_link),
-            entry_slot=ro(entry_slot),
-            oleg_link=ro(oleg_link),
-            oleg_entry_start=ro(oleg_entry_start),
-            turn_leg=ro(turn_leg),
-            turn_link=ro(turn_link),
-            turn_in_local=ro(leg_local[turn_leg]),
-            turn_out_local=ro(out_local[turn_link]),
-            te_ld=ro(te_ld),
-            te_turn=ro(te_turn),
-            te_src_slot=ro(te_src_slot),
-            te_dst_slot=ro(te_dst_slot),
-            node_leg_start=ro(node_leg_start),
-            node_legs=ro(node_legs),
-            node_out_start=ro(node_out_start),
-            node_out_links=ro(outs),
-            node_turn_start=ro(node_turn_start),
-            node_out_cell=ro(link_first_cell[outs]),
-            node_merges=ro(node_merges),
-            path_od=ro(path_od),
-            path_entry=ro(path_entry),
-            path_link_start=ro(path_link_start),
-            path_links=ro(path_links),
-            path_te_start=ro(path_te_start),
-            path_te=ro(path_te),
+            **{name: readonly_array(v) for name, v in arrays.items()},
         )
+
+
+#: Network fields copied from every link's spec, by the LinkSpec attribute.
+_LINK_FIELDS = {
+    "link_lanes": "lanes", "link_free_flow_speed_mps": "free_flow_speed_mps",
+    "link_jam_density_vpm": "jam_density_vpm", "link_human_headway_m": "human_headway_m",
+    "link_av_headway_min_m": "av_headway_min_m", "link_av_headway_max_m": "av_headway_max_m",
+}
+
+
+@dataclass
+class _Incidences:
+    """Path-link incidences of :meth:`Network.build`, in path order: the path, the link, whether
+    it is the path's first or last link, and its link-destination entry."""
+
+    path: IntArray
+    link: IntArray
+    last: np.ndarray
+    first: np.ndarray
+    ld: IntArray
+
+
+def _add_slot_and_entry_tables(
+    a: dict[str, np.ndarray], inc: _Incidences, W: int
+) -> None:
+    """Slots, turn entries and origin entries of :meth:`Network.build` into ``a``."""
+    L, K = a["link_cells"].shape[0], int(a["link_first_cell"][-1])
+    link_cells, ld_link = a["link_cells"], a["ld_link"]
+    link_nd = np.bincount(ld_link, minlength=L)
+    link_ld_start = _starts(link_nd)
+
+    # Slots: per link, cell-major then destination.
+    link_slot_start = _starts(link_cells * link_nd)
+    M = int(link_slot_start[-1])
+    slot_link = np.repeat(np.arange(L, dtype=np.int64), link_cells * link_nd)
+    local = np.arange(M, dtype=np.int64) - link_slot_start[slot_link]
+    nd_of_slot = np.maximum(link_nd[slot_link], 1)
+    slot_cell = a["link_first_cell"][slot_link] + local // nd_of_slot
+    ld_first_slot = link_slot_start[ld_link] + (np.arange(ld_link.shape[0]) - link_ld_start[ld_link])
+    ld_last_slot = ld_first_slot + (link_cells[ld_link] - 1) * link_nd[ld_link]
+
+    # Turn entries (g, next link) from consecutive incidences.
+    nxt = np.flatnonzero(~inc.last)
+    te_key, path_te = np.unique(inc.ld[nxt] * L + inc.link[nxt + 1], return_inverse=True)
+    path_te = path_te.astype(np.int64)
+    te_ld = te_key // L
+    te_dst_ld = np.empty(te_key.shape[0], dtype=np.int64)
+    te_dst_ld[path_te] = inc.ld[nxt + 1]
+
+    # Origin entries (first link j, OD w), grouped into origin legs by j.
+    first = np.flatnonzero(inc.first)
+    entry_key, path_entry = np.unique(inc.link[first] * W + a["path_od"], return_inverse=True)
+    path_entry = path_entry.astype(np.int64)
+    entry_link = entry_key // W
+    entry_ld = np.empty(entry_key.shape[0], dtype=np.int64)
+    entry_ld[path_entry] = inc.ld[first]
+    oleg_link, entry_oleg = np.unique(entry_link, return_inverse=True)
+    a.update(
+        link_ld_start=link_ld_start, link_slot_start=link_slot_start,
+        cell_slot_start=_starts(np.bincount(slot_cell, minlength=K)),
+        slot_cell=slot_cell, slot_ld=link_ld_start[slot_link] + local % nd_of_slot,
+        ld_first_slot=ld_first_slot, ld_last_slot=ld_last_slot,
+        ld_te_start=_starts(np.bincount(te_ld, minlength=ld_link.shape[0])),
+        te_ld=te_ld, te_next=te_key % L, te_src_slot=ld_last_slot[te_ld],
+        te_dst_slot=ld_first_slot[te_dst_ld], path_te=path_te,
+        entry_od=entry_key % W, entry_link=entry_link, entry_slot=ld_first_slot[entry_ld],
+        path_entry=path_entry, oleg_link=oleg_link,
+        oleg_entry_start=_starts(np.bincount(entry_oleg, minlength=oleg_link.shape[0])),
+        link_nd=link_nd)
+
+
+def _add_node_tables(a: dict[str, np.ndarray], N: int) -> None:
+    """Node legs, outgoing links and turns of :meth:`Network.build` into ``a`` (it removes the
+    working arrays ``te_next`` and ``link_nd`` that are no Network fields)."""
+    link_from, link_to, oleg_link = a["link_from"], a["link_to"], a["oleg_link"]
+    L, n_olegs = link_from.shape[0], oleg_link.shape[0]
+    te_next, link_nd = a.pop("te_next"), a.pop("link_nd")
+
+    # Node legs: used links (at their head node) and origin legs (at their tail node).
+    used = link_nd > 0
+    legs = np.concatenate([np.flatnonzero(used), L + np.arange(n_olegs, dtype=np.int64)])
+    leg_node_all = np.concatenate([link_to, link_from[oleg_link]])
+    node_legs = legs[np.argsort(leg_node_all[legs], kind="stable")]
+    node_leg_start = _starts(np.bincount(leg_node_all[node_legs], minlength=N))
+    leg_local = np.full(L + n_olegs, -1, dtype=np.int64)
+    leg_local[node_legs] = np.arange(node_legs.shape[0]) - node_leg_start[
+        leg_node_all[node_legs]]
+    outs = np.flatnonzero(used)
+    outs = outs[np.argsort(link_from[outs], kind="stable")]
+    node_out_start = _starts(np.bincount(link_from[outs], minlength=N))
+    out_local = np.full(L, -1, dtype=np.int64)
+    out_local[outs] = np.arange(outs.shape[0]) - node_out_start[link_from[outs]]
+
+    # Turns: link turns (l -> j) from the turn entries, then origin-leg turns; by node.
+    link_turn_key, te_turn_link = np.unique(a["ld_link"][a["te_ld"]] * L + te_next,
+                                            return_inverse=True)
+    t_leg = np.concatenate([link_turn_key // L, L + np.arange(n_olegs, dtype=np.int64)])
+    t_link = np.concatenate([link_turn_key % L, oleg_link])
+    t_order = np.lexsort((out_local[t_link], leg_local[t_leg], link_from[t_link]))
+    rank = np.empty_like(t_order)
+    rank[t_order] = np.arange(t_order.shape[0])
+    turn_leg, turn_link = t_leg[t_order], t_link[t_order]
+    feeders = np.bincount(turn_link, minlength=L)  # legs feeding each link
+    node_merges = np.zeros(N, dtype=bool)
+    node_merges[link_from[feeders > 1]] = True
+    a.update(
+        turn_leg=turn_leg, turn_link=turn_link, turn_in_local=leg_local[turn_leg],
+        turn_out_local=out_local[turn_link], te_turn=rank[te_turn_link],
+        node_leg_start=node_leg_start, node_legs=node_legs, node_out_start=node_out_start,
+        node_out_links=outs, node_turn_start=_starts(np.bincount(link_from[turn_link], minlength=N)),
+        node_out_cell=a["link_first_cell"][outs], node_merges=node_merges)
 
 
 def _check_paths(
