@@ -154,6 +154,18 @@ PLAY_JS = """async (ms) => {
 }"""
 
 
+def print_browser(html_path: Path, repeat: int, play_s: float) -> None:
+    """Open ``html_path`` ``repeat`` times cold, play it, and print the figures."""
+    b = measure_browser(html_path, repeat, play_s)
+    print(f"open (navigation -> first frame drawn), median of {repeat} cold loads "
+          f"{b['open_s_median']:.2f} s (max {b['open_s_max']:.2f} s; page clock "
+          f"{b['ready_perf_s_median']:.2f} s)")
+    print(f"playing: {b['fps']:.1f} frames/s drawn over {play_s:g} s ({b['frames']} frames), "
+          f"draw {b['mean_ms']:.1f} ms mean, {b['max_ms']:.1f} ms max")
+    print(f"one frame drawn and rastered (pixels read back), mean of 200: {b['raster_ms']:.1f} ms "
+          f"(= {1000 / b['raster_ms']:.0f} frames/s at most)")
+
+
 def run_benchmark(args: argparse.Namespace, work: Path) -> None:
     sc = chicago_scenario()
     t_write = t_read = 0.0
@@ -181,14 +193,7 @@ def run_benchmark(args: argparse.Namespace, work: Path) -> None:
     print(f"read run folder(s)           {t_read:7.2f} s")
     print(f"build page                   {t_build:7.2f} s")
     print(f"page size                    {size / 1e6:7.2f} MB  ({html_path})")
-    b = measure_browser(html_path, args.repeat, args.play_s)
-    print(f"open (navigation -> first frame drawn), median of {args.repeat} cold loads "
-          f"{b['open_s_median']:.2f} s (max {b['open_s_max']:.2f} s; page clock "
-          f"{b['ready_perf_s_median']:.2f} s)")
-    print(f"playing: {b['fps']:.1f} frames/s drawn over {args.play_s:g} s ({b['frames']} frames), "
-          f"draw {b['mean_ms']:.1f} ms mean, {b['max_ms']:.1f} ms max")
-    print(f"one frame drawn and rastered (pixels read back), mean of 200: {b['raster_ms']:.1f} ms "
-          f"(= {1000 / b['raster_ms']:.0f} frames/s at most)")
+    print_browser(html_path, args.repeat, args.play_s)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -199,8 +204,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=3, help="cold page loads to time")
     ap.add_argument("--play-s", type=float, default=5.0, help="seconds of playback to time")
     ap.add_argument("--keep", type=Path, default=None, help="keep the run folder and page here")
+    ap.add_argument("--page", type=Path, default=None,
+                    help="time this existing page (e.g. a real run's view.html) instead")
     args = ap.parse_args(argv)
 
+    if args.page is not None:
+        print(f"page {args.page}: {args.page.stat().st_size / 1e6:.2f} MB")
+        print_browser(args.page.resolve(), args.repeat, args.play_s)
+        return 0
     if args.keep is not None:
         run_benchmark(args, args.keep)
     else:
