@@ -11,11 +11,13 @@ with :func:`execute`, then writes the report from the per-run JSON files
   (:class:`headway.control.optimize.ConstantOptimizer`);
 - ``cmaes``: the best open-loop schedule (:class:`headway.control.optimize.ScheduleOptimizer`);
 - ``best_global``: the best single headway for all controllable links
-  (:class:`headway.control.best_global.GlobalHeadwayOptimizer`);
+  (:class:`headway.control.best_global.GlobalHeadwayOptimizer`, settings ``grid_points`` and
+  ``refinements``, default its own);
 - ``feedback``: the per-link feedback rule (:class:`headway.control.controllers.FeedbackController`,
   settings ``gain`` and ``threshold``, default the tuned ones);
 - ``train``: a PPO policy (:func:`headway.rl.run.train`), evaluated deterministically on the
-  nominal scenario; one run per seed;
+  nominal scenario; one run per seed; settings that name a
+  :class:`headway.rl.presets.PPOHyperParams` field replace the preset's value;
 - ``train_shared``: the same with one policy shared by every link's agent (``--policy shared``).
 
 Scenario variants (mu, alpha) are written as TOML files under ``DIR/scenarios`` so that every
