@@ -298,3 +298,22 @@ def test_tensorboard_logs_are_optional(tmp_path: Path) -> None:
     assert events, "no TensorBoard event file written"
     train_run(_tiny_ppo(timesteps=64), tmp_path / "plain", progress=False)
     assert not (tmp_path / "plain" / "tensorboard").exists()
+
+
+def test_shared_policy_defaults_batch_several_episodes_and_count_rows() -> None:
+    """A shared run defaults to at least SHARED_MIN_EPISODES episodes and SHARED_N_STEPS steps
+    per row (fast PPO); the minibatch is clamped against rows (episodes x agents), not
+    episodes."""
+    from headway.rl.config import SHARED_MIN_EPISODES, SHARED_N_STEPS
+
+    for name, agents in (("braess-paper", 5), ("siouxfalls", 76)):
+        cfg = TrainConfig.create(name, policy="shared")
+        assert cfg.training.n_envs == max(SHARED_MIN_EPISODES, -(-32 // agents)), name
+        assert cfg.training.params.n_steps == SHARED_N_STEPS
+    # 2 episodes x 5 agents x 32 steps = 320 rows per rollout: the preset's 256 fits.
+    two = TrainConfig.create("braess-paper", policy="shared", n_envs=2)
+    assert two.training.params.batch_size == preset("ppo", "fast").params.batch_size
+    # A central run with 2 environments: 2 x 64 = 128 rows, so the minibatch is clamped.
+    assert TrainConfig.create("braess-paper", n_envs=2).training.params.batch_size == 128
+    assert TrainConfig.create("braess-paper", "ppo", "paper", policy="shared").training.params \
+        .n_steps == preset("ppo", "paper").params.n_steps

@@ -50,7 +50,7 @@ _HELP = {
     "--timesteps": "Total environment steps (decisions) \\[default: the preset's: fast 300000 "
                    "for PPO, paper 4000000].",
     "--n-envs": "Batched environments (episodes) \\[default: preset's, fast 32; shared: "
-                "ceil(32 / agents)].",
+                "max(4, ceil(32 / agents))].",
     "--policy": "central (one MLP over the network) | shared (one network for every link's "
                 "agent; runs on other networks) \\[default: central].",
     "--seed": "Random seed \\[default: 0].",

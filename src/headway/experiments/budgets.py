@@ -140,7 +140,7 @@ BUDGETS: dict[str, Budget] = {
         # stops at 17% of the CMA-ES improvement; 100k reach 88% there and >= 99% on the other
         # two (benchmarks/tune_training.py, docs/benchmarks.md), so Table 1 trains longer and
         # keeps the best of an evaluation every 2000 decisions; the sweeps stay at 30k, 3 seeds.
-        network=NetworkBudget(seeds=2, timesteps=60_000, constant_budget=30),
+        network=NetworkBudget(seeds=2, timesteps=200_000, constant_budget=30),
         notes=("minutes-scale: 100k decisions per Table 1 training run (200k on braess8-paper) "
                "and 30k per sweep run, where the paper trains 4M time steps (Training details)"),
     ),

@@ -20,14 +20,24 @@ __all__ = ["POLICY_KINDS", "TrainConfig", "load_run_config", "shared_episodes"]
 POLICY_KINDS: tuple[str, ...] = ("central", "shared")
 #: Keys of ``config.json`` derived from the others (written by the run, not read back).
 _DERIVED_KEYS = ("observation_size",)
+#: Shared policy defaults: at least this many episodes per batch, and this many PPO steps per
+#: row between updates. On siouxfalls (76 agents) one episode x 64 steps reached 59% of the
+#: best constant headway's improvement in 300k decisions, 4 episodes x 32 steps 98%, in a
+#: seventh of the wall time (docs/control.md, "Network-scale targets").
+SHARED_MIN_EPISODES = 4
+SHARED_N_STEPS = 32
+
+
+def _agents(scenario: str, env: EnvConfig) -> int:
+    """Controlled links of ``scenario``: the rows one episode gives a shared policy."""
+    params = make_params(resolve_scenario(scenario))
+    return int(controlled_indices(params.network, env).size)
 
 
 def shared_episodes(scenario: str, env: EnvConfig, rows: int) -> int:
     """Episodes of a shared-policy batch whose agents give about ``rows`` rows:
-    ``ceil(rows / agents)``, at least 1."""
-    params = make_params(resolve_scenario(scenario))
-    agents = int(controlled_indices(params.network, env).size)
-    return max(1, -(-int(rows) // agents))
+    ``ceil(rows / agents)``, at least :data:`SHARED_MIN_EPISODES`."""
+    return max(SHARED_MIN_EPISODES, -(-int(rows) // _agents(scenario, env)))
 
 
 @dataclass(frozen=True)
@@ -110,18 +120,25 @@ class TrainConfig:
         """A config from a preset, with ``timesteps``, ``n_envs`` and the learning-rate
         schedule defaulting to the preset's. For ``policy="shared"`` the default ``n_envs`` is
         the number of episodes whose agents give about the preset's number of rows
-        (:func:`shared_episodes`: ceil(preset n_envs / agents))."""
+        (:func:`shared_episodes`: ceil(preset n_envs / agents), at least
+        :data:`SHARED_MIN_EPISODES`), and a ``fast`` PPO run takes :data:`SHARED_N_STEPS`
+        steps per row between updates."""
         tp = preset(algo, hp)
         if policy == "shared" and n_envs is None:
             n_envs = shared_episodes(scenario, kwargs.get("env", EnvConfig()), tp.n_envs)
+        if policy == "shared" and hp == "fast" and isinstance(tp.params, PPOHyperParams):
+            tp = replace(tp, params=replace(tp.params, n_steps=SHARED_N_STEPS))
         if lr_schedule is not None:
             tp = replace(tp, params=replace(tp.params, lr_schedule=lr_schedule))
         if n_envs is not None:
             tp = replace(tp, n_envs=int(n_envs))
             p = tp.params
-            if isinstance(p, PPOHyperParams) and p.batch_size > p.n_steps * tp.n_envs:
-                # Fewer environments than the preset's: one minibatch per rollout at most.
-                tp = replace(tp, params=replace(p, batch_size=p.n_steps * tp.n_envs))
+            # Rows per step: environments, or episodes x agents for a shared policy.
+            rows = tp.n_envs * (_agents(scenario, kwargs.get("env", EnvConfig()))
+                                if policy == "shared" else 1)
+            if isinstance(p, PPOHyperParams) and p.batch_size > p.n_steps * rows:
+                # Fewer rows than the preset's: one minibatch per rollout at most.
+                tp = replace(tp, params=replace(p, batch_size=p.n_steps * rows))
         return cls(scenario=str(scenario), algo=algo, hp=hp,
                    timesteps=int(timesteps if timesteps is not None else tp.timesteps),
                    training=tp, policy=policy, **kwargs)
