@@ -120,6 +120,40 @@ def test_diverge_with_a_blocked_exit_holds_the_whole_link() -> None:
     np.testing.assert_array_equal(r.link_stuck_s[:, 0, 0], 0.0)
 
 
+def test_vehicles_at_their_destination_leave_past_a_blocked_turn() -> None:
+    """The node's sink is not behind the FIFO of the turns (docs/model.md): on link ov, the
+    vehicles bound for V leave at the link's sending rate S / N while the ones bound for the
+    jammed link vx wait; vx receives nothing; ov is not stuck while it still sends."""
+    links = [
+        {"id": "ov", "from": "O", "to": "V", "length_m": 400.0, "initial_human": 40.0},
+        {"id": "vx", "from": "V", "to": "X", "length_m": 400.0, "initial_human": 100.0},
+    ]
+    demand = [_human("O", "V", [0.0], [0.0]), _human("O", "X", [0.0], [0.0])]
+    p = make_params(parse_scenario(_doc(links, demand, dt=1.0, horizon=5, model="paper")))
+    r = rollout(p, np.full(2, 10.0))
+    net = p.network
+    x0 = p.initial_vehicles[1]  # human vehicles per slot
+    g_v = [g for g in range(int(net.link_ld_start[0]), int(net.link_ld_start[1]))
+           if net.ld_exits[g]]
+    assert len(g_v) == 1
+    s_v, s_x = int(net.ld_first_slot[g_v[0]]), int(net.ld_first_slot[1 - g_v[0]])
+    n0 = x0[s_v] + x0[s_x]
+    assert n0 == pytest.approx(40.0) and x0[s_v] > 0.0 and x0[s_x] > 0.0
+    # Paper model, eq. 3 at n = 40 / 400 = n_c = 0.1 veh/m: f = v n = 2 veh/s, S = 2 veh.
+    ratio = 2.0 * 1.0 / n0
+    exits = r.vehicles_exited[:, 0]
+    np.testing.assert_allclose(exits[0], x0[s_v] * ratio, rtol=1e-12)
+    assert np.all(exits > 0.0)
+    np.testing.assert_allclose(r.vehicles_exited.sum(), x0[s_v] * (1 - (1 - ratio) ** 5),
+                               rtol=1e-9)
+    # The vehicles bound for X do not move, and vx holds its 100 veh.
+    np.testing.assert_allclose(r.link_vehicles[:, 0, 1, 0], x0[s_x] + x0[s_v] * (1 - ratio) ** np.arange(1, 6),
+                               rtol=1e-12)
+    np.testing.assert_allclose(r.link_vehicles[:, 0, 1, 1], 100.0, rtol=1e-15)
+    np.testing.assert_allclose(r.cell_outflow_vps[0, 0, 0], x0[s_v] * ratio, rtol=1e-12)
+    np.testing.assert_array_equal(r.link_stuck_s[:, 0, 0], 0.0)
+
+
 def test_merge_shares_supply_in_proportion_to_capacity() -> None:
     """CTM merge: a (1 lane, congested: sends C_a = 2 veh/s) and b (2 lanes, free flow: sends
     v n = 3 of its C_b = 4 veh/s) into m, which receives R = w (jam - n) = 3 veh/s. Tampère's

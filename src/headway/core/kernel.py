@@ -24,7 +24,9 @@ One step, in order (paper equations in brackets):
    diverge ``a_i = min(1, min_j R_j / S_ij)``, computed directly. Inside a link, cell k sends
    ``min(S_k, R_{k+1})``.
 6. Vehicles move [eq. 2]: every slot of leg i sends ``x (S_i / N_i) a_i`` per class, split over
-   its turn entries by its class's split ratios; origin entries send ``queue × a``.
+   its turn entries by its class's split ratios, except the slots at their destination, which
+   send ``x S_i / N_i`` to the sink (the sink is not behind the turns' FIFO); origin entries
+   send ``queue × a``.
 7. Route choice [eqs. 5-7], at the end of every ``update_every``-th step: path latency = sum
    of its links' latencies (each the sum of its cells'), and per OD and class
    ``log x_p <- log x_p - k mu l_p - logsumexp``, with k = ``update_every`` (the exponent of
@@ -556,6 +558,8 @@ def simulate_kernel(
     leg_send = np.empty((Lg, C))
     leg_prio = np.empty((Lg, C))
     leg_ratio = np.empty((Lg, C))
+    link_sent = np.empty((L, C))  # vehicles each link sends in the step [veh]
+    move_row = np.empty(C)
     leg_acc = np.empty((Lg, C))
     turn_send = np.empty((T, C))
     n_turn = np.zeros((max_t, C))
@@ -767,7 +771,10 @@ def simulate_kernel(
                 node_model_lanes(b - a, n_o, n_t, legs, outs, turn_in, turn_out, t0, leg_send,
                                  n_turn, receive, leg_prio, leg_acc, n_work, n)
             # 6. Vehicles move (eq. 2). The fraction of its vehicles that each cell sends:
-            # inside a link min(S_k, R_k+1) / N_k, at a link's end (S / N) a.
+            # inside a link min(S_k, R_k+1) / N_k, at a link's end (S / N) a for the vehicles
+            # that turn and S / N for those that leave at their destination: the node's sink
+            # is not behind the FIFO of the turns (docs/model.md, "Node model"), so a full next
+            # link does not hold back vehicles that have arrived.
             cell_flow = cell_o[O_FLOW]
             for li in range(L):
                 first, last = link_cell[li], link_cell[li + 1] - 1
@@ -777,21 +784,45 @@ def simulate_kernel(
                         cell_flow[k, j] = f * inv_dt
                         move[k, j] = f * inv_veh[k, j]
                 for j in range(n):
-                    cell_flow[last, j] = send[last, j] * leg_acc[li, j] * inv_dt
                     move[last, j] = leg_ratio[li, j] * leg_acc[li, j]
+                    row[j] = 0.0
+                # The link's exit sending E: with it the link sends a S + (1 - a) E.
+                g0 = link_ld[li]
+                s0 = cell_slot[last]
+                for r in range(link_ld[li + 1] - g0):
+                    if ld_exits[g0 + r]:
+                        s = s0 + r
+                        if both:
+                            for j in range(n):
+                                row[j] += (xs[0, s, j] + xs[1, s, j]) * leg_ratio[li, j]
+                        else:
+                            for j in range(n):
+                                row[j] += xs[c1, s, j] * leg_ratio[li, j]
+                for j in range(n):
+                    a = leg_acc[li, j]
+                    link_sent[li, j] = send[last, j] * a + row[j] * (1.0 - a)
+                    cell_flow[last, j] = link_sent[li, j] * inv_dt
             # Every slot's outflow first, then the inflows in a fixed order (cell to cell inside
             # links, turns and exits, origins).
             for li in range(L):
                 nd_l = link_ld[li + 1] - link_ld[li]
-                for k in range(link_cell[li], link_cell[li + 1]):
+                last = link_cell[li + 1] - 1
+                for k in range(link_cell[li], last + 1):
                     for s in range(cell_slot[k], cell_slot[k] + nd_l):
-                        if both:
+                        exits = k == last and ld_exits[link_ld[li] + s - cell_slot[k]]
+                        if exits:
                             for j in range(n):
-                                xn[0, s, j] = xs[0, s, j] - xs[0, s, j] * move[k, j]
-                                xn[1, s, j] = xs[1, s, j] - xs[1, s, j] * move[k, j]
+                                move_row[j] = leg_ratio[li, j]
                         else:
                             for j in range(n):
-                                xn[c1, s, j] = xs[c1, s, j] - xs[c1, s, j] * move[k, j]
+                                move_row[j] = move[k, j]
+                        if both:
+                            for j in range(n):
+                                xn[0, s, j] = xs[0, s, j] - xs[0, s, j] * move_row[j]
+                                xn[1, s, j] = xs[1, s, j] - xs[1, s, j] * move_row[j]
+                        else:
+                            for j in range(n):
+                                xn[c1, s, j] = xs[c1, s, j] - xs[c1, s, j] * move_row[j]
             exited[:n] = 0.0
             for li in range(L):
                 first, last = link_cell[li], link_cell[li + 1] - 1
@@ -814,12 +845,12 @@ def simulate_kernel(
                         d = ld_dest[g]
                         if both:
                             for j in range(n):
-                                out = xs[0, s, j] * move[last, j] + xs[1, s, j] * move[last, j]
+                                out = xs[0, s, j] * leg_ratio[li, j] + xs[1, s, j] * leg_ratio[li, j]
                                 exited[j] += out
                                 dest_step[1, d, j] += out
                         else:
                             for j in range(n):
-                                out = xs[c1, s, j] * move[last, j]
+                                out = xs[c1, s, j] * leg_ratio[li, j]
                                 exited[j] += out
                                 dest_step[1, d, j] += out
                         continue
@@ -865,7 +896,7 @@ def simulate_kernel(
                     for j in range(n):
                         row[j] += agg[0, k, j] + agg[1, k, j]
                 for j in range(n):
-                    sent = send[last, j] * leg_acc[li, j]
+                    sent = link_sent[li, j]
                     stuck_now = row[j] > _STUCK_MIN_VEH and sent < _STUCK_MAX_SENT_VEH
                     stk[li, j] = stk[li, j] + dt if stuck_now else 0.0
             # Cell aggregates of the new state, vehicles in the network, eq. 8's density sum.
