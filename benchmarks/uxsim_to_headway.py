@@ -19,12 +19,15 @@ The mapping (the same input for both simulators), and why:
   CFL condition ``max(v, w) dt <= length`` holds on every link of both networks (Sioux Falls'
   links are 2-10 km; on Chicago-Sketch, links of 100 m to 62 km, ``v dt <= 200 m`` and
   ``w dt = 25 m x lanes``, checked link by link). Finer cells are a user's choice and cost
-  time.
+  time: ``--max-cells-per-link N`` gives each link up to N cells, as many as the CFL
+  condition allows (``cfl_cells``).
 - **Horizon**: UXsim's ``tmax`` (7200 s and 10000 s, the values of UXsim's own test and
   example, see ``uxsim_run.py``) divided by ``dt_s``.
 - **Paths**: ``max_paths_per_od = 4`` (the 4 shortest loopless paths by free-flow time).
 - **Route choice rationality**: ``mu_human = mu_av = 0.1`` 1/s (``--mu``), the schema default
   and the paper's value; UXsim has no such parameter (see the differences below).
+  ``--update-interval-steps K`` (default 1, the paper's every-step update) writes
+  ``route_choice.update_interval_steps``.
 - **Jam density**: UXsim's ``kappa`` of the link, which is a WHOLE-LINK value: UXsim's
   ``Link.__init__`` sets ``kappa = jam_density`` (default 0.2 veh/m) and only multiplies by
   the lanes when ``jam_density_per_lane`` is given. Sioux Falls' links are one lane with CSV
@@ -224,6 +227,9 @@ class ConversionOptions:
         mu_per_s: route-choice rationality mu^h = mu^a [1/s] (eqs. 6-7).
         demand: ``"file"`` (the file's rates) or ``"uxsim-platoons"`` (UXsim's generated totals).
         control_interval_steps: steps between headway decisions (no AVs: unused).
+        update_interval_steps: route shares updated every this-many steps (1: the paper).
+        max_cells_per_link: CTM cells per link, at most this many and no more than the CFL
+            condition allows (``cells = floor(length / (max(v, w) dt))``, at least 1).
     """
 
     dt_s: float = 5.0
@@ -231,9 +237,12 @@ class ConversionOptions:
     mu_per_s: float = 0.1
     demand: DemandMode = "file"
     control_interval_steps: int = 120
+    update_interval_steps: int = 1
+    max_cells_per_link: int = 1
 
     def __post_init__(self) -> None:
-        if self.dt_s <= 0 or self.max_paths_per_od < 1 or self.mu_per_s < 0:
+        if (self.dt_s <= 0 or self.max_paths_per_od < 1 or self.mu_per_s < 0
+                or self.update_interval_steps < 1 or self.max_cells_per_link < 1):
             raise ValueError(f"invalid conversion options {self}")
         if self.demand not in ("file", "uxsim-platoons"):
             raise ValueError(f"demand must be 'file' or 'uxsim-platoons', got {self.demand!r}")
@@ -338,14 +347,26 @@ def _table(header: str, fields: dict[str, Any]) -> list[str]:
     return [header, *(f"{k} = {_toml(v)}" for k, v in fields.items()), ""]
 
 
-def _link_fields(lk: UxLink) -> dict[str, Any]:
+def cfl_cells(lk: UxLink, dt_s: float, max_cells: int) -> int:
+    """Cells of ``lk``: at most ``max_cells``, each at least ``max(v, w) dt`` long (the CFL
+    condition at the critical density ``lanes / beta^h``, the largest it reaches: no AVs)."""
+    crit = lk.lanes / lk.human_headway_m
+    wave = lk.free_flow_speed_mps * crit / (lk.kappa_vpm - crit)
+    fit = math.floor(lk.length_m / (max(lk.free_flow_speed_mps, wave) * dt_s) * (1 - 1e-12))
+    return max(1, min(max_cells, fit))
+
+
+def _link_fields(lk: UxLink, opts: ConversionOptions) -> dict[str, Any]:
     beta = lk.human_headway_m
-    return {
+    fields = {
         "id": lk.name, "from": lk.start, "to": lk.end, "length_m": lk.length_m,
         "lanes": lk.lanes, "free_flow_speed_mps": lk.free_flow_speed_mps,
         "jam_density_vpm": lk.kappa_vpm, "human_headway_m": beta,
         "av_headway_min_m": beta, "av_headway_max_m": 2.0 * beta,
     }
+    if opts.max_cells_per_link > 1:
+        fields["cells"] = cfl_cells(lk, opts.dt_s, opts.max_cells_per_link)
+    return fields
 
 
 def _window_profile(d: UxDemand) -> tuple[list[float], list[float]]:
@@ -357,7 +378,7 @@ def _header(sc: UxScenario, opts: ConversionOptions) -> list[str]:
     lines = [
         f"# UXsim's {sc.name} benchmark scenario, converted by benchmarks/uxsim_to_headway.py",
         "# (mapping and model differences: that file's docstring). All-human traffic, CTM with",
-        f"# one cell per link, dt {opts.dt_s:g} s, horizon = UXsim's tmax {sc.tmax_s:g} s, "
+        f"# up to {opts.max_cells_per_link} cell(s) per link, dt {opts.dt_s:g} s, horizon = UXsim's tmax {sc.tmax_s:g} s, "
         f"{opts.max_paths_per_od} paths per OD, demand: {opts.demand}.",
     ]
     if sc.name == "chicago-sketch":
@@ -385,6 +406,7 @@ def _top(sc: UxScenario, opts: ConversionOptions, refs: Sequence[str] = ()) -> l
     lines += _table("[route_choice]", {
         "mu_human": opts.mu_per_s, "mu_av": opts.mu_per_s,
         "max_paths_per_od": opts.max_paths_per_od,
+        "update_interval_steps": opts.update_interval_steps,
     })
     lines += _table("[defaults]", {"cells": 1})
     return lines
@@ -396,7 +418,7 @@ def inline_toml(sc: UxScenario, opts: ConversionOptions) -> str:
     for name, (x, y) in node_coordinates_m(sc).items():
         lines += _table("[[nodes]]", {"id": name, "x": x, "y": y})
     for lk in sc.links:
-        lines += _table("[[links]]", _link_fields(lk))
+        lines += _table("[[links]]", _link_fields(lk, opts))
     for d in od_rates(sc, opts):
         times, factors = _window_profile(d)
         lines += _table("[[demand]]", {
@@ -426,11 +448,11 @@ def table_files(sc: UxScenario, opts: ConversionOptions) -> dict[str, str]:
     for (t0, t1), name in profiles.items():
         times, factors = _window_profile(UxDemand("", "", t0, t1, 1.0))
         lines += _table(f"[demand_profiles.{name}]", {"times_s": times, "factors": factors})
-    link_rows = [list(_link_fields(lk).values()) for lk in sc.links]
+    link_rows = [list(_link_fields(lk, opts).values()) for lk in sc.links]
     return {
         "scenario.toml": "\n".join(lines),
         "nodes.csv": _csv(("id", "x", "y"), ((k, x, y) for k, (x, y) in node_coordinates_m(sc).items())),
-        "links.csv": _csv(tuple(_link_fields(sc.links[0])), link_rows),
+        "links.csv": _csv(tuple(_link_fields(sc.links[0], opts)), link_rows),
         "demand.csv": _csv(
             ("origin", "destination", "av_share", "rate_vps", "profile"),
             ((d.orig, d.dest, 0.0, d.rate_vps, profiles[d.t_start_s, d.t_end_s]) for d in demand),
@@ -458,6 +480,8 @@ def summary(sc: UxScenario, opts: ConversionOptions) -> dict[str, Any]:
         "human_headway_m_min_max": [min(betas), max(betas)],
         "horizon_steps": round(sc.tmax_s / opts.dt_s), "dt_s": opts.dt_s,
         "demand_mode": opts.demand,
+        "update_interval_steps": opts.update_interval_steps,
+        "cells": sum(cfl_cells(lk, opts.dt_s, opts.max_cells_per_link) for lk in sc.links),
     }
 
 
@@ -482,11 +506,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--mu", type=float, default=0.1, help="rationality mu [1/s]")
     parser.add_argument("--dt", type=float, default=5.0, help="time step [s]")
     parser.add_argument("--max-paths-per-od", type=int, default=4)
+    parser.add_argument("--update-interval-steps", type=int, default=1,
+                        help="route-choice update interval [steps]")
+    parser.add_argument("--max-cells-per-link", type=int, default=1,
+                        help="CTM cells per link, at most (CFL-limited)")
     parser.add_argument("--data", type=Path, default=DEFAULT_DATA)
     args = parser.parse_args(argv)
     fmt = args.format or ("inline" if args.scenario == "siouxfalls" else "tables")
     opts = ConversionOptions(dt_s=args.dt, max_paths_per_od=args.max_paths_per_od,
-                             mu_per_s=args.mu, demand=args.demand)
+                             mu_per_s=args.mu, demand=args.demand,
+                             update_interval_steps=args.update_interval_steps,
+                             max_cells_per_link=args.max_cells_per_link)
     print(json.dumps(convert(args.scenario, args.out, fmt, opts, args.data), indent=1))
     return 0
 
