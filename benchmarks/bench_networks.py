@@ -31,9 +31,11 @@ headway's route choice (eqs. 6-7; the rule, fixed before any comparison): ration
 ``duo_update_time`` (600 s): both simulators revise routes equally often, and the exponent
 ``k mu l`` of one update is that of the paper's k per-step updates at the same latencies.
 ``--mu``, ``--update-interval`` and the other options change the base; ``--variations`` runs the
-agreement analysis: headway's inputs changed one at a time (route choice, demand in whole
-platoons, cells per link, paths per OD) and UXsim's random seed, each moving the figures of
-the agreement table (trips, completed trips, mean trip time, mean delay, time in system).
+agreement analysis, one change at a time, each moving the figures of the agreement table
+(trips, completed trips, mean trip time, mean delay, time in system): headway's inputs (route
+choice, demand in whole platoons, cells per link, paths per OD), and on UXsim's side the
+features headway does not have, switched off by ``benchmarks/uxsim_variant.py`` (random seed,
+platoon size, no random draws, a platoon's next link drawn once per link).
 headway's trip statistics are those of ``headway.core.trips`` (definitions there and in
 ``docs/model.md``); UXsim's come from its analyzer (``uxsim_run.py``).
 """
@@ -251,18 +253,28 @@ def print_agreement(scenario: str, columns: dict[str, dict[str, float]]) -> None
 
 @dataclass(frozen=True)
 class Variation:
-    """One controlled change of headway's input (``changes`` of ConversionOptions) or of
-    UXsim's random seed, and the model difference it probes."""
+    """One controlled change: of headway's input (``changes`` of ConversionOptions), or a
+    UXsim run (``uxsim``: ``uxsim_variant.py`` options), and the model difference it probes.
+    ``ref``: the row its Δ columns compare with."""
 
     name: str
     probes: str
     changes: tuple[tuple[str, Any], ...] = ()
-    uxsim_seed: int | None = None
+    uxsim: tuple[tuple[str, Any], ...] | None = None
+    ref: str = "base"
 
 
-def variations(dt_s: float) -> list[Variation]:
+def variations(scenario: str, dt_s: float) -> list[Variation]:
     """The agreement analysis: one change at a time from the base (module docstring)."""
     k = round(UXSIM_ROUTE_UPDATE_S / dt_s)
+    ux = "UXsim C++"
+    # Smaller platoons: 1 veh (1 s steps) on Sioux Falls; 10 veh on Chicago-Sketch, without
+    # vehicle logging (platoons of 5 took more than 20 GB; logging off leaves the base run's
+    # figures unchanged, checked), which needs no more than 2.5 GB.
+    chicago = scenario == "chicago-sketch"
+    platoon: tuple[tuple[str, Any], ...] = (
+        (("deltan", 10), ("world", ("vehicle_logging_timestep_interval=-1",))) if chicago
+        else (("deltan", 1),))
     return [
         Variation("base", f"mu 0.1 1/s, update every {k} steps, file demand, 1 cell, 4 paths"),
         Variation("update every step", "route choice: the paper's per-step update",
@@ -279,47 +291,91 @@ def variations(dt_s: float) -> list[Variation]:
                   (("demand", "uxsim-platoons"),)),
         Variation("up to 10 cells per link", "link dynamics: CTM discretisation",
                   (("max_cells_per_link", 10),)),
-        Variation("UXsim seed 1", "UXsim's randomness", uxsim_seed=1),
-        Variation("UXsim seed 2", "UXsim's randomness", uxsim_seed=2),
+        Variation(ux, "UXsim as in the timings (C++, its scenario's seed)", uxsim=(), ref=ux),
+        Variation("UXsim C++ seed 1", "UXsim's randomness", uxsim=(("seed", 1),), ref=ux),
+        Variation("UXsim C++ seed 2", "UXsim's randomness", uxsim=(("seed", 2),), ref=ux),
+        Variation(f"UXsim C++ platoons of {10 if chicago else 1}",
+                  "platoon size and UXsim's time step", uxsim=platoon, ref=ux),
+        Variation("UXsim C++ deterministic", "no random merges or next-link draws "
+                  "(hard_deterministic_mode)",
+                  uxsim=(("world", ("hard_deterministic_mode=true",)),), ref=ux),
+        Variation("UXsim Python", "UXsim's Python engine", uxsim=(("mode", "python"),), ref=ux),
+        Variation("UXsim Python, next link once", "node: a blocked platoon keeps its next link",
+                  uxsim=(("mode", "python"), ("next_link_once", True)), ref="UXsim Python"),
+        # Not one at a time: the headway changes that moved the figures towards UXsim, together.
+        Variation("platoons + every step", "combined", (("demand", "uxsim-platoons"),
+                                                        ("update_interval_steps", 1))),
+        Variation("platoons + every step + 10 cells", "combined",
+                  (("demand", "uxsim-platoons"), ("update_interval_steps", 1),
+                   ("max_cells_per_link", 10))),
     ]
 
 
-def run_variations(scenarios: Iterable[str], base: ConversionOptions, tmp: Path, nice: int,
-                   ux_base: dict[str, dict[str, Any]]) -> dict[str, list[dict[str, Any]]]:
+def run_uxsim_variant(scenario: str, options: dict[str, Any], nice: int) -> dict[str, Any]:
+    """``uxsim_variant.py`` in UXsim's venv with ``options`` (mode, seed, deltan, world,
+    next_link_once); its JSON object."""
+    cmd = [str(uxsim_env.venv_python()), str(HERE / "uxsim_variant.py"), scenario,
+           "--mode", options.get("mode", "cpp")]
+    if "seed" in options:
+        cmd += ["--seed", str(options["seed"])]
+    if "deltan" in options:
+        cmd += ["--deltan", str(options["deltan"])]
+    for item in options.get("world", ()):
+        cmd += ["--world", item]
+    if options.get("next_link_once"):
+        cmd.append("--next-link-once")
+    if nice > 0:
+        cmd = ["nice", "-n", str(nice), *cmd]
+    res = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if res.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{res.stderr.strip()}")
+    out: dict[str, Any] = json.loads(res.stdout.strip().splitlines()[-1])
+    return out
+
+
+_VAR_HEADER = (f"  {'variation':32s} {'trips':>10s} {'completed':>10s} {'share %':>8s}"
+               f" {'Δ share':>8s} {'trip s':>7s} {'Δ trip':>7s} {'delay s':>8s}"
+               f" {'TIS veh·h':>10s} {'Δ TIS %':>8s} {'sim s':>6s}")
+
+
+def run_variations(scenarios: Iterable[str], base: ConversionOptions, tmp: Path,
+                   nice: int) -> dict[str, list[dict[str, Any]]]:
     """Run every variation once per scenario; print and return the tables."""
     out: dict[str, list[dict[str, Any]]] = {}
     for scenario in scenarios:
         rows: list[dict[str, Any]] = []
-        print(f"\n{LABELS[scenario]}: agreement analysis (one change at a time; Δ vs the base row)")
-        print(f"  {'variation':30s} {'trips':>10s} {'completed':>10s} {'share %':>8s}"
-              f" {'Δ share':>8s} {'trip s':>7s} {'Δ trip':>7s} {'delay s':>8s} {'TIS veh·h':>10s}"
-              f" {'Δ TIS %':>8s} {'sim s':>6s}")
-        ref: dict[str, float] | None = None
-        for v in variations(base.dt_s):
-            if v.uxsim_seed is not None:
-                run = uxsim_env.run_uxsim(scenario, "cpp", seed=v.uxsim_seed, nice=nice)
-                ref_v = agreement(ux_base[scenario])
-            else:
-                opts = replace(base, **dict(v.changes))
-                folder = convert_to(scenario, tmp / f"{scenario}-{len(rows)}", opts)
-                run = run_headway(folder, nice=nice)
-                ref_v = ref
-            fig = agreement(run)
-            if ref is None:
-                ref = ref_v = fig
-            assert ref_v is not None
-            row = {"variation": v.name, "probes": v.probes, "changes": dict(v.changes),
-                   "uxsim_seed": v.uxsim_seed, **fig, "simulation_s": run["simulation_s"],
-                   "load_average_1min": run["load_average_1_5_15"][0],
-                   "gridlock_links_at_end": run.get("gridlock", {}).get("count")}
-            rows.append(row)
-            print(f"  {v.name:30s} {fig['trips_veh']:10,.0f} {fig['completed_trips_veh']:10,.0f}"
+        figs: dict[str, dict[str, float]] = {}
+        print(f"\n{LABELS[scenario]}: agreement analysis (one change at a time; Δ vs the row"
+              " named in 'ref')")
+        print(_VAR_HEADER)
+        for v in variations(scenario, base.dt_s):
+            try:
+                if v.uxsim is not None:
+                    run = run_uxsim_variant(scenario, dict(v.uxsim), nice)
+                else:
+                    opts = replace(base, **dict(v.changes))
+                    run = run_headway(
+                        convert_to(scenario, tmp / f"{scenario}-{len(rows)}", opts), nice=nice)
+            except RuntimeError as exc:
+                print(f"  {v.name:32s} FAILED: {str(exc).splitlines()[0]}", flush=True)
+                rows.append({"variation": v.name, "failed": str(exc)})
+                continue
+            fig = figs[v.name] = agreement(run)
+            ref = figs[v.ref]
+            rows.append({"variation": v.name, "probes": v.probes, "ref": v.ref,
+                         "changes": dict(v.changes), "uxsim": dict(v.uxsim or ()), **fig,
+                         "simulation_s": run["simulation_s"],
+                         "load_average_1min": run["load_average_1_5_15"][0],
+                         "gridlock": run.get("gridlock"),
+                         "vehicles_in_network_at_end": run.get(
+                             "vehicles_in_network_at_end", run.get("vehicles_running_at_end"))})
+            print(f"  {v.name:32s} {fig['trips_veh']:10,.0f} {fig['completed_trips_veh']:10,.0f}"
                   f" {100 * fig['completed_share']:8.1f}"
-                  f" {100 * (fig['completed_share'] - ref_v['completed_share']):+8.1f}"
+                  f" {100 * (fig['completed_share'] - ref['completed_share']):+8.1f}"
                   f" {fig['mean_trip_time_s']:7.0f}"
-                  f" {fig['mean_trip_time_s'] - ref_v['mean_trip_time_s']:+7.0f}"
+                  f" {fig['mean_trip_time_s'] - ref['mean_trip_time_s']:+7.0f}"
                   f" {fig['mean_delay_s']:8.0f} {fig['time_in_system_veh_h']:10,.0f}"
-                  f" {100 * (fig['time_in_system_veh_h'] / ref_v['time_in_system_veh_h'] - 1):+8.1f}"
+                  f" {100 * (fig['time_in_system_veh_h'] / ref['time_in_system_veh_h'] - 1):+8.1f}"
                   f" {run['simulation_s']:6.2f}", flush=True)
         out[scenario] = rows
     return out
@@ -373,9 +429,7 @@ def main(argv: list[str] | None = None) -> int:
         # Fill the numba cache (untimed): the timed runs must not compile.
         run_headway(folders[args.scenarios[0]], nice=args.nice)
         if args.variations:
-            ux_base = {s: uxsim_env.run_uxsim(s, "cpp", nice=args.nice) for s in args.scenarios}
-            report["uxsim_base"] = ux_base
-            report["variations"] = run_variations(args.scenarios, base, tmp, args.nice, ux_base)
+            report["variations"] = run_variations(args.scenarios, base, tmp, args.nice)
         else:
             report.update(timings(args, folders, tmp))
     report["uptime_end"] = _uptime()

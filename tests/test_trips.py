@@ -242,6 +242,11 @@ def test_jammed_paper_link_is_reported_as_gridlock() -> None:
     assert g.first_detected_s == 600.0
     assert g.vehicles_at_end_veh == pytest.approx(100.0 + ov.vehicles_at_end_veh, rel=1e-12)
     assert math.isclose(trip_statistics(r).completed_trips_veh, 0.0)
+    # The jammed link is at jam density at the end; the one behind it fills to jam too.
+    assert "vx" in g.jammed_at_end
+    jammed = g.jammed_at_end
+    assert g.vehicles_jammed_at_end_veh == pytest.approx(
+        sum(x.vehicles_at_end_veh for x in g.links if x.link_id in jammed), rel=1e-12)
     # A higher threshold than the run: nothing.
     assert gridlock_report(r, threshold_s=1500.0).count == 0
     # The end-of-run report from the final state finds the same links and detection times.
@@ -258,5 +263,6 @@ def test_free_flow_is_not_gridlock() -> None:
     for record in (True, False):
         g = gridlock_report(_jam(False, 240, record_cells=record))
         assert g.count == 0 and math.isnan(g.first_detected_s) and g.vehicles_at_end_veh == 0.0
+        assert g.jammed_at_end == () and g.vehicles_jammed_at_end_veh == 0.0
     with pytest.raises(ValueError, match="threshold_s"):
         gridlock_report(_jam(False, 10), threshold_s=0.0)

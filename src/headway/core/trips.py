@@ -55,6 +55,12 @@ short enough to flag a lock-up well before the end of a one- or two-hour run. A 
 without link series (``record_cells=False``) is reported from its final state only: the
 links stuck for at least the threshold at the end, detected when their current stuck spell
 reached it (``T - stuck_s + threshold_s``); spells that ended before the end are not seen.
+
+A lock-up need not be exact: links at jam density that feed each other in a cycle can keep
+leaking tiny flows (the CTM's flows decay towards zero without reaching it), so their stuck
+time keeps resetting. The report therefore also lists the links *jammed at the end*: density
+at least :data:`JAM_FRACTION` (99%) of jam density, which take (almost) no vehicles, and the
+vehicles on them.
 """
 
 from __future__ import annotations
@@ -69,13 +75,15 @@ from headway.core.params import Params
 from headway.core.series import link_vehicles
 
 __all__ = [
-    "GRIDLOCK_THRESHOLD_S", "GridlockLink", "GridlockReport", "TripStatistics",
+    "GRIDLOCK_THRESHOLD_S", "JAM_FRACTION", "GridlockLink", "GridlockReport", "TripStatistics",
     "destination_free_flow_time_s", "gridlock_report", "initial_vehicles_per_destination",
     "od_free_flow_time_s", "trip_statistics", "trip_statistics_from_curves",
 ]
 
 GRIDLOCK_THRESHOLD_S = 600.0
 """Default stuck time [s] from which a link is reported as gridlocked (module docstring)."""
+JAM_FRACTION = 0.99
+"""A link whose density is at least this fraction of jam density is *jammed* [0-1]."""
 
 
 @dataclass(frozen=True)
@@ -267,6 +275,10 @@ class GridlockReport:
     links: tuple[GridlockLink, ...]
     source: Literal["series", "final_state"]
     """``"series"``: from every step's link stuck times; ``"final_state"``: the end only."""
+    jammed_at_end: tuple[str, ...] = ()
+    """Ids of the links at or above JAM_FRACTION of jam density at the end."""
+    vehicles_jammed_at_end_veh: float = 0.0
+    """Vehicles on those links at the end [veh]."""
 
     @property
     def count(self) -> int:
@@ -293,6 +305,8 @@ class GridlockReport:
             "vehicles_at_end_veh": self.vehicles_at_end_veh,
             "first_detected_s": self.first_detected_s,
             "links": [g.__dict__.copy() for g in self.links],
+            "jammed_links_at_end": len(self.jammed_at_end),
+            "vehicles_jammed_at_end_veh": self.vehicles_jammed_at_end_veh,
         }
 
 
@@ -309,6 +323,8 @@ def gridlock_report(
     fs = result.final_state.take(slice(index, index + 1))
     end_veh = link_vehicles(fs, p)[0].sum(axis=0)  # (L,)
     end_stuck = np.asarray(fs.stuck_s[0], dtype=float)
+    jammed = np.flatnonzero(end_veh >= JAM_FRACTION * net.link_jam_density_vpm * net.link_length_m)
+    jam = (tuple(net.link_ids[i] for i in jammed), float(end_veh[jammed].sum()))
     T = result.ttt_veh_s.shape[0]
     tol = 1e-9 * dt  # stuck times are sums of dt
     found: list[GridlockLink] = []
@@ -320,8 +336,8 @@ def gridlock_report(
             k = int(np.argmax(hit[:, link]))
             found.append(GridlockLink(net.link_ids[link], (k + 1) * dt, float(veh[k, link]),
                                       float(end_veh[link]), float(end_stuck[link])))
-        return GridlockReport(float(threshold_s), tuple(found), "series")
+        return GridlockReport(float(threshold_s), tuple(found), "series", *jam)
     for link in np.flatnonzero(end_stuck >= threshold_s - tol):
         found.append(GridlockLink(net.link_ids[link], T * dt - float(end_stuck[link]) + threshold_s,
                                   float("nan"), float(end_veh[link]), float(end_stuck[link])))
-    return GridlockReport(float(threshold_s), tuple(found), "final_state")
+    return GridlockReport(float(threshold_s), tuple(found), "final_state", *jam)
