@@ -242,7 +242,7 @@ def test_invariants_with_a_route_choice_interval(case: Case, k: int) -> None:
 
 def _rollout_bits(p: Params, sched: np.ndarray, state: State | None = None) -> list[bytes]:
     r = rollout(p, sched, state=state)
-    fields = [f.name for f in dataclasses.fields(r) if f.name not in ("params", "final_state")]
+    fields = [f.name for f in dataclasses.fields(r) if f.name not in ("params", "initial_state", "final_state")]
     out = [np.ascontiguousarray(getattr(r, f)).tobytes() for f in fields]
     return out + [np.ascontiguousarray(getattr(r.final_state, f)).tobytes()
                   for f in STATE_FIELDS]
@@ -251,7 +251,7 @@ def _rollout_bits(p: Params, sched: np.ndarray, state: State | None = None) -> l
 def _member(r: dyn.Rollout, b: int) -> list[bytes]:
     out = []
     for f in dataclasses.fields(r):
-        if f.name in ("params", "final_state"):
+        if f.name in ("params", "initial_state", "final_state"):
             continue
         a = getattr(r, f.name)
         out.append(np.ascontiguousarray(a[b] if f.name == "vehicles_initial" else a[:, b])
@@ -393,7 +393,7 @@ def test_an_absent_class_is_skipped_without_changing_results() -> None:
     sched = headway_schedule_from_seed(sc, 2, 1)
     a, b = rollout(p, sched), rollout(both, sched)
     for f in dataclasses.fields(a):
-        if f.name in ("params", "final_state"):
+        if f.name in ("params", "initial_state", "final_state"):
             continue
         x, y = getattr(a, f.name), getattr(b, f.name)
         if f.name == "path_share":
