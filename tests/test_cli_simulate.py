@@ -20,10 +20,13 @@ from headway.core.dynamics import rollout
 from headway.core.params import make_params
 from headway.core.parse import load_scenario
 from headway.core.schedule import read_schedule_csv, schedule_to_csv
+from headway.core.trips import trip_statistics
 
 TOTALS_KEYS = {"ttt_veh_h", "density_sum", "vehicles_initial", "vehicles_entered",
                "vehicles_exited", "vehicles_in_network", "vehicles_queued"}
-SUMMARY_KEYS = TOTALS_KEYS | {"scenario", "headway"}
+TRIP_KEYS = {"trips_veh", "completed_trips_veh", "completed_share", "mean_trip_time_s",
+             "mean_trip_time_min", "mean_delay_s"}
+SUMMARY_KEYS = TOTALS_KEYS | TRIP_KEYS | {"scenario", "headway", "gridlock"}
 LINKS_COLUMNS = ["step", "time_s", "link", "cell", "av_veh", "human_veh", "density_vpm",
                  "critical_density_vpm", "flow_vps", "speed_mps", "latency_s", "av_headway_m",
                  "av_share"]
@@ -65,6 +68,12 @@ def test_simulate_two_route_writes_outputs(runner, tmp_path) -> None:
     expect = r.summary(0).as_dict()
     assert {k: summary[k] for k in TOTALS_KEYS} == pytest.approx(expect, rel=1e-12, abs=1e-12)
     assert summary["vehicles_entered"] > 0 and summary["ttt_veh_h"] > 0
+    # Trip statistics: those of headway.core.trips on the same rollout; no gridlock.
+    trips = trip_statistics(r).summary_fields()
+    assert {k: summary[k] for k in TRIP_KEYS} == pytest.approx(trips, rel=1e-12)
+    assert summary["mean_trip_time_min"] == pytest.approx(summary["mean_trip_time_s"] / 60.0)
+    assert summary["gridlock"]["count"] == 0 and summary["gridlock"]["links"] == []
+    assert f"{trips['mean_trip_time_s']:12.1f} s" in res.stdout
     # scenario.toml: exactly what was simulated.
     assert load_scenario(out / "scenario.toml").links == sc.links
     # links.csv: long format, T x K rows, the documented columns, values of the rollout:
@@ -367,3 +376,68 @@ def test_console_script_is_declared() -> None:
     module, _, attr = meta["project"]["scripts"]["headway"].partition(":")
     assert module == "headway.cli.app"
     assert callable(getattr(importlib.import_module(module), attr))
+
+
+def _one_link_doc(length_m: float, rate_vps: float, horizon: int, **link: object) -> dict:
+    """All-human CTM, one link A -> B of one lane (capacity 2 veh/s at 20 m/s and 10 m
+    headway), constant demand ``rate_vps`` during the first 100 s."""
+    return {
+        "name": "one-link",
+        "simulation": {"dt_s": 5.0, "horizon_steps": horizon, "link_model": "ctm"},
+        "route_choice": {"mu_human": 0.0, "mu_av": 0.0},
+        "defaults": {"free_flow_speed_mps": 20.0, "human_headway_m": 10.0,
+                     "av_headway_min_m": 10.0, "av_headway_max_m": 10.0,
+                     "jam_density_vpm_per_lane": 0.25, "lanes": 1},
+        "nodes": [{"id": "A"}, {"id": "B"}],
+        "links": [{"id": "ab", "from": "A", "to": "B", "length_m": length_m, **link}],
+        "demand": [{"origin": "A", "destination": "B", "av_share": 0.0,
+                    "times_s": [0.0, 100.0, 100.0], "rates_vps": [rate_vps, rate_vps, 0.0]}],
+    }
+
+
+def test_simulate_reports_closed_form_trips(runner, tmp_path) -> None:
+    """One 1 km link at 20 m/s, 1 veh/s for 100 s (below capacity): 100 trips, all completed
+    by 2000 s, each taking L / v = 50 s (docs/model.md, Trips and gridlock), delay 0."""
+    path = tmp_path / "one.toml"
+    path.write_text(to_toml(_one_link_doc(1000.0, 1.0, 400)), encoding="utf-8")
+    out = tmp_path / "o"
+    res = _invoke(runner, "simulate", str(path), "--out", str(out))
+    assert res.exit_code == 0, res.output
+    assert res.stderr == ""
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["trips_veh"] == pytest.approx(100.0, rel=1e-12)
+    assert summary["completed_trips_veh"] == pytest.approx(100.0, rel=1e-12)
+    assert summary["mean_trip_time_s"] == pytest.approx(50.0, rel=1e-9)
+    assert summary["mean_trip_time_min"] == pytest.approx(50.0 / 60.0, rel=1e-9)
+    assert abs(summary["mean_delay_s"]) < 1e-6
+    assert "mean trip time              50.0 s (0.8 min)" in res.stdout
+    assert "completed trips            100.0 veh (100.0%)" in res.stdout
+
+
+def test_simulate_warns_about_gridlock(runner, tmp_path) -> None:
+    """One link that starts at jam density in the paper model, which sends nothing at jam
+    density (eq. 3): it is stuck from the first step and reported once it has been so for
+    --gridlock-after seconds, on stderr (naming the link and its vehicles) and in
+    summary.json; the demand queued behind it never completes."""
+    doc = _one_link_doc(400.0, 0.5, 120, initial_human=100.0)  # jam: 0.25 veh/m x 400 m
+    doc["simulation"]["link_model"] = "paper"
+    path = tmp_path / "jam.toml"
+    path.write_text(to_toml(doc), encoding="utf-8")
+    out = tmp_path / "o"
+    res = _invoke(runner, "simulate", str(path), "--out", str(out), "--gridlock-after", "300")
+    assert res.exit_code == 0, res.output
+    assert res.stderr.startswith("warning: gridlock: 1 link(s)")
+    assert "ab (100.0 veh)" in res.stderr and "300 s or more, first at 300 s" in res.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    g = summary["gridlock"]
+    assert g["count"] == 1 and g["threshold_s"] == 300.0 and g["first_detected_s"] == 300.0
+    assert [x["link_id"] for x in g["links"]] == ["ab"]
+    assert g["vehicles_at_end_veh"] == pytest.approx(100.0, rel=1e-12)
+    assert g["jammed_links_at_end"] == 1
+    assert summary["completed_trips_veh"] == 0.0 and summary["mean_trip_time_s"] is None
+    assert ["gridlocked", "links", "1"] in [ln.split() for ln in res.stdout.splitlines()]
+    # Without it: no warning at the default threshold (600 s) on a shorter run.
+    short = _invoke(runner, "simulate", str(path), "--gridlock-after", "1000")
+    assert short.exit_code == 0 and short.stderr == ""
+    bad = runner.invoke(app, ["simulate", str(path), "--gridlock-after", "0"])
+    assert bad.exit_code == 2 and "--gridlock-after" in bad.stderr

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -13,6 +14,7 @@ from headway.core.builtins import builtin_descriptions, builtin_names, builtin_p
 from headway.core.dynamics import Rollout
 from headway.core.scenario import Scenario
 from headway.core.series import run_series
+from headway.core.trips import GRIDLOCK_THRESHOLD_S, gridlock_report, trip_statistics
 from headway.rl.specs import SPEC_HELP, controller_from_spec
 from headway.viz.network_map import (
     DEFAULT_MAP_TIMES,
@@ -76,12 +78,18 @@ def simulate(
     ] = False,
     gif_frames: Annotated[int, typer.Option(
         help="Frames of the --gif, evenly spread over the horizon (8 per second).")] = 60,
+    gridlock_after: Annotated[float, typer.Option(
+        help="Report a link as gridlocked once it has held vehicles that could not move for "
+             "this long [s] (docs/model.md, Trips and gridlock).")] = GRIDLOCK_THRESHOLD_S,
 ) -> None:
-    """Simulate a scenario under a headway schedule; print TTT and vehicle counts.
+    """Simulate a scenario under a headway schedule; print TTT, vehicle counts and trip
+    statistics (trips, completed trips, mean trip time and delay).
 
     A requested AV headway outside a link's bounds is clipped by the dynamics: the command
     warns on stderr and shows the applied value ("5 → 18 m"). A run expected to take more than
-    a few seconds shows its progress on stderr."""
+    a few seconds shows its progress on stderr. Links whose vehicles could not move for
+    --gridlock-after seconds are named in a warning on stderr and in summary.json
+    ("gridlock")."""
     sc, params = load_or_fail(scenario)
     try:
         controller = controller_from_spec(headway, params)
@@ -98,6 +106,8 @@ def simulate(
         raise fail(f"--gif-frames must be a positive number of frames, got {gif_frames}")
     if links_format not in ("auto", "csv", "parquet"):
         raise fail(f"--links-format must be auto, csv or parquet, got {links_format!r}")
+    if not gridlock_after > 0:
+        raise fail(f"--gridlock-after must be a positive time in seconds, got {gridlock_after:g}")
     if record_every < 1:
         raise fail(f"--record-every must be a positive number of steps, got {record_every}")
     if out is not None and out.exists() and not out.is_dir():
@@ -107,16 +117,23 @@ def simulate(
     if clipping.clipped:
         typer.echo(clipping.warning(), err=True)
     label = clipping.label()
-    summary = result.summary().as_dict()
+    trips = trip_statistics(result)
+    gridlock = gridlock_report(result, threshold_s=gridlock_after)
+    if gridlock.count:
+        typer.echo(gridlock.warning(), err=True)
+    totals = result.summary().as_dict()
+    summary: dict[str, object] = {**totals, **trips.summary_fields(),
+                                  "gridlock": gridlock.as_dict()}
     typer.echo(f"scenario {sc.name}, AV headway {label}, {params.horizon_steps} steps of "
                f"{params.dt_s:g} s ({params.horizon_s / 3600.0:.2f} h)")
-    typer.echo(f"  total travel time   {summary['ttt_veh_h']:12.2f} veh·h")
-    typer.echo(f"  density sum (eq. 8) {summary['density_sum']:12.2f} veh/m·steps")
-    typer.echo(f"  vehicles initial    {summary['vehicles_initial']:12.1f} veh")
-    typer.echo(f"  vehicles entered    {summary['vehicles_entered']:12.1f} veh")
-    typer.echo(f"  vehicles exited     {summary['vehicles_exited']:12.1f} veh")
-    typer.echo(f"  still in network    {summary['vehicles_in_network']:12.1f} veh")
-    typer.echo(f"  queued at origins   {summary['vehicles_queued']:12.1f} veh")
+    typer.echo(f"  total travel time   {totals['ttt_veh_h']:12.2f} veh·h")
+    typer.echo(f"  density sum (eq. 8) {totals['density_sum']:12.2f} veh/m·steps")
+    typer.echo(f"  vehicles initial    {totals['vehicles_initial']:12.1f} veh")
+    typer.echo(f"  vehicles entered    {totals['vehicles_entered']:12.1f} veh")
+    typer.echo(f"  vehicles exited     {totals['vehicles_exited']:12.1f} veh")
+    typer.echo(f"  still in network    {totals['vehicles_in_network']:12.1f} veh")
+    typer.echo(f"  queued at origins   {totals['vehicles_queued']:12.1f} veh")
+    _echo_trips(trips.summary_fields(), gridlock.count)
     if out is None:
         return
     links, network = run_series(result, record_every=record_every)
@@ -143,6 +160,21 @@ def simulate(
             raise fail(str(exc)) from None
         written.append("view.html")
     typer.echo(f"  wrote {', '.join(written)} to {out}")
+
+
+def _echo_trips(fields: dict[str, float], gridlocked_links: int) -> None:
+    """The trip lines of the printed summary (NaN means: no trip completed)."""
+    share = fields["completed_share"]
+    typer.echo(f"  trips               {fields['trips_veh']:12.1f} veh")
+    typer.echo(f"  completed trips     {fields['completed_trips_veh']:12.1f} veh"
+               + ("" if math.isnan(share) else f" ({100.0 * share:.1f}%)"))
+    if math.isnan(fields["mean_trip_time_s"]):
+        typer.echo("  mean trip time               - (no trip completed)")
+    else:
+        typer.echo(f"  mean trip time      {fields['mean_trip_time_s']:12.1f} s"
+                   f" ({fields['mean_trip_time_min']:.1f} min)")
+        typer.echo(f"  mean delay          {fields['mean_delay_s']:12.1f} s")
+    typer.echo(f"  gridlocked links    {gridlocked_links:12d}")
 
 
 def _write_maps(sc: Scenario, result: Rollout, out: Path, title: str,

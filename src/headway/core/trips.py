@@ -117,6 +117,18 @@ class TripStatistics:
     def as_dict(self) -> dict[str, float]:
         return {k: float(getattr(self, k)) for k in self.__dataclass_fields__}
 
+    def summary_fields(self) -> dict[str, float]:
+        """The figures of a run's summary (``headway simulate``'s ``summary.json``): trips,
+        completed trips and share, mean trip time [s and min], mean delay [s]."""
+        return {
+            "trips_veh": self.trips_veh,
+            "completed_trips_veh": self.completed_trips_veh,
+            "completed_share": self.completed_share,
+            "mean_trip_time_s": self.mean_trip_time_s,
+            "mean_trip_time_min": self.mean_trip_time_s / 60.0,
+            "mean_delay_s": self.mean_delay_s,
+        }
+
 
 def od_free_flow_time_s(params: Params) -> np.ndarray:
     """(W,) shortest free-flow time of each OD pair over its path set [s]: the minimum over its
@@ -308,6 +320,18 @@ class GridlockReport:
             "jammed_links_at_end": len(self.jammed_at_end),
             "vehicles_jammed_at_end_veh": self.vehicles_jammed_at_end_veh,
         }
+
+    def warning(self, shown: int = 5) -> str:
+        """One line for stderr naming the gridlocked links, the most loaded first, with their
+        vehicles at the end (empty when nothing is gridlocked)."""
+        if not self.links:
+            return ""
+        worst = sorted(self.links, key=lambda g: (-g.vehicles_at_end_veh, g.link_id))
+        names = ", ".join(f"{g.link_id} ({g.vehicles_at_end_veh:,.1f} veh)" for g in worst[:shown])
+        more = f" and {len(worst) - shown} more" if len(worst) > shown else ""
+        return (f"warning: gridlock: {self.count} link(s) held vehicles that could not move for "
+                f"{self.threshold_s:g} s or more, first at {self.first_detected_s:,.0f} s: "
+                f"{names}{more}; {self.vehicles_at_end_veh:,.1f} veh on them at the end")
 
 
 def gridlock_report(
