@@ -338,9 +338,26 @@ _VAR_HEADER = (f"  {'variation':32s} {'trips':>10s} {'completed':>10s} {'share %
                f" {'TIS veh·h':>10s} {'Δ TIS %':>8s} {'sim s':>6s}")
 
 
+def selected(all_variations: list[Variation], only: Iterable[str] | None) -> list[Variation]:
+    """The variations named in ``only`` (all when None), with the rows their Δ columns refer
+    to; an unknown name raises ValueError listing the known ones."""
+    if only is None:
+        return all_variations
+    names = {v.name for v in all_variations}
+    unknown = sorted(set(only) - names)
+    if unknown:
+        raise ValueError(f"unknown variation(s) {unknown}; known: {sorted(names)}")
+    keep = set(only)
+    keep |= {v.ref for v in all_variations if v.name in keep}
+    keep |= {v.ref for v in all_variations if v.name in keep}  # a ref's own ref
+    return [v for v in all_variations if v.name in keep or v.name == "base"]
+
+
 def run_variations(scenarios: Iterable[str], base: ConversionOptions, tmp: Path,
-                   nice: int) -> dict[str, list[dict[str, Any]]]:
-    """Run every variation once per scenario; print and return the tables."""
+                   nice: int, only: Iterable[str] | None = None,
+                   ) -> dict[str, list[dict[str, Any]]]:
+    """Run every variation (or those in ``only``) once per scenario; print and return the
+    tables."""
     out: dict[str, list[dict[str, Any]]] = {}
     for scenario in scenarios:
         rows: list[dict[str, Any]] = []
@@ -348,7 +365,7 @@ def run_variations(scenarios: Iterable[str], base: ConversionOptions, tmp: Path,
         print(f"\n{LABELS[scenario]}: agreement analysis (one change at a time; Δ vs the row"
               " named in 'ref')")
         print(_VAR_HEADER)
-        for v in variations(scenario, base.dt_s):
+        for v in selected(variations(scenario, base.dt_s), only):
             try:
                 if v.uxsim is not None:
                     run = run_uxsim_variant(scenario, dict(v.uxsim), nice)
@@ -398,6 +415,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-cold", action="store_true", help="skip the cold-cache headway run")
     ap.add_argument("--variations", action="store_true",
                     help="run the agreement analysis instead of the timings")
+    ap.add_argument("--only", nargs="+", metavar="NAME",
+                    help="--variations: run only these (and the base and reference rows)")
     ap.add_argument("--json", type=Path, help="write every run's figures here")
     ap.add_argument("--dt", type=float, default=5.0, help="headway time step [s]")
     ap.add_argument("--mu", type=float, help="route-choice rationality [1/s] (default 0.1)")
@@ -429,7 +448,8 @@ def main(argv: list[str] | None = None) -> int:
         # Fill the numba cache (untimed): the timed runs must not compile.
         run_headway(folders[args.scenarios[0]], nice=args.nice)
         if args.variations:
-            report["variations"] = run_variations(args.scenarios, base, tmp, args.nice)
+            report["variations"] = run_variations(args.scenarios, base, tmp, args.nice,
+                                                  args.only)
         else:
             report.update(timings(args, folders, tmp))
     report["uptime_end"] = _uptime()

@@ -48,3 +48,13 @@ def test_invalid_conversion_options() -> None:
         ux.ConversionOptions(max_cells_per_link=0)
     with pytest.raises(ValueError):
         ux.ConversionOptions(update_interval_steps=0)
+
+
+def test_variation_selection_keeps_base_and_references() -> None:
+    """--only NAME runs NAME, the base row and the rows its Δ columns refer to."""
+    every = bench_networks.variations("chicago-sketch", 5.0)
+    names = [v.name for v in bench_networks.selected(every, ["UXsim Python, next link once"])]
+    assert names == ["base", "UXsim C++", "UXsim Python", "UXsim Python, next link once"]
+    assert bench_networks.selected(every, None) == every
+    with pytest.raises(ValueError, match="unknown variation"):
+        bench_networks.selected(every, ["no such row"])
