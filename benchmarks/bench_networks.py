@@ -46,7 +46,6 @@ import argparse
 import json
 import math
 import os
-import resource
 import subprocess
 import sys
 import tempfile
@@ -61,6 +60,7 @@ if str(HERE) not in sys.path:
     sys.path.insert(0, str(HERE))
 
 import uxsim_env  # noqa: E402  (the benchmark folder's own modules)
+from uxsim_run import phase_record  # noqa: E402
 from uxsim_to_headway import ConversionOptions, convert  # noqa: E402
 
 SCENARIOS = ("siouxfalls", "chicago-sketch")
@@ -127,14 +127,7 @@ def headway_worker(folder: Path) -> dict[str, Any]:
         "simulator": "headway",
         "headway_commit": _git_commit(Path(headway.__file__).parent),
         "scenario_dir": str(folder),
-        "import_s": t0 - ti,
-        "load_s": t1 - t0,
-        "simulation_s": t2 - t1,
-        "load_cpu_s": c1 - c0,
-        "simulation_cpu_s": c2 - c1,
-        "extra_stats_s": t3 - t2,
-        "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-        "load_average_1_5_15": list(load_avg),
+        **phase_record(load_avg, (ti, t0, t1, t2, t3), (c0, c1, c2)),
         "compiled": _numba_cache_misses(),
         "sizes": {"links": net.num_links, "cells": net.num_cells, "ods": net.num_ods,
                   "paths": net.num_paths, "destinations": net.num_destinations,
@@ -154,16 +147,10 @@ def headway_worker(folder: Path) -> dict[str, Any]:
 def run_headway(folder: Path, *, nice: int, cache_dir: Path | None = None) -> dict[str, Any]:
     """``headway_worker(folder)`` in a fresh process (``cache_dir``: its own numba cache)."""
     cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", str(folder)]
-    if nice > 0:
-        cmd = ["nice", "-n", str(nice), *cmd]
     env = dict(os.environ, **ONE_CORE)
     if cache_dir is not None:
         env["NUMBA_CACHE_DIR"] = str(cache_dir)
-    res = subprocess.run(cmd, capture_output=True, text=True, check=False, env=env)
-    if res.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed:\n{res.stderr.strip()}")
-    out: dict[str, Any] = json.loads(res.stdout.strip().splitlines()[-1])
-    return out
+    return uxsim_env.run_json(cmd, nice, env)
 
 
 def convert_to(scenario: str, folder: Path, opts: ConversionOptions) -> Path:
@@ -324,13 +311,7 @@ def run_uxsim_variant(scenario: str, options: dict[str, Any], nice: int) -> dict
         cmd += ["--world", item]
     if options.get("next_link_once"):
         cmd.append("--next-link-once")
-    if nice > 0:
-        cmd = ["nice", "-n", str(nice), *cmd]
-    res = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    if res.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed:\n{res.stderr.strip()}")
-    out: dict[str, Any] = json.loads(res.stdout.strip().splitlines()[-1])
-    return out
+    return uxsim_env.run_json(cmd, nice)
 
 
 _VAR_HEADER = (f"  {'variation':32s} {'trips':>10s} {'completed':>10s} {'share %':>8s}"

@@ -134,9 +134,15 @@ def run_uxsim(
         cmd += ["--seed", str(seed)]
     if data is not None:
         cmd += ["--data", str(data)]
+    return run_json(cmd, nice)
+
+
+def run_json(cmd: list[str], nice: int = 0, env: dict[str, str] | None = None) -> dict[str, Any]:
+    """Run ``cmd`` (under ``nice -n NICE`` if > 0) and return the JSON object on the last line
+    of its stdout; RuntimeError with its stderr if it fails."""
     if nice > 0:
         cmd = ["nice", "-n", str(nice), *cmd]
-    res = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    res = subprocess.run(cmd, capture_output=True, text=True, check=False, env=env)
     if res.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{res.stderr.strip()}")
     result: dict[str, Any] = json.loads(res.stdout.strip().splitlines()[-1])

@@ -189,6 +189,26 @@ def _settings_record(world: Any, settings: UxsimSettings, seed: int | None) -> d
     return out
 
 
+def phase_record(load_avg: tuple[float, float, float], wall_s: tuple[float, ...],
+                 cpu_s: tuple[float, float, float]) -> dict[str, Any]:
+    """The timing fields of a worker's JSON (this script's and ``bench_networks.py``'s):
+    ``wall_s`` = perf_counter before the import, before load, after load, after the
+    simulation, after the statistics; ``cpu_s`` = process_time before load, after load,
+    after the simulation."""
+    ti, t0, t1, t2, t3 = wall_s
+    c0, c1, c2 = cpu_s
+    return {
+        "import_s": t0 - ti,
+        "load_s": t1 - t0,
+        "simulation_s": t2 - t1,
+        "load_cpu_s": c1 - c0,
+        "simulation_cpu_s": c2 - c1,
+        "extra_stats_s": t3 - t2,
+        "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        "load_average_1_5_15": list(load_avg),
+    }
+
+
 def run(scenario: str, mode: str, data: Path, seed: int | None) -> dict[str, Any]:
     """Build, simulate and measure one scenario in one mode (``"cpp"`` or ``"python"``)."""
     settings = SCENARIOS[scenario]
@@ -212,14 +232,7 @@ def run(scenario: str, mode: str, data: Path, seed: int | None) -> dict[str, Any
         "scenario": scenario,
         "mode": mode,
         "cpp_world": type(world).__name__,
-        "import_s": t0 - ti,
-        "load_s": t1 - t0,
-        "simulation_s": t2 - t1,
-        "load_cpu_s": c1 - c0,
-        "simulation_cpu_s": c2 - c1,
-        "extra_stats_s": t3 - t2,
-        "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-        "load_average_1_5_15": list(load_avg),
+        **phase_record(load_avg, (ti, t0, t1, t2, t3), (c0, c1, c2)),
         "trips_veh": float(an.trip_all),
         "completed_trips_veh": float(an.trip_completed),
         "mean_trip_time_s": float(an.average_travel_time),
