@@ -266,3 +266,29 @@ def test_free_flow_is_not_gridlock() -> None:
         assert g.jammed_at_end == () and g.vehicles_jammed_at_end_veh == 0.0
     with pytest.raises(ValueError, match="threshold_s"):
         gridlock_report(_jam(False, 10), threshold_s=0.0)
+
+
+def test_ring_spillback_gridlock_is_reported() -> None:
+    """Four 500 m CTM links in a ring A -> B -> C -> D -> A, each node sending 1.5 veh/s for
+    30 min to the node two links ahead (above the 2 veh/s capacity once through traffic
+    joins): every link fills with vehicles that must enter the next, full, link. The ring
+    locks up at jam density (0.25 veh/m x 500 m = 125 veh per link), every link is reported
+    as gridlocked and jammed, and almost no trip completes; the report's warning names them."""
+    nodes = ["A", "B", "C", "D"]
+    links = [{"id": f"{a}{b}", "from": a, "to": b, "length_m": 500.0}
+             for a, b in zip(nodes, nodes[1:] + nodes[:1], strict=True)]
+    demand = [_pulse(a, nodes[(i + 2) % 4], 1.5, 1800.0, 5.0) for i, a in enumerate(nodes)]
+    r = _run(_scenario(links, demand, dt=5.0, horizon=720))
+    g = gridlock_report(r)
+    assert sorted(g.link_ids) == ["AB", "BC", "CD", "DA"]
+    assert sorted(g.jammed_at_end) == ["AB", "BC", "CD", "DA"]
+    assert g.vehicles_at_end_veh == pytest.approx(4 * 125.0, rel=1e-9)
+    assert all(x.stuck_at_end_s > 0 for x in g.links)
+    s = trip_statistics(r)
+    assert s.completed_share < 0.05
+    assert r.vehicles_queued[-1, 0] + g.vehicles_at_end_veh == pytest.approx(
+        s.trips_veh - s.completed_trips_veh, rel=1e-9)
+    text = g.warning()
+    assert text.startswith("warning: gridlock: 4 link(s)") and "500.0 veh on them" in text
+    assert all(f"{x} (125.0 veh)" in text for x in ("AB", "BC", "CD", "DA"))
+    assert gridlock_report(_jam(False, 240)).warning() == ""
