@@ -3,6 +3,8 @@
     python benchmarks/bench_networks.py                       # both networks, best of 3
     python benchmarks/bench_networks.py --uxsim-python --json out.json
     python benchmarks/bench_networks.py --variations --json variations.json   # agreement analysis
+    python benchmarks/bench_networks.py --variations --scenarios chicago-sketch \
+        --only "demand in platoons" "UXsim Python, next link once"          # chosen rows only
 
 What is timed, each run in its own process (so that load time and peak memory are that run's):
 
