@@ -270,14 +270,15 @@ def test_free_flow_is_not_gridlock() -> None:
 
 def test_ring_spillback_gridlock_is_reported() -> None:
     """Four 500 m CTM links in a ring A -> B -> C -> D -> A, each node sending 1.5 veh/s for
-    30 min to the node two links ahead (above the 2 veh/s capacity once through traffic
-    joins): every link fills with vehicles that must enter the next, full, link. The ring
+    30 min to the node three links ahead (above the 2 veh/s capacity once through traffic
+    joins). The vehicles that reach their destination leave (the sink is not behind the FIFO),
+    so every link ends up full of vehicles that must enter the next, full, link. The ring
     locks up at jam density (0.25 veh/m x 500 m = 125 veh per link), every link is reported
     as gridlocked and jammed, and almost no trip completes; the report's warning names them."""
     nodes = ["A", "B", "C", "D"]
     links = [{"id": f"{a}{b}", "from": a, "to": b, "length_m": 500.0}
              for a, b in zip(nodes, nodes[1:] + nodes[:1], strict=True)]
-    demand = [_pulse(a, nodes[(i + 2) % 4], 1.5, 1800.0, 5.0) for i, a in enumerate(nodes)]
+    demand = [_pulse(a, nodes[(i + 3) % 4], 1.5, 1800.0, 5.0) for i, a in enumerate(nodes)]
     r = _run(_scenario(links, demand, dt=5.0, horizon=720))
     g = gridlock_report(r)
     assert sorted(g.link_ids) == ["AB", "BC", "CD", "DA"]
