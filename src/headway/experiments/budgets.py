@@ -123,8 +123,9 @@ BUDGETS: dict[str, Budget] = {
         name="smoke", seeds=1, train_timesteps={"*": 256}, hp="fast",
         mu_values=(1e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0), alpha_values=ALPHA_VALUES,
         cma_budget=64, constant_budget=16, gif_frames=8, n_envs=8,
-        # One PPO update of 4 steps x siouxfalls' 76 agents; a 3-point best-global grid.
-        network=NetworkBudget(seeds=1, timesteps=4 * 76, constant_budget=4, n_steps=4,
+        # One PPO update: 4 steps x the shared default's 4 episodes x siouxfalls' 76 agents
+        # (PPO always trains whole rollouts); a 3-point best-global grid.
+        network=NetworkBudget(seeds=1, timesteps=4 * 4 * 76, constant_budget=4, n_steps=4,
                               global_grid=(3, 0)),
         notes="pipeline check only: policies are barely trained", conclusive=False,
     ),
