@@ -125,13 +125,7 @@ def simulate(
                                   "gridlock": gridlock.as_dict()}
     typer.echo(f"scenario {sc.name}, AV headway {label}, {params.horizon_steps} steps of "
                f"{params.dt_s:g} s ({params.horizon_s / 3600.0:.2f} h)")
-    typer.echo(f"  total travel time   {totals['ttt_veh_h']:12.2f} veh·h")
-    typer.echo(f"  density sum (eq. 8) {totals['density_sum']:12.2f} veh/m·steps")
-    typer.echo(f"  vehicles initial    {totals['vehicles_initial']:12.1f} veh")
-    typer.echo(f"  vehicles entered    {totals['vehicles_entered']:12.1f} veh")
-    typer.echo(f"  vehicles exited     {totals['vehicles_exited']:12.1f} veh")
-    typer.echo(f"  still in network    {totals['vehicles_in_network']:12.1f} veh")
-    typer.echo(f"  queued at origins   {totals['vehicles_queued']:12.1f} veh")
+    _echo_totals(totals)
     _echo_trips(trips.summary_fields(), gridlock.count)
     if out is None:
         return
@@ -140,17 +134,11 @@ def simulate(
                                links, network, links_format, header_comment=(
                                    f"simulated by: headway simulate {scenario} --headway "
                                    f"{headway}"))
+    title = f"{sc.name}: AV headway {label}"
     if plot:
-        from headway.viz.plots import plot_cell_heatmap, plot_heatmap
-
-        plot_heatmap(result, out / "heatmap.png", f"{sc.name}: AV headway {label}")
-        written.append("heatmap.png")
-        if params.network.num_cells > params.network.num_links:
-            plot_cell_heatmap(result, out / "heatmap-cells.png",
-                              f"{sc.name}: AV headway {label}, per cell")
-            written.append("heatmap-cells.png")
+        written += _write_heatmaps(result, out, title)
     if map_png or gif:
-        written += _write_maps(sc, result, out, f"{sc.name}: AV headway {label}",
+        written += _write_maps(sc, result, out, title,
                                panel_times_s if map_png else None, gif_frames if gif else 0)
     if html:
         try:
@@ -159,6 +147,29 @@ def simulate(
             raise fail(str(exc)) from None
         written.append("view.html")
     typer.echo(f"  wrote {', '.join(written)} to {out}")
+
+
+def _echo_totals(totals: dict[str, float]) -> None:
+    """The totals of the printed summary, each with its unit."""
+    typer.echo(f"  total travel time   {totals['ttt_veh_h']:12.2f} veh·h")
+    typer.echo(f"  density sum (eq. 8) {totals['density_sum']:12.2f} veh/m·steps")
+    typer.echo(f"  vehicles initial    {totals['vehicles_initial']:12.1f} veh")
+    typer.echo(f"  vehicles entered    {totals['vehicles_entered']:12.1f} veh")
+    typer.echo(f"  vehicles exited     {totals['vehicles_exited']:12.1f} veh")
+    typer.echo(f"  still in network    {totals['vehicles_in_network']:12.1f} veh")
+    typer.echo(f"  queued at origins   {totals['vehicles_queued']:12.1f} veh")
+
+
+def _write_heatmaps(result: Rollout, out: Path, title: str) -> list[str]:
+    """``--plot``: the per-link heat map, and for a CTM run the per-cell one."""
+    from headway.viz.plots import plot_cell_heatmap, plot_heatmap
+
+    plot_heatmap(result, out / "heatmap.png", title)
+    written = ["heatmap.png"]
+    if result.params.network.num_cells > result.params.network.num_links:
+        plot_cell_heatmap(result, out / "heatmap-cells.png", f"{title}, per cell")
+        written.append("heatmap-cells.png")
+    return written
 
 
 def _echo_trips(fields: dict[str, float], gridlocked_links: int) -> None:
