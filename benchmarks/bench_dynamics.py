@@ -1,6 +1,9 @@
-"""Dynamics throughput: simulated state-steps per second on braess-paper, and peak memory.
+"""Dynamics throughput: simulated state-steps per second, new against an older revision.
 
-Run:  .venv/bin/python benchmarks/bench_dynamics.py [--scenario braess-paper] [--seconds 2]
+Run:
+    .venv/bin/python benchmarks/bench_dynamics.py [--scenario braess-paper] [--seconds 2]
+    .venv/bin/python benchmarks/bench_dynamics.py --against 0e19399      # new / old ratios
+    .venv/bin/python benchmarks/bench_dynamics.py --batches --chicago DIR --siouxfalls DIR
 
 Every measurement runs whole episodes (reset every horizon) through a public entry point, so
 that wrapper costs are included:
@@ -8,56 +11,79 @@ that wrapper costs are included:
 - ``step``: one call per time step (what a per-step feedback loop pays);
 - ``advance``: one call per control interval (``control_interval_steps``; the Gymnasium
   environments, the vector environment and the learned controllers);
-- ``rollout``: one call per episode with a (T, L) headway schedule, without and with the
-  per-cell series (the open-loop optimisers and the experiments).
+- ``rollout``: one call per episode with a (T, L) headway schedule, without the per-cell
+  series (the open-loop optimisers and the experiments); ``rollout+cells`` with them.
 
-Each rate is the median of three windows of ``--seconds`` each; the spread (min-max) is
-printed beside it. Targets (issue 2): B = 1 at least 20,000 steps/s; B = 1024 at least
-5,000,000 state-steps/s. The authors' environment does about 9,000 simulated steps/s on this
-machine (figure from the issue).
+Each revision runs in its own worker process (``PYTHONPATH`` = that revision's ``src``): this
+working tree's, and with ``--against REV`` the revision REV, exported with ``git archive`` into
+a folder under the system's temporary directory (kept, so that its numba cache survives
+between runs). The two workers measure in alternating windows of ``--seconds`` (new, old, old,
+new, ...), so that a change in the machine's load hits both; each rate is the median of
+``--windows`` windows, and the ratio column is new / old of those medians (with the range of the
+per-window ratios). Only the public API is used (``headway.load_scenario``, ``make_params``,
+``initial_state``, ``step``, ``advance``, ``rollout``), which older revisions share.
+
+``--chicago DIR`` and ``--siouxfalls DIR`` (folders written by
+``benchmarks/uxsim_to_headway.py``) time whole episodes of those networks with
+``record_cells=False``, each configuration in a fresh process: load time (``load_scenario`` +
+``make_params``), the first call's extra cost (numba loading its cached machine code), the
+simulation time, and the peak resident memory. Chicago-Sketch runs at B = 1 with route choice
+every 12 steps and every step; Sioux Falls at B = 64 as converted (every step). The targets
+are those of issue 9.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
-import resource
+import shutil
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
-import tracemalloc
 from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
-import numpy as np
-
-from headway import initial_state, load_scenario, make_params, rollout, step
-from headway.core.dynamics import advance
-from headway.core.params import Params
-
+REPO = Path(__file__).resolve().parents[1]
+APIS = ("step", "advance", "rollout", "rollout+cells")
 TARGETS = {1: 20_000.0, 1024: 5_000_000.0}
-AUTHORS_STEPS_PER_S = 9_000.0
+CHICAGO_TARGET_S = 3.0  # route choice every 12 steps, B = 1
+SIOUXFALLS_TARGET_EPISODES_PER_S = 10.0  # B = 64
+MEMORY_TARGET_MIB = 4096.0
 
 
-def _episode_runner(params: Params, api: str, batch: int) -> Callable[[], None]:
+# --------------------------------------------------------------------------- worker side
+
+
+def _episode_runner(params: Any, api: str, batch: int) -> Callable[[], None]:
     """A function that simulates one whole episode of ``batch`` states through ``api``."""
+    import numpy as np
+
+    import headway
+
     net = params.network
     T, ci = params.horizon_steps, params.control_interval_steps
-    headway = np.broadcast_to(net.link_human_headway_m, (batch, net.num_links)).copy()
-    schedule = np.broadcast_to(net.link_human_headway_m, (T, net.num_links))
+    headway_m = np.broadcast_to(net.link_human_headway_m, (batch, net.num_links)).copy()
+    schedule = np.broadcast_to(net.link_human_headway_m, (T, net.num_links)).copy()
 
     def by_step() -> None:
-        state = initial_state(params, batch)
+        state = headway.initial_state(params, batch)
         for _ in range(T):
-            state, _ = step(state, headway, params)
+            state, _ = headway.step(state, headway_m, params)
 
     def by_interval() -> None:
-        state = initial_state(params, batch)
+        state = headway.initial_state(params, batch)
         for k in range(0, T, ci):
-            state, _, _ = advance(state, headway, params, min(ci, T - k))
+            state, _, _ = headway.advance(state, headway_m, params, min(ci, T - k))
 
     def by_rollout(record_cells: bool) -> Callable[[], None]:
-        return lambda: rollout(params, schedule, state=initial_state(params, batch),
-                               record_cells=record_cells)
+        return lambda: headway.rollout(params, schedule,
+                                       state=headway.initial_state(params, batch),
+                                       record_cells=record_cells)
 
     return {
         "step": by_step, "advance": by_interval, "rollout": by_rollout(False),
@@ -65,96 +91,256 @@ def _episode_runner(params: Params, api: str, batch: int) -> Callable[[], None]:
     }[api]
 
 
-def measure(params: Params, api: str, batch: int, seconds: float) -> list[float]:
-    """State-steps per second in three windows of about ``seconds`` each."""
-    run = _episode_runner(params, api, batch)
-    run()  # compile / warm up
-    rates = []
-    for _ in range(3):
-        episodes = 0
-        t0 = time.perf_counter()
-        while time.perf_counter() - t0 < seconds:
-            run()
-            episodes += 1
-        rates.append(batch * params.horizon_steps * episodes / (time.perf_counter() - t0))
-    return rates
+def _worker() -> None:
+    """Serve measurement requests, one JSON object per line on stdin and stdout."""
+    import headway
 
-
-def peak_memory_mib(params: Params, api: str, batch: int) -> float:
-    """Peak Python-heap allocation of one episode [MiB] (tracemalloc)."""
-    run = _episode_runner(params, api, batch)
-    run()
-    tracemalloc.start()
-    run()
-    _, peak = tracemalloc.get_traced_memory()
-    tracemalloc.stop()
-    return peak / 2**20
-
-
-def step_call_breakdown(params: Params, batch: int) -> tuple[float, float]:
-    """(one ``step`` call, the kernel alone with reused buffers) [µs], best of 5 x 200."""
-    from headway.core import dynamics
-
-    net = params.network
-    state = initial_state(params, batch)
-    headway = np.broadcast_to(net.link_human_headway_m, (batch, net.num_links)).copy()
-    state, _ = step(state, headway, params)
-    held = dynamics._headway_batch(headway, batch, net.num_links)
-    run = dynamics._run_kernel(state, held, params, 1)
-    layouts = [dynamics._kernel_layout(a) for a in (state.vehicles, state.queue,
-                                                    state.log_share)]
-    outputs = (np.empty_like(layouts[0]), np.empty_like(layouts[1]), np.empty_like(layouts[2]),
-               run.totals, run.metrics, run.cell_out, run.path_lat, run.headway_applied,
-               run.ls_trace)
-    consts = dynamics._kernel_constants(params)
-
-    def best(fn: Callable[[], object]) -> float:
-        times = []
-        for _ in range(5):
+    params = None
+    runners: dict[tuple[str, int], Callable[[], None]] = {}
+    for line in sys.stdin:
+        req = json.loads(line)
+        if req["op"] == "load":
+            params = headway.make_params(headway.load_scenario(req["scenario"]))
+            net = params.network
+            reply: dict[str, Any] = {
+                "headway": headway.__file__, "links": net.num_links, "paths": net.num_paths,
+                "horizon_steps": params.horizon_steps,
+                "control_interval_steps": params.control_interval_steps,
+            }
+        elif req["op"] == "window":
+            key = (req["api"], int(req["batch"]))
+            if key not in runners:
+                runners[key] = _episode_runner(params, *key)
+                runners[key]()  # compile / warm up
+            run = runners[key]
+            episodes = 0
             t0 = time.perf_counter()
-            for _ in range(200):
-                fn()
-            times.append((time.perf_counter() - t0) / 200 * 1e6)
-        return min(times)
+            while time.perf_counter() - t0 < req["seconds"]:
+                run()
+                episodes += 1
+            elapsed = time.perf_counter() - t0
+            assert params is not None
+            reply = {"rate": key[1] * params.horizon_steps * episodes / elapsed}
+        else:
+            return
+        print(json.dumps(reply), flush=True)
 
-    return best(lambda: step(state, headway, params)), best(lambda: dynamics._simulate_kernel(
-        *layouts, state.step, state.demand_scale, held, 1, False, *consts, *outputs))
+
+def _network_worker(toml: str, batch: int, repeats: int) -> None:
+    """Time one large-network configuration in this (fresh) process; print one JSON line."""
+    import resource
+
+    import numpy as np
+
+    t0 = time.perf_counter()
+    import headway
+
+    t1 = time.perf_counter()
+    scenario = headway.load_scenario(toml)
+    t2 = time.perf_counter()
+    params = headway.make_params(scenario)
+    t3 = time.perf_counter()
+    net = params.network
+    headway_m = np.broadcast_to(net.link_human_headway_m, (batch, net.num_links)).copy()
+    calls = []
+    for _ in range(2):
+        state = headway.initial_state(params, batch)
+        s0 = time.perf_counter()
+        headway.step(state, headway_m, params)
+        calls.append(time.perf_counter() - s0)
+    schedule = np.broadcast_to(net.link_human_headway_m, (params.horizon_steps, net.num_links))
+    schedule = schedule.copy()
+    sims = []
+    ttt = 0.0
+    for _ in range(repeats):
+        state = headway.initial_state(params, batch)
+        s0 = time.perf_counter()
+        out = headway.rollout(params, schedule, state=state, record_cells=False)
+        sims.append(time.perf_counter() - s0)
+        ttt = float(out.ttt_veh_s[:, 0].sum() / 3600.0)
+    print(json.dumps({
+        "import_s": t1 - t0, "load_scenario_s": t2 - t1, "make_params_s": t3 - t2,
+        "first_call_extra_s": calls[0] - calls[1], "simulation_s": sims,
+        "ttt_veh_h": ttt, "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        / 1024, "links": net.num_links, "paths": net.num_paths, "slots": net.num_slots,
+        "update_interval_steps": params.update_interval_steps, "batch": batch,
+    }), flush=True)
+
+
+# --------------------------------------------------------------------------- parent side
+
+
+class Worker:
+    """A measurement process running one revision's ``headway``."""
+
+    def __init__(self, label: str, src: Path, scenario: str) -> None:
+        self.label = label
+        env = dict(os.environ, PYTHONPATH=str(src))
+        self.proc = subprocess.Popen(
+            [sys.executable, __file__, "--worker"], stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE, text=True, env=env, cwd=tempfile.gettempdir(),
+        )
+        self.info = self.ask({"op": "load", "scenario": scenario})
+
+    def ask(self, req: dict[str, Any]) -> dict[str, Any]:
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        self.proc.stdin.write(json.dumps(req) + "\n")
+        self.proc.stdin.flush()
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"worker {self.label} died (see its stderr above)")
+        reply: dict[str, Any] = json.loads(line)
+        return reply
+
+    def window(self, api: str, batch: int, seconds: float) -> float:
+        return float(self.ask({"op": "window", "api": api, "batch": batch,
+                               "seconds": seconds})["rate"])
+
+    def close(self) -> None:
+        self.ask_quit()
+
+    def ask_quit(self) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(json.dumps({"op": "quit"}) + "\n")
+        self.proc.stdin.flush()
+        self.proc.wait(timeout=60)
+
+
+def export_revision(rev: str) -> Path:
+    """``src`` of revision ``rev``, exported once into the temporary directory (reused)."""
+    sha = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--verify", f"{rev}^{{commit}}"],
+                         check=True, capture_output=True, text=True).stdout.strip()
+    dest = Path(tempfile.gettempdir()) / f"headway-bench-{sha[:12]}"
+    if not (dest / "src" / "headway").is_dir():
+        tmp = Path(tempfile.mkdtemp(prefix="headway-bench-export-"))
+        archive = subprocess.run(["git", "-C", str(REPO), "archive", sha, "src"], check=True,
+                                 capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(tmp)], input=archive, check=True)
+        if dest.exists():
+            shutil.rmtree(dest)
+        tmp.rename(dest)
+    return dest / "src"
+
+
+def _load() -> str:
+    return "/".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+def bench_throughput(args: argparse.Namespace) -> None:
+    workers = [Worker("new", REPO / "src", args.scenario)]
+    if args.against:
+        workers.append(Worker(f"old ({args.against})", export_revision(args.against),
+                              args.scenario))
+    info = workers[0].info
+    print(f"scenario {args.scenario}: {info['links']} links, {info['paths']} paths, "
+          f"{info['horizon_steps']} steps per episode, control interval "
+          f"{info['control_interval_steps']} steps")
+    for w in workers:
+        print(f"  {w.label}: {w.info['headway']}")
+    cols = f"{'API':>14} {'B':>5} {'new state-steps/s':>18} {'spread':>21}"
+    if args.against:
+        cols += f" {'old state-steps/s':>18} {'spread':>21} {'new/old':>7} {'per window':>13}"
+    print(cols + f" {'target ratio':>12}")
+    for api in args.apis:
+        for batch in args.batches:
+            rates: list[list[float]] = [[] for _ in workers]
+            for k in range(args.windows):
+                order = range(len(workers)) if k % 2 == 0 else reversed(range(len(workers)))
+                for i in order:
+                    rates[i].append(workers[i].window(api, batch, args.seconds))
+            med = [statistics.median(r) for r in rates]
+            line = (f"{api:>14} {batch:5d} {med[0]:18,.0f} "
+                    f"{f'{min(rates[0]):,.0f}-{max(rates[0]):,.0f}':>21}")
+            if args.against:
+                per = [a / b for a, b in zip(rates[0], rates[1], strict=True)]
+                line += (f" {med[1]:18,.0f} {f'{min(rates[1]):,.0f}-{max(rates[1]):,.0f}':>21}"
+                         f" {med[0] / med[1]:7.2f} {f'{min(per):.2f}-{max(per):.2f}':>13}")
+            target = TARGETS.get(batch)
+            line += f" {med[0] / target:12.2f}" if target else f" {'':12s}"
+            print(line, flush=True)
+    for w in workers:
+        w.close()
+
+
+def _with_update_interval(toml: Path, k: int, tmp: Path) -> Path:
+    """A copy of a converted scenario folder with ``route_choice.update_interval_steps = k``."""
+    dest = tmp / f"{toml.parent.name}-k{k}"
+    shutil.copytree(toml.parent, dest)
+    text = (dest / toml.name).read_text()
+    text = text.replace("[route_choice]\n", f"[route_choice]\nupdate_interval_steps = {k}\n", 1)
+    (dest / toml.name).write_text(text)
+    return dest / toml.name
+
+
+def _run_network(label: str, toml: Path, batch: int, repeats: int, src: Path) -> dict[str, Any]:
+    env = dict(os.environ, PYTHONPATH=str(src))
+    out = subprocess.run([sys.executable, __file__, "--network-worker", str(toml), str(batch),
+                          str(repeats)], env=env, check=True, capture_output=True, text=True,
+                         cwd=tempfile.gettempdir())
+    res: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
+    res["label"] = label
+    return res
+
+
+def bench_networks(args: argparse.Namespace) -> None:
+    configs: list[tuple[str, Path, int, int | None, str]] = []
+    if args.chicago:
+        toml = Path(args.chicago) / "scenario.toml"
+        configs += [("chicago-sketch, route choice every 12 steps", toml, 1, 12,
+                     f"simulation <= {CHICAGO_TARGET_S} s"),
+                    ("chicago-sketch, route choice every step", toml, 1, 1, "as fast as possible")]
+    if args.siouxfalls:
+        toml = Path(args.siouxfalls) / "scenario.toml"
+        configs.append(("siouxfalls, route choice every step", toml, 64, None,
+                        f">= {SIOUXFALLS_TARGET_EPISODES_PER_S} episodes/s"))
+    srcs = [("new", REPO / "src")]
+    if args.network_against:
+        srcs.append((f"old ({args.network_against})", export_revision(args.network_against)))
+    print(f"\n{'network':>46} {'rev':>18} {'B':>3} {'load s':>7} {'1st call s':>10} "
+          f"{'sim s (min)':>11} {'episodes/s':>10} {'peak MiB':>8} {'TTT veh.h':>12}  target")
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, toml, batch, k, target in configs:
+            scenario = toml if k is None else _with_update_interval(toml, k, Path(tmp))
+            for rev, src in srcs:
+                r = _run_network(label, scenario, batch, args.repeats, src)
+                sim = min(r["simulation_s"])
+                load = r["load_scenario_s"] + r["make_params_s"]
+                print(f"{label:>46} {rev:>18} {batch:3d} {load:7.2f} "
+                      f"{r['first_call_extra_s']:10.2f} {sim:11.2f} {batch / sim:10.2f} "
+                      f"{r['peak_rss_mib']:8.0f} {r['ttt_veh_h']:12.6f}  {target}", flush=True)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--network-worker", nargs=3, metavar=("TOML", "B", "REPEATS"),
+                    help=argparse.SUPPRESS)
     ap.add_argument("--scenario", default="braess-paper")
     ap.add_argument("--seconds", type=float, default=2.0, help="wall time per window [s]")
-    ap.add_argument("--batches", type=int, nargs="+", default=[1, 16, 256, 1024, 4096])
+    ap.add_argument("--windows", type=int, default=3, help="windows per revision and row")
+    ap.add_argument("--batches", type=int, nargs="*", default=[1, 1024])
+    ap.add_argument("--apis", nargs="+", choices=APIS, default=list(APIS))
+    ap.add_argument("--against", metavar="REV", help="also measure this git revision")
+    ap.add_argument("--chicago", metavar="DIR", help="converted chicago-sketch folder")
+    ap.add_argument("--siouxfalls", metavar="DIR", help="converted siouxfalls folder")
+    ap.add_argument("--network-against", metavar="REV",
+                    help="also time the networks on this revision (one that can load them)")
+    ap.add_argument("--repeats", type=int, default=3, help="episodes per network configuration")
     args = ap.parse_args()
-    params = make_params(load_scenario(args.scenario))
-    net = params.network
-    print(f"scenario {args.scenario}: {net.num_links} links, {net.num_paths} paths, "
-          f"{net.num_slots} slots, {params.horizon_steps} steps per episode, control interval "
-          f"{params.control_interval_steps} steps")
+    if args.worker:
+        _worker()
+        return
+    if args.network_worker:
+        toml, batch, repeats = args.network_worker
+        _network_worker(toml, int(batch), int(repeats))
+        return
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"load average {os.getloadavg()[0]:.2f}")
-    print(f"{'API':>14} {'B':>5} {'state-steps/s':>14} {'spread (min-max)':>23} {'target':>10} "
-          f"{'ratio':>6} {'vs authors':>10} {'peak heap MiB':>13}")
-    for api in ("step", "advance", "rollout", "rollout+cells"):
-        batches = args.batches if api in ("step", "advance") else [b for b in args.batches
-                                                                  if b in TARGETS]
-        for batch in batches:
-            rates = measure(params, api, batch, args.seconds)
-            rate = statistics.median(rates)
-            mem = peak_memory_mib(params, api, batch)
-            target = TARGETS.get(batch)
-            ratio = f"{rate / target:6.2f}" if target else f"{'':6s}"
-            tgt = f"{target:10,.0f}" if target else f"{'':10s}"
-            spread = f"{min(rates):,.0f}-{max(rates):,.0f}"
-            print(f"{api:>14} {batch:5d} {rate:14,.0f} {spread:>23} {tgt} {ratio} "
-                  f"{rate / AUTHORS_STEPS_PER_S:9.1f}x {mem:13.2f}")
-    total_us, kernel_us = step_call_breakdown(params, 1024)
-    print(f"one step() call at B = 1024: {total_us:.0f} µs; the kernel alone with reused "
-          f"buffers: {kernel_us:.0f} µs")
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"peak resident memory of this process: {rss:.0f} MiB; "
-          f"load average at the end {os.getloadavg()[0]:.2f}")
+          f"python {platform.python_version()}; load average {_load()} at the start")
+    if args.batches:
+        bench_throughput(args)
+    if args.chicago or args.siouxfalls:
+        bench_networks(args)
+    print(f"load average {_load()} at the end")
 
 
 if __name__ == "__main__":
