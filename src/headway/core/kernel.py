@@ -95,6 +95,36 @@ BLOCK_BYTES = 2 * 1024 * 1024
 # ------------------------------------------------------------------- the paper's equations
 
 
+@njit(cache=True, inline="always")
+def _min(a, b):
+    """Python's ``min(a, b)`` (``b if b < a else a``, the same select numba's builtin makes),
+    written out: the builtin is a call that keeps the loops around it from vectorising."""
+    return b if b < a else a
+
+
+@njit(cache=True, inline="always")
+def _max(a, b):
+    """Python's ``max(a, b)`` (``b if b > a else a``), written out (see :func:`_min`)."""
+    return b if b > a else a
+
+
+@njit(cache=True, inline="always")
+def _fill(a, value, n):
+    """``a[:, :n] = value`` for a (rows, lanes) block, as a loop that vectorises (numba's
+    slice assignment does not)."""
+    for r in range(a.shape[0]):
+        for j in range(n):
+            a[r, j] = value
+
+
+@njit(cache=True, inline="always")
+def _copy(src, dst, n):
+    """``dst[:, :n] = src[:, :n]`` for (rows, lanes) blocks (see :func:`_fill`)."""
+    for r in range(src.shape[0]):
+        for j in range(n):
+            dst[r, j] = src[r, j]
+
+
 @njit(cache=True, error_model="numpy")
 def critical_density_vpm(
     lanes: float, av_fraction: float, av_headway_m: float, human_headway_m: float
@@ -110,7 +140,8 @@ def fundamental_flow_vps(
     """Paper eq. 3, the triangular fundamental diagram f(n) [veh/s], written branch-free as
     min(v n, w (n_jam - n)^+) with the backward wave speed w = v n_c / (n_jam - n_c)."""
     wave_speed_mps = free_flow_speed_mps * critical_vpm / (jam_vpm - critical_vpm)
-    return min(free_flow_speed_mps * density_vpm, wave_speed_mps * max(jam_vpm - density_vpm, 0.0))
+    return _min(free_flow_speed_mps * density_vpm,
+                wave_speed_mps * _max(jam_vpm - density_vpm, 0.0))
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -120,7 +151,7 @@ def latency_given_flow_s(
 ) -> float:
     """Paper eq. 4 with the flow f(n) at hand: d / v in free flow, else N / f (equal to the
     paper's d (n_jam / f + (n_c - n_jam) / (v n_c))), capped at ``max_latency_s`` [s]."""
-    congested = min(vehicles / max(flow_vps, _TINY_FLOW_VPS), max_latency_s)
+    congested = _min(vehicles / _max(flow_vps, _TINY_FLOW_VPS), max_latency_s)
     return free_flow_time_s if density_vpm <= critical_vpm else congested
 
 
@@ -185,7 +216,7 @@ def node_model_lanes(
     # Shortcut: where every outgoing link can take all that is sent to it, the passes below
     # serve every leg fully (a leg is only held back by a link whose demand exceeds its
     # supply), so a = 1 is their exact result.
-    den[:n_out, :n] = 0.0
+    _fill(den[:n_out], 0.0, n)
     for t in range(n_turns):
         o = turn_out[t0 + t]
         for j in range(n):
@@ -213,7 +244,7 @@ def node_model_lanes(
                 remaining += active[i, j]
         if remaining == 0.0:
             break
-        den[:n_out, :n] = 0.0
+        _fill(den[:n_out], 0.0, n)
         for t in range(n_turns):
             i, o = turn_in[t0 + t], turn_out[t0 + t]
             for j in range(n):
@@ -224,7 +255,7 @@ def node_model_lanes(
             for j in range(n):
                 f = left[o, j] / den[o, j] if den[o, j] > 0.0 else np.inf
                 factor[o, j] = f
-                hat[j] = min(hat[j], f)
+                hat[j] = _min(hat[j], f)
         for j in range(n):
             any_dc[j] = 0.0
         for i in range(n_in):
@@ -232,7 +263,7 @@ def node_model_lanes(
             for j in range(n):
                 dc = active[i, j] > 0.0 and sending[leg, j] <= hat[j] * priority[leg, j]
                 any_dc[j] = 1.0 if dc else any_dc[j]
-        uses[:n_in, :n] = 0.0
+        _fill(uses[:n_in], 0.0, n)
         for t in range(n_turns):
             i, o = turn_in[t0 + t], turn_out[t0 + t]
             for j in range(n):
@@ -245,7 +276,7 @@ def node_model_lanes(
                 s = sending[leg, j]
                 dc = act and s <= hat[j] * priority[leg, j]
                 fix = dc if any_dc[j] > 0.0 else (act and uses[i, j] > 0.0)
-                supply = min(max(hat[j] * priority[leg, j] / s, 0.0), 1.0)
+                supply = _min(_max(hat[j] * priority[leg, j] / s, 0.0), 1.0)
                 a = 1.0 if dc else supply
                 accept[leg, j] = a if fix else accept[leg, j]
                 active[i, j] = 0.0 if fix else active[i, j]
@@ -324,14 +355,14 @@ def _route_weights(sh, has_class, same, same_weights, od_f, idx, split, eshare, 
         sp = split[c]
         reuse = same and c == 1
         if reuse and same_weights:
-            sp[:, :n] = split[0, :, :n]
-            eshare[1, :, :n] = eshare[0, :, :n]
+            _copy(split[0], sp, n)
+            _copy(eshare[0], eshare[1], n)
             continue
-        sp[:, :n] = 0.0
+        _fill(sp, 0.0, n)
         if reuse:
-            eshare[1, :, :n] = eshare[0, :, :n]
+            _copy(eshare[0], eshare[1], n)
         else:
-            eshare[c, :, :n] = 0.0
+            _fill(eshare[c], 0.0, n)
         es = eshare[c]
         shc = sh[c]
         for p in range(P):
@@ -341,7 +372,7 @@ def _route_weights(sh, has_class, same, same_weights, od_f, idx, split, eshare, 
                 for j in range(n):
                     es[e, j] += shc[p, j]
             for j in range(n):
-                row[j] = wgt * max(shc[p, j], _SHARE_FLOOR)
+                row[j] = wgt * _max(shc[p, j], _SHARE_FLOOR)
             for k in range(path_te_start[p], path_te_start[p + 1]):
                 te = path_te[k]
                 for j in range(n):
@@ -415,7 +446,7 @@ def _route_update(lss_c, lsn_c, shs_c, shn_c, link_lat, path_link_start, path_li
                 for j in range(C):
                     v = lss_c[p, j] - m * x[p, j]
                     x[p, j] = v
-                    peak[w, j] = max(peak[w, j], v)
+                    peak[w, j] = _max(peak[w, j], v)
         for p in range(a, b):
             for j in range(C):
                 term[p, j] = x[p, j] - peak[w, j]
@@ -595,8 +626,8 @@ def simulate_kernel(
                     shs[c, p, j] = sh[c, p, off + np.uint64(j)]
         if not both:
             c0 = 1 - c1
-            xn[c0, :, :n] = xs[c0, :, :n]
-            qn[c0, :, :n] = qs[c0, :, :n]
+            _copy(xs[c0], xn[c0], n)
+            _copy(qs[c0], qn[c0], n)
         for li in range(L):
             for j in range(n):
                 stk[li, j] = stuck[li, off + np.uint64(j)]
@@ -604,8 +635,9 @@ def simulate_kernel(
             bj = off + np.uint64(j)
             t_lane[j] = tstep[bj]
             scale_lane[j] = dscale[bj] * dt
-        sum_lane[:, :n] = 0.0
-        dest_sum[:, :, :n] = 0.0
+        _fill(sum_lane, 0.0, n)
+        _fill(dest_sum[0], 0.0, n)
+        _fill(dest_sum[1], 0.0, n)
         # Cell aggregates of the loaded state; later steps reuse the previous step's end.
         for c in range(2):
             for k in range(K):
@@ -624,11 +656,19 @@ def simulate_kernel(
                     if link_ctrl[li] == 0:
                         hw[li, :n] = human
                     elif hrow.shape[0] == 1:  # one headway for the whole batch
-                        hw[li, :n] = min(max(hrow[0, li], lo), hi)
+                        hw[li, :n] = _min(_max(hrow[0, li], lo), hi)
                     else:
                         for j in range(n):
-                            hw[li, j] = min(max(hrow[off + np.uint64(j), li], lo), hi)
-            # 2. Cells: eqs. 1, 3, 4; sending and receiving [veh per step].
+                            hw[li, j] = _min(_max(hrow[off + np.uint64(j), li], lo), hi)
+            # 2. Cells: eqs. 1, 3, 4; sending and receiving [veh per step]. The latency is
+            # only needed by a route-choice update, a recorded step and the last step.
+            any_update = 0
+            for j in range(n):
+                u = (t_lane[j] + 1) % update_every == 0
+                do_update[j] = 1.0 if u else 0.0
+                any_update += u
+            last_step = i == n_steps - 1
+            need_lat = any_update > 0 or record_cells or last_step
             for k in range(K):
                 length = cell_f[C_LEN, k]
                 v = cell_f[C_V, k]
@@ -641,37 +681,43 @@ def simulate_kernel(
                 link = cell_link[k]
                 free_time = length / v
                 inv_length = 1.0 / length
+                # One loop computes eq. 1 and 3 as calls: critical_density_vpm and
+                # fundamental_flow_vps are compiled on their own, without the kernel's
+                # contraction of products and sums into fused operations, so that every state
+                # gets the same rounding as a call from Python.
                 for j in range(n):
                     veh = agg[0, k, j] + agg[1, k, j]
                     occupied = veh > _TINY
                     iv = 1.0 / veh if occupied else 0.0
                     density = veh * inv_length
                     alpha = agg[0, k, j] * iv if occupied else alpha0
-                    crit = min(critical_density_vpm(lanes, alpha, hw[link, j], human_h), nc_max)
+                    crit = _min(critical_density_vpm(lanes, alpha, hw[link, j], human_h), nc_max)
                     flow = fundamental_flow_vps(density, crit, jam, v)
-                    cell_o[O_LAT, k, j] = latency_given_flow_s(veh, density, crit, flow,
-                                                               free_time, max_lat)
+                    if need_lat:
+                        cell_o[O_LAT, k, j] = latency_given_flow_s(veh, density, crit, flow,
+                                                                   free_time, max_lat)
                     cell_o[O_NC, k, j] = crit
                     inv_veh[k, j] = iv
-                    send[k, j] = min(flow * dt, veh)
-                    receive[k, j] = max(jam - density, 0.0) * length
+                    send[k, j] = _min(flow * dt, veh)
+                    receive[k, j] = _max(jam - density, 0.0) * length
                 if is_ctm:
                     for j in range(n):
                         veh = agg[0, k, j] + agg[1, k, j]
                         density = veh * inv_length
                         crit = cell_o[O_NC, k, j]
                         cap = v * crit
-                        send[k, j] = min(min(v * density, cap) * dt, veh)
+                        send[k, j] = _min(_min(v * density, cap) * dt, veh)
                         wave = cap / (jam - crit)
-                        receive[k, j] = min(min(cap, wave * max(jam - density, 0.0)) * dt,
-                                            receive[k, j])
+                        receive[k, j] = _min(_min(cap, wave * _max(jam - density, 0.0)) * dt,
+                                             receive[k, j])
             # 3. New demand joins the origin queues. Both classes go through the same loops
             # (an absent class adds zeros): one loop instead of two where it is cheap.
             for w in range(W):
                 for j in range(n):
-                    base[w, j] = demand[min(t_lane[j], horizon), w] * scale_lane[j]
+                    base[w, j] = demand[_min(t_lane[j], horizon), w] * scale_lane[j]
             entered[:n] = 0.0
-            dest_step[:, :, :n] = 0.0
+            _fill(dest_step[0], 0.0, n)
+            _fill(dest_step[1], 0.0, n)
             for e in range(E):
                 w = entry_od[e]
                 d = entry_dest[e]
@@ -717,7 +763,7 @@ def simulate_kernel(
                     leg_prio[L + o, j] = v * cell_o[O_NC, k, j]
                     leg_ratio[L + o, j] = 1.0
                     leg_acc[L + o, j] = 1.0
-            turn_send[:, :n] = 0.0
+            _fill(turn_send, 0.0, n)
             for te in range(TE):
                 t = te_turn[te]
                 s = te_src[te]
@@ -749,12 +795,12 @@ def simulate_kernel(
                             for j in range(n):
                                 st = leg_send[leg, j]
                                 lim = receive[r, j] / st if st > 0.0 else 1.0
-                                leg_acc[leg, j] = min(leg_acc[leg, j], lim)
+                                leg_acc[leg, j] = _min(leg_acc[leg, j], lim)
                         else:
                             for j in range(n):
                                 st = turn_send[t, j] * leg_ratio[leg, j]
                                 lim = receive[r, j] / st if st > 0.0 else 1.0
-                                leg_acc[leg, j] = min(leg_acc[leg, j], lim)
+                                leg_acc[leg, j] = _min(leg_acc[leg, j], lim)
                     continue
                 for t in range(t0, t0 + n_t):
                     leg = legs[turn_in[t]]
@@ -773,7 +819,7 @@ def simulate_kernel(
                 first, last = link_cell[li], link_cell[li + 1] - 1
                 for k in range(first, last):
                     for j in range(n):
-                        f = min(send[k, j], receive[k + 1, j])
+                        f = _min(send[k, j], receive[k + 1, j])
                         cell_flow[k, j] = f * inv_dt
                         move[k, j] = f * inv_veh[k, j]
                 for j in range(n):
@@ -875,7 +921,9 @@ def simulate_kernel(
                 s0, s1 = cell_slot[k], cell_slot[k + 1]
                 inv_len = cell_f[C_INVLINK, k]
                 if s1 == s0:
-                    agg[:, k, :n] = 0.0
+                    for j in range(n):
+                        agg[0, k, j] = 0.0
+                        agg[1, k, j] = 0.0
                     continue
                 if both:
                     for j in range(n):
@@ -908,13 +956,7 @@ def simulate_kernel(
                     for j in range(n):
                         dest_sum[c, d, j] += dest_step[c, d, j]
             # 7. Route choice (eqs. 5-7), every update_every steps.
-            any_update = 0
-            for j in range(n):
-                u = (t_lane[j] + 1) % update_every == 0
-                do_update[j] = 1.0 if u else 0.0
-                any_update += u
-            last_step = i == n_steps - 1
-            if any_update > 0 or record_cells or last_step:
+            if need_lat:
                 # A link's latency: the sum of its cells' (eq. 4); all lanes, see _route_update.
                 _segment_sums(cell_o[O_LAT], link_cell, link_lat, C)
             if record_cells or last_step:
@@ -923,20 +965,21 @@ def simulate_kernel(
                 same = _same_classes(lss, has_class, mu, n)
                 for c in range(2):
                     if not has_class[c]:
-                        lsn[c, :, :n] = lss[c, :, :n]
-                        shn[c, :, :n] = shs[c, :, :n]
+                        _copy(lss[c], lsn[c], n)
+                        _copy(shs[c], shn[c], n)
                         continue
                     if same and c == 1:  # the same inputs: the same numbers
-                        lsn[1, :, :n] = lsn[0, :, :n]
-                        shn[1, :, :n] = shn[0, :, :n]
+                        _copy(lsn[0], lsn[1], n)
+                        _copy(shn[0], shn[1], n)
                         continue
                     _route_update(lss[c], lsn[c], shs[c], shn[c], link_lat, path_link_start,
                                   path_links, mu[c] * update_every, od_path, path_od,
                                   do_update, log_tmp, share, peak, total, log_total,
                                   flat_scratch, n)
             else:
-                lsn[:, :, :n] = lss[:, :, :n]
-                shn[:, :, :n] = shs[:, :, :n]
+                for c in range(2):
+                    _copy(lss[c], lsn[c], n)
+                    _copy(shs[c], shn[c], n)
             # Record the step.
             for k in range(K):
                 for j in range(n):
@@ -959,7 +1002,7 @@ def simulate_kernel(
             if record_cells or last_step:
                 _segment_sums(agg[0], link_cell, link_veh[K_AV], n)
                 _segment_sums(agg[1], link_cell, link_veh[K_HU], n)
-                link_veh[K_STUCK, :, :n] = stk[:, :n]
+                _copy(stk, link_veh[K_STUCK], n)
                 for r in range(6):
                     for k in range(K):
                         for j in range(n):
