@@ -14,24 +14,18 @@ import typer
 
 from headway.cli.assign import assign
 from headway.cli.control import evaluate, optimize
-from headway.cli.errors import ErrorReportingGroup
+from headway.cli.errors import ErrorReportingGroup, command_group
 from headway.cli.experiments import paradox, reproduce
 from headway.cli.network_import import import_app
-from headway.cli.simulate import scenarios, simulate
+from headway.cli.simulate import scenarios_app, simulate
 from headway.cli.train import train
 from headway.cli.view import view
 
 __all__ = ["app", "console", "main"]
 
-app = typer.Typer(
-    name="headway",
-    help="Mixed-autonomy traffic networks: simulate, assign, optimise and learn AV headways.",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-    cls=ErrorReportingGroup,
-)
-app.command("scenarios")(scenarios)
+app = command_group(
+    "headway", "Mixed-autonomy traffic networks: simulate, assign, optimise and learn AV headways.",
+    cls=ErrorReportingGroup)
 app.command("simulate")(simulate)
 app.command("assign", help="Static user-equilibrium assignment of a TNTP network.")(assign)
 app.command("optimize")(optimize)
@@ -41,6 +35,7 @@ app.command("paradox")(paradox)
 app.command("reproduce")(reproduce)
 app.command("view")(view)
 app.add_typer(import_app, name="import")
+app.add_typer(scenarios_app, name="scenarios")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,8 +14,9 @@ from typing import Any
 
 import numpy as np
 
-from headway.control.controllers import Controller
-from headway.core.dynamics import Rollout, Summary, initial_state, rollout
+from headway.control.clipping import ClipMonitor, Clipping, constant_clipping
+from headway.control.controllers import Controller, MinimumController, UniformController
+from headway.core.dynamics import ProgressCallback, Rollout, Summary, initial_state, rollout
 from headway.core.files import json_ready
 from headway.core.params import Params, as_params
 from headway.core.scenario import Scenario
@@ -31,6 +32,7 @@ __all__ = [
     "expand_decisions",
     "improvement_pct",
     "simulate",
+    "simulate_with_clipping",
 ]
 
 #: Candidates per batched rollout at most (bounds memory on long horizons).
@@ -76,18 +78,43 @@ class Baselines:
 def baselines(scenario_or_params: Scenario | Params, record_cells: bool = False) -> Baselines:
     """Simulate the uniform and the minimum headway in one batched rollout (B = 2)."""
     p = as_params(scenario_or_params)
-    net = p.network
-    rows = np.stack([net.link_human_headway_m, net.link_av_headway_min_m])  # (2, L)
+    rows = _baseline_rows(p)
     schedule = np.broadcast_to(rows, (p.horizon_steps, *rows.shape))  # (T, 2, L)
     return Baselines(rollout(p, schedule, record_cells=record_cells))
 
 
+def _baseline_rows(p: Params) -> np.ndarray:
+    """(2, L) AV headways of the baselines, in :data:`BASELINES` order [m]."""
+    net = p.network
+    return np.stack([net.link_human_headway_m, net.link_av_headway_min_m])
+
+
 def simulate(controller: Controller, scenario_or_params: Scenario | Params,
-             batch_size: int = 1, record_cells: bool = True) -> Rollout:
-    """Reset ``controller`` and simulate the scenario's horizon with it as the feedback callable."""
+             batch_size: int = 1, record_cells: bool = True,
+             progress: ProgressCallback | None = None) -> Rollout:
+    """Reset ``controller`` and simulate the scenario's horizon with it as the feedback callable
+    (``progress``: :func:`headway.core.dynamics.rollout`). A controller whose headways are
+    constant (``constant_headway_m``) runs as the same open-loop schedule instead: the same
+    result, without one kernel call per step."""
     p = as_params(scenario_or_params)
     controller.reset(p, batch_size)
-    return rollout(p, controller, state=initial_state(p, batch_size), record_cells=record_cells)
+    state = initial_state(p, batch_size)
+    constant = getattr(controller, "constant_headway_m", None)
+    headway = constant() if constant is not None else None
+    if headway is not None:
+        schedule = np.broadcast_to(headway, (p.horizon_steps, *np.shape(headway)))
+        return rollout(p, schedule, state=state, record_cells=record_cells, progress=progress)
+    return rollout(p, controller, state=state, record_cells=record_cells, progress=progress)
+
+
+def simulate_with_clipping(controller: Controller, scenario_or_params: Scenario | Params,
+                           record_cells: bool = True, progress: ProgressCallback | None = None,
+                           ) -> tuple[Rollout, Clipping]:
+    """:func:`simulate` (one state), and how the controller's requested headways were clipped
+    to the links' bounds (:class:`headway.control.clipping.Clipping`)."""
+    monitor = ClipMonitor(controller)
+    result = simulate(monitor, scenario_or_params, record_cells=record_cells, progress=progress)
+    return result, monitor.report()
 
 
 def expand_decisions(decisions_m: np.ndarray, params: Params) -> np.ndarray:
@@ -142,31 +169,66 @@ class Evaluation:
     """Vehicles still in the network or queued at the origins at the horizon [veh]."""
     improvement_vs_uniform_pct: float
     improvement_vs_minimum_pct: float
+    baseline: bool = False
+    """One of the paper's baselines (:data:`BASELINES`)."""
+    clipping: Clipping | None = None
+    """How its requested headways were clipped to the links' bounds (None: not watched)."""
+
+    @property
+    def label(self) -> str:
+        """The row's label: the name with the applied headway if a request was clipped
+        (``"0.5 → 1 m"``), marked ``(baseline)`` for a baseline."""
+        text = self.clipping.label() if self.clipping is not None else self.controller
+        return f"{text} (baseline)" if self.baseline else text
 
     def as_json(self) -> dict[str, Any]:
         """The ``headway evaluate --json`` object (non-finite numbers become null)."""
-        fields = ("controller", "ttt_veh_h", "density_sum", "improvement_vs_uniform_pct",
-                  "improvement_vs_minimum_pct")
-        return json_ready({f: getattr(self, f) for f in fields})
+        fields = ("controller", "label", "baseline", "ttt_veh_h", "density_sum",
+                  "improvement_vs_uniform_pct", "improvement_vs_minimum_pct")
+        doc = {f: getattr(self, f) for f in fields}
+        doc["clipped_links"] = list(self.clipping.links_clipped) if self.clipping else []
+        return json_ready(doc)
 
 
 def evaluate_controllers(
     scenario_or_params: Scenario | Params, controllers: Sequence[Controller],
+    with_baselines: bool = False,
 ) -> list[Evaluation]:
     """Simulate each controller once on the scenario and compare its TTT with the uniform and
     minimum-headway baselines (always simulated). Controllers from command-line specs:
-    :func:`headway.rl.specs.controller_from_spec`."""
+    :func:`headway.rl.specs.controller_from_spec`.
+
+    Args:
+        with_baselines: put the two baselines first, as rows marked ``baseline`` (a given
+            uniform or minimum controller is then not repeated).
+
+    Returns:
+        One row per controller, in order (after the baselines), each with its
+        :class:`headway.control.clipping.Clipping`.
+    """
     p = as_params(scenario_or_params)
     base = baselines(p)
     rows = []
+    if with_baselines:
+        requested = _baseline_rows(p)
+        rows = [_row(name, base.summary(name), base, constant_clipping(name, requested[i], p),
+                     baseline=True) for i, name in enumerate(BASELINES)]
+        controllers = [c for c in controllers
+                       if type(c) not in (UniformController, MinimumController)]
     for ctrl in controllers:
-        s = simulate(ctrl, p, record_cells=False).summary(0)
-        rows.append(Evaluation(
-            controller=ctrl.name,
-            ttt_veh_h=s.ttt_veh_h,
-            density_sum=s.density_sum,
-            vehicles_left=s.vehicles_in_network + s.vehicles_queued,
-            improvement_vs_uniform_pct=improvement_pct(s.ttt_veh_h, base.uniform.ttt_veh_h),
-            improvement_vs_minimum_pct=improvement_pct(s.ttt_veh_h, base.minimum.ttt_veh_h),
-        ))
+        result, clipping = simulate_with_clipping(ctrl, p, record_cells=False)
+        rows.append(_row(ctrl.name, result.summary(0), base, clipping))
     return rows
+
+
+def _row(name: str, s: Summary, base: Baselines, clipping: Clipping | None,
+         baseline: bool = False) -> Evaluation:
+    return Evaluation(
+        controller=name,
+        ttt_veh_h=s.ttt_veh_h,
+        density_sum=s.density_sum,
+        vehicles_left=s.vehicles_in_network + s.vehicles_queued,
+        improvement_vs_uniform_pct=improvement_pct(s.ttt_veh_h, base.uniform.ttt_veh_h),
+        improvement_vs_minimum_pct=improvement_pct(s.ttt_veh_h, base.minimum.ttt_veh_h),
+        baseline=baseline, clipping=clipping,
+    )

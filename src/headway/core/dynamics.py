@@ -20,7 +20,8 @@ from headway.core.params import Params, as_params
 from headway.core.scenario import Scenario
 from headway.core.state import IntervalTotals, Outputs, State, StepOutput
 
-__all__ = ["HeadwayPolicy", "Rollout", "Summary", "advance", "initial_state", "rollout", "step"]
+__all__ = ["HeadwayPolicy", "ProgressCallback", "Rollout", "Summary", "advance", "initial_state",
+           "rollout", "step"]
 
 # The kernel works on batch-last arrays (states on the last, contiguous axis); State and
 # StepOutput show them batch-first, as views, so that no copy is made between steps.
@@ -93,6 +94,21 @@ def _headway_batch(headway_m: np.ndarray, batch: int, links: int) -> np.ndarray:
     if headway.ndim != 2 or headway.shape[1] != links or headway.shape[0] not in (1, batch):
         headway = np.broadcast_to(headway, (1, links) if headway.ndim < 2 else (batch, links))
     return np.ascontiguousarray(headway)[None]
+
+
+#: What a chunk's state is replaced by once taken (see ``_take_state``).
+_NO_STATE = State(np.empty((0, 2, 0)), np.empty((0, 2, 0)), np.empty((0, 2, 0)),
+                  np.empty((0, 2, 0)), np.empty((0, 0)), np.empty(0, dtype=np.int64), np.empty(0))
+#: What a joined chunk's array is replaced by (see ``rollout``).
+_DROPPED = np.empty(0)
+
+
+def _take_state(run: _KernelRun) -> State:
+    """The run's final state, no longer held by the run: a rollout keeps its chunks' series
+    until it joins them, not every chunk's state (one per step under feedback control, 1.5 MB
+    each on Chicago-Sketch)."""
+    state, run.state = run.state, _NO_STATE
+    return state
 
 
 @dataclass(slots=True, eq=False)
@@ -256,6 +272,8 @@ class Rollout(Outputs):
     """(T, B, 2, P) route shares used for the demand of each step [0-1]."""
     vehicles_initial: np.ndarray
     """(B,) vehicles on links and queued at the start [veh]."""
+    initial_state: State
+    """The state the rollout started from."""
     final_state: State
 
     def summary(self, index: int = 0) -> Summary:
@@ -272,6 +290,12 @@ class Rollout(Outputs):
 
 
 HeadwayPolicy = Callable[[State, int], np.ndarray]
+
+ProgressCallback = Callable[[int, int], None]
+"""``progress(steps_done, steps_total)``, called by :func:`rollout` after each chunk of steps."""
+
+#: Progress reports per rollout by default (the chunks of kernel calls of an array schedule).
+PROGRESS_CHUNKS = 100
 
 
 def _schedule(headway_schedule: np.ndarray, T: int, L: int) -> np.ndarray:
@@ -292,6 +316,8 @@ def rollout(
     headway_schedule: np.ndarray | HeadwayPolicy,
     state: State | None = None,
     record_cells: bool = True,
+    progress: ProgressCallback | None = None,
+    progress_every_steps: int | None = None,
 ) -> Rollout:
     """Simulate a whole horizon.
 
@@ -303,6 +329,11 @@ def rollout(
             schedule (1 for a callable).
         record_cells: keep per-cell, per-link and per-path series (set False for fast batched
             evaluation; per-step metrics and per-destination flows are always kept).
+        progress: if given, called as ``progress(steps_done, T)`` after every
+            ``progress_every_steps`` steps (default T / 100, rounded up) and after the last.
+            An array schedule then runs as consecutive kernel calls of that many steps, as
+            :func:`advance` does, which is bit-identical to the one call made without
+            ``progress``.
     """
     p = as_params(scenario_or_params)
     T, L = p.horizon_steps, p.network.num_links
@@ -316,19 +347,31 @@ def rollout(
     if state is None:
         state = initial_state(p, B)
     s0 = state
+    chunk = T if progress is None else _progress_chunk(T, progress_every_steps)
+    runs = []
     if callable(headway_schedule):
         # A feedback controller sees every state: one kernel call per step.
-        runs = []
         for k in range(T):
             head = _headway_batch(headway_schedule(state, k), state.batch_size, L)
             runs.append(_run_kernel(state, head, p, 1, True, record_cells))
-            state = runs[-1].state
+            state = _take_state(runs[-1])
+            if progress is not None and ((k + 1) % chunk == 0 or k + 1 == T):
+                progress(k + 1, T)
     else:
-        runs = [_run_kernel(state, np.ascontiguousarray(sched), p, T, True, record_cells)]
-        state = runs[0].state
+        for lo in range(0, T, chunk):
+            n = min(chunk, T - lo)
+            part = np.ascontiguousarray(sched[lo:lo + n])
+            runs.append(_run_kernel(state, part, p, n, True, record_cells))
+            state = _take_state(runs[-1])
+            if progress is not None:
+                progress(lo + n, T)
 
     def series(field: str) -> np.ndarray:
+        # Each chunk's array is dropped once joined, so a recorded run of a big network (path
+        # shares of Chicago-Sketch: 1 GiB) is held about once, not twice.
         parts = [getattr(r, field) for r in runs]
+        for r in runs:
+            setattr(r, field, _DROPPED)
         return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
     metrics, applied = series("metrics"), series("headway_applied")  # (T, 6, B), (T, L, B)
@@ -342,7 +385,8 @@ def rollout(
         cells["link_vehicles"] = link_out[:, :2].transpose(0, 3, 1, 2)
         cells["link_stuck_s"] = link_out[:, kn.K_STUCK].transpose(0, 2, 1)
         cells["path_latency_s"] = series("path_lat").transpose(0, 2, 1)
-        path_share = np.exp(series("ls_trace")).transpose(0, 3, 1, 2)
+        log_share = series("ls_trace")
+        path_share = np.exp(log_share, out=log_share).transpose(0, 3, 1, 2)
     else:
         empty = np.zeros((T, B, 0))
         cells = {name: empty for name in (*_CELL_FIELDS, "link_stuck_s", "path_latency_s")}
@@ -361,9 +405,19 @@ def rollout(
         vehicles_exited_per_destination=dest[:, 1].transpose(0, 2, 1),
         path_share=path_share,
         vehicles_initial=s0.total_vehicles(),
+        initial_state=s0,
         final_state=state,
         **cells,
     )
+
+
+def _progress_chunk(T: int, every_steps: int | None) -> int:
+    """Steps between two progress reports."""
+    if every_steps is None:
+        return max(1, -(-T // PROGRESS_CHUNKS))
+    if isinstance(every_steps, bool) or not isinstance(every_steps, int) or every_steps < 1:
+        raise ValueError(f"progress_every_steps must be a positive integer, got {every_steps!r}")
+    return every_steps
 
 
 _CELL_FIELDS = {

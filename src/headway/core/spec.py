@@ -8,7 +8,8 @@ All quantities are SI: metres, seconds, vehicles. The file schema is in ``docs/s
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import difflib
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -22,6 +23,7 @@ __all__ = [
     "ScenarioError",
     "ScenarioFields",
     "SimulationSpec",
+    "unknown_name_reason",
 ]
 
 LinkModel = Literal["paper", "ctm"]
@@ -39,6 +41,16 @@ class ScenarioError(ValueError):
         self.field_name = field_name
         self.reason = reason
         super().__init__(f"{source}: {field_name}: {reason}")
+
+
+def unknown_name_reason(name: str, known: Iterable[str], what: str = "field") -> str:
+    """The reason of an unknown field or column: the closest known name (``unknown field
+    (did you mean 'length_m'?)``), or the known names when none is close."""
+    names = sorted(known)
+    close = difflib.get_close_matches(name, names, n=1, cutoff=0.6)
+    if close:
+        return f"unknown {what} (did you mean {close[0]!r}?)"
+    return f"unknown {what} (known: {', '.join(names)})"
 
 
 @dataclass(frozen=True)
@@ -152,16 +164,22 @@ class DemandSpec:
     paths: tuple[tuple[str, ...], ...] | None = None
 
     def rate_vps(self, time_s: float) -> float:
-        """Demand at ``time_s`` [veh/s], linear between breakpoints, held outside them."""
+        """Demand at ``time_s`` [veh/s]: linear between breakpoints, held outside them, and
+        right-continuous where a time repeats (a step: ``times_s = [0, 3600, 3600]``,
+        ``rates_vps = [r, r, 0]`` is ``r`` on [0, 3600) and 0 from 3600 s on), so a window
+        releases exactly its rate times its length."""
         times, rates = self.times_s, self.rates_vps
-        if time_s <= times[0]:
+        if time_s < times[0]:
             return rates[0]
-        for i in range(1, len(times)):
-            if time_s <= times[i]:
-                span = times[i] - times[i - 1]
-                frac = (time_s - times[i - 1]) / span if span > 0 else 1.0
-                return rates[i - 1] + frac * (rates[i] - rates[i - 1])
-        return rates[-1]
+        # The last breakpoint at or before time_s; past it the profile interpolates towards the
+        # next one (strictly later, so the span is positive).
+        i = len(times) - 1
+        while times[i] > time_s:
+            i -= 1
+        if i == len(times) - 1:
+            return rates[-1]
+        frac = (time_s - times[i]) / (times[i + 1] - times[i])
+        return rates[i] + frac * (rates[i + 1] - rates[i])
 
 
 class ScenarioFields(Protocol):
