@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from headway.core.dynamics import initial_state, rollout, step
-from headway.core.kernel import critical_density_vpm, fundamental_flow_vps, link_latency_s
+from headway.core.equations import critical_density_vpm, fundamental_flow_vps, link_latency_s
 from headway.core.params import make_params
 from headway.core.parse import parse_scenario
 from headway.core.series import link_vehicles

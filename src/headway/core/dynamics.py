@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from headway.core import kernel as kn
+from headway.core import layout as lay
 from headway.core.params import Params, as_params
 from headway.core.scenario import Scenario
 from headway.core.state import IntervalTotals, Outputs, State, StepOutput
@@ -73,7 +74,7 @@ def _kernel_constants(p: Params) -> tuple[Any, ...]:
     cached = p.__dict__.get("_kernel_constants")
     if cached is None:
         net = p.network
-        lanes = kn.block_lanes(
+        lanes = lay.block_lanes(
             net.num_slots, net.num_entries, net.num_paths, net.num_turn_entries,
             net.num_cells, net.num_links, int(net.oleg_link.shape[0]), net.num_turns,
             net.num_ods, net.num_destinations, *(int(x) for x in p.sizes[1:]),
@@ -130,22 +131,22 @@ class _KernelRun:
         """The last step as a :class:`StepOutput` of batch-first views."""
         m, c, d, lk = self.metrics[-1], self.cell_out[-1], self.dest_metrics[-1], self.link_out[-1]
         return StepOutput(
-            ttt_veh_s=m[kn.M_TTT],
-            density_sum_vpm=m[kn.M_DSUM],
-            vehicles_entered=m[kn.M_IN],
-            vehicles_exited=m[kn.M_OUT],
-            vehicles_in_network=m[kn.M_NET],
-            vehicles_queued=m[kn.M_QUEUE],
+            ttt_veh_s=m[lay.M_TTT],
+            density_sum_vpm=m[lay.M_DSUM],
+            vehicles_entered=m[lay.M_IN],
+            vehicles_exited=m[lay.M_OUT],
+            vehicles_in_network=m[lay.M_NET],
+            vehicles_queued=m[lay.M_QUEUE],
             vehicles_entered_per_destination=d[0].T,
             vehicles_exited_per_destination=d[1].T,
-            cell_av_veh=c[kn.O_AV].T,
-            cell_human_veh=c[kn.O_HU].T,
-            cell_density_vpm=c[kn.O_RHO].T,
-            cell_critical_density_vpm=c[kn.O_NC].T,
-            cell_outflow_vps=c[kn.O_FLOW].T,
-            cell_latency_s=c[kn.O_LAT].T,
+            cell_av_veh=c[lay.O_AV].T,
+            cell_human_veh=c[lay.O_HU].T,
+            cell_density_vpm=c[lay.O_RHO].T,
+            cell_critical_density_vpm=c[lay.O_NC].T,
+            cell_outflow_vps=c[lay.O_FLOW].T,
+            cell_latency_s=c[lay.O_LAT].T,
             link_vehicles=lk[:2].transpose(2, 0, 1),
-            link_stuck_s=lk[kn.K_STUCK].T,
+            link_stuck_s=lk[lay.K_STUCK].T,
             path_latency_s=self.path_lat[-1].T,
             headway_applied_m=self.headway_applied[-1].T,
         )
@@ -232,7 +233,7 @@ def advance(
     t = run.totals
     return (
         run.state,
-        IntervalTotals(t[kn.M_TTT], t[kn.M_DSUM], t[kn.M_IN], t[kn.M_OUT],
+        IntervalTotals(t[lay.M_TTT], t[lay.M_DSUM], t[lay.M_IN], t[lay.M_OUT],
                        run.dest_totals[0].T, run.dest_totals[1].T),
         run.output(),
     )
@@ -383,7 +384,7 @@ def rollout(
             cells[name] = cell_out[:, row].transpose(0, 2, 1)
         link_out = series("link_out")  # (T, 3, L, B)
         cells["link_vehicles"] = link_out[:, :2].transpose(0, 3, 1, 2)
-        cells["link_stuck_s"] = link_out[:, kn.K_STUCK].transpose(0, 2, 1)
+        cells["link_stuck_s"] = link_out[:, lay.K_STUCK].transpose(0, 2, 1)
         cells["path_latency_s"] = series("path_lat").transpose(0, 2, 1)
         log_share = series("ls_trace")
         path_share = np.exp(log_share, out=log_share).transpose(0, 3, 1, 2)
@@ -395,12 +396,12 @@ def rollout(
     return Rollout(
         params=p,
         headway_m=applied.transpose(0, 2, 1),
-        ttt_veh_s=metrics[:, kn.M_TTT],
-        density_sum_vpm=metrics[:, kn.M_DSUM],
-        vehicles_entered=metrics[:, kn.M_IN],
-        vehicles_exited=metrics[:, kn.M_OUT],
-        vehicles_in_network=metrics[:, kn.M_NET],
-        vehicles_queued=metrics[:, kn.M_QUEUE],
+        ttt_veh_s=metrics[:, lay.M_TTT],
+        density_sum_vpm=metrics[:, lay.M_DSUM],
+        vehicles_entered=metrics[:, lay.M_IN],
+        vehicles_exited=metrics[:, lay.M_OUT],
+        vehicles_in_network=metrics[:, lay.M_NET],
+        vehicles_queued=metrics[:, lay.M_QUEUE],
         vehicles_entered_per_destination=dest[:, 0].transpose(0, 2, 1),
         vehicles_exited_per_destination=dest[:, 1].transpose(0, 2, 1),
         path_share=path_share,
@@ -421,7 +422,7 @@ def _progress_chunk(T: int, every_steps: int | None) -> int:
 
 
 _CELL_FIELDS = {
-    "cell_av_veh": kn.O_AV, "cell_human_veh": kn.O_HU, "cell_density_vpm": kn.O_RHO,
-    "cell_critical_density_vpm": kn.O_NC, "cell_outflow_vps": kn.O_FLOW,
-    "cell_latency_s": kn.O_LAT,
+    "cell_av_veh": lay.O_AV, "cell_human_veh": lay.O_HU, "cell_density_vpm": lay.O_RHO,
+    "cell_critical_density_vpm": lay.O_NC, "cell_outflow_vps": lay.O_FLOW,
+    "cell_latency_s": lay.O_LAT,
 }

@@ -169,3 +169,73 @@ def segment_log_normalise_lanes(
         for i in range(a, b):
             for j in range(n):
                 out[i, j] = x[i, j] - peak[j]
+
+
+@njit(cache=True, inline="always")
+def minimum(a: float, b: float) -> float:
+    """Python's ``min(a, b)`` (``b if b < a else a``, the same select numba's builtin makes),
+    written out: the builtin is a call that keeps the loops around it from vectorising."""
+    return b if b < a else a
+
+
+@njit(cache=True, inline="always")
+def maximum(a: float, b: float) -> float:
+    """Python's ``max(a, b)`` (``b if b > a else a``), written out (see :func:`minimum`)."""
+    return b if b > a else a
+
+
+@njit(cache=True, inline="always")
+def fill_lanes(a: np.ndarray, value: float, n: int) -> None:
+    """``a[:, :n] = value`` for a (rows, lanes) block, as a loop that vectorises (numba's
+    slice assignment does not)."""
+    for r in range(a.shape[0]):
+        for j in range(n):
+            a[r, j] = value
+
+
+@njit(cache=True, inline="always")
+def copy_lanes(src: np.ndarray, dst: np.ndarray, n: int) -> None:
+    """``dst[:, :n] = src[:, :n]`` for (rows, lanes) blocks (see :func:`fill_lanes`)."""
+    for r in range(src.shape[0]):
+        for j in range(n):
+            dst[r, j] = src[r, j]
+
+
+@njit(cache=True, inline="always")
+def segment_sums_lanes(
+    src: np.ndarray, starts: np.ndarray, out: np.ndarray, n: int
+) -> None:
+    """``out[r] = Σ src[starts[r]:starts[r + 1]]`` per lane, for non-empty segments."""
+    for r in range(starts.shape[0] - 1):
+        a, b = starts[r], starts[r + 1]
+        for j in range(n):
+            out[r, j] = src[a, j]
+        for k in range(a + 1, b):
+            for j in range(n):
+                out[r, j] += src[k, j]
+
+
+@njit(cache=True, inline="always")
+def load_lanes(src: np.ndarray, dst: np.ndarray, off: np.uint64, n: int) -> None:
+    """``dst[:, :n] = src[:, off:off + n]``: a lane block's rows from batch-last (rows, B) arrays.
+    ``off`` is unsigned (``np.uint64``): numba then skips its negative-index wraparound, which
+    would otherwise keep the loop from vectorising."""
+    for r in range(dst.shape[0]):
+        for j in range(n):
+            dst[r, j] = src[r, off + np.uint64(j)]
+
+
+@njit(cache=True, inline="always")
+def store_lanes(src: np.ndarray, dst: np.ndarray, off: np.uint64, n: int) -> None:
+    """``dst[:, off:off + n] = src[:, :n]``: a lane block's rows into batch-last arrays (see
+    :func:`load_lanes`)."""
+    for r in range(src.shape[0]):
+        for j in range(n):
+            dst[r, off + np.uint64(j)] = src[r, j]
+
+
+@njit(cache=True, inline="always")
+def index_array(flat: np.ndarray, offsets: np.ndarray, i: int) -> np.ndarray:
+    """Index array ``i`` of a packed table (``flat[offsets[i]:offsets[i + 1]]``, a view): a
+    slice per use instead of a list of them, which the kernel would build on every call."""
+    return flat[offsets[i]:offsets[i + 1]]

@@ -26,7 +26,7 @@ from typing import Literal
 import numpy as np
 from numba import njit
 
-from headway.core import kernel as kn
+from headway.core import layout as lay
 from headway.core.network import Network, readonly_array
 from headway.core.scenario import Scenario
 from headway.core.spec import CRITICAL_DENSITY_MARGIN
@@ -263,7 +263,7 @@ def _pack_indices(net: Network) -> tuple[np.ndarray, np.ndarray]:
         "node_merges": net.node_merges.astype(np.int64),
     }
     parts = [np.asarray(extra[n] if n in extra else getattr(net, n), dtype=np.int64)
-             for n in kn.INDEX_NAMES]
+             for n in lay.INDEX_NAMES]
     offsets = np.zeros(len(parts) + 1, dtype=np.int64)
     np.cumsum([p.shape[0] for p in parts], out=offsets[1:])
     return np.concatenate(parts), offsets

@@ -1,0 +1,57 @@
+"""The array layout of the compiled kernel (:mod:`headway.core.kernel`): the rows of its packed
+parameter and output tables, the order of its packed index arrays, and the width of its lane
+blocks (docs/benchmarks.md)."""
+
+from __future__ import annotations
+
+__all__ = [
+    "BLOCK_BYTES", "INDEX_NAMES", "LANES", "MIN_LANES", "block_lanes",
+]
+
+# Rows of the packed per-cell parameter table.
+C_LEN, C_V, C_JAM, C_LANES, C_HH, C_NCMAX, C_MAXLAT, C_ALPHA0, C_INVLINK = range(9)
+# Rows of the per-link table.
+L_HMIN, L_HMAX, L_HH, L_INVLEN = range(4)
+# Rows of the per-OD table: class shares (AV, human), then split weights ω (AV, human) [veh].
+# Rows of the per-step per-cell output table.
+O_AV, O_HU, O_RHO, O_NC, O_FLOW, O_LAT = range(6)
+# Columns of the per-step metrics table.
+M_TTT, M_DSUM, M_IN, M_OUT, M_NET, M_QUEUE = range(6)
+# Rows of the per-step per-link output table: AV and human vehicles at the end, stuck time.
+K_AV, K_HU, K_STUCK = range(3)
+# The packed index arrays (``Params.index_table``), in this order.
+INDEX_NAMES = (
+    "cell_link", "cell_slot_start", "link_first_cell", "link_ld_start", "link_controllable",
+    "ld_dest", "ld_exits", "ld_te_start", "te_turn", "te_src_slot", "te_dst_slot",
+    "entry_od", "entry_slot", "entry_dest", "oleg_link", "oleg_entry_start",
+    "node_leg_start", "node_legs", "node_out_start", "node_out_cell", "node_turn_start",
+    "node_merges",
+    "turn_leg", "turn_in_local", "turn_out_local", "path_od", "path_entry", "path_link_start",
+    "path_links", "path_te_start", "path_te", "od_path_start",
+)
+(
+    I_CELL_LINK, I_CELL_SLOT, I_LINK_CELL, I_LINK_LD, I_LINK_CTRL, I_LD_DEST, I_LD_EXITS,
+    I_LD_TE, I_TE_TURN, I_TE_SRC, I_TE_DST, I_ENTRY_OD, I_ENTRY_SLOT, I_ENTRY_DEST, I_OLEG_LINK,
+    I_OLEG_ENTRY, I_NODE_LEG, I_NODE_LEGS, I_NODE_OUT, I_NODE_OUT_CELL, I_NODE_TURN,
+    I_NODE_MERGES, I_TURN_LEG,
+    I_TURN_IN, I_TURN_OUT, I_PATH_OD, I_PATH_ENTRY, I_PATH_LINK, I_PATH_LINKS, I_PATH_TE,
+    I_PATH_TES, I_OD_PATH,
+) = range(len(INDEX_NAMES))
+
+# States per lane block (SIMD width of the inner loops); blocks of large networks are
+# narrower so that a block's work arrays stay near BLOCK_BYTES (docs/benchmarks.md), but not
+# narrower than MIN_LANES: on Sioux Falls at B = 64 (about 0.5 MB of work arrays per state),
+# 32 lanes ran faster than 16 or 64 (runs of benchmarks/bench_core_next.py's episodes with the
+# width overridden; the L3 cache holds such blocks).
+LANES = 256
+MIN_LANES = 32
+BLOCK_BYTES = 2 * 1024 * 1024
+
+
+def block_lanes(M: int, E: int, P: int, TE: int, K: int, L: int, n_olegs: int, T: int, W: int,
+                R: int, max_in: int, max_out: int, max_t: int) -> int:
+    """The widest lane block for a network of these sizes: LANES, or fewer (at least
+    MIN_LANES) so that a block's work arrays stay near BLOCK_BYTES."""
+    rows = (4 * M + 6 * E + 8 * P + 2 * TE + 13 * K + 4 * (L + n_olegs) + T + 6 * L + 4 * W + 4 * R
+            + 6 * max_in + 4 * max_out + 2 * max_t + 16)
+    return min(LANES, max(MIN_LANES, BLOCK_BYTES // (8 * rows)))

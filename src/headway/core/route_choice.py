@@ -1,0 +1,168 @@
+"""Route choice in the kernel's lane blocks (paper eqs. 5-7, docs/model.md): path latencies, the
+per-OD log-space share update, and the origin entry shares and node split ratios that follow
+from the shares. Inlined into :func:`headway.core.kernel.simulate_kernel`."""
+
+from __future__ import annotations
+
+from numba import njit
+
+from headway.core import ops
+from headway.core.layout import I_LD_TE, I_PATH_ENTRY, I_PATH_OD, I_PATH_TE, I_PATH_TES
+from headway.core.ops import copy_lanes, fill_lanes, index_array, maximum, segment_sums_lanes
+
+__all__ = ["path_latency", "route_update", "route_weights", "same_classes"]
+
+_LOG_SHARE_ZERO = -300.0
+_SHARE_FLOOR = 5.148200222412013e-131  # exp(-300): the smallest split weight of a path
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def route_weights(sh, has_class, same, same_weights, od_f, idx_flat, idx_off, split, eshare,
+                  row, n):
+    """From the route shares ``sh`` (2, P, lanes): ``eshare`` (2, E, .), the share of each
+    origin entry in its OD's demand, and ``split`` (2, TE, .), the node split ratios. With
+    ``same`` (both classes' shares equal), the AV entry shares serve the humans too; if also
+    ``same_weights`` (the classes' split weights ω are proportional: the same ratios in exact
+    arithmetic), so do the AV splits (the same numbers, computed once).
+
+    A share of 0 (below e^-300: see :func:`route_update`) carries no demand; as a split
+    weight it counts as e^-300, which keeps every LD entry's weights positive normal numbers.
+    """
+    path_od = index_array(idx_flat, idx_off, I_PATH_OD)
+    path_entry = index_array(idx_flat, idx_off, I_PATH_ENTRY)
+    path_te_start = index_array(idx_flat, idx_off, I_PATH_TE)
+    path_te = index_array(idx_flat, idx_off, I_PATH_TES)
+    ld_te = index_array(idx_flat, idx_off, I_LD_TE)
+    P = path_od.shape[0]
+    G = ld_te.shape[0] - 1
+    for c in range(2):
+        if not has_class[c]:
+            continue
+        sp = split[c]
+        reuse = same and c == 1
+        if reuse and same_weights:
+            copy_lanes(split[0], sp, n)
+            copy_lanes(eshare[0], eshare[1], n)
+            continue
+        fill_lanes(sp, 0.0, n)
+        if reuse:
+            copy_lanes(eshare[0], eshare[1], n)
+        else:
+            fill_lanes(eshare[c], 0.0, n)
+        es = eshare[c]
+        shc = sh[c]
+        for p in range(P):
+            e = path_entry[p]
+            wgt = od_f[2 + c, path_od[p]]
+            if not reuse:
+                for j in range(n):
+                    es[e, j] += shc[p, j]
+            for j in range(n):
+                row[j] = wgt * maximum(shc[p, j], _SHARE_FLOOR)
+            for k in range(path_te_start[p], path_te_start[p + 1]):
+                te = path_te[k]
+                for j in range(n):
+                    sp[te, j] += row[j]
+        for g in range(G):
+            a, b = ld_te[g], ld_te[g + 1]
+            if b - a == 1:
+                sp[a, :n] = 1.0
+                continue
+            if b == a:
+                continue
+            for j in range(n):
+                row[j] = sp[a, j]
+            for te in range(a + 1, b):
+                for j in range(n):
+                    row[j] += sp[te, j]
+            for j in range(n):
+                row[j] = 1.0 / row[j]
+            for te in range(a, b):
+                for j in range(n):
+                    sp[te, j] *= row[j]
+
+
+@njit(cache=True, inline="always")
+def same_classes(a, has_class, mu, n):
+    """Whether both classes are present with the same rationality and the same rows of ``a``
+    (log shares or shares, (2, P, lanes)) in every lane of the block: then their route-choice
+    numbers are the same, computed once."""
+    if not (has_class[0] and has_class[1]) or mu[0] != mu[1]:
+        return False
+    differ = 0
+    for p in range(a.shape[1]):
+        for j in range(n):
+            differ += a[0, p, j] != a[1, p, j]
+    return differ == 0
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def route_update(lss_c, lsn_c, shs_c, shn_c, link_lat, path_link_start, path_links, m,
+                  od_path, path_od, do_update, x, term, peak, total, log_total, scratch, n):
+    """Paper eqs. 5-7 for one class in log space, per OD: ``lsn = x - logsumexp_OD(x)`` with
+    ``x = lss - m l_p`` (m = mu times the update interval, l_p the sum of the path's link
+    latencies ``link_lat``, eq. 5), and the shares ``shn = exp(x - max) / Σ exp(x - max)``
+    from the same exponentials (0 where ``lsn`` is below -300: such a share carries less than
+    1e-130 of the demand, and keeping it out keeps denormal numbers out of the state), in
+    lanes where ``do_update``; the others keep ``lss`` and ``shs``.
+
+    One pass per OD computes the path latencies, x and the OD's maximum while its rows are in
+    cache; the exponentials and logarithms then run as flat loops over whole (rows, lanes)
+    blocks, also over lanes beyond ``n`` (which hold finite values of an earlier block): one
+    long SIMD loop instead of many short ones."""
+    P, C = x.shape
+    W = od_path.shape[0] - 1
+    for w in range(W):
+        a, b = od_path[w], od_path[w + 1]
+        for p in range(a, b):
+            k0, k1 = path_link_start[p], path_link_start[p + 1]
+            first = path_links[k0]
+            for j in range(C):
+                x[p, j] = link_lat[first, j]
+            for k in range(k0 + 1, k1):
+                li = path_links[k]
+                for j in range(C):
+                    x[p, j] += link_lat[li, j]
+            if p == a:
+                for j in range(C):
+                    v = lss_c[p, j] - m * x[p, j]
+                    x[p, j] = v
+                    peak[w, j] = v
+            else:
+                for j in range(C):
+                    v = lss_c[p, j] - m * x[p, j]
+                    x[p, j] = v
+                    peak[w, j] = maximum(peak[w, j], v)
+        for p in range(a, b):
+            for j in range(C):
+                term[p, j] = x[p, j] - peak[w, j]
+    term_flat = term.reshape(P * C)
+    ops.exp_lanes(term_flat, term_flat, scratch, P * C)
+    segment_sums_lanes(term, od_path, total, C)
+    # total is in [1, paths of the OD]: the maximum contributes exactly 1.
+    ops.log_lanes(total.reshape(W * C), log_total.reshape(W * C), scratch, W * C)
+    for w in range(W):
+        for j in range(C):
+            peak[w, j] += log_total[w, j]
+            total[w, j] = 1.0 / total[w, j]
+    for p in range(P):
+        w = path_od[p]
+        for j in range(n):
+            up = do_update[j] > 0.0
+            ls_new = x[p, j] - peak[w, j]
+            share = term[p, j] * total[w, j] if ls_new > _LOG_SHARE_ZERO else 0.0
+            lsn_c[p, j] = ls_new if up else lss_c[p, j]
+            shn_c[p, j] = share if up else shs_c[p, j]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def path_latency(link_lat, path_link_start, path_links, path_lat, n):
+    """Paper eq. 5: path latency = sum of its links' latencies (each the sum of its cells')."""
+    for p in range(path_link_start.shape[0] - 1):
+        a, b = path_link_start[p], path_link_start[p + 1]
+        for j in range(n):
+            path_lat[p, j] = link_lat[path_links[a], j]
+        for k in range(a + 1, b):
+            li = path_links[k]
+            for j in range(n):
+                path_lat[p, j] += link_lat[li, j]
