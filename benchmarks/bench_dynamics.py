@@ -24,7 +24,7 @@ per-window ratios). Only the public API is used (``headway.load_scenario``, ``ma
 ``initial_state``, ``step``, ``advance``, ``rollout``), which older revisions share.
 
 ``--chicago DIR`` and ``--siouxfalls DIR`` (folders written by
-``benchmarks/uxsim_to_headway.py``) time whole episodes of those networks with
+``benchmarks/uxsim_to_headway.py``; ``--siouxfalls builtin``: the built-in scenario) time whole episodes of those networks with
 ``record_cells=False``, each configuration in a fresh process: load time (``load_scenario`` +
 ``make_params``), the first call's extra cost (numba loading its cached machine code), the
 simulation time, and the peak resident memory. Chicago-Sketch runs at B = 1 with route choice
@@ -290,7 +290,8 @@ def bench_networks(args: argparse.Namespace) -> None:
                      f"simulation <= {CHICAGO_TARGET_S} s"),
                     ("chicago-sketch, route choice every step", toml, 1, 1, "as fast as possible")]
     if args.siouxfalls:
-        toml = Path(args.siouxfalls) / "scenario.toml"
+        toml = (Path(args.siouxfalls) / "scenario.toml" if args.siouxfalls != "builtin"
+                else REPO / "src" / "headway" / "core" / "scenarios" / "siouxfalls.toml")
         configs.append(("siouxfalls, route choice every step", toml, 64, None,
                         f">= {SIOUXFALLS_TARGET_EPISODES_PER_S} episodes/s"))
     srcs = [("new", REPO / "src")]
@@ -322,7 +323,8 @@ def main() -> None:
     ap.add_argument("--apis", nargs="+", choices=APIS, default=list(APIS))
     ap.add_argument("--against", metavar="REV", help="also measure this git revision")
     ap.add_argument("--chicago", metavar="DIR", help="converted chicago-sketch folder")
-    ap.add_argument("--siouxfalls", metavar="DIR", help="converted siouxfalls folder")
+    ap.add_argument("--siouxfalls", metavar="DIR",
+                    help="converted siouxfalls folder, or 'builtin' for the built-in scenario")
     ap.add_argument("--network-against", metavar="REV",
                     help="also time the networks on this revision (one that can load them)")
     ap.add_argument("--repeats", type=int, default=3, help="episodes per network configuration")

@@ -81,7 +81,8 @@ def _kernel_constants(p: Params) -> tuple[Any, ...]:
         )
         cached = (
             p.dt_s, p.link_model == "ctm", p.horizon_steps, p.update_interval_steps,
-            p.mu_per_class, p.has_class, p.same_split_weights, p.demand_vps, p.od_table, p.cell_table, p.link_table,
+            p.mu_per_class, p.has_class, p.same_split_weights, p.demand_vps, p.od_table,
+            p.cell_table, p.link_table,
             p.index_flat, p.index_offsets, p.sizes,
         ), lanes
         p.__dict__["_kernel_constants"] = cached  # a cache, not state: Params stays frozen
@@ -189,7 +190,8 @@ def _run_kernel(
         _kernel_layout(state.log_share), _kernel_layout(state.share),
         _kernel_layout(state.stuck_s), state.step,
         state.demand_scale, headway, n_steps, record_cells, *constants,
-        block_lanes_override or lanes, x_new, q_new, ls_new, sh_new, stuck_new, run.totals, run.dest_totals, run.metrics,
+        block_lanes_override or lanes, x_new, q_new, ls_new, sh_new, stuck_new, run.totals,
+        run.dest_totals, run.metrics,
         run.dest_metrics, run.headway_applied, run.cell_out, run.link_out, run.path_lat,
         run.ls_trace,
     )

@@ -17,19 +17,20 @@ One step, in order (paper equations in brackets):
 4. Turn sending at every node: a link's sending S_l is split over its next links in proportion
    to its vehicles bound for each of them, ``Σ_d x[c, (l, d)] split[c, (l, d) -> j]``; the
    vehicles whose link ends at their destination go to the (unlimited) sink.
-5. Node model [Tampère et al. 2011, :mod:`headway.core.node_model`] at every node: acceptance a_i per
-   incoming leg (links and origin legs; an origin leg is all the origin entries that feed one
-   first link, with that link's capacity as priority, so entries into the same link share its
-   acceptance). At a node where no outgoing link has two legs, the model reduces to the FIFO
-   diverge ``a_i = min(1, min_j R_j / S_ij)``, computed directly. Inside a link, cell k sends
-   ``min(S_k, R_{k+1})``.
+5. Node model [Tampère et al. 2011, :mod:`headway.core.node_model`] at every node: acceptance
+   a_i per incoming leg (links and origin legs; an origin leg is all the origin entries that
+   feed one first link, with that link's capacity as priority, so entries into the same link
+   share its acceptance). At a node where no outgoing link has two legs, the model reduces to
+   the FIFO diverge ``a_i = min(1, min_j R_j / S_ij)``, computed directly. Inside a link, cell
+   k sends ``min(S_k, R_{k+1})``.
 6. Vehicles move [eq. 2]: every slot of leg i sends ``x (S_i / N_i) a_i`` per class, split over
    its turn entries by its class's split ratios; origin entries send ``queue × a``.
 7. Route choice [eqs. 5-7], at the end of every ``update_every``-th step: path latency = sum
    of its links' latencies (each the sum of its cells'), and per OD and class
    ``log x_p <- log x_p - k mu l_p - logsumexp``, with k = ``update_every`` (the exponent of
    k steps of the paper's per-step update, taken at once); the shares themselves are kept in
-   the state beside the log shares. The node split ratios follow the shares: ``split[c, (l, d) -> j] = W[c, l -> j, d] / Σ_j' W[c, l -> j', d]`` with
+   the state beside the log shares. The node split ratios follow the shares:
+   ``split[c, (l, d) -> j] = W[c, l -> j, d] / Σ_j' W[c, l -> j', d]`` with
    ``W[c, l -> j, d] = Σ_{paths p of d using l then j} ω[c, w(p)] share[c, p]``.
 
 A class absent from the scenario (no demand and no initial vehicles) is skipped: its log
@@ -65,10 +66,9 @@ _STUCK_MIN_VEH = 0.5
 _STUCK_MAX_SENT_VEH = 1e-6
 
 
-# One function of ~500 lines (exempt from the 100-line rule, docs/architecture.md): numba compiles
-# it as one unit with the inlined model functions it calls, so that its loops over a block of
-# states vectorise and the block's work arrays stay in cache for all of its steps; split into
-# separately compiled calls, each step would pay per-call overheads and reload the block.
+# One function (exempt from the 100-line rule, docs/architecture.md): numba compiles it as one
+# unit with the inlined functions it calls, so that its loops over a block of states vectorise
+# and the block's work arrays stay in cache for all of its steps.
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
 def simulate_kernel(
     x, q, ls, sh, stuck, tstep, dscale, headway, n_steps, record_cells,
@@ -82,8 +82,9 @@ def simulate_kernel(
 
     ``headway`` is (H, B or 1, L): H = 1 holds it for all steps, H = n_steps gives each step
     its own; a batch axis of 1 applies it to every state. ``idx_flat``/``idx_off`` pack the
-    index arrays named in ``layout.INDEX_NAMES``; ``sizes`` = (R destinations; most legs, outgoing links
-    and turns at one node); ``max_lanes`` is the widest lane block (:func:`headway.core.layout.block_lanes`).
+    index arrays named in ``layout.INDEX_NAMES``; ``sizes`` = (R destinations; most legs,
+    outgoing links and turns at one node); ``max_lanes`` is the widest lane block
+    (:func:`headway.core.layout.block_lanes`).
 
     Outputs: the final state; ``totals`` (6, B) and ``dest_totals`` (2, R, B) summed over the
     steps; ``metrics`` (Rm, 6, B), ``dest_metrics`` (Rm, 2, R, B) and ``headway_applied``
@@ -184,7 +185,8 @@ def simulate_kernel(
     both = has_class[0] and has_class[1]
     c1 = 0 if (has_class[0] and not has_class[1]) else 1
     entered, exited = per_lane[lay.M_IN], per_lane[lay.M_OUT]
-    in_network, queued, density_sum = per_lane[lay.M_NET], per_lane[lay.M_QUEUE], per_lane[lay.M_DSUM]
+    in_network, queued = per_lane[lay.M_NET], per_lane[lay.M_QUEUE]
+    density_sum = per_lane[lay.M_DSUM]
     for b0 in range(0, B, C):
         n = min(C, B - b0)
         # Unsigned batch offsets: numba then skips its negative-index wraparound, which
@@ -221,7 +223,8 @@ def simulate_kernel(
             if i < headway.shape[0]:
                 hrow = headway[i]
                 for li in range(L):
-                    lo, hi, human = link_f[lay.L_HMIN, li], link_f[lay.L_HMAX, li], link_f[lay.L_HH, li]
+                    lo, hi = link_f[lay.L_HMIN, li], link_f[lay.L_HMAX, li]
+                    human = link_f[lay.L_HH, li]
                     if link_ctrl[li] == 0:
                         hw[li, :n] = human
                     elif hrow.shape[0] == 1:  # one headway for the whole batch
@@ -229,8 +232,8 @@ def simulate_kernel(
                     else:
                         for j in range(n):
                             hw[li, j] = minimum(maximum(hrow[off + np.uint64(j), li], lo), hi)
-            # 2. Cells: eqs. 1, 3, 4; sending and receiving [veh per step]. The latency is
-            # only needed by a route-choice update, a recorded step and the last step.
+            # 2. Cells: eqs. 1, 3, 4; sending and receiving [veh per step]. The link latencies
+            # are only summed for a route-choice update, a recorded step and the last step.
             any_update = 0
             for j in range(n):
                 u = (t_lane[j] + 1) % update_every == 0
@@ -260,11 +263,12 @@ def simulate_kernel(
                     iv = 1.0 / veh if occupied else 0.0
                     density = veh * inv_length
                     alpha = agg[0, k, j] * iv if occupied else alpha0
-                    crit = minimum(critical_density_vpm(lanes, alpha, hw[link, j], human_h), nc_max)
+                    crit = minimum(critical_density_vpm(lanes, alpha, hw[link, j], human_h),
+                                   nc_max)
                     flow = fundamental_flow_vps(density, crit, jam, v)
-                    if need_lat:
-                        cell_o[lay.O_LAT, k, j] = latency_given_flow_s(veh, density, crit, flow,
-                                                                   free_time, max_lat)
+                    # On every step: a branch here would keep the loop from vectorising.
+                    cell_o[lay.O_LAT, k, j] = latency_given_flow_s(veh, density, crit, flow,
+                                                               free_time, max_lat)
                     cell_o[lay.O_NC, k, j] = crit
                     inv_veh[k, j] = iv
                     send[k, j] = minimum(flow * dt, veh)
@@ -277,8 +281,8 @@ def simulate_kernel(
                         cap = v * crit
                         send[k, j] = minimum(minimum(v * density, cap) * dt, veh)
                         wave = cap / (jam - crit)
-                        receive[k, j] = minimum(minimum(cap, wave * maximum(jam - density, 0.0)) * dt,
-                                             receive[k, j])
+                        receive[k, j] = minimum(
+                            minimum(cap, wave * maximum(jam - density, 0.0)) * dt, receive[k, j])
             # 3. New demand joins the origin queues. Both classes go through the same loops
             # (an absent class adds zeros): one loop instead of two where it is cheap.
             for w in range(W):
