@@ -24,7 +24,9 @@ One step, in order (paper equations in brackets):
    the FIFO diverge ``a_i = min(1, min_j R_j / S_ij)``, computed directly. Inside a link, cell
    k sends ``min(S_k, R_{k+1})``.
 6. Vehicles move [eq. 2]: every slot of leg i sends ``x (S_i / N_i) a_i`` per class, split over
-   its turn entries by its class's split ratios; origin entries send ``queue × a``.
+   its turn entries by its class's split ratios, except the slots at their destination, which
+   send ``x S_i / N_i`` to the sink (the sink is not behind the turns' FIFO); origin entries
+   send ``queue × a``.
 7. Route choice [eqs. 5-7], at the end of every ``update_every``-th step: path latency = sum
    of its links' latencies (each the sum of its cells'), and per OD and class
    ``log x_p <- log x_p - k mu l_p - logsumexp``, with k = ``update_every`` (the exponent of
@@ -56,14 +58,11 @@ from headway.core.ops import (
     store_lanes,
 )
 from headway.core.route_choice import path_latency, route_update, route_weights, same_classes
+from headway.core.step_parts import demand_into_queues, stuck_time
 
 __all__ = ["simulate_kernel"]
 
 _TINY = 1e-12
-# A link holding more than _STUCK_MIN_VEH [veh] at the start of a step that sends fewer than
-# _STUCK_MAX_SENT_VEH [veh] during it is stuck for that step (``stuck_s`` grows by dt).
-_STUCK_MIN_VEH = 0.5
-_STUCK_MAX_SENT_VEH = 1e-6
 
 
 # One function (exempt from the 100-line rule, docs/architecture.md): numba compiles it as one
@@ -165,6 +164,8 @@ def simulate_kernel(
     leg_send = np.empty((Lg, C))
     leg_prio = np.empty((Lg, C))
     leg_ratio = np.empty((Lg, C))
+    link_sent = np.empty((L, C))  # vehicles each link sends in the step [veh]
+    move_row = np.empty(C)
     leg_acc = np.empty((Lg, C))
     turn_send = np.empty((T, C))
     n_turn = np.zeros((max_t, C))
@@ -283,33 +284,9 @@ def simulate_kernel(
                         wave = cap / (jam - crit)
                         receive[k, j] = minimum(
                             minimum(cap, wave * maximum(jam - density, 0.0)) * dt, receive[k, j])
-            # 3. New demand joins the origin queues. Both classes go through the same loops
-            # (an absent class adds zeros): one loop instead of two where it is cheap.
-            for w in range(W):
-                for j in range(n):
-                    base[w, j] = demand[minimum(t_lane[j], horizon), w] * scale_lane[j]
-            entered[:n] = 0.0
-            fill_lanes(dest_step[0], 0.0, n)
-            fill_lanes(dest_step[1], 0.0, n)
-            for e in range(E):
-                w = entry_od[e]
-                d = entry_dest[e]
-                if both:
-                    cs0, cs1 = od_f[0, w], od_f[1, w]
-                    for j in range(n):
-                        a0 = base[w, j] * cs0 * eshare[0, e, j]
-                        a1 = base[w, j] * cs1 * eshare[1, e, j]
-                        entered[j] += a0 + a1
-                        dest_step[0, d, j] += a0 + a1
-                        qn[0, e, j] = qs[0, e, j] + a0
-                        qn[1, e, j] = qs[1, e, j] + a1
-                else:
-                    cs = od_f[c1, w]
-                    for j in range(n):
-                        a1 = base[w, j] * cs * eshare[c1, e, j]
-                        entered[j] += a1
-                        dest_step[0, d, j] += a1
-                        qn[c1, e, j] = qs[c1, e, j] + a1
+            # 3. New demand joins the origin queues.
+            demand_into_queues(demand, t_lane, horizon, scale_lane, base, entry_od, entry_dest,
+                               od_f, eshare, qs, qn, entered, dest_step, both, c1, W, E, n)
             # 4. Legs: sending, priority (capacity), vehicles bound for each turn.
             for li in range(L):
                 k = link_cell[li + 1] - 1
@@ -386,7 +363,10 @@ def simulate_kernel(
                 node_model_lanes(b - a, n_o, n_t, legs, outs, turn_in, turn_out, t0, leg_send,
                                  n_turn, receive, leg_prio, leg_acc, n_work, n)
             # 6. Vehicles move (eq. 2). The fraction of its vehicles that each cell sends:
-            # inside a link min(S_k, R_k+1) / N_k, at a link's end (S / N) a.
+            # inside a link min(S_k, R_k+1) / N_k, at a link's end (S / N) a for the vehicles
+            # that turn and S / N for those that leave at their destination: the node's sink
+            # is not behind the FIFO of the turns (docs/model.md, "Node model"), so a full next
+            # link does not hold back vehicles that have arrived.
             cell_flow = cell_o[lay.O_FLOW]
             for li in range(L):
                 first, last = link_cell[li], link_cell[li + 1] - 1
@@ -396,21 +376,45 @@ def simulate_kernel(
                         cell_flow[k, j] = f * inv_dt
                         move[k, j] = f * inv_veh[k, j]
                 for j in range(n):
-                    cell_flow[last, j] = send[last, j] * leg_acc[li, j] * inv_dt
                     move[last, j] = leg_ratio[li, j] * leg_acc[li, j]
+                    row[j] = 0.0
+                # The link's exit sending E: with it the link sends a S + (1 - a) E.
+                g0 = link_ld[li]
+                s0 = cell_slot[last]
+                for r in range(link_ld[li + 1] - g0):
+                    if ld_exits[g0 + r]:
+                        s = s0 + r
+                        if both:
+                            for j in range(n):
+                                row[j] += (xs[0, s, j] + xs[1, s, j]) * leg_ratio[li, j]
+                        else:
+                            for j in range(n):
+                                row[j] += xs[c1, s, j] * leg_ratio[li, j]
+                for j in range(n):
+                    a = leg_acc[li, j]
+                    link_sent[li, j] = send[last, j] * a + row[j] * (1.0 - a)
+                    cell_flow[last, j] = link_sent[li, j] * inv_dt
             # Every slot's outflow first, then the inflows in a fixed order (cell to cell inside
             # links, turns and exits, origins).
             for li in range(L):
                 nd_l = link_ld[li + 1] - link_ld[li]
-                for k in range(link_cell[li], link_cell[li + 1]):
+                last = link_cell[li + 1] - 1
+                for k in range(link_cell[li], last + 1):
                     for s in range(cell_slot[k], cell_slot[k] + nd_l):
-                        if both:
+                        exits = k == last and ld_exits[link_ld[li] + s - cell_slot[k]]
+                        if exits:
                             for j in range(n):
-                                xn[0, s, j] = xs[0, s, j] - xs[0, s, j] * move[k, j]
-                                xn[1, s, j] = xs[1, s, j] - xs[1, s, j] * move[k, j]
+                                move_row[j] = leg_ratio[li, j]
                         else:
                             for j in range(n):
-                                xn[c1, s, j] = xs[c1, s, j] - xs[c1, s, j] * move[k, j]
+                                move_row[j] = move[k, j]
+                        if both:
+                            for j in range(n):
+                                xn[0, s, j] = xs[0, s, j] - xs[0, s, j] * move_row[j]
+                                xn[1, s, j] = xs[1, s, j] - xs[1, s, j] * move_row[j]
+                        else:
+                            for j in range(n):
+                                xn[c1, s, j] = xs[c1, s, j] - xs[c1, s, j] * move_row[j]
             exited[:n] = 0.0
             for li in range(L):
                 first, last = link_cell[li], link_cell[li + 1] - 1
@@ -433,12 +437,12 @@ def simulate_kernel(
                         d = ld_dest[g]
                         if both:
                             for j in range(n):
-                                out = xs[0, s, j] * move[last, j] + xs[1, s, j] * move[last, j]
+                                out = xs[0, s, j] * leg_ratio[li, j] + xs[1, s, j] * leg_ratio[li, j]
                                 exited[j] += out
                                 dest_step[1, d, j] += out
                         else:
                             for j in range(n):
-                                out = xs[c1, s, j] * move[last, j]
+                                out = xs[c1, s, j] * leg_ratio[li, j]
                                 exited[j] += out
                                 dest_step[1, d, j] += out
                         continue
@@ -476,17 +480,7 @@ def simulate_kernel(
                             queued[j] += left1
                             xn[c1, dst, j] += out1
             # End of the step. Stuck time, from the vehicles at the start of the step.
-            for li in range(L):
-                first, last = link_cell[li], link_cell[li + 1] - 1
-                for j in range(n):
-                    row[j] = agg[0, first, j] + agg[1, first, j]
-                for k in range(first + 1, last + 1):
-                    for j in range(n):
-                        row[j] += agg[0, k, j] + agg[1, k, j]
-                for j in range(n):
-                    sent = send[last, j] * leg_acc[li, j]
-                    stuck_now = row[j] > _STUCK_MIN_VEH and sent < _STUCK_MAX_SENT_VEH
-                    stk[li, j] = stk[li, j] + dt if stuck_now else 0.0
+            stuck_time(agg, link_cell, link_sent, stk, row, dt, L, n)
             # Cell aggregates of the new state, vehicles in the network, eq. 8's density sum.
             in_network[:n] = 0.0
             density_sum[:n] = 0.0

@@ -1,0 +1,67 @@
+"""Two parts of one kernel step, inlined into :func:`headway.core.kernel.simulate_kernel` (steps
+3 and the stuck time of its module docstring); lane blocks as there."""
+
+from __future__ import annotations
+
+from numba import njit
+
+from headway.core.ops import fill_lanes, minimum
+
+__all__ = ["demand_into_queues", "stuck_time"]
+
+# A link holding more than _STUCK_MIN_VEH [veh] at the start of a step that sends fewer than
+# _STUCK_MAX_SENT_VEH [veh] during it is stuck for that step (``stuck_s`` grows by dt).
+_STUCK_MIN_VEH = 0.5
+_STUCK_MAX_SENT_VEH = 1e-6
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def demand_into_queues(demand, t_lane, horizon, scale_lane, base, entry_od, entry_dest, od_f,
+                       eshare, qs, qn, entered, dest_step, both, c1, W, E, n):
+    """New demand joins the origin queues: OD w, class c, into entry (w, first link j) in
+    proportion to the entry share ``eshare``; ``qn = qs +`` that, ``entered`` and the
+    per-destination arrivals ``dest_step[0]`` [veh] set. Both classes go through the same loops
+    (an absent class adds zeros): one loop instead of two where it is cheap."""
+    for w in range(W):
+        for j in range(n):
+            base[w, j] = demand[minimum(t_lane[j], horizon), w] * scale_lane[j]
+    entered[:n] = 0.0
+    fill_lanes(dest_step[0], 0.0, n)
+    fill_lanes(dest_step[1], 0.0, n)
+    for e in range(E):
+        w = entry_od[e]
+        d = entry_dest[e]
+        if both:
+            cs0, cs1 = od_f[0, w], od_f[1, w]
+            for j in range(n):
+                a0 = base[w, j] * cs0 * eshare[0, e, j]
+                a1 = base[w, j] * cs1 * eshare[1, e, j]
+                entered[j] += a0 + a1
+                dest_step[0, d, j] += a0 + a1
+                qn[0, e, j] = qs[0, e, j] + a0
+                qn[1, e, j] = qs[1, e, j] + a1
+        else:
+            cs = od_f[c1, w]
+            for j in range(n):
+                a1 = base[w, j] * cs * eshare[c1, e, j]
+                entered[j] += a1
+                dest_step[0, d, j] += a1
+                qn[c1, e, j] = qs[c1, e, j] + a1
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def stuck_time(agg, link_cell, link_sent, stk, row, dt, L, n):
+    """Per link: ``stk += dt`` [s] while it held more than _STUCK_MIN_VEH at the start of the
+    step (``agg``, per cell and class) and sent fewer than _STUCK_MAX_SENT_VEH (``link_sent``);
+    else 0. ``row`` is a (lanes,) scratch row."""
+    for li in range(L):
+        first, last = link_cell[li], link_cell[li + 1] - 1
+        for j in range(n):
+            row[j] = agg[0, first, j] + agg[1, first, j]
+        for k in range(first + 1, last + 1):
+            for j in range(n):
+                row[j] += agg[0, k, j] + agg[1, k, j]
+        for j in range(n):
+            sent = link_sent[li, j]
+            stuck_now = row[j] > _STUCK_MIN_VEH and sent < _STUCK_MAX_SENT_VEH
+            stk[li, j] = stk[li, j] + dt if stuck_now else 0.0
