@@ -474,3 +474,16 @@ def test_one_path_per_link_matches_the_path_slot_core(two_route, headway) -> Non
     }[headway]
     a = rollout(make_params(two_route), sched)
     assert a.summary().ttt_veh_h == pytest.approx(PATH_SLOT_TTT_VEH_H[headway], rel=1e-9)
+
+
+def test_rollout_takes_one_number_for_every_link_and_step(braess_paper) -> None:
+    """A scalar schedule is that headway on every link at every step; Summary.as_dict gives
+    every total as a float."""
+    p = make_params(braess_paper)
+    one = rollout(p, 3.0, record_cells=False)
+    per_link = rollout(p, np.full(p.network.num_links, 3.0), record_cells=False)
+    assert np.array_equal(one.ttt_veh_s, per_link.ttt_veh_s)
+    totals = one.summary().as_dict()
+    assert list(totals) == ["ttt_veh_h", "density_sum", "vehicles_initial", "vehicles_entered",
+                            "vehicles_exited", "vehicles_in_network", "vehicles_queued"]
+    assert all(isinstance(v, float) for v in totals.values())

@@ -19,7 +19,7 @@ from headway.core import kernel as kn
 from headway.core import layout as lay
 from headway.core.params import Params, as_params
 from headway.core.scenario import Scenario
-from headway.core.state import IntervalTotals, Outputs, State, StepOutput
+from headway.core.state import FloatRecord, IntervalTotals, Outputs, State, StepOutput
 
 __all__ = ["HeadwayPolicy", "ProgressCallback", "Rollout", "Summary", "advance", "initial_state",
            "rollout", "step"]
@@ -245,20 +245,24 @@ def advance(
 
 
 @dataclass(frozen=True)
-class Summary:
-    """Episode totals of one simulation (units in the names)."""
+class Summary(FloatRecord):
+    """Episode totals of one simulation."""
 
     ttt_veh_h: float
+    """Total travel time, paper eq. 8's objective: vehicle-hours on links and in origin
+    queues over the horizon [veh·h]."""
     density_sum: float
     """Paper eq. 8: sum over steps and links of link density [veh/m · steps]."""
     vehicles_initial: float
+    """On links or queued at the start [veh]."""
     vehicles_entered: float
+    """Released by the demand over the horizon [veh]."""
     vehicles_exited: float
+    """Arrived at their destination [veh]."""
     vehicles_in_network: float
+    """On links at the end [veh]."""
     vehicles_queued: float
-
-    def as_dict(self) -> dict[str, float]:
-        return {k: float(getattr(self, k)) for k in self.__dataclass_fields__}
+    """In origin queues at the end [veh]."""
 
 
 @dataclass(slots=True, eq=False)
@@ -303,7 +307,9 @@ PROGRESS_CHUNKS = 100
 
 def _schedule(headway_schedule: np.ndarray, T: int, L: int) -> np.ndarray:
     sched = np.asarray(headway_schedule, dtype=float)
-    if sched.ndim == 1:
+    if sched.ndim == 0:  # one headway for every link and step
+        sched = np.broadcast_to(sched, (T, 1, L))
+    elif sched.ndim == 1:
         sched = np.broadcast_to(sched, (T, 1, L))
     elif sched.ndim == 2:
         sched = sched[:, None, :]
@@ -326,8 +332,9 @@ def rollout(
 
     Args:
         scenario_or_params: the scenario (compiled here) or compiled parameters.
-        headway_schedule: AV headways [m] as an array of shape (L,), (T, L) or (T, B, L) held for
-            one step each, or a callable ``(state, step) -> (B, L)`` (a feedback controller).
+        headway_schedule: AV headways [m]: a number for every link and step, an array of shape
+            (L,), (T, L) or (T, B, L) held for one step each,
+            or a callable ``(state, step) -> (B, L)`` (a feedback controller).
         state: initial batched state; default the scenario's initial state with B from the
             schedule (1 for a callable).
         record_cells: keep per-cell, per-link and per-path series (set False for fast batched

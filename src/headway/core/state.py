@@ -8,11 +8,21 @@ is autonomous vehicles (AV), index 1 human-driven vehicles.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from typing import Any, cast
 
 import numpy as np
 
-__all__ = ["AV", "HUMAN", "STATE_FIELDS", "IntervalTotals", "Outputs", "State", "StepOutput"]
+__all__ = ["AV", "HUMAN", "STATE_FIELDS", "FloatRecord", "IntervalTotals", "Outputs", "State",
+           "StepOutput"]
+
+class FloatRecord:
+    """Mixin of a dataclass of numbers (totals, statistics): :meth:`as_dict` for JSON."""
+
+    def as_dict(self) -> dict[str, float]:
+        """Every field as a float, in field order."""
+        return {f.name: float(getattr(self, f.name)) for f in fields(cast(Any, self))}
+
 
 AV, HUMAN = 0, 1
 STATE_FIELDS = ("vehicles", "queue", "log_share", "share", "stuck_s", "step", "demand_scale")

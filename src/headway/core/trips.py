@@ -73,6 +73,7 @@ import numpy as np
 from headway.core.dynamics import Rollout
 from headway.core.params import Params
 from headway.core.series import link_vehicles
+from headway.core.state import FloatRecord
 
 __all__ = [
     "GRIDLOCK_THRESHOLD_S", "JAM_FRACTION", "GridlockLink", "GridlockReport", "TripStatistics",
@@ -87,7 +88,7 @@ JAM_FRACTION = 0.99
 
 
 @dataclass(frozen=True)
-class TripStatistics:
+class TripStatistics(FloatRecord):
     """Trip figures of one simulation (definitions: module docstring). Counts in veh, times
     in s; means are NaN when no trip completed."""
 
@@ -113,9 +114,6 @@ class TripStatistics:
     """Vehicles on links or queued at the start (not trips) [veh]."""
     initial_completed_veh: float
     """Of the initial vehicles, those that reached their destination [veh]."""
-
-    def as_dict(self) -> dict[str, float]:
-        return {k: float(getattr(self, k)) for k in self.__dataclass_fields__}
 
     def summary_fields(self) -> dict[str, float]:
         """The figures of a run's summary (``headway simulate``'s ``summary.json``): trips,
