@@ -196,7 +196,7 @@ def _fake_results(uniform_ttt: dict[tuple[float | None, float | None], float],
             mini = paradox_minimum_ttt if s.scenario == "braess-paradox" else 99.0
             r = {name: {"ttt_veh_h": ttt, "density_ratio": ratio}
                  for name, ttt in (("uniform", uni), ("minimum", mini))}
-        elif s.kind == "train":
+        elif s.kind in ("train", "train_shared"):
             r = {"ttt_veh_h": uni - 0.5, "density_ratio": ratio,
                  "headway_m": np.ones((4, net.num_links)).tolist()}
         else:

@@ -256,7 +256,7 @@ def _fake_results(budget_name: str, folders: dict[str, dict[str, str]] | None = 
         if s.kind == "baselines":
             r |= {name: {"ttt_veh_h": ttt, **trace} for name, ttt in (("uniform", 100.0),
                                                                     ("minimum", 99.0))}
-            if folders and s.mu is None and s.av_share is None:
+            if folders and s.scenario in folders and s.mu is None and s.av_share is None:
                 for name in ("uniform", "minimum"):
                     r[name]["run_folder"] = folders[s.scenario][name]
         elif s.kind in ("train", "train_shared"):
@@ -283,7 +283,8 @@ def test_the_smoke_report_draws_no_conclusions(tmp_path) -> None:
     # Each optimiser's budget and the training budget actually used.
     assert "CMA-ES schedule 64 evaluations (+ 6 for its best-constant start) (budget 64)" in text
     assert "best constant per link 16 evaluations (budget 16)" in text
-    assert "budget 256 decisions per run; the runs trained 512" in text
+    assert ("budget 256 decisions per run (the network row's shared policy 1,216; its best "
+            "constant search 4 evaluations); the runs trained 512") in text
     # The time the results took, beside this invocation's own.
     minutes = 6.0 * len(results) / 60
     assert (f"Compute: {minutes:.1f} min, summed over the {len(results)} runs" in text

@@ -269,11 +269,12 @@ def _budgets_used(budget: Budget, res: _Results) -> str:
         else ", ".join(f"{k}: {v:,}" for k, v in budget.train_timesteps.items())
     if budget.sweep_timesteps:
         target = f"Table 1 {target}, the μ and α sweeps {budget.sweep_timesteps:,}"
+    target += " decisions per run"
     if budget.network is not None:
-        target += (f", the network row's shared policy {budget.network.timesteps:,} (its "
-                   f"best constant {budget.network.constant_budget:,} evaluations)")
+        target += (f" (the network row's shared policy {budget.network.timesteps:,}; its "
+                   f"best constant search {budget.network.constant_budget:,} evaluations)")
     if trained:
-        sentence += (f" Training: PPO, `--hp {budget.hp}`, budget {target} decisions per run; "
+        sentence += (f" Training: PPO, `--hp {budget.hp}`, budget {target}; "
                      f"the runs trained {_span(trained)} (whole rollouts of n_steps × n_envs "
                      "decisions).")
     return sentence.strip()
