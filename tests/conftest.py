@@ -25,12 +25,21 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 
 from headway.core.builtins import builtin_path
 from headway.core.parse import parse_scenario
 from headway.core.scenario import Scenario
 from headway.core.spec import CRITICAL_DENSITY_MARGIN
+
+#: Relative tolerance of the property tests [-].
+REL = 1e-9
+#: Hypothesis settings of the dynamics' property tests (random scenarios are slow to build).
+PROPERTY_SETTINGS = settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
+
 
 HYPOTHESIS_SOURCE = "<hypothesis>"
 

@@ -18,6 +18,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from conftest import (
+    PROPERTY_SETTINGS,
+    REL,
     Case,
     headway_schedule_from_seed,
     random_scenario,
@@ -35,12 +37,6 @@ from headway.core.scenario import Scenario
 from headway.core.series import link_vehicles
 from headway.core.spec import CRITICAL_DENSITY_MARGIN
 from headway.core.state import STATE_FIELDS, State, StepOutput
-
-REL = 1e-9
-PROPERTY_SETTINGS = settings(
-    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow]
-)
-
 
 
 def _every(sc: Scenario, k: int) -> Scenario:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import (
+    REL,
     Case,
     headway_schedule_from_seed,
     random_scenario,
@@ -23,11 +24,6 @@ from headway.core.dynamics import initial_state, rollout, step
 from headway.core.params import Params, make_params
 from headway.core.series import link_vehicles
 from headway.core.state import STATE_FIELDS, State, StepOutput
-
-REL = 1e-9
-PROPERTY_SETTINGS = settings(
-    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow]
-)
 
 
 def _copy_state(s: State) -> State:
