@@ -111,7 +111,8 @@ def plot_headway_map(
     scenario: Scenario, params: Params, headway_m: np.ndarray, path: Path | str,
     times_s: list[float] | None = None, panels: int = 4, title: str | None = None,
 ) -> None:
-    """The AV headway on the network map at a few times: one panel per time, each controllable
+    """The AV headway on the network map at a few times (the drawing of
+    :func:`headway.viz.network_map.density_map_figure`): one map per time, each controllable
     link coloured by where its headway lies in its range, ``(β − β_min) / (β_max − β_min)``
     (0 = minimum, 1 = maximum); other links grey.
 
@@ -120,8 +121,7 @@ def plot_headway_map(
             or (D, L) one row per decision, taken as held for ``control_interval_steps``.
         times_s: the times to draw [s]; default ``panels`` times spread over the horizon.
     """
-    plt = pyplot()
-    import matplotlib
+    from headway.viz.network_map import DensityFrames, density_map_figure
 
     net = params.network
     h = np.asarray(headway_m, dtype=float)
@@ -129,25 +129,14 @@ def plot_headway_map(
         params.dt_s * params.control_interval_steps)
     if times_s is None:
         times_s = list(np.linspace(0.0, (h.shape[0] - 1) * step_s, panels))
-    rows = [min(int(t // step_s), h.shape[0] - 1) for t in times_s]
     span = np.where(net.link_av_headway_max_m > net.link_av_headway_min_m,
                     net.link_av_headway_max_m - net.link_av_headway_min_m, 1.0)
-    colormap = matplotlib.colormaps["viridis"]
-    labels = net.num_links <= 30
-    fig, axes = plt.subplots(1, len(rows), figsize=(3.6 * len(rows) + 1.0, 3.4), squeeze=False,
-                             layout="constrained")
-    for k, (ax, row, t) in enumerate(zip(axes[0], rows, times_s, strict=True)):
-        frac = (h[row] - net.link_av_headway_min_m) / span
-        arrows = draw_network_axes(ax, scenario, frac, cmap="viridis", labels=labels)
-        for arrow, ctrl in zip(arrows, net.link_controllable, strict=True):
-            if not ctrl:
-                arrow.set_color("0.8")
-        ax.set_aspect("equal", adjustable="box")  # panels side by side: keep each one compact
-        if k:
-            ax.set_ylabel("")
-        ax.set_title(f"t = {t / 60.0:.1f} min")
-    fig.colorbar(matplotlib.cm.ScalarMappable(cmap=colormap), ax=axes[0].tolist(),
-                 label="AV headway in its range\n(0 = minimum, 1 = maximum)", shrink=0.8)
-    if title:
-        fig.suptitle(title)
-    save_png(fig, path)
+    frac = np.clip((h - net.link_av_headway_min_m) / span, 0.0, 1.0)  # (rows, L)
+    frac[:, ~np.asarray(net.link_controllable)] = np.nan
+    # One value per cell: a link's headway on each of its cells.
+    frames = DensityFrames(np.arange(h.shape[0]) * step_s, frac[:, net.cell_link])
+    drawn = density_map_figure(scenario, frames, times_s, title or "",
+                               colour_label="AV headway in its range [%]\n(0 = minimum, "
+                                            "100 = maximum; grey: not controlled)",
+                               cmap="viridis")
+    save_png(drawn.figure, path)

@@ -325,7 +325,7 @@ class DensityMap:
 
     def show_frame(self, panel: int, frames: DensityFrames, frame: int) -> None:
         """Colour map ``panel`` by frame ``frame`` of ``frames`` and title it with its time."""
-        self.collections[panel].set_array(100.0 * frames.ratio[frame])
+        self.collections[panel].set_array(100.0 * frames.ratio[frame])  # NaN: drawn grey
         self.titles[panel].set_text(_time_label(float(frames.times_s[frame])))
         self.frames[panel] = frame
 
@@ -333,6 +333,7 @@ class DensityMap:
 def density_map_figure(
     scenario: Scenario, frames: DensityFrames, times_s: Sequence[float], title: str = "",
     panel_width_in: float | None = None, antialiased: bool = True, dpi: float = 150.0,
+    colour_label: str = COLOUR_LABEL, cmap: str = CMAP,
 ) -> DensityMap:
     """Draw one map per time of ``times_s`` [s] (the frame nearest to each) in a grid, with
     one colour bar, a km scale bar per map and a note line (module docstring).
@@ -342,10 +343,15 @@ def density_map_figure(
         antialiased: smooth line edges (off for GIF frames: exact colours, smaller files).
         dpi: the resolution the figure will be saved at [1/in] (the gap between the two
             directions of a road is at least one pixel).
+        colour_label, cmap: the colour bar's label and colour map, for another quantity in
+            [0, 1] per cell in ``frames.ratio`` (shown in %; NaN cells are grey).
     """
     plt = pyplot()
+    import matplotlib
     from matplotlib.collections import LineCollection
     from matplotlib.colors import Normalize
+
+    colormap = matplotlib.colormaps[cmap].with_extremes(bad="0.8")
 
     if not times_s:
         raise ValueError("a density map needs at least one time")
@@ -380,7 +386,7 @@ def density_map_figure(
         ax.set_yticks([])
         for spine in ax.spines.values():
             spine.set_color("0.75")
-        lc = LineCollection(list(segments), linewidths=width, cmap=CMAP, norm=norm,
+        lc = LineCollection(list(segments), linewidths=width, cmap=colormap, norm=norm,
                             capstyle="butt", antialiased=antialiased)
         ax.add_collection(lc)
         nodes = [ax.scatter(layout.xy_m[:, 0], layout.xy_m[:, 1], s=node_pt**2,
@@ -400,7 +406,7 @@ def density_map_figure(
     cax = fig.add_axes(((fig_w - _MARGIN_IN - _CBAR_IN + 0.3) / fig_w,
                         (fig_h - top - grid.panel_h_in - _PANEL_TITLE_IN) / fig_h,
                         0.15 / fig_w, grid.panel_h_in / fig_h))
-    fig.colorbar(out.collections[0], cax=cax, label=COLOUR_LABEL)
+    fig.colorbar(out.collections[0], cax=cax, label=colour_label)
     if title:
         fig.text(0.5, 1.0 - (_MARGIN_IN + 0.2) / fig_h, title, ha="center", va="center",
                  fontsize=11)
