@@ -106,25 +106,57 @@ def test_agent_observation_entries_on_braess_paper() -> None:
     batch = AgentBatch(p, EnvConfig(), 1)
     obs, _ = batch.reset([0], [np.random.default_rng(0)])
     assert obs.shape == (1, 5, N_AGENT_FEATURES) == (1, 5, len(AGENT_FEATURES))
-    storage = net.link_length_m * net.link_jam_density_vpm
-    av = np.array([lk.initial_av for lk in sc.links]) / storage
-    hu = np.array([lk.initial_human for lk in sc.links]) / storage
-    crit = net.link_lanes / 3.0 / net.link_jam_density_vpm
-    o = obs[0].astype(float)
-    np.testing.assert_allclose(o[:, 0], av, rtol=1e-6)
-    np.testing.assert_allclose(o[:, 1], hu, rtol=1e-6)
-    np.testing.assert_allclose(o[:, 2], crit, rtol=1e-6)
-    np.testing.assert_allclose(o[:, 3], (3.0 - 1.0) / 9.0, rtol=1e-6)
+    av = np.array([lk.initial_av for lk in sc.links]) / net.link_length_m
+    hu = np.array([lk.initial_human for lk in sc.links]) / net.link_length_m
+    crit = net.link_lanes / 3.0  # eq. 1 at the human headway [veh/m]
     dens = av + hu
+    q = dens / (dens + crit)
+    o = obs[0].astype(float)
+    np.testing.assert_allclose(o[:, 0], av / (dens + crit), rtol=1e-6)
+    np.testing.assert_allclose(o[:, 1], hu / (dens + crit), rtol=1e-6)
+    np.testing.assert_allclose(o[:, 2], 0.5, rtol=1e-6)  # the human headway: no capacity gain
+    np.testing.assert_allclose(o[:, 3], (3.0 - 1.0) / 9.0, rtol=1e-6)
     for a in range(5):
         up = [j for j in range(5) if net.link_to[j] == net.link_from[a]]
         down = [j for j in range(5) if net.link_from[j] == net.link_to[a]]
         for base, side in ((4, up), (9, down)):
-            want = ([np.mean(dens[side]), np.max(dens[side]), np.mean(crit[side]),
-                     np.max(crit[side]), len(side) / (len(side) + 1)] if side else [0.0] * 5)
+            want = ([np.mean(q[side]), np.max(q[side]), 0.5, 0.5,
+                     np.mean(dens[side] > crit[side])] if side else [0.0] * 5)
             np.testing.assert_allclose(o[a, base:base + 5], want, rtol=1e-6, err_msg=str(a))
     np.testing.assert_allclose(o[:, 14], 1.0)
     np.testing.assert_allclose(o[:, 15], p.demand_vps[0].sum() / p.demand_vps.sum(axis=1).max())
+
+
+def _reset_obs(doc: dict[str, Any]) -> np.ndarray:
+    p = make_params(parse_scenario(doc))
+    obs, _ = AgentBatch(p, EnvConfig(), 1).reset([0], [np.random.default_rng(0)])
+    return obs[0].astype(float)
+
+
+def test_agent_observation_does_not_depend_on_jam_density_or_node_degree() -> None:
+    """The observation of a link is a function of its and its neighbours' congestion, not of
+    network-specific scales: the same vehicles per metre and critical density give the same
+    entries whatever the jam density (which set the scale of the old density-over-jam entries,
+    so that a policy trained on one network misread another's), and an extra upstream link in
+    the same state as the existing one changes no entry (the old count ``n / (n + 1)`` did)."""
+    doc = minimal_scenario_dict()
+    for lk, veh in zip(doc["links"], (300.0, 120.0, 200.0), strict=True):
+        lk["initial_av"], lk["initial_human"] = 0.4 * veh, 0.6 * veh
+    base = _reset_obs(doc)
+    assert 0.0 < base[:, 0].max() < base[:, 0].sum() and base[:, 4].max() > 0.0
+    jam = copy.deepcopy(doc)
+    jam["defaults"]["jam_density_vpm_per_lane"] *= 2.0
+    np.testing.assert_allclose(_reset_obs(jam), base, rtol=1e-6, atol=1e-7)
+
+    more = copy.deepcopy(doc)
+    more["nodes"].append({"id": "D"})
+    twin = {**copy.deepcopy(doc["links"][0]), "id": "db", "from": "D"}  # a copy of ab into B
+    more["links"].append(twin)
+    more["links"].append({"id": "ad", "from": "A", "to": "D", "length_m": 10.0, "lanes": 2})
+    obs = _reset_obs(more)
+    # agent 1 is bc (upstream: ab, and now db in the state of ab); its own entries and its
+    # upstream summary are unchanged
+    np.testing.assert_allclose(obs[1, :9], base[1, :9], rtol=1e-6, atol=1e-7)
 
 
 def test_rewards_global_and_local_under_the_uniform_headway() -> None:
@@ -254,6 +286,12 @@ def test_bad_policies_and_scenarios_are_one_error_line(shared_run: Path, tmp_pat
     (bad / "config.json").write_text(json.dumps({**cfg, "policy": "swarm"}))
     _one_error_line(_cli(["evaluate", "braess-paper", "-c", str(bad / "model.zip")]),
                     "unknown policy kind 'swarm'")
+    # A shared policy of an older version, whose 16 entries meant other things.
+    assert cfg["agent_features"] == list(AGENT_FEATURES)
+    (bad / "config.json").write_text(json.dumps({k: v for k, v in cfg.items()
+                                                 if k != "agent_features"}))
+    _one_error_line(_cli(["evaluate", "braess-paper", "-c", str(bad / "model.zip")]),
+                    "another version's agent observation")
     # A model whose observations have another size: a central braess-paper model (12 entries)
     # labelled shared, and a central model on another network.
     from headway.rl.config import TrainConfig

@@ -4,15 +4,24 @@ setting its own link's AV headway. The observation's size does not depend on the
 one policy (parameter sharing) serves every link of any network.
 
 Observation of the agent of link l (float32, :data:`AGENT_FEATURES`, F = 16 entries, all in
-[0, 1] except the demand entry, bounded by ``max(1, demand_scale_range[1])``):
+[0, 1] except the demand entry, bounded by ``max(1, demand_scale_range[1])``). Every entry is a
+ratio of like quantities that means the same on every network and time step: densities are
+measured against the link's critical density, not its jam density, and neighbours are summarised
+by means, maxima and shares, not counted (docs/control.md, "Per-link agents", for why: both
+made the siouxfalls policy fail on Anaheim). With ``n_l`` the link's density
+``(N^a_l + N^h_l) / d_l`` [veh/m], ``n_c,l`` its critical density (paper eq. 1, clamped below
+jam) that the next dynamics step would use with the headway held [veh/m], and
+``n_c^h,l = b_l / β^h_l`` eq. 1's critical density with every vehicle at the human headway:
 
-* own link: AV and human vehicles over the link's jam storage ``N^c_l / (d_l n̄_l)``; the
-  critical density over the jam density ``n_c,l / n̄_l`` (paper eq. 1, clamped below jam) that
-  the next dynamics step would use with the headway held; the headway held, as a fraction of
-  the link's range ``(β_l − β_min,l) / (β_max,l − β_min,l)``;
+* own link: the congestion index ``q_l = n_l / (n_l + n_c,l)`` (0 empty, 1/2 at critical
+  density, towards 1 in a jam) split into its AV and human parts,
+  ``(N^a_l / d_l) / (n_l + n_c,l)`` and ``(N^h_l / d_l) / (n_l + n_c,l)``; the capacity gain of
+  the headway held ``g_l = n_c,l / (n_c,l + n_c^h,l)`` (1/2 at the human headway, above it when
+  the AVs drive closer); the headway held, as a fraction of the link's range
+  ``(β_l − β_min,l) / (β_max,l − β_min,l)``;
 * upstream links (those ending at l's from-node) and downstream links (starting at l's to-node):
-  mean and max of density over jam, mean and max of critical density over jam, and the count
-  as ``n / (n + 1)`` (0 without neighbours);
+  mean and max of ``q``, mean and max of ``g``, and the share of them above their critical
+  density (``n > n_c``); all 0 without such links;
 * the fraction of the horizon left ``(T − t) / T`` and the total demand now (times the
   episode's demand scale) over the nominal peak of the total demand.
 
@@ -60,12 +69,11 @@ __all__ = [
     "observe_agents",
 ]
 
-_SIDE = ("mean_density_over_jam", "max_density_over_jam", "mean_critical_over_jam",
-         "max_critical_over_jam", "links")
+_SIDE = ("mean_congestion", "max_congestion", "mean_critical_gain", "max_critical_gain",
+         "congested_share")
 #: Names of the per-agent observation entries, in order (module doc).
 AGENT_FEATURES: tuple[str, ...] = (
-    "av_density_over_jam", "human_density_over_jam", "critical_density_over_jam",
-    "headway_fraction",
+    "av_congestion", "human_congestion", "critical_gain", "headway_fraction",
     *(f"upstream_{s}" for s in _SIDE), *(f"downstream_{s}" for s in _SIDE),
     "time_left_fraction", "demand_over_peak",
 )
@@ -93,10 +101,10 @@ class AgentLayout:
     nbhd_idx: np.ndarray
     """(A, N) the link itself and its upstream and downstream links (local reward)."""
     nbhd_mask: np.ndarray
-    inv_storage: np.ndarray
-    """(L,) 1 / (d_l n̄_l) [1/veh]."""
-    inv_jam: np.ndarray
-    """(L,) 1 / n̄_l [m/veh]."""
+    inv_length: np.ndarray
+    """(L,) 1 / d_l [1/m]."""
+    human_critical_vpm: np.ndarray
+    """(L,) n_c^h,l = b_l / β^h_l, eq. 1's critical density at the human headway [veh/m]."""
     demand_total_vps: np.ndarray
     """(T + 1,) the total nominal demand at each step [veh/s]."""
     inv_peak_demand: float
@@ -157,8 +165,8 @@ def agent_layout(params: Params, config: EnvConfig) -> AgentLayout:
         hi_m=ro(net.link_av_headway_max_m[ctrl].astype(float)),
         up_idx=up_idx, up_mask=up_mask, down_idx=down_idx, down_mask=down_mask,
         nbhd_idx=nb_idx, nbhd_mask=nb_mask,
-        inv_storage=ro(1.0 / (net.link_length_m * net.link_jam_density_vpm)),
-        inv_jam=ro(1.0 / net.link_jam_density_vpm),
+        inv_length=ro(1.0 / net.link_length_m),
+        human_critical_vpm=ro(net.link_lanes / net.link_human_headway_m),
         demand_total_vps=ro(total),
         inv_peak_demand=1.0 / peak if peak > 0 else 0.0, obs_high=ro(high),
     )
@@ -212,21 +220,23 @@ def observe_agents(state: State, params: Params, config: EnvConfig,
     lay = agent_layout(params, config)
     B = state.batch_size
     head = np.broadcast_to(np.asarray(headway_m, dtype=float), (B, params.network.num_links))
-    veh = link_vehicles(state, params)  # (B, 2, L)
-    dens = veh.sum(axis=1) * lay.inv_storage  # (B, L) density over jam
-    crit = link_critical_density_vpm(state, np.ascontiguousarray(head), params) * lay.inv_jam
+    veh = link_vehicles(state, params) * lay.inv_length  # (B, 2, L) class densities [veh/m]
+    dens = veh.sum(axis=1)  # (B, L) n [veh/m]
+    crit = link_critical_density_vpm(state, np.ascontiguousarray(head), params)  # n_c [veh/m]
+    q = dens / (dens + crit)  # n_c > 0: eq. 1 with a finite headway
+    gain = crit / (crit + lay.human_critical_vpm)
+    congested = (dens > crit).astype(float)
     c = lay.controlled
     span = np.where(lay.hi_m > lay.lo_m, lay.hi_m - lay.lo_m, 1.0)
     obs = np.empty((B, lay.n_agents, N_AGENT_FEATURES))
-    obs[:, :, 0] = veh[:, 0, c] * lay.inv_storage[c]
-    obs[:, :, 1] = veh[:, 1, c] * lay.inv_storage[c]
-    obs[:, :, 2] = crit[:, c]
+    obs[:, :, 0] = veh[:, 0, c] / (dens[:, c] + crit[:, c])
+    obs[:, :, 1] = veh[:, 1, c] / (dens[:, c] + crit[:, c])
+    obs[:, :, 2] = gain[:, c]
     obs[:, :, 3] = (head[:, c] - lay.lo_m) / span
     for base, idx, mask in ((4, lay.up_idx, lay.up_mask), (9, lay.down_idx, lay.down_mask)):
-        obs[:, :, base], obs[:, :, base + 1] = _side(dens, idx, mask)
-        obs[:, :, base + 2], obs[:, :, base + 3] = _side(crit, idx, mask)
-        n = mask.sum(axis=1)
-        obs[:, :, base + 4] = n / (n + 1.0)
+        obs[:, :, base], obs[:, :, base + 1] = _side(q, idx, mask)
+        obs[:, :, base + 2], obs[:, :, base + 3] = _side(gain, idx, mask)
+        obs[:, :, base + 4] = _side(congested, idx, mask)[0]
     T = params.horizon_steps
     t = np.minimum(state.step, T)
     obs[:, :, 14] = ((T - t) / T)[:, None]

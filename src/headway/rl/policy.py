@@ -9,7 +9,9 @@ The format (what ``headway train`` writes into a run folder, docs/control.md):
 - ``config.json``: the run's configuration; its ``algo`` names the SB3 algorithm, its
   ``policy`` the kind (``central``: one MLP over the network's observation, one action per
   controlled link; ``shared``: one network applied to every link's agent; absent = central),
-  ``observation_size`` the model's observation entries (per agent for a shared policy), and its
+  ``observation_size`` the model's observation entries (per agent for a shared policy), for a
+  shared policy ``agent_features`` the names of those entries (an older shared run without
+  them, or with others, observed other entries and is refused), and its
   ``env`` the environment options (only ``controlled_links`` and ``demand_scale_range``
   change the observation or the action).
 
@@ -40,7 +42,7 @@ from headway.control.controllers import BaseController
 from headway.core.files import atomic_write_bytes, atomic_write_json
 from headway.core.params import Params
 from headway.core.state import State
-from headway.envs.agents import N_AGENT_FEATURES, observe_agents
+from headway.envs.agents import AGENT_FEATURES, N_AGENT_FEATURES, observe_agents
 from headway.envs.config import EnvConfig
 from headway.envs.spaces import (
     action_space,
@@ -153,19 +155,20 @@ def _read_normalizer(model_path: Path) -> ObservationNormalizer | None:
     return ObservationNormalizer.from_vec_normalize(vn)
 
 
-def _read_config(folder: Path) -> tuple[str | None, EnvConfig, str]:
-    """The algorithm, environment options and policy kind in ``folder/config.json`` (None,
-    defaults and central if there is none). Unknown environment options are ignored (a newer
-    version's file); an unknown policy kind raises ``ValueError``."""
+def _read_config(folder: Path) -> tuple[str | None, EnvConfig, str, tuple[str, ...] | None]:
+    """The algorithm, environment options, policy kind and agent features in
+    ``folder/config.json`` (None, defaults, central and None if there is none). Unknown
+    environment options are ignored (a newer version's file); an unknown policy kind raises
+    ``ValueError``."""
     path = folder / "config.json"
     if not path.is_file():
-        return None, EnvConfig(), "central"
+        return None, EnvConfig(), "central", None
     try:
         cfg = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise ValueError(f"{path}: not readable JSON ({exc})") from None
     if not isinstance(cfg, dict):
-        return None, EnvConfig(), "central"
+        return None, EnvConfig(), "central", None
     algo = cfg.get("algo")
     env = cfg.get("env")
     kind = cfg.get("policy", "central")
@@ -173,7 +176,10 @@ def _read_config(folder: Path) -> tuple[str | None, EnvConfig, str]:
         raise ValueError(f"{path}: unknown policy kind {kind!r} (central or shared)")
     known = {k: v for k, v in env.items() if k in EnvConfig.__dataclass_fields__} if isinstance(
         env, dict) else {}
-    return (algo if isinstance(algo, str) else None), EnvConfig.from_dict(known), str(kind)
+    names = cfg.get("agent_features")
+    features = tuple(str(n) for n in names) if isinstance(names, list) else None
+    return (algo if isinstance(algo, str) else None), EnvConfig.from_dict(known), str(kind), \
+        features
 
 
 @dataclass(frozen=True, eq=False)
@@ -193,6 +199,9 @@ class LearnedPolicy:
     path: Path
     kind: str = "central"
     """``central`` or ``shared`` (module doc)."""
+    agent_features: tuple[str, ...] | None = AGENT_FEATURES
+    """A shared policy's observation entries (``config.json``'s ``agent_features``; None: not
+    recorded, an older version's)."""
 
     def act(self, obs: np.ndarray, deterministic: bool = True,
             clip: bool = True) -> np.ndarray:
@@ -246,7 +255,7 @@ def load_policy(path: Path | str, which: Literal["best", "last"] = "best",
     model_path = p / ("best_model.zip" if which == "best" else "model.zip") if p.is_dir() else p
     if not model_path.is_file():
         raise FileNotFoundError(f"{model_path}: no such model file")
-    saved_algo, env, kind = _read_config(model_path.parent)
+    saved_algo, env, kind, features = _read_config(model_path.parent)
     names = [a.upper() for a in (algorithm, saved_algo) if a is not None][:1]
     names += [a for a in SB3_ALGORITHMS if a not in names]
     errors = []
@@ -257,7 +266,8 @@ def load_policy(path: Path | str, which: Literal["best", "last"] = "best",
         except Exception as exc:  # noqa: BLE001 - any loader failure means "try the next"
             errors.append(f"{name}: {type(exc).__name__}")
             continue
-        return LearnedPolicy(model, _read_normalizer(model_path), env, name, model_path, kind)
+        return LearnedPolicy(model, _read_normalizer(model_path), env, name, model_path, kind,
+                             features)
     raise ValueError(f"{model_path}: no SB3 loader could read it ({'; '.join(errors)})")
 
 
@@ -334,6 +344,11 @@ class LearnedController(BaseController):
                     f"{self.model_path}: the shared policy observes {n_obs} entries and sets "
                     f"{n_act} per agent; this version's agents observe {N_AGENT_FEATURES} and set "
                     "1 (a model of another version?)")
+            if policy.agent_features != AGENT_FEATURES:
+                raise ValueError(
+                    f"{self.model_path}: the shared policy was trained on another version's "
+                    "agent observation (its entries are not this version's "
+                    "headway.envs.agents.AGENT_FEATURES); retrain it")
             base = layout(params, self.config_).base_headway_m
             self.held_m_: np.ndarray | None = np.ascontiguousarray(
                 np.broadcast_to(base, (self.batch_size_, base.size)))

@@ -32,7 +32,7 @@ from headway.control.evaluation import baselines, improvement_pct
 from headway.core.files import atomic_write_json, atomic_write_text, csv_text
 from headway.core.params import Params, make_params
 from headway.core.parse import resolve_scenario
-from headway.envs.agents import N_AGENT_FEATURES, AgentBatch
+from headway.envs.agents import AGENT_FEATURES, N_AGENT_FEATURES, AgentBatch
 from headway.envs.batch import HeadwayBatch
 from headway.envs.config import EnvConfig
 from headway.envs.spaces import observation_space
@@ -496,8 +496,9 @@ def train(
         run = _Run(config, run_dir, progress, stop_at_timesteps, stop)
         obs_size = (N_AGENT_FEATURES if config.policy == "shared" else
                     int(observation_space(run.params, config.env).shape[0]))
+        features = {"agent_features": list(AGENT_FEATURES)} if config.policy == "shared" else {}
         atomic_write_json(run_dir / "config.json",
-                          {**config.to_dict(), "observation_size": obs_size})
+                          {**config.to_dict(), "observation_size": obs_size, **features})
         env = run.build_env()
         run.model = run.resume_model(env) if resume else run.new_model(env)
         learn_s = run.learn(resume)
