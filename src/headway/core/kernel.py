@@ -165,7 +165,6 @@ def simulate_kernel(
     leg_prio = np.empty((Lg, C))
     leg_ratio = np.empty((Lg, C))
     link_sent = np.empty((L, C))  # vehicles each link sends in the step [veh]
-    move_row = np.empty(C)
     leg_acc = np.empty((Lg, C))
     turn_send = np.empty((T, C))
     n_turn = np.zeros((max_t, C))
@@ -401,20 +400,17 @@ def simulate_kernel(
                 last = link_cell[li + 1] - 1
                 for k in range(link_cell[li], last + 1):
                     for s in range(cell_slot[k], cell_slot[k] + nd_l):
+                        # The fraction this slot sends: its link's S / N where the slot has
+                        # reached its destination, else the cell's (turns: (S / N) a).
                         exits = k == last and ld_exits[link_ld[li] + s - cell_slot[k]]
-                        if exits:
-                            for j in range(n):
-                                move_row[j] = leg_ratio[li, j]
-                        else:
-                            for j in range(n):
-                                move_row[j] = move[k, j]
+                        frac = leg_ratio[li] if exits else move[k]
                         if both:
                             for j in range(n):
-                                xn[0, s, j] = xs[0, s, j] - xs[0, s, j] * move_row[j]
-                                xn[1, s, j] = xs[1, s, j] - xs[1, s, j] * move_row[j]
+                                xn[0, s, j] = xs[0, s, j] - xs[0, s, j] * frac[j]
+                                xn[1, s, j] = xs[1, s, j] - xs[1, s, j] * frac[j]
                         else:
                             for j in range(n):
-                                xn[c1, s, j] = xs[c1, s, j] - xs[c1, s, j] * move_row[j]
+                                xn[c1, s, j] = xs[c1, s, j] - xs[c1, s, j] * frac[j]
             exited[:n] = 0.0
             for li in range(L):
                 first, last = link_cell[li], link_cell[li + 1] - 1
