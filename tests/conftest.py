@@ -32,6 +32,22 @@ from headway.core.builtins import builtin_path
 from headway.core.parse import parse_scenario
 from headway.core.scenario import Scenario
 from headway.core.spec import CRITICAL_DENSITY_MARGIN
+from headway.core.state import STATE_FIELDS, State
+
+
+def copy_state(s: State) -> State:
+    """A deep copy of a batched state (every field a new array)."""
+    return State(*(np.array(getattr(s, f), copy=True) for f in STATE_FIELDS))
+
+
+def assert_state_equal(a: State, b: State) -> None:
+    """Every field of two states equal bit for bit, with the same shape and dtype."""
+    for f in STATE_FIELDS:
+        x, y = getattr(a, f), getattr(b, f)
+        assert x.shape == y.shape and x.dtype == y.dtype, f
+        assert np.ascontiguousarray(x).tobytes() == np.ascontiguousarray(y).tobytes(), (
+            f"State.{f} differs")
+
 
 #: Relative tolerance of the property tests [-].
 REL = 1e-9

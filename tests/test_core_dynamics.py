@@ -21,6 +21,8 @@ from conftest import (
     PROPERTY_SETTINGS,
     REL,
     Case,
+    assert_state_equal,
+    copy_state,
     headway_schedule_from_seed,
     random_scenario,
     scenario_cases,
@@ -43,16 +45,6 @@ def _every(sc: Scenario, k: int) -> Scenario:
     """``sc`` with the route shares updated every ``k`` steps."""
     return sc.with_changes(route_choice=replace(sc.route_choice, update_interval_steps=k))
 
-def _copy_state(s: State) -> State:
-    return State(*(np.array(getattr(s, f), copy=True) for f in STATE_FIELDS))
-
-
-def _assert_state_equal(a: State, b: State) -> None:
-    for f in STATE_FIELDS:
-        x, y = getattr(a, f), getattr(b, f)
-        assert x.shape == y.shape and x.dtype == y.dtype, f
-        assert np.ascontiguousarray(x).tobytes() == np.ascontiguousarray(y).tobytes(), (
-            f"State.{f} differs")
 
 
 def _assert_outputs_equal(a: StepOutput, b: StepOutput) -> None:
@@ -201,10 +193,10 @@ def _run_case(case: Case, update_interval_steps: int = 1) -> None:
     entered = np.zeros_like(initial)
     exited = np.zeros_like(initial)
     for k in range(p.horizon_steps):
-        before = _copy_state(state)
+        before = copy_state(state)
         h = np.array(sched[k], copy=True)
         new, out = step(state, h, p)
-        _assert_state_equal(state, before)  # step never mutates its inputs
+        assert_state_equal(state, before)  # step never mutates its inputs
         np.testing.assert_array_equal(h, sched[k])
         check_step_invariants(p, state, sched[k], new, out)
         entered += out.vehicles_entered
@@ -300,7 +292,7 @@ def test_advance_equals_repeated_steps(sc, seed, k, n) -> None:
         s, out = step(s, h, p)
         ttt += out.ttt_veh_s
         exits_d += out.vehicles_exited_per_destination
-    _assert_state_equal(adv, s)
+    assert_state_equal(adv, s)
     _assert_outputs_equal(last, out)
     np.testing.assert_allclose(totals.ttt_veh_s, ttt, rtol=1e-13)
     np.testing.assert_allclose(totals.vehicles_exited_per_destination, exits_d, rtol=1e-13,
@@ -322,7 +314,7 @@ def test_advance_over_several_lane_blocks_equals_member_steps(braess_paper) -> N
         s = s0.take(slice(b, b + 1))
         for _ in range(30):
             s, _ = step(s, h[b:b + 1], p)
-        _assert_state_equal(adv.take(slice(b, b + 1)), s)
+        assert_state_equal(adv.take(slice(b, b + 1)), s)
 
 
 def test_rollout_of_a_schedule_equals_the_feedback_path(braess_paper) -> None:
@@ -336,10 +328,10 @@ def test_rollout_of_a_schedule_equals_the_feedback_path(braess_paper) -> None:
 def test_step_does_not_mutate_or_alias_inputs(braess_paper) -> None:
     p = make_params(braess_paper)
     s0 = initial_state(p, 2)
-    keep = _copy_state(s0)
+    keep = copy_state(s0)
     h = np.full((2, 5), 3.0)
     s1, _ = step(s0, h, p)
-    _assert_state_equal(s0, keep)
+    assert_state_equal(s0, keep)
     for f in ("vehicles", "queue", "log_share", "share", "stuck_s"):
         assert not np.shares_memory(getattr(s0, f), getattr(s1, f)), f
 
@@ -398,7 +390,7 @@ def test_an_absent_class_is_skipped_without_changing_results() -> None:
     b_state = b.final_state
     b_state.log_share[:, 0] = a.final_state.log_share[:, 0]
     b_state.share[:, 0] = a.final_state.share[:, 0]
-    _assert_state_equal(a.final_state, b_state)
+    assert_state_equal(a.final_state, b_state)
 
 
 def test_initial_vehicles_split_by_static_path_weights() -> None:

@@ -13,6 +13,7 @@ import pytest
 from conftest import (
     REL,
     Case,
+    assert_state_equal,
     headway_schedule_from_seed,
     random_scenario,
     scenario_cases,
@@ -23,18 +24,7 @@ from hypothesis import strategies as st
 from headway.core.dynamics import initial_state, rollout, step
 from headway.core.params import Params, make_params
 from headway.core.series import link_vehicles
-from headway.core.state import STATE_FIELDS, State, StepOutput
-
-
-def _copy_state(s: State) -> State:
-    return State(*(np.array(getattr(s, f), copy=True) for f in STATE_FIELDS))
-
-
-def _assert_state_equal(a: State, b: State) -> None:
-    for f in STATE_FIELDS:
-        x, y = getattr(a, f), getattr(b, f)
-        assert x.shape == y.shape and x.dtype == y.dtype, f
-        assert x.tobytes() == y.tobytes(), f"State.{f} differs"
+from headway.core.state import State, StepOutput
 
 
 def _assert_outputs_equal(a: StepOutput, b: StepOutput) -> None:
@@ -72,7 +62,7 @@ def test_rollout_matches_steps_and_is_consistent(sc, seed) -> None:
         for f in StepOutput.__dataclass_fields__:
             got = r.headway_m[k] if f == "headway_applied_m" else getattr(r, f)[k]
             assert got.tobytes() == getattr(out, f).tobytes(), f
-    _assert_state_equal(r.final_state, state)
+    assert_state_equal(r.final_state, state)
     net = p.network
     sums = np.zeros((T, B, 2, net.num_ods))
     np.add.at(sums, (slice(None), slice(None), slice(None), net.path_od), r.path_share)
@@ -110,7 +100,7 @@ def test_determinism_bitwise(case: Case) -> None:
     for f in ("headway_m", "path_share", "vehicles_initial", *(
             f for f in StepOutput.__dataclass_fields__ if f != "headway_applied_m")):
         assert getattr(a, f).tobytes() == getattr(b, f).tobytes(), f
-    _assert_state_equal(a.final_state, b.final_state)
+    assert_state_equal(a.final_state, b.final_state)
 
 
 @pytest.mark.parametrize("name", ["braess-paper", "braess-highway", "two-route"])
@@ -123,7 +113,7 @@ def test_determinism_builtin(name: str) -> None:
     a = rollout(p, sched, record_cells=False)
     b = rollout(p, sched, record_cells=False)
     assert a.ttt_veh_s.tobytes() == b.ttt_veh_s.tobytes()
-    _assert_state_equal(a.final_state, b.final_state)
+    assert_state_equal(a.final_state, b.final_state)
 
 
 def _evolved_batch(p: Params, B: int, seed: int) -> tuple[State, np.ndarray]:
@@ -143,7 +133,7 @@ def _check_batch_independence(p: Params, state: State, h: np.ndarray, members) -
     for i in members:
         sub = state.take(slice(i, i + 1))
         new_i, out_i = step(sub, h[i:i + 1], p)
-        _assert_state_equal(new.take(slice(i, i + 1)), new_i)
+        assert_state_equal(new.take(slice(i, i + 1)), new_i)
         for f in StepOutput.__dataclass_fields__:
             assert getattr(out, f)[i:i + 1].tobytes() == getattr(out_i, f).tobytes(), (i, f)
 
