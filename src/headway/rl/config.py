@@ -34,10 +34,13 @@ def _agents(scenario: str, env: EnvConfig) -> int:
     return int(controlled_indices(params.network, env).size)
 
 
-def shared_episodes(scenario: str, env: EnvConfig, rows: int) -> int:
+def shared_episodes(scenario: str, env: EnvConfig, rows: int, agents: int | None = None) -> int:
     """Episodes of a shared-policy batch whose agents give about ``rows`` rows:
-    ``ceil(rows / agents)``, at least :data:`SHARED_MIN_EPISODES`."""
-    return max(SHARED_MIN_EPISODES, -(-int(rows) // _agents(scenario, env)))
+    ``ceil(rows / agents)``, at least :data:`SHARED_MIN_EPISODES` (``agents``: the scenario's
+    controlled links, counted here when not given)."""
+    if agents is None:
+        agents = _agents(scenario, env)
+    return max(SHARED_MIN_EPISODES, -(-int(rows) // agents))
 
 
 @dataclass(frozen=True)
@@ -124,8 +127,11 @@ class TrainConfig:
         :data:`SHARED_MIN_EPISODES`), and a ``fast`` PPO run takes :data:`SHARED_N_STEPS`
         steps per row between updates."""
         tp = preset(algo, hp)
+        env = kwargs.get("env", EnvConfig())
+        # Rows one episode gives: its agents for a shared policy (the scenario is compiled once).
+        agents = _agents(scenario, env) if policy == "shared" else 1
         if policy == "shared" and n_envs is None:
-            n_envs = shared_episodes(scenario, kwargs.get("env", EnvConfig()), tp.n_envs)
+            n_envs = shared_episodes(scenario, env, tp.n_envs, agents)
         if policy == "shared" and hp == "fast" and isinstance(tp.params, PPOHyperParams):
             tp = replace(tp, params=replace(tp.params, n_steps=SHARED_N_STEPS))
         if lr_schedule is not None:
@@ -134,8 +140,7 @@ class TrainConfig:
             tp = replace(tp, n_envs=int(n_envs))
             p = tp.params
             # Rows per step: environments, or episodes x agents for a shared policy.
-            rows = tp.n_envs * (_agents(scenario, kwargs.get("env", EnvConfig()))
-                                if policy == "shared" else 1)
+            rows = tp.n_envs * agents
             if isinstance(p, PPOHyperParams) and p.batch_size > p.n_steps * rows:
                 # Fewer rows than the preset's: one minibatch per rollout at most.
                 tp = replace(tp, params=replace(p, batch_size=p.n_steps * rows))
