@@ -31,6 +31,7 @@ enumerator is independent of it (:class:`headway.core.paths.PathTable`). All arr
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, overload
 
 import numpy as np
 
@@ -54,6 +55,25 @@ def _starts(counts: np.ndarray) -> np.ndarray:
     out = np.zeros(counts.shape[0] + 1, dtype=np.int64)
     np.cumsum(counts, out=out[1:])
     return out
+
+
+class _Length:
+    """A size of the network: the length of one of its arrays, read on access (so it cannot
+    disagree with the array)."""
+
+    def __init__(self, array: str, doc: str) -> None:
+        self.array = array
+        self.__doc__ = doc
+
+    @overload
+    def __get__(self, obj: None, owner: type) -> _Length: ...
+    @overload
+    def __get__(self, obj: object, owner: type) -> int: ...
+    def __get__(self, obj: object | None, owner: type) -> int | _Length:
+        if obj is None:
+            return self
+        sized: Any = getattr(obj, self.array)
+        return len(sized)
 
 
 @dataclass(frozen=True, eq=False)
@@ -155,60 +175,23 @@ class Network:
     """Turn entries of each path, in travel order (len(path) - 1 of them)."""
 
     # ------------------------------------------------------------------------------ sizes
-    @property
-    def num_links(self) -> int:
-        """Links L [links]."""
-        return len(self.link_ids)
-
-    @property
-    def num_nodes(self) -> int:
-        """Nodes [nodes]."""
-        return len(self.node_ids)
-
-    @property
-    def num_cells(self) -> int:
-        """Cells K over all links [cells]."""
-        return int(self.cell_link.shape[0])
-
-    @property
-    def num_destinations(self) -> int:
-        """Destination nodes of the demand [nodes]."""
-        return int(self.dest_node.shape[0])
-
-    @property
-    def num_ods(self) -> int:
-        """OD pairs W [pairs]."""
-        return len(self.od_names)
-
-    @property
-    def num_paths(self) -> int:
-        """Paths over all OD pairs [paths]."""
-        return int(self.path_od.shape[0])
-
-    @property
-    def num_slots(self) -> int:
-        """State slots M, one per (cell, destination of its link) [slots]."""
-        return int(self.slot_cell.shape[0])
-
-    @property
-    def num_entries(self) -> int:
-        """Origin entries E, one per (OD, first link of its paths) [entries]."""
-        return int(self.entry_od.shape[0])
+    num_links = _Length("link_ids", "Links L [links].")
+    num_nodes = _Length("node_ids", "Nodes [nodes].")
+    num_cells = _Length("cell_link", "Cells K over all links [cells].")
+    num_destinations = _Length("dest_node", "Destination nodes of the demand [nodes].")
+    num_ods = _Length("od_names", "OD pairs W [pairs].")
+    num_paths = _Length("path_od", "Paths over all OD pairs [paths].")
+    num_slots = _Length("slot_cell", "State slots M, one per (cell, destination of its link) [slots].")
+    num_entries = _Length("entry_od", "Origin entries E, one per (OD, first link of its paths) [entries].")
 
     @property
     def num_legs(self) -> int:
         """Node model legs Λ = L + O: every link, then every origin leg (the entries feeding one first link) [legs]."""
         return self.num_links + int(self.oleg_link.shape[0])
 
-    @property
-    def num_turns(self) -> int:
-        """Turns T (node leg -> next link) over all nodes [turns]."""
-        return int(self.turn_leg.shape[0])
-
-    @property
-    def num_turn_entries(self) -> int:
-        """Turn entries TE, one per link-destination entry and next link on its paths [entries]."""
-        return int(self.te_ld.shape[0])
+    num_turns = _Length("turn_leg", "Turns T (node leg -> next link) over all nodes [turns].")
+    num_turn_entries = _Length(
+        "te_ld", "Turn entries TE, one per link-destination entry and next link on its paths [entries].")
 
     @property
     def cell_index_in_link(self) -> IntArray:

@@ -41,6 +41,13 @@ _ROOT, _CLOSED, _GSET, _ON, _WALK, _BFS = 0, 1, 2, 3, 4, 5
 # arguments (numba compiles the callee once more per literal): both cut compile time.
 
 
+@njit(cache=True, inline="always")
+def _heap_put(keys, vals, i, key, val):  # type: ignore[no-untyped-def]
+    """Writes one heap entry (key, val) at position i."""
+    keys[i] = key
+    vals[i] = val
+
+
 @njit(cache=True)
 def _heap_push(keys, vals, n, key, val):  # type: ignore[no-untyped-def]
     """Binary min-heap on (keys, vals)[:n]; returns the new size."""
@@ -49,11 +56,9 @@ def _heap_push(keys, vals, n, key, val):  # type: ignore[no-untyped-def]
         parent = (i - 1) >> 1
         if keys[parent] <= key:
             break
-        keys[i] = keys[parent]
-        vals[i] = vals[parent]
+        _heap_put(keys, vals, i, keys[parent], vals[parent])
         i = parent
-    keys[i] = key
-    vals[i] = val
+    _heap_put(keys, vals, i, key, val)
     return n + 1
 
 
@@ -72,11 +77,9 @@ def _heap_pop(keys, vals, n):  # type: ignore[no-untyped-def]
             c += 1
         if keys[c] >= key:
             break
-        keys[i] = keys[c]
-        vals[i] = vals[c]
+        _heap_put(keys, vals, i, keys[c], vals[c])
         i = c
-    keys[i] = key
-    vals[i] = val
+    _heap_put(keys, vals, i, key, val)
     return n
 
 

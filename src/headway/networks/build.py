@@ -32,16 +32,9 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import breadth_first_order
 
+from headway.core import spec
 from headway.core.files import atomic_write_folder
 from headway.core.scenario import Scenario
-from headway.core.spec import (
-    DemandSpec,
-    LinkSpec,
-    NodeSpec,
-    RouteChoiceSpec,
-    ScenarioError,
-    SimulationSpec,
-)
 from headway.core.write import DEFAULT_INLINE_LIMIT, scenario_files
 from headway.networks.options import LENGTH_UNITS_M, ImportOptions
 
@@ -63,7 +56,7 @@ _FAST_MPS = 50.0
 _CFL_MARGIN = 1e-9
 
 
-class NetworkFileError(ScenarioError):
+class NetworkFileError(spec.ScenarioError):
     """A network file that cannot be imported: ``"{file}: {line N: field}: {reason}"``."""
 
 
@@ -124,25 +117,22 @@ class RawNetwork:
 
 @dataclass(frozen=True, eq=False)
 class ImportResult:
-    """An imported scenario with what the import decided and changed.
-
-    Attributes:
-        scenario: the scenario (not yet validated against path sets: load the written folder).
-        options: the options used.
-        command: the import command, for the header comment.
-        inputs: names of the files read.
-        notes: unit and time-step decisions, one line each.
-        adjustments: every change to the file's data, with counts.
-        vehicles: vehicles the demand releases over the loading window [veh].
-    """
+    """An imported scenario with what the import decided and changed."""
 
     scenario: Scenario
+    """The scenario (not yet validated against path sets: load the written folder)."""
     options: ImportOptions
+    """The options used."""
     command: str
+    """The import command, for the header comment."""
     inputs: tuple[str, ...]
+    """Names of the files read."""
     notes: tuple[str, ...]
+    """Unit and time-step decisions, one line each."""
     adjustments: tuple[Adjustment, ...]
+    """Every change to the file's data, with counts."""
     vehicles: float
+    """Vehicles the demand releases over the loading window [veh]."""
 
     def summary_lines(self) -> list[str]:
         """What the scenario holds and every adjustment, as the command prints it."""
@@ -189,7 +179,7 @@ def _time_step(fft_s: np.ndarray, o: ImportOptions) -> tuple[float, str]:
     return dt, f"dt = {dt:g} s ({why}; CFL: v dt <= cell length)"
 
 
-def _links(raw: RawNetwork, o: ImportOptions, dt: float) -> tuple[list[LinkSpec], list[Adjustment],
+def _links(raw: RawNetwork, o: ImportOptions, dt: float) -> tuple[list[spec.LinkSpec], list[Adjustment],
                                                                    list[str]]:
     L, fft, C = raw.length_m, raw.free_flow_time_s, raw.capacity_vps
     kappa = o.jam_density_vpm_per_lane
@@ -231,7 +221,7 @@ def _links(raw: RawNetwork, o: ImportOptions, dt: float) -> tuple[list[LinkSpec]
 
     ids = raw.node_ids
     specs = [
-        LinkSpec(
+        spec.LinkSpec(
             id=raw.link_ids[i], from_node=ids[raw.link_from[i]], to_node=ids[raw.link_to[i]],
             length_m=float(L[i]), lanes=float(lanes[i]), free_flow_speed_mps=float(v[i]),
             jam_density_vpm=float(lanes[i] * kappa), human_headway_m=float(human[i]),
@@ -263,7 +253,7 @@ def reachable_pairs(raw: RawNetwork) -> np.ndarray:
     return ok
 
 
-def _demand(raw: RawNetwork, o: ImportOptions) -> tuple[list[DemandSpec], list[Adjustment], float]:
+def _demand(raw: RawNetwork, o: ImportOptions) -> tuple[list[spec.DemandSpec], list[Adjustment], float]:
     adjustments: list[Adjustment] = []
     keep = raw.od_origin != raw.od_destination
     if (~keep).any():
@@ -286,7 +276,7 @@ def _demand(raw: RawNetwork, o: ImportOptions) -> tuple[list[DemandSpec], list[A
     ids = raw.node_ids
     rates = raw.od_flow_vps * o.demand_scale
     specs = [
-        DemandSpec(ids[raw.od_origin[i]], ids[raw.od_destination[i]], o.av_share, times,
+        spec.DemandSpec(ids[raw.od_origin[i]], ids[raw.od_destination[i]], o.av_share, times,
                    tuple(float(rates[i]) * f for f in factors))
         for i in np.flatnonzero(keep).tolist()
     ]
@@ -303,9 +293,9 @@ def build_scenario(raw: RawNetwork, options: ImportOptions) -> ImportResult:
     for i, nid in enumerate(raw.node_ids):
         x, y = (float(c) for c in raw.node_xy_m[i])
         known = math.isfinite(x) and math.isfinite(y)
-        nodes.append(NodeSpec(nid, x if known else None, y if known else None,
+        nodes.append(spec.NodeSpec(nid, x if known else None, y if known else None,
                               bool(raw.node_through[i])))
-    sim = SimulationSpec(
+    sim = spec.SimulationSpec(
         dt_s=dt,
         horizon_steps=max(1, math.ceil(o.horizon_or_default_s / dt - 1e-9)),
         control_interval_steps=max(1, round(o.control_interval_s / dt)),
@@ -316,7 +306,7 @@ def build_scenario(raw: RawNetwork, options: ImportOptions) -> ImportResult:
         name=name,
         description=f"{raw.name}: imported by `{raw.command}` (options in the header comment)",
         simulation=sim,
-        route_choice=RouteChoiceSpec(o.mu_per_s, o.mu_per_s, o.max_paths_per_od),
+        route_choice=spec.RouteChoiceSpec(o.mu_per_s, o.mu_per_s, o.max_paths_per_od),
         nodes=tuple(nodes), links=tuple(links), demand=tuple(demand), source="<import>",
     )
     return ImportResult(

@@ -22,15 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from headway.networks.build import (
-    Adjustment,
-    ImportResult,
-    NetworkFileError,
-    RawNetwork,
-    build_scenario,
-    coordinate_unit,
-    coordinates_m,
-)
+from headway.networks import build
 from headway.networks.options import FLOW_UNITS_VPS, LENGTH_UNITS_M, SPEED_UNITS_MPS, ImportOptions
 
 __all__ = ["gmns_to_scenario"]
@@ -52,26 +44,26 @@ class _Table:
         try:
             text = path.read_text(encoding="utf-8-sig")  # Path4GMNS files start with a BOM
         except FileNotFoundError:
-            raise NetworkFileError(self.source, "file", "no such file") from None
+            raise build.NetworkFileError(self.source, "file", "no such file") from None
         except (OSError, UnicodeDecodeError) as exc:
-            raise NetworkFileError(self.source, "file", f"cannot read: {exc}") from None
+            raise build.NetworkFileError(self.source, "file", f"cannot read: {exc}") from None
         reader = csv.reader(io.StringIO(text))
         self.header = [h.strip() for h in next(reader, [])]
         for col in required:
             if col not in self.header:
-                raise NetworkFileError(self.source, f"line 1: {col}", "missing column")
+                raise build.NetworkFileError(self.source, f"line 1: {col}", "missing column")
         self.rows: list[tuple[int, dict[str, str]]] = []
         for cells in reader:
             if not any(c.strip() for c in cells):
                 continue
             if len(cells) != len(self.header):
-                raise NetworkFileError(self.source, f"line {reader.line_num}",
+                raise build.NetworkFileError(self.source, f"line {reader.line_num}",
                                        f"has {len(cells)} cells, the header has {len(self.header)}")
             self.rows.append((reader.line_num, {h: c.strip() for h, c in zip(
                 self.header, cells, strict=True)}))
 
-    def fail(self, line: int, col: str, reason: str) -> NetworkFileError:
-        return NetworkFileError(self.source, f"line {line}: {col}", reason)
+    def fail(self, line: int, col: str, reason: str) -> build.NetworkFileError:
+        return build.NetworkFileError(self.source, f"line {line}: {col}", reason)
 
     def text(self, line: int, row: dict[str, str], col: str) -> str:
         value = row.get(col, "")
@@ -148,7 +140,7 @@ def _nodes(table: _Table, o: ImportOptions) -> tuple[list[str], np.ndarray, dict
                     f"{zone_line[zone]}); headway needs one node per zone"))
             zone_of[zone], zone_line[zone] = index[nid], line
     if not ids:
-        raise NetworkFileError(table.source, "line 2", "no nodes")
+        raise build.NetworkFileError(table.source, "line 2", "no nodes")
     through = np.ones(len(ids), dtype=bool)
     if not o.zone_nodes_through:
         through[list(zone_of.values())] = False
@@ -187,7 +179,7 @@ def _links(table: _Table, index: dict[str, int], length_m: float, speed_mps: flo
                 cols[key].append(value)
         reversed_links += directed in _FALSE
     if not cols["id"]:
-        raise NetworkFileError(table.source, "line 2", "no links")
+        raise build.NetworkFileError(table.source, "line 2", "no links")
     return cols, reversed_links
 
 
@@ -209,17 +201,17 @@ def _demand(table: _Table, zones: dict[str, int]) -> tuple[dict[tuple[int, int],
     return flows, merged
 
 
-def gmns_to_scenario(folder: str | Path, options: ImportOptions | None = None) -> ImportResult:
+def gmns_to_scenario(folder: str | Path, options: ImportOptions | None = None) -> build.ImportResult:
     """Convert a GMNS folder into a scenario.
 
     Raises:
-        NetworkFileError: a missing file or column, a malformed value, an unknown node or zone,
+        build.NetworkFileError: a missing file or column, a malformed value, an unknown node or zone,
             a duplicate id: naming the file, the line and the column.
     """
     o = options or ImportOptions()
     folder = Path(folder)
     if not folder.is_dir():
-        raise NetworkFileError(str(folder), "folder", "no such folder")
+        raise build.NetworkFileError(str(folder), "folder", "no such folder")
     length_unit, speed_unit, notes = _units(folder, o)
     node_table = _Table(folder / "node.csv", ("node_id",))
     link_table = _Table(folder / "link.csv", ("link_id", "from_node_id", "to_node_id", "length",
@@ -230,23 +222,23 @@ def gmns_to_scenario(folder: str | Path, options: ImportOptions | None = None) -
     links, reversed_links = _links(link_table, index, LENGTH_UNITS_M[length_unit],
                                    SPEED_UNITS_MPS[speed_unit], o)
     flows, merged = _demand(demand_table, zones)
-    unit, why = coordinate_unit(raw_xy, o.coordinate_unit, None, length_unit)
+    unit, why = build.coordinate_unit(raw_xy, o.coordinate_unit, None, length_unit)
     adjustments = []
     if reversed_links:
-        adjustments.append(Adjustment(reversed_links, "links added: the reverse direction of "
+        adjustments.append(build.Adjustment(reversed_links, "links added: the reverse direction of "
                                       "undirected links (id + '-rev')"))
     if merged:
-        adjustments.append(Adjustment(merged, "demand rows added to an earlier row of the same "
+        adjustments.append(build.Adjustment(merged, "demand rows added to an earlier row of the same "
                                       "OD pair"))
     flow = FLOW_UNITS_VPS[o.flow_unit]
     od = np.array(list(flows), dtype=np.int64).reshape(-1, 2)
-    raw = RawNetwork(
+    raw = build.RawNetwork(
         name=folder.resolve().name or "gmns",
         command="headway import gmns",
         inputs=("node.csv", "link.csv", "demand.csv")
         + (("config.csv",) if (folder / "config.csv").exists() else ()),
         node_ids=tuple(ids),
-        node_xy_m=coordinates_m(raw_xy, unit),
+        node_xy_m=build.coordinates_m(raw_xy, unit),
         node_through=through,
         link_ids=tuple(links["id"]),
         link_from=np.array(links["from"], dtype=np.int64),
@@ -261,4 +253,4 @@ def gmns_to_scenario(folder: str | Path, options: ImportOptions | None = None) -
         notes=(*notes, why),
         adjustments=tuple(adjustments),
     )
-    return build_scenario(raw, o)
+    return build.build_scenario(raw, o)

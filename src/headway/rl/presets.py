@@ -86,8 +86,11 @@ class _SB3Arguments:
     PER_UPDATE: ClassVar[str] = "train_freq"
     """The field that, times the number of environments, gives the steps per update."""
     learning_rate: float = 3e-4
+    """Adam step size at the start of the run [-]."""
     lr_schedule: Literal["constant", "linear"] = "constant"
+    """``"constant"``, or ``"linear"`` (decay to 0 over the run)."""
     gamma: float = 0.99
+    """Discount factor per decision [-]."""
     net_arch: tuple[int, ...] = (64, 64)
     """Hidden layer widths of the policy and value (or critic) networks [units]."""
 
@@ -126,21 +129,20 @@ class _OnPolicyArguments(_SB3Arguments):
     n_steps: int = 2048
     """Environment steps (decisions) per environment between two updates [steps]."""
     gae_lambda: float = 0.95
+    """GAE bias-variance trade-off (1 is the Monte-Carlo return) [-]."""
     ent_coef: float = 0.0
+    """Weight of the policy's entropy bonus in the loss [-]."""
     vf_coef: float = 0.5
+    """Weight of the value loss in the loss [-]."""
     max_grad_norm: float = 0.5
     """Gradients are clipped to this global norm [-]."""
     log_std_init: float = 0.0
+    """Initial log standard deviation of the Gaussian policy, in action units [-]."""
 
 
 @dataclass(frozen=True)
 class PPOHyperParams(_OnPolicyArguments):
-    """Stable-Baselines3 PPO arguments (same names and meanings; SB3 defaults).
-
-    ``net_arch`` is the hidden layers of both the policy and the value network;
-    ``log_std_init`` the initial log standard deviation of the Gaussian policy;
-    ``lr_schedule`` is ``"constant"`` or ``"linear"`` (decay to 0 over the run).
-    """
+    """Stable-Baselines3 PPO arguments (same names and meanings; SB3 defaults)."""
 
     POSITIVE: ClassVar[tuple[str, ...]] = (
         "learning_rate", "n_steps", "batch_size", "n_epochs", "clip_range", "max_grad_norm")
