@@ -15,7 +15,8 @@ Sections:
   policies show the pipeline, not the learning quality.
 - ``targets`` (issue 10's targets; not in the default ``--only``): the shared policy of the
   default ``headway train siouxfalls --policy shared`` (trained here, or ``--model DIR`` of such a
-  run) against uniform, minimum, best-global, best-constant and feedback on siouxfalls, the share
+  run; its ``best_model.zip``, the best of the run's evaluations, with the last ``model.zip``
+  shown beside it) against uniform, minimum, best-global, best-constant and feedback on siouxfalls, the share
   of best-constant's improvement over uniform it reaches, its training wall time and
   agent-decisions/s inside ``learn``; then the same model file, unchanged, on Anaheim imported
   with ``headway import tntp``'s default conversion (``--anaheim DIR`` of the TNTP files,
@@ -29,6 +30,7 @@ Sections:
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import math
 import os
@@ -159,11 +161,17 @@ def bench_targets(model_dir: Path | None, anaheim: Path, workdir: Path) -> dict[
     run = model_dir or _train_default_shared(workdir)
     ev = json.loads((run / "evaluation.json").read_text())
     cfg = json.loads((run / "config.json").read_text())
-    model = str(run / "model.zip")
+    # The policy the run selects (best_model.zip: the best of its evaluations on the nominal
+    # scenario, the one `headway reproduce` and `load_policy` use), and its last model.
+    model = str(run / "best_model.zip")
+    rows = list(csv.DictReader((run / "eval.csv").open()))
+    best_row = min(rows, key=lambda r: float(r["ttt_veh_h"]))
     print(f"  policy {model}: {ev['timesteps']} decisions, {cfg['training']['n_envs']} "
           f"episode(s), training {ev['wall_s']:.0f} s, {ev['agent_decisions_per_s']:.0f} "
-          f"agent-decisions/s in learn (load {_load()})")
-    ttt = _evaluate("siouxfalls", [(s, s) for s in SPECS] + [("shared", model)])
+          f"agent-decisions/s in learn (load {_load()}); best of {len(rows)} evaluations at "
+          f"{best_row['timesteps']} decisions")
+    ttt = _evaluate("siouxfalls", [(s, s) for s in SPECS] + [
+        ("shared", model), ("shared (last)", str(run / "model.zip"))])
     for k, v in ttt.items():
         print(f"  siouxfalls {k:14s} {v:12.2f} veh·h")
     gain = ttt["uniform"] - ttt["best-constant"]
@@ -178,11 +186,13 @@ def bench_targets(model_dir: Path | None, anaheim: Path, workdir: Path) -> dict[
           f"{'met' if ev['wall_s'] <= TARGET_TRAIN_S else 'missed'})")
     scen = _import_anaheim(anaheim, workdir)
     ana = _evaluate(str(scen), [("uniform", "uniform"), ("minimum", "minimum"),
-                                ("shared (siouxfalls)", model)])
+                                ("shared (siouxfalls)", model),
+                                ("shared (siouxfalls, last)", str(run / "model.zip"))])
     for k, v in ana.items():
         print(f"  Anaheim {k:20s} {v:12.2f} veh·h")
     print(f"  transfer beats uniform: {'yes' if ana['shared (siouxfalls)'] < ana['uniform'] else 'no'}")
-    return {"model": model, "train_wall_s": ev["wall_s"], "timesteps": ev["timesteps"],
+    return {"model": model, "best_at_timesteps": int(best_row["timesteps"]),
+            "train_wall_s": ev["wall_s"], "timesteps": ev["timesteps"],
             "agent_decisions_per_s": ev["agent_decisions_per_s"], "siouxfalls": ttt,
             "share_of_best_constant_pct": share, "beats": beaten, "anaheim": ana,
             "anaheim_scenario": str(scen), "bench_s": time.perf_counter() - t0, "load": _load()}

@@ -112,6 +112,9 @@ def test_bad_presets_and_configs_raise() -> None:
         TrainConfig.create("braess-paper", timesteps=0)
     with pytest.raises(ValueError, match="learning_rate"):
         PPOHyperParams(learning_rate=-1.0)
+    for bad in (1.5, -2.0, True, "min"):
+        with pytest.raises(ValueError, match="initial_action"):
+            PPOHyperParams(initial_action=bad)  # type: ignore[arg-type]
 
 
 # ------------------------------------------------------------------------------ runs
@@ -317,3 +320,36 @@ def test_shared_policy_defaults_batch_several_episodes_and_count_rows() -> None:
     assert TrainConfig.create("braess-paper", n_envs=2).training.params.batch_size == 128
     assert TrainConfig.create("braess-paper", "ppo", "paper", policy="shared").training.params \
         .n_steps == preset("ppo", "paper").params.n_steps
+
+
+def test_shared_defaults_start_at_the_minimum_and_evaluate_every_rollout(
+        tmp_path: Path) -> None:
+    """A shared fast PPO run starts from SHARED_INITIAL_ACTION (-1: the minimum headway) and
+    evaluates after every rollout; a central one keeps SB3's initial action and the
+    default eval_freq. The first evaluation (before any update) of a shared run is the
+    minimum-headway policy up to the near-zero initial weights, far from SB3's middle."""
+    from headway.rl.config import SHARED_INITIAL_ACTION
+
+    cfg = TrainConfig.create("braess-paper", policy="shared")
+    p = cfg.training.params
+    assert isinstance(p, PPOHyperParams) and p.initial_action == SHARED_INITIAL_ACTION == -1.0
+    assert cfg.eval_freq == p.n_steps * cfg.training.n_envs * 5  # 5 agents on braess-paper
+    assert TrainConfig.create("braess-paper", policy="shared", eval_freq=7).eval_freq == 7
+    central = TrainConfig.create("braess-paper")
+    assert central.training.params.initial_action is None  # type: ignore[union-attr]
+    assert central.eval_freq == TrainConfig(scenario="braess-paper").eval_freq
+    # The field round-trips through config.json.
+    assert TrainConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+
+    firsts = {}
+    for start in (-1.0, None):
+        tp = replace(cfg.training, params=replace(p, initial_action=start, n_steps=8,
+                                                  batch_size=40, n_epochs=1))
+        run = tmp_path / str(start)
+        train_run(replace(cfg, timesteps=40, training=tp, eval_freq=40), run, progress=False)
+        firsts[start] = float(_eval_rows(run)[0]["ttt_veh_h"])
+        assert _eval_rows(run)[0]["timesteps"] == "0"
+    base = json.loads((tmp_path / "-1.0" / "evaluation.json").read_text())["baselines"]
+    u, m = base["uniform"]["ttt_veh_h"], base["minimum"]["ttt_veh_h"]
+    assert abs(firsts[-1.0] - m) < 0.05 * abs(u - m)
+    assert abs(firsts[None] - m) > 0.2 * abs(u - m)

@@ -170,14 +170,18 @@ def _execute_train(spec: RunSpec, sc: Scenario, out_dir: Path) -> dict[str, Any]
     if run_dir.exists():
         shutil.rmtree(run_dir)  # an unfinished earlier attempt: its result file was not written
     budget_ts = int(spec.setting("timesteps"))
+    shared = spec.kind == "train_shared"
+    # A budget's eval_freq, else none (0) for a central run; a shared run without one keeps the
+    # shared default of `headway train` (an evaluation per rollout), whose best policy is used.
+    ev = spec.setting("eval_freq")
+    eval_kw = {} if ev is None and shared else {"eval_freq": int(ev or 0)}
     cfg = TrainConfig.create(
         str(scenario_ref), "ppo", str(spec.setting("hp")), timesteps=budget_ts,
-        seed=spec.seed, eval_freq=int(spec.setting("eval_freq", 0) or 0),
-        checkpoint_freq=max(budget_ts, 1),
+        seed=spec.seed, **eval_kw, checkpoint_freq=max(budget_ts, 1),
         **({"n_envs": int(spec.setting("n_envs"))}
            if spec.setting("n_envs") and spec.kind == "train" else {}),
         lr_schedule=spec.setting("lr_schedule"),
-        policy="shared" if spec.kind == "train_shared" else "central",
+        policy="shared" if shared else "central",
     )
     ppo = {f.name: spec.setting(f.name) for f in fields(PPOHyperParams)
            if spec.setting(f.name) is not None}

@@ -26,6 +26,11 @@ _DERIVED_KEYS = ("observation_size",)
 #: seventh of the wall time (docs/control.md, "Network-scale targets").
 SHARED_MIN_EPISODES = 4
 SHARED_N_STEPS = 32
+#: Shared policy default: the initial mean action, -1 = the minimum headway on every link (the
+#: strongest constant baseline on siouxfalls and Anaheim); PPO learns where to deviate from it.
+#: From the middle of the range (SB3's 0), the siouxfalls policy ended far from the minimum on
+#: the links where a longer headway costs most (docs/control.md, "Network-scale targets").
+SHARED_INITIAL_ACTION = -1.0
 
 
 def _agents(scenario: str, env: EnvConfig) -> int:
@@ -124,8 +129,9 @@ class TrainConfig:
         schedule defaulting to the preset's. For ``policy="shared"`` the default ``n_envs`` is
         the number of episodes whose agents give about the preset's number of rows
         (:func:`shared_episodes`: ceil(preset n_envs / agents), at least
-        :data:`SHARED_MIN_EPISODES`), and a ``fast`` PPO run takes :data:`SHARED_N_STEPS`
-        steps per row between updates."""
+        :data:`SHARED_MIN_EPISODES`), a ``fast`` PPO run takes :data:`SHARED_N_STEPS`
+        steps per row between updates and starts at :data:`SHARED_INITIAL_ACTION`, and
+        a shared PPO run's ``eval_freq`` defaults to one rollout (rows x steps per row)."""
         tp = preset(algo, hp)
         env = kwargs.get("env", EnvConfig())
         # Rows one episode gives: its agents for a shared policy (the scenario is compiled once).
@@ -133,7 +139,8 @@ class TrainConfig:
         if policy == "shared" and n_envs is None:
             n_envs = shared_episodes(scenario, env, tp.n_envs, agents)
         if policy == "shared" and hp == "fast" and isinstance(tp.params, PPOHyperParams):
-            tp = replace(tp, params=replace(tp.params, n_steps=SHARED_N_STEPS))
+            tp = replace(tp, params=replace(tp.params, n_steps=SHARED_N_STEPS,
+                                            initial_action=SHARED_INITIAL_ACTION))
         if lr_schedule is not None:
             tp = replace(tp, params=replace(tp.params, lr_schedule=lr_schedule))
         if n_envs is not None:
@@ -144,6 +151,11 @@ class TrainConfig:
             if isinstance(p, PPOHyperParams) and p.batch_size > p.n_steps * rows:
                 # Fewer rows than the preset's: one minibatch per rollout at most.
                 tp = replace(tp, params=replace(p, batch_size=p.n_steps * rows))
+        if policy == "shared" and isinstance(tp.params, PPOHyperParams) and (
+                "eval_freq" not in kwargs):
+            # Evaluate after every rollout, so best_model.zip is the best policy the run passed
+            # through (one nominal episode per update).
+            kwargs["eval_freq"] = tp.params.rollout_steps(tp.n_envs * agents)
         return cls(scenario=str(scenario), algo=algo, hp=hp,
                    timesteps=int(timesteps if timesteps is not None else tp.timesteps),
                    training=tp, policy=policy, **kwargs)

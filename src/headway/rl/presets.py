@@ -112,7 +112,8 @@ class _SB3Arguments:
 
 
 #: Fields that are not SB3 arguments of the same name.
-_NOT_SB3 = frozenset({"lr_schedule", "net_arch", "log_std_init", "action_noise_sigma"})
+_NOT_SB3 = frozenset({"lr_schedule", "net_arch", "log_std_init", "action_noise_sigma",
+                      "initial_action"})
 
 
 @dataclass(frozen=True)
@@ -131,6 +132,19 @@ class _OnPolicyArguments(_SB3Arguments):
     max_grad_norm: float = 0.5
     """Gradients are clipped to this global norm [-]."""
     log_std_init: float = 0.0
+    initial_action: float | None = None
+    """Initial mean of the Gaussian policy's action [-1, 1 = the headway bounds]: the bias of the
+    policy's last layer, whose weights SB3 initialises near 0 (None: SB3's 0, the middle of the
+    headway range). The shared policy's fast default is -1, the minimum headway
+    (docs/control.md, "Network-scale targets")."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        v = self.initial_action
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)
+                              or not -1.0 <= v <= 1.0):
+            raise ValueError(f"{type(self).__name__}.initial_action must be None or in [-1, 1], "
+                             f"got {v!r}")
 
 
 @dataclass(frozen=True)

@@ -270,9 +270,18 @@ class _Run:
 
                 n = env.action_space.shape[0]
                 kwargs["action_noise"] = NormalActionNoise(np.zeros(n), sigma * np.ones(n))
-        return algo_class(self.cfg.algo)("MlpPolicy", env, seed=self.cfg.seed, verbose=0,
-                                         device="cpu", tensorboard_log=self.tensorboard_dir(),
-                                         **kwargs)
+        model = algo_class(self.cfg.algo)("MlpPolicy", env, seed=self.cfg.seed, verbose=0,
+                                          device="cpu", tensorboard_log=self.tensorboard_dir(),
+                                          **kwargs)
+        start = getattr(self.cfg.training.params, "initial_action", None)
+        if start is not None:
+            import torch
+
+            # The Gaussian's mean is action_net(features); its weights start near 0 (SB3's
+            # orthogonal init, gain 0.01), so the bias sets the initial action of every input.
+            with torch.no_grad():
+                model.policy.action_net.bias.fill_(float(start))
+        return model
 
     def resume_model(self, env: Any) -> Any:
         """The model of the latest checkpoint, with the learner restored to its snapshot."""

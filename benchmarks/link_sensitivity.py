@@ -1,0 +1,73 @@
+"""Which links gain from a longer AV headway? One link at a time, from the minimum headway
+everywhere (docs/control.md, "Network-scale targets", "Why the minimum is hard to beat").
+
+For every controllable link l, the TTT of the schedule "minimum headway on every link, link l
+at ``--fraction`` of its range [β_min, β_max]" held for the whole horizon, and held only for the
+first ``--first`` decisions (then the minimum); all schedules of a table run as one batch of
+the core (one episode per link). Prints the links whose schedule beats the minimum headway
+everywhere and the links where a longer headway costs most [veh·h].
+
+    python benchmarks/link_sensitivity.py [--scenario siouxfalls] [--fraction 0.25]
+                                          [--first 3] [--show 8]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from headway.core.dynamics import advance, initial_state
+from headway.core.params import Params, make_params
+from headway.core.parse import load_scenario
+
+
+def schedule_ttt_veh_h(params: Params, headway_m: np.ndarray) -> np.ndarray:
+    """(B,) TTT [veh·h] of B open-loop schedules ``headway_m`` (B, decisions, L) [m], each
+    decision held for ``control_interval_steps`` dynamics steps, all B in one batch."""
+    B = headway_m.shape[0]
+    state, total = initial_state(params, B), np.zeros(B)
+    ci, T = params.control_interval_steps, params.horizon_steps
+    for k in range(params.num_decisions):
+        state, totals, _ = advance(state, np.ascontiguousarray(headway_m[:, k]), params,
+                                   min(ci, T - k * ci))
+        total += totals.ttt_veh_s
+    return total / 3600.0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenario", default="siouxfalls")
+    ap.add_argument("--fraction", type=float, default=0.25,
+                    help="the longer headway, as a fraction of the link's range [0-1]")
+    ap.add_argument("--first", type=int, default=3,
+                    help="decisions of the second table (then the minimum)")
+    ap.add_argument("--show", type=int, default=8)
+    args = ap.parse_args()
+    params = make_params(load_scenario(args.scenario))
+    net = params.network
+    lo = net.link_av_headway_min_m.astype(float)
+    longer = lo + args.fraction * (net.link_av_headway_max_m - lo)
+    links = np.flatnonzero(net.link_controllable)
+    D = params.num_decisions
+    minimum = schedule_ttt_veh_h(params, np.broadcast_to(lo, (1, D, lo.size)).copy())[0]
+    print(f"{args.scenario}: minimum headway everywhere {minimum:,.2f} veh·h; one link at "
+          f"{args.fraction:g} of its range, the others at the minimum")
+    for label, until in (("whole horizon", D), (f"first {args.first} decisions", args.first)):
+        sched = np.repeat(np.broadcast_to(lo, (1, D, lo.size)), links.size, axis=0).copy()
+        for i, li in enumerate(links):
+            sched[i, :until, li] = longer[li]
+        t0 = time.perf_counter()
+        delta = schedule_ttt_veh_h(params, sched) - minimum
+        order = np.argsort(delta)
+        print(f"## {label} ({links.size} episodes, {time.perf_counter() - t0:.1f} s)")
+        better = [i for i in order if delta[i] < -0.05]  # above round-off
+        print("  beats the minimum: " + (", ".join(
+            f"{net.link_ids[links[i]]} {delta[i]:+,.1f}" for i in better) or "none"))
+        print("  costs most: " + ", ".join(
+            f"{net.link_ids[links[i]]} {delta[i]:+,.1f}" for i in order[::-1][:args.show]))
+
+
+if __name__ == "__main__":
+    main()
