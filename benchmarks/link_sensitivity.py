@@ -5,10 +5,13 @@ For every controllable link l, the TTT of the schedule "minimum headway on every
 at ``--fraction`` of its range [β_min, β_max]" held for the whole horizon, and held only for the
 first ``--first`` decisions (then the minimum); all schedules of a table run as one batch of
 the core (one episode per link). Prints the links whose schedule beats the minimum headway
-everywhere and the links where a longer headway costs most [veh·h].
+everywhere and the links where a longer headway costs most [veh·h]. ``--observe`` prints the
+mean agent observation (:data:`headway.envs.agents.AGENT_FEATURES`) of the named links over
+decisions 2-5 (10-25 min on siouxfalls) of the minimum-headway episode: what a shared policy
+sees there.
 
     python benchmarks/link_sensitivity.py [--scenario siouxfalls] [--fraction 0.25]
-                                          [--first 3] [--show 8]
+                                          [--first 3] [--show 8] [--observe 17-19,16-10]
 """
 
 from __future__ import annotations
@@ -21,6 +24,8 @@ import numpy as np
 from headway.core.dynamics import advance, initial_state
 from headway.core.params import Params, make_params
 from headway.core.parse import load_scenario
+from headway.envs.agents import AGENT_FEATURES, AgentBatch
+from headway.envs.config import EnvConfig
 
 
 def schedule_ttt_veh_h(params: Params, headway_m: np.ndarray) -> np.ndarray:
@@ -36,6 +41,22 @@ def schedule_ttt_veh_h(params: Params, headway_m: np.ndarray) -> np.ndarray:
     return total / 3600.0
 
 
+def observe_at_minimum(params: Params, links: list[str]) -> None:
+    """Print the mean observation of ``links``' agents over decisions 2-5 at the minimum."""
+    batch = AgentBatch(params, EnvConfig(), 1)
+    obs, _ = batch.reset([0], [np.random.default_rng(0)])
+    seen = []
+    for _ in range(6):
+        seen.append(obs[0])
+        obs, _, _, _ = batch.step(-np.ones((1, batch.n_agents)))
+    mean = np.mean(seen[2:6], axis=0)  # (A, F)
+    print("## mean observation, decisions 2-5, minimum headway everywhere")
+    print("  " + " ".join(f"{n}" for n in AGENT_FEATURES))
+    for link in links:
+        a = list(batch.layout.agent_ids).index(f"link_{link}")
+        print(f"  {link}: " + " ".join(f"{v:.2f}" for v in mean[a]))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="siouxfalls")
@@ -44,8 +65,12 @@ def main() -> None:
     ap.add_argument("--first", type=int, default=3,
                     help="decisions of the second table (then the minimum)")
     ap.add_argument("--show", type=int, default=8)
+    ap.add_argument("--observe", default="", help="comma-separated link ids")
     args = ap.parse_args()
     params = make_params(load_scenario(args.scenario))
+    if args.observe:
+        observe_at_minimum(params, [x.strip() for x in args.observe.split(",") if x.strip()])
+        return
     net = params.network
     lo = net.link_av_headway_min_m.astype(float)
     longer = lo + args.fraction * (net.link_av_headway_max_m - lo)

@@ -141,9 +141,11 @@ BUDGETS: dict[str, Budget] = {
         # stops at 17% of the CMA-ES improvement; 100k reach 88% there and >= 99% on the other
         # two (benchmarks/tune_training.py, docs/control.md "The quick budget"), so Table 1
         # trains longer and keeps the best of an evaluation every 2000 decisions; the sweeps
-        # stay at 30k, 3 seeds. The default shared run on siouxfalls passes 90% of the best
-        # constant's improvement after about 140k decisions (its eval.csv in the targets run).
-        network=NetworkBudget(seeds=2, timesteps=200_000, constant_budget=30),
+        # stay at 30k, 3 seeds. The network row trains the shared default of `headway train
+        # siouxfalls --policy shared` unchanged (300k decisions; it starts at the minimum
+        # headway and keeps the best of an evaluation per rollout): at 200k, with the learning
+        # rate decaying over 200k, both seeds kept their untrained first evaluation.
+        network=NetworkBudget(seeds=2, timesteps=300_000, constant_budget=30),
         notes=("minutes-scale: 100k decisions per Table 1 training run (200k on braess8-paper) "
                "and 30k per sweep run, where the paper trains 4M time steps (Training details)"),
     ),
