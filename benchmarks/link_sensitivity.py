@@ -8,10 +8,14 @@ the core (one episode per link). Prints the links whose schedule beats the minim
 everywhere and the links where a longer headway costs most [veh·h]. ``--observe`` prints the
 mean agent observation (:data:`headway.envs.agents.AGENT_FEATURES`) of the named links over
 decisions 2-5 (10-25 min on siouxfalls) of the minimum-headway episode: what a shared policy
-sees there.
+sees there. ``--policy RUN`` runs a shared policy's last ``model.zip`` (deterministic, one
+nominal episode) and prints its unclipped mean action on the ``--observe`` links for the first
+10 decisions, its policy standard deviation, and per decision the share of links whose mean
+action is above -1 (above the minimum headway).
 
     python benchmarks/link_sensitivity.py [--scenario siouxfalls] [--fraction 0.25]
                                           [--first 3] [--show 8] [--observe 17-19,16-10]
+                                          [--policy RUN]
 """
 
 from __future__ import annotations
@@ -57,6 +61,33 @@ def observe_at_minimum(params: Params, links: list[str]) -> None:
         print(f"  {link}: " + " ".join(f"{v:.2f}" for v in mean[a]))
 
 
+def policy_actions(params: Params, run: str, links: list[str]) -> None:
+    """Print a shared policy's unclipped mean actions (module doc, ``--policy``)."""
+    import torch
+
+    from headway.rl.policy import load_policy
+
+    pol = load_policy(run, "last")
+    batch = AgentBatch(params, pol.env_config.nominal(), 1)
+    obs, _ = batch.reset([0], [np.random.default_rng(0)])
+    means = []
+    while True:
+        mean = pol.act(obs[0], clip=False).reshape(1, -1)
+        means.append(mean[0])
+        obs, _, terminated, infos = batch.step(np.clip(mean, -1.0, 1.0))
+        if terminated[0]:
+            break
+    m = np.array(means)  # (decisions, A)
+    std = float(torch.exp(pol.model.policy.log_std.detach()).mean())
+    print(f"## {run}: TTT {infos[0]['ttt_veh_h']:,.2f} veh·h, policy std {std:.2f}")
+    ids = list(batch.layout.agent_ids)
+    for link in links:
+        a = ids.index(f"link_{link}")
+        print(f"  {link}: " + " ".join(f"{v:+.2f}" for v in m[:10, a]))
+    print("  share of links above -1 per decision: "
+          + " ".join(f"{v:.2f}" for v in (m > -1.0).mean(axis=1)))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", default="siouxfalls")
@@ -66,10 +97,15 @@ def main() -> None:
                     help="decisions of the second table (then the minimum)")
     ap.add_argument("--show", type=int, default=8)
     ap.add_argument("--observe", default="", help="comma-separated link ids")
+    ap.add_argument("--policy", default="", help="a shared-policy run folder")
     args = ap.parse_args()
     params = make_params(load_scenario(args.scenario))
-    if args.observe:
-        observe_at_minimum(params, [x.strip() for x in args.observe.split(",") if x.strip()])
+    named = [x.strip() for x in args.observe.split(",") if x.strip()]
+    if args.policy:
+        policy_actions(params, args.policy, named)
+        return
+    if named:
+        observe_at_minimum(params, named)
         return
     net = params.network
     lo = net.link_av_headway_min_m.astype(float)
