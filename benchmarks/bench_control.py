@@ -16,9 +16,9 @@ Sections:
 - ``targets`` (issue 10's targets; not in the default ``--only``): the shared policy of the
   default ``headway train siouxfalls --policy shared`` (trained here, or ``--model DIR`` of such a
   run; its ``best_model.zip``, the best of the run's evaluations, with the last ``model.zip``
-  shown beside it) against uniform, minimum, best-global, best-constant and feedback on siouxfalls, the share
-  of best-constant's improvement over uniform it reaches, its training wall time and
-  agent-decisions/s inside ``learn``; then the same model file, unchanged, on Anaheim imported
+  shown beside it) against uniform, minimum, best-global, best-constant and feedback on
+  siouxfalls, the share of best-constant's improvement over uniform it reaches, its training
+  wall time and agent-decisions/s inside ``learn``; then the same model file, unchanged, on Anaheim imported
   with ``headway import tntp``'s default conversion (``--anaheim DIR`` of the TNTP files,
   default ``../shared/data/tntp/Anaheim``) against uniform and minimum.
 
