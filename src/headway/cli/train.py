@@ -59,8 +59,8 @@ _HELP = {
     "--out": "Run directory \\[default: runs/SCENARIO-ALGO-HP-sSEED].",
     "--resume": "Continue the run in this directory from its last checkpoint (a larger "
                 "--timesteps trains longer).",
-    "--eval-freq": "Evaluate on the nominal scenario every N steps \\[default: 10000; 0 = only "
-                   "at the end].",
+    "--eval-freq": "Evaluate on the nominal scenario every N steps \\[default: 10000; shared "
+                   "PPO: one rollout; 0 = only at the end].",
     "--checkpoint-freq": "Checkpoint every N steps \\[default: 50000].",
     "--reward": "ttt | density_sum; with --policy shared also global (the TTT reward shared "
                 "by all agents) | local (vehicle-hours on the link and its neighbours)  "
