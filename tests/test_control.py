@@ -204,6 +204,33 @@ def test_best_constant_beats_both_baselines_on_braess_paper(braess: Params) -> N
     assert best == sorted(best, reverse=True)
 
 
+def test_a_short_coordinate_sweep_still_tries_every_link(braess8: Params,
+                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    """With the budget for 3 of the 9 other grid values per link, every link gets 3 trials
+    spread over its range, instead of the first links getting all 9 and the last none."""
+    import headway.control.optimize as opt_module
+
+    seen: list[np.ndarray] = []
+    evaluate = opt_module._Search.evaluate
+
+    def spy(self: opt_module._Search, z: np.ndarray, stage: str) -> np.ndarray:
+        if stage == "coordinate":
+            seen.append(np.array(z))
+        return evaluate(self, z, stage)
+
+    monkeypatch.setattr(opt_module._Search, "evaluate", spy)
+    n = braess8.network.num_links
+    ConstantOptimizer(budget=13 + 3 * n, seed=0).optimize(braess8)
+    first = seen[0]
+    assert first.shape == (3 * n, n)
+    start = np.full(n, -1.0)  # the minimum headway wins the grid on braess8-paper
+    changed = np.flatnonzero(first != start[None, :]) % n
+    assert sorted(np.bincount(changed, minlength=n)) == [3] * n
+    grid = np.linspace(-1.0, 1.0, 10)
+    np.testing.assert_array_equal(opt_module._sweep_values(grid, -1.0, 3), grid[[1, 5, 9]])
+    np.testing.assert_array_equal(opt_module._sweep_values(grid, -1.0, 20), grid[1:])
+
+
 @pytest.fixture(scope="module")
 def cma_result(braess8: Params) -> OptimizeResult:
     opt = ScheduleOptimizer(budget=160, popsize=16, constant_budget=40, seed=3)

@@ -297,6 +297,18 @@ def _check_common(opt: ConstantOptimizer | ScheduleOptimizer) -> None:
         object.__setattr__(opt, name, value)
 
 
+def _sweep_values(grid: np.ndarray, current: float, per_link: int) -> np.ndarray:
+    """The values one link tries in a coordinate sweep: every grid value but its current one,
+    or, when the budget left cannot give every link all of them (``per_link`` = evaluations
+    left // links), ``per_link`` of them spread evenly over the grid, so that every link is
+    tried (a sweep cut short would leave the links at the end of the list untried). With no
+    room for one value per link, all of them (the sweep is then cut at the budget)."""
+    others = grid[grid != current]
+    if per_link < 1 or per_link >= others.size:
+        return others
+    return others[np.round(np.linspace(0, others.size - 1, per_link)).astype(np.int64)]
+
+
 @dataclass(frozen=True)
 class ConstantOptimizer:
     """The best constant AV headway per controllable link (one value per link for the episode).
@@ -304,8 +316,9 @@ class ConstantOptimizer:
     Method, within ``budget`` evaluations, each stage one batched rollout: (1) the uniform,
     minimum and maximum headways and a grid of ``grid_points`` common values (every link at the
     same fraction of its range); (2) coordinate sweeps: every single-link change to one of
-    ``grid_points`` values, plus the combination of each link's best change, repeated while it
-    improves; (3) CMA-ES over the n links in [-1, 1]^n, from the best, with what is left.
+    ``grid_points`` values (fewer, spread over the range, when the budget left cannot pay for
+    all of them on every link), plus the combination of each link's best change, repeated
+    while it improves; (3) CMA-ES over the n links in [-1, 1]^n, from the best, with what is left.
     The result is never worse than the uniform or the minimum headway (both are candidates).
 
     Args:
@@ -353,15 +366,14 @@ class ConstantOptimizer:
                 assert s.best_z is not None  # the grid set it
                 z0 = s.best_z.copy()
                 before = s.best_value
+                room = self.budget - s.evaluations
                 trial, owner = [], []
                 for j in range(n):
-                    for g in grid:
-                        if g != z0[j]:
-                            z = z0.copy()
-                            z[j] = g
-                            trial.append(z)
-                            owner.append(j)
-                room = self.budget - s.evaluations
+                    for g in _sweep_values(grid, z0[j], room // n):
+                        z = z0.copy()
+                        z[j] = g
+                        trial.append(z)
+                        owner.append(j)
                 trial_z = np.array(trial)[:room]
                 owners = np.array(owner)[:room]
                 vals = s.evaluate(trial_z, "coordinate")
