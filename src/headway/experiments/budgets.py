@@ -145,7 +145,9 @@ BUDGETS: dict[str, Budget] = {
         # siouxfalls --policy shared` unchanged (300k decisions; it starts at the minimum
         # headway and keeps the best of an evaluation per rollout): at 200k, with the learning
         # rate decaying over 200k, both seeds kept their untrained first evaluation.
-        network=NetworkBudget(seeds=2, timesteps=300_000, constant_budget=30),
+        # The best-constant search gets the `-c best-constant` default (300 evaluations, about
+        # 40 s): with 30 it never leaves the common grid on 76 links (docs/control.md).
+        network=NetworkBudget(seeds=2, timesteps=300_000, constant_budget=300),
         notes=("minutes-scale: 100k decisions per Table 1 training run (200k on braess8-paper) "
                "and 30k per sweep run, where the paper trains 4M time steps (Training details)"),
     ),
