@@ -144,8 +144,7 @@ def simulate_kernel(
     move = np.empty((K, C))
     xs = np.empty((2, M, C))
     xn = np.empty((2, M, C))
-    qs = np.empty((2, E, C))
-    qn = np.empty((2, E, C))
+    qb = np.empty((2, E, C))  # origin queues, updated in place (demand in, then entries out)
     lss = np.zeros((2, P, C))
     lsn = np.zeros((2, P, C))
     shs = np.zeros((2, P, C))
@@ -194,13 +193,12 @@ def simulate_kernel(
         off = np.uint64(b0)
         for c in range(2):
             load_lanes(x[c], xs[c], off, n)
-            load_lanes(q[c], qs[c], off, n)
+            load_lanes(q[c], qb[c], off, n)
             load_lanes(ls[c], lss[c], off, n)
             load_lanes(sh[c], shs[c], off, n)
         if not both:
             c0 = 1 - c1
             copy_lanes(xs[c0], xn[c0], n)
-            copy_lanes(qs[c0], qn[c0], n)
         load_lanes(stuck, stk, off, n)
         for j in range(n):
             bj = off + np.uint64(j)
@@ -285,7 +283,7 @@ def simulate_kernel(
                             minimum(cap, wave * maximum(jam - density, 0.0)) * dt, receive[k, j])
             # 3. New demand joins the origin queues.
             demand_into_queues(demand, t_lane, horizon, scale_lane, base, entry_od, entry_dest,
-                               od_f, eshare, qs, qn, entered, dest_step, both, c1, W, E, n)
+                               od_f, eshare, qb, entered, dest_step, both, c1, W, E, n)
             # 4. Legs: sending, priority (capacity), vehicles bound for each turn.
             for li in range(L):
                 k = link_cell[li + 1] - 1
@@ -303,10 +301,10 @@ def simulate_kernel(
                 for e in range(oleg_entry[o], oleg_entry[o + 1]):
                     if both:
                         for j in range(n):
-                            row[j] += qn[0, e, j] + qn[1, e, j]
+                            row[j] += qb[0, e, j] + qb[1, e, j]
                     else:
                         for j in range(n):
-                            row[j] += qn[c1, e, j]
+                            row[j] += qb[c1, e, j]
                 for j in range(n):
                     leg_send[L + o, j] = row[j]
                     leg_prio[L + o, j] = v * cell_o[lay.O_NC, k, j]
@@ -459,20 +457,20 @@ def simulate_kernel(
                     if both:
                         for j in range(n):
                             acc = leg_acc[L + o, j]
-                            out0 = qn[0, e, j] * acc
-                            out1 = qn[1, e, j] * acc
-                            left0 = qn[0, e, j] - out0
-                            left1 = qn[1, e, j] - out1
-                            qn[0, e, j] = left0
-                            qn[1, e, j] = left1
+                            out0 = qb[0, e, j] * acc
+                            out1 = qb[1, e, j] * acc
+                            left0 = qb[0, e, j] - out0
+                            left1 = qb[1, e, j] - out1
+                            qb[0, e, j] = left0
+                            qb[1, e, j] = left1
                             queued[j] += left0 + left1
                             xn[0, dst, j] += out0
                             xn[1, dst, j] += out1
                     else:
                         for j in range(n):
-                            out1 = qn[c1, e, j] * leg_acc[L + o, j]
-                            left1 = qn[c1, e, j] - out1
-                            qn[c1, e, j] = left1
+                            out1 = qb[c1, e, j] * leg_acc[L + o, j]
+                            left1 = qb[c1, e, j] - out1
+                            qb[c1, e, j] = left1
                             queued[j] += left1
                             xn[c1, dst, j] += out1
             # End of the step. Stuck time, from the vehicles at the start of the step.
@@ -539,10 +537,6 @@ def simulate_kernel(
                                   path_links, mu[c] * update_every, od_path, path_od,
                                   do_update, log_tmp, share, peak, total, log_total,
                                   flat_scratch, n)
-            else:
-                for c in range(2):
-                    copy_lanes(lss[c], lsn[c], n)
-                    copy_lanes(shs[c], shn[c], n)
             # Record the step.
             for k in range(K):
                 for j in range(n):
@@ -569,19 +563,19 @@ def simulate_kernel(
                 store_lanes(lss[0], ls_trace[i, 0], off, n)
                 store_lanes(lss[1], ls_trace[i, 1], off, n)
             xs, xn = xn, xs
-            qs, qn = qn, qs
-            lss, lsn = lsn, lss
-            shs, shn = shn, shs
+            if any_update > 0:  # else the shares are unchanged: lss and shs hold them
+                lss, lsn = lsn, lss
+                shs, shn = shn, shs
             for j in range(n):
                 t_lane[j] += 1
             if any_update > 0 and not last_step:
                 # ``same`` still holds: equal inputs gave equal new shares.
                 route_weights(shs, has_class, same, same_weights, od_f, fl, of, split, eshare, row,
                                n)
-        # Store the block's state after the last step (now in xs, qs, lss, shs) and its totals.
+        # Store the block's state after the last step (now in xs, qb, lss, shs) and its totals.
         for c in range(2):
             store_lanes(xs[c], x_new[c], off, n)
-            store_lanes(qs[c], q_new[c], off, n)
+            store_lanes(qb[c], q_new[c], off, n)
             store_lanes(lss[c], ls_new[c], off, n)
             store_lanes(shs[c], sh_new[c], off, n)
             store_lanes(dest_sum[c], dest_totals[c], off, n)

@@ -17,17 +17,24 @@ _STUCK_MAX_SENT_VEH = 1e-6
 
 @njit(cache=True, error_model="numpy", inline="always")
 def demand_into_queues(demand, t_lane, horizon, scale_lane, base, entry_od, entry_dest, od_f,
-                       eshare, qs, qn, entered, dest_step, both, c1, W, E, n):
+                       eshare, q, entered, dest_step, both, c1, W, E, n):
     """New demand joins the origin queues: OD w, class c, into entry (w, first link j) in
-    proportion to the entry share ``eshare``; ``qn = qs +`` that, ``entered`` and the
+    proportion to the entry share ``eshare``; ``q +=`` that (in place), ``entered`` and the
     per-destination arrivals ``dest_step[0]`` [veh] set. Both classes go through the same loops
-    (an absent class adds zeros): one loop instead of two where it is cheap."""
+    (an absent class adds zeros): one loop instead of two where it is cheap. A step without
+    demand in any lane of the block (after the loading window) skips the entries: adding its
+    zeros would change no number."""
+    active = 0
     for w in range(W):
         for j in range(n):
-            base[w, j] = demand[minimum(t_lane[j], horizon), w] * scale_lane[j]
+            v = demand[minimum(t_lane[j], horizon), w] * scale_lane[j]
+            base[w, j] = v
+            active += v != 0.0
     entered[:n] = 0.0
     fill_lanes(dest_step[0], 0.0, n)
     fill_lanes(dest_step[1], 0.0, n)
+    if active == 0:
+        return
     for e in range(E):
         w = entry_od[e]
         d = entry_dest[e]
@@ -38,15 +45,15 @@ def demand_into_queues(demand, t_lane, horizon, scale_lane, base, entry_od, entr
                 a1 = base[w, j] * cs1 * eshare[1, e, j]
                 entered[j] += a0 + a1
                 dest_step[0, d, j] += a0 + a1
-                qn[0, e, j] = qs[0, e, j] + a0
-                qn[1, e, j] = qs[1, e, j] + a1
+                q[0, e, j] = q[0, e, j] + a0
+                q[1, e, j] = q[1, e, j] + a1
         else:
             cs = od_f[c1, w]
             for j in range(n):
                 a1 = base[w, j] * cs * eshare[c1, e, j]
                 entered[j] += a1
                 dest_step[0, d, j] += a1
-                qn[c1, e, j] = qs[c1, e, j] + a1
+                q[c1, e, j] = q[c1, e, j] + a1
 
 
 @njit(cache=True, error_model="numpy", inline="always")
