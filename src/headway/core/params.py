@@ -116,24 +116,28 @@ def _piecewise_linear(
 ) -> np.ndarray:
     """Per OD w (breakpoints ``times[start[w]:start[w + 1]]``), :meth:`DemandSpec.rate_vps` at
     the increasing times ``t``: from the last breakpoint i with times[i] <= t towards the next
-    (right-continuous at a repeated time)."""
+    (right-continuous at a repeated time). Row by row, so that the (T, W) table is written in
+    memory order (a big network's table is over 100 MB)."""
     W = start.shape[0] - 1
     out = np.empty((t.shape[0], W))
-    for w in range(W):
-        a, b = start[w], start[w + 1]
-        i = a
-        for k in range(t.shape[0]):
-            tk = t[k]
+    last = start[:W].copy()  # per OD, the last breakpoint passed so far
+    for k in range(t.shape[0]):
+        tk = t[k]
+        row = out[k]
+        for w in range(W):
+            a, b = start[w], start[w + 1]
             if tk < times[a]:
-                out[k, w] = rates[a]
+                row[w] = rates[a]
                 continue
+            i = last[w]
             while i + 1 < b and times[i + 1] <= tk:
                 i += 1
+            last[w] = i
             if i == b - 1:
-                out[k, w] = rates[b - 1]
+                row[w] = rates[b - 1]
                 continue
             frac = (tk - times[i]) / (times[i + 1] - times[i])
-            out[k, w] = rates[i] + frac * (rates[i + 1] - rates[i])
+            row[w] = rates[i] + frac * (rates[i + 1] - rates[i])
     return out
 
 
