@@ -475,3 +475,15 @@ def test_rollout_takes_one_number_for_every_link_and_step(braess_paper) -> None:
     assert list(totals) == ["ttt_veh_h", "density_sum", "vehicles_initial", "vehicles_entered",
                             "vehicles_exited", "vehicles_in_network", "vehicles_queued"]
     assert all(isinstance(v, float) for v in totals.values())
+
+
+def test_a_schedule_constant_in_time_equals_the_same_headways_per_step(braess_paper) -> None:
+    """A (L,) schedule is held by the kernel for every step; the same headways written out
+    as a (T, L) array, taken step by step, give the same rollout bit for bit, also where they
+    are clipped to the link bounds, alone (B = 1, the one-lane kernel) and batched."""
+    p = make_params(braess_paper)
+    h = np.linspace(0.5, 40.0, p.network.num_links)  # below, inside and above the bounds
+    per_step = np.tile(h, (p.horizon_steps, 1))
+    assert _rollout_bits(p, h) == _rollout_bits(p, per_step)
+    batch = np.repeat(per_step[:, None, :], 3, axis=1)
+    assert _rollout_bits(p, h, state=initial_state(p, 3)) == _rollout_bits(p, batch)

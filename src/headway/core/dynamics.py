@@ -185,12 +185,14 @@ def _run_kernel(
         ls_trace=np.empty((n_steps if record_cells else 0, 2, P, B)),
     )
     constants, lanes = _kernel_constants(params)
+    # One state runs the kernel compiled for one lane (``max_lanes`` None: simulate_kernel).
+    widest = None if B == 1 else block_lanes_override or lanes
     kn.simulate_kernel(  # type: ignore[call-arg]  # numba types a Dispatcher's call without arguments
         _kernel_layout(state.vehicles), _kernel_layout(state.queue),
         _kernel_layout(state.log_share), _kernel_layout(state.share),
         _kernel_layout(state.stuck_s), state.step,
         state.demand_scale, headway, n_steps, record_cells, *constants,
-        block_lanes_override or lanes, x_new, q_new, ls_new, sh_new, stuck_new, run.totals,
+        widest, x_new, q_new, ls_new, sh_new, stuck_new, run.totals,
         run.dest_totals, run.metrics,
         run.dest_metrics, run.headway_applied, run.cell_out, run.link_out, run.path_lat,
         run.ls_trace,
@@ -368,9 +370,12 @@ def rollout(
             if progress is not None and ((k + 1) % chunk == 0 or k + 1 == T):
                 progress(k + 1, T)
     else:
+        # A schedule constant in time (a number or one headway per link) goes to the kernel as
+        # one row that it holds for every step, not as a (T, B, L) copy clipped again each step.
+        held = np.ascontiguousarray(sched[:1]) if sched.strides[0] == 0 else None
         for lo in range(0, T, chunk):
             n = min(chunk, T - lo)
-            part = np.ascontiguousarray(sched[lo:lo + n])
+            part = held if held is not None else np.ascontiguousarray(sched[lo:lo + n])
             runs.append(_run_kernel(state, part, p, n, True, record_cells))
             state = _take_state(runs[-1])
             if progress is not None:

@@ -83,7 +83,8 @@ def simulate_kernel(
     its own; a batch axis of 1 applies it to every state. ``idx_flat``/``idx_off`` pack the
     index arrays named in ``layout.INDEX_NAMES``; ``sizes`` = (R destinations; most legs,
     outgoing links and turns at one node); ``max_lanes`` is the widest lane block
-    (:func:`headway.core.layout.block_lanes`).
+    (:func:`headway.core.layout.block_lanes`), or None for a batch of one state (B = 1: the
+    same steps, compiled for one lane).
 
     Outputs: the final state; ``totals`` (6, B) and ``dest_totals`` (2, R, B) summed over the
     steps; ``metrics`` (Rm, 6, B), ``dest_metrics`` (Rm, 2, R, B) and ``headway_applied``
@@ -134,7 +135,13 @@ def simulate_kernel(
     N = node_leg.shape[0] - 1
     R, max_in, max_out, max_t = sizes[0], sizes[1], sizes[2], sizes[3]
     Lg = L + n_olegs
-    C = max(min(B, max_lanes), 1)
+    # ``max_lanes`` None: one state, compiled apart (numba prunes the ``is None`` branches), so
+    # that every lane loop has the constant trip count 1 and compiles to straight code, not to
+    # a vector loop and its remainder (Chicago-Sketch at B = 1: 0.67 of the time).
+    if max_lanes is None:
+        C = 1
+    else:
+        C = max(min(B, max_lanes), 1)
     hw = np.empty((L, C))
     agg = np.empty((2, K, C))  # vehicles per cell and class at the start of the step
     cell_o = np.zeros((6, K, C))
@@ -187,7 +194,10 @@ def simulate_kernel(
     in_network, queued = per_lane[lay.M_NET], per_lane[lay.M_QUEUE]
     density_sum = per_lane[lay.M_DSUM]
     for b0 in range(0, B, C):
-        n = min(C, B - b0)
+        if max_lanes is None:
+            n = 1
+        else:
+            n = min(C, B - b0)
         # Unsigned batch offsets: numba then skips its negative-index wraparound, which
         # would otherwise keep these loops from vectorising.
         off = np.uint64(b0)
@@ -364,51 +374,55 @@ def simulate_kernel(
             # that turn and S / N for those that leave at their destination: the node's sink
             # is not behind the FIFO of the turns (docs/model.md, "Node model"), so a full next
             # link does not hold back vehicles that have arrived.
+            # Every slot's outflow (here) comes before the inflows (below, in a fixed order: cell
+            # to cell inside links, turns and exits, origins).
             cell_flow = cell_o[lay.O_FLOW]
             for li in range(L):
                 first, last = link_cell[li], link_cell[li + 1] - 1
+                g0 = link_ld[li]
+                nd_l = link_ld[li + 1] - g0
                 for k in range(first, last):
                     for j in range(n):
                         f = minimum(send[k, j], receive[k + 1, j])
                         cell_flow[k, j] = f * inv_dt
                         move[k, j] = f * inv_veh[k, j]
+                    mk = move[k]
+                    for s in range(cell_slot[k], cell_slot[k] + nd_l):
+                        if both:
+                            for j in range(n):
+                                xn[0, s, j] = xs[0, s, j] - xs[0, s, j] * mk[j]
+                                xn[1, s, j] = xs[1, s, j] - xs[1, s, j] * mk[j]
+                        else:
+                            for j in range(n):
+                                xn[c1, s, j] = xs[c1, s, j] - xs[c1, s, j] * mk[j]
                 for j in range(n):
                     move[last, j] = leg_ratio[li, j] * leg_acc[li, j]
                     row[j] = 0.0
-                # The link's exit sending E: with it the link sends a S + (1 - a) E.
-                g0 = link_ld[li]
+                # The link's exit sending E: with it the link sends a S + (1 - a) E. A slot at
+                # its destination sends its link's S / N, the others (S / N) a.
                 s0 = cell_slot[last]
-                for r in range(link_ld[li + 1] - g0):
-                    if ld_exits[g0 + r]:
-                        s = s0 + r
-                        if both:
+                ratio, turning = leg_ratio[li], move[last]
+                for r in range(nd_l):
+                    s = s0 + r
+                    exits = ld_exits[g0 + r] != 0
+                    frac = ratio if exits else turning
+                    if both:
+                        if exits:
                             for j in range(n):
-                                row[j] += (xs[0, s, j] + xs[1, s, j]) * leg_ratio[li, j]
-                        else:
+                                row[j] += (xs[0, s, j] + xs[1, s, j]) * ratio[j]
+                        for j in range(n):
+                            xn[0, s, j] = xs[0, s, j] - xs[0, s, j] * frac[j]
+                            xn[1, s, j] = xs[1, s, j] - xs[1, s, j] * frac[j]
+                    else:
+                        if exits:
                             for j in range(n):
-                                row[j] += xs[c1, s, j] * leg_ratio[li, j]
+                                row[j] += xs[c1, s, j] * ratio[j]
+                        for j in range(n):
+                            xn[c1, s, j] = xs[c1, s, j] - xs[c1, s, j] * frac[j]
                 for j in range(n):
                     a = leg_acc[li, j]
                     link_sent[li, j] = send[last, j] * a + row[j] * (1.0 - a)
                     cell_flow[last, j] = link_sent[li, j] * inv_dt
-            # Every slot's outflow first, then the inflows in a fixed order (cell to cell inside
-            # links, turns and exits, origins).
-            for li in range(L):
-                nd_l = link_ld[li + 1] - link_ld[li]
-                last = link_cell[li + 1] - 1
-                for k in range(link_cell[li], last + 1):
-                    for s in range(cell_slot[k], cell_slot[k] + nd_l):
-                        # The fraction this slot sends: its link's S / N where the slot has
-                        # reached its destination, else the cell's (turns: (S / N) a).
-                        exits = k == last and ld_exits[link_ld[li] + s - cell_slot[k]]
-                        frac = leg_ratio[li] if exits else move[k]
-                        if both:
-                            for j in range(n):
-                                xn[0, s, j] = xs[0, s, j] - xs[0, s, j] * frac[j]
-                                xn[1, s, j] = xs[1, s, j] - xs[1, s, j] * frac[j]
-                        else:
-                            for j in range(n):
-                                xn[c1, s, j] = xs[c1, s, j] - xs[c1, s, j] * frac[j]
             exited[:n] = 0.0
             for li in range(L):
                 first, last = link_cell[li], link_cell[li + 1] - 1
@@ -453,6 +467,13 @@ def simulate_kernel(
             queued[:n] = 0.0
             for o in range(n_olegs):
                 for e in range(oleg_entry[o], oleg_entry[o + 1]):
+                    # A queue empty in every lane (most of them, most of the time) sends
+                    # nothing: skipping it changes no number (queues are never negative).
+                    waiting = 0
+                    for j in range(n):
+                        waiting += qb[0, e, j] + qb[1, e, j] != 0.0
+                    if waiting == 0:
+                        continue
                     dst = entry_slot[e]
                     if both:
                         for j in range(n):
