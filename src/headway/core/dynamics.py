@@ -10,8 +10,7 @@ is in that module's docstring), with the states on the innermost axis (SIMD acro
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -38,6 +37,28 @@ def _kernel_layout(a: np.ndarray) -> np.ndarray:
 def _batch_first(a: np.ndarray) -> np.ndarray:
     """(..., B) kernel array -> (B, ...) view."""
     return a.transpose(_FROM_KERNEL[a.ndim])
+
+
+@dataclass(slots=True, eq=False)
+class _KernelState(State):
+    """A State made by the kernel, which also holds the batch-last arrays behind its views,
+    so that the next call need not lay them out again (see ``_kernel_inputs``)."""
+
+    kernel_arrays: tuple[np.ndarray, ...] = field(default=(), repr=False)
+    """The views as made, then the (vehicles, queue, log_share, share, stuck_s) arrays."""
+
+
+def _kernel_inputs(state: State) -> tuple[np.ndarray, ...]:
+    """The state's (vehicles, queue, log_share, share, stuck_s) in the kernel's layout."""
+    if type(state) is _KernelState:
+        k = state.kernel_arrays
+        # The arrays stand only while the state still holds the views they were made with.
+        if (state.vehicles is k[0] and state.queue is k[1] and state.log_share is k[2]
+                and state.share is k[3] and state.stuck_s is k[4]):
+            return k[5:]
+    return (_kernel_layout(state.vehicles), _kernel_layout(state.queue),
+            _kernel_layout(state.log_share), _kernel_layout(state.share),
+            _kernel_layout(state.stuck_s))
 
 
 def initial_state(
@@ -69,24 +90,69 @@ block_lanes_override: int | None = None
 must not depend on it)."""
 
 
-def _kernel_constants(p: Params) -> tuple[Any, ...]:
+@dataclass(slots=True, eq=False)
+class _KernelConstants:
+    """The kernel's arguments that depend on the Params only, built once per Params."""
+
+    fpar: np.ndarray
+    ipar: np.ndarray
+    demand: np.ndarray
+    lanes: int
+    """The widest lane block (:func:`headway.core.layout.block_lanes`)."""
+    sizes: tuple[int, ...]
+    """(M, E, P, TE, K, L, olegs, T, W, R, max_in, max_out, max_t) for layout.work_size."""
+    all_classes: bool
+    workspace: np.ndarray
+    """The kernel's flat workspace for one state (B = 1), reused between calls: the kernel
+    holds the GIL (it is not ``nogil``), so no two calls use it at once. Zeros at first."""
+    sinks: dict[int, tuple[np.ndarray, ...]]
+    """Outputs that a call does not return, by batch size (see ``_sink``)."""
+
+
+#: Batch sizes whose unreturned outputs are kept per Params (see ``_sink``).
+_MAX_SINKS = 4
+#: The kernel allocates its work arrays for lane blocks (B > 1).
+_NO_WORKSPACE = np.empty(0)
+#: ``lanes_tag`` of the kernel (its length selects the compiled variant, see simulate_kernel).
+_ONE_STATE, _LANE_BLOCKS = (0,), (0, 0)
+
+
+def _kernel_constants(p: Params) -> _KernelConstants:
     """The kernel's parameter arguments, built once per Params, and the lane-block width."""
-    cached = p.__dict__.get("_kernel_constants")
+    cached: _KernelConstants | None = p.__dict__.get("_kernel_constants")
     if cached is None:
         net = p.network
-        lanes = lay.block_lanes(
-            net.num_slots, net.num_entries, net.num_paths, net.num_turn_entries,
-            net.num_cells, net.num_links, int(net.oleg_link.shape[0]), net.num_turns,
-            net.num_ods, net.num_destinations, *(int(x) for x in p.sizes[1:]),
+        sizes = (net.num_slots, net.num_entries, net.num_paths, net.num_turn_entries,
+                 net.num_cells, net.num_links, int(net.oleg_link.shape[0]), net.num_turns,
+                 net.num_ods, net.num_destinations, *(int(x) for x in p.sizes[1:]))
+        header = np.zeros(lay.P_HEADER, dtype=np.int64)
+        header[[lay.P_CTM, lay.P_HORIZON, lay.P_UPDATE, lay.P_SAME_WEIGHTS]] = (
+            p.link_model == "ctm", p.horizon_steps, p.update_interval_steps,
+            p.same_split_weights)
+        header[lay.P_HAS_CLASS:lay.P_HAS_CLASS + 2] = p.has_class
+        header[[lay.P_K, lay.P_L, lay.P_W]] = net.num_cells, net.num_links, net.num_ods
+        header[lay.P_R:lay.P_MAX_T + 1] = p.sizes
+        cached = _KernelConstants(
+            fpar=np.concatenate([[p.dt_s], p.mu_per_class, p.od_table.ravel(),
+                                 p.cell_table.ravel(), p.link_table.ravel()]).astype(float),
+            ipar=np.concatenate([header, p.index_offsets, p.index_flat]).astype(np.int64),
+            demand=np.ascontiguousarray(p.demand_vps, dtype=float),
+            lanes=lay.block_lanes(*sizes), sizes=sizes, all_classes=bool(p.has_class.all()),
+            workspace=np.zeros(lay.work_size(1, *sizes)), sinks={},
         )
-        cached = (
-            p.dt_s, p.link_model == "ctm", p.horizon_steps, p.update_interval_steps,
-            p.mu_per_class, p.has_class, p.same_split_weights, p.demand_vps, p.od_table,
-            p.cell_table, p.link_table,
-            p.index_flat, p.index_offsets, p.sizes,
-        ), lanes
         p.__dict__["_kernel_constants"] = cached  # a cache, not state: Params stays frozen
     return cached
+
+
+def _sink(k: _KernelConstants, B: int, R: int, P: int) -> tuple[np.ndarray, ...]:
+    """Arrays, reused, for the kernel outputs that a call does not return: the totals (6, B)
+    and (2, R, B), and the empty log-share trace (0, 2, P, B)."""
+    sink = k.sinks.get(B)
+    if sink is None:
+        if len(k.sinks) >= _MAX_SINKS:
+            k.sinks.clear()
+        sink = k.sinks[B] = (np.empty((6, B)), np.empty((2, R, B)), np.empty((0, 2, P, B)))
+    return sink
 
 
 def _headway_batch(headway_m: np.ndarray, batch: int, links: int) -> np.ndarray:
@@ -130,39 +196,32 @@ class _KernelRun:
 
     def output(self) -> StepOutput:
         """The last step as a :class:`StepOutput` of batch-first views."""
-        m, c, d, lk = self.metrics[-1], self.cell_out[-1], self.dest_metrics[-1], self.link_out[-1]
+        # Unpacking a table into its rows makes the row views in one call.
+        m = tuple(self.metrics[-1])
+        dest_in, dest_out = self.dest_metrics[-1].transpose(0, 2, 1)
+        c = tuple(self.cell_out[-1].transpose(0, 2, 1))
+        lk = self.link_out[-1]
         return StepOutput(
-            ttt_veh_s=m[lay.M_TTT],
-            density_sum_vpm=m[lay.M_DSUM],
-            vehicles_entered=m[lay.M_IN],
-            vehicles_exited=m[lay.M_OUT],
-            vehicles_in_network=m[lay.M_NET],
-            vehicles_queued=m[lay.M_QUEUE],
-            vehicles_entered_per_destination=d[0].T,
-            vehicles_exited_per_destination=d[1].T,
-            cell_av_veh=c[lay.O_AV].T,
-            cell_human_veh=c[lay.O_HU].T,
-            cell_density_vpm=c[lay.O_RHO].T,
-            cell_critical_density_vpm=c[lay.O_NC].T,
-            cell_outflow_vps=c[lay.O_FLOW].T,
-            cell_latency_s=c[lay.O_LAT].T,
-            link_vehicles=lk[:2].transpose(2, 0, 1),
-            link_stuck_s=lk[lay.K_STUCK].T,
-            path_latency_s=self.path_lat[-1].T,
-            headway_applied_m=self.headway_applied[-1].T,
+            m[lay.M_TTT], m[lay.M_DSUM], m[lay.M_IN], m[lay.M_OUT], m[lay.M_NET],
+            m[lay.M_QUEUE], dest_in, dest_out, c[lay.O_AV], c[lay.O_HU], c[lay.O_RHO],
+            c[lay.O_NC], c[lay.O_FLOW], c[lay.O_LAT], lk[:2].transpose(2, 0, 1),
+            lk[lay.K_STUCK].T, self.path_lat[-1].T, self.headway_applied[-1].T,
         )
 
 
 def _run_kernel(
     state: State, headway: np.ndarray, params: Params, n_steps: int,
-    record_steps: bool = False, record_cells: bool = False,
+    record_steps: bool = False, record_cells: bool = False, totals: bool = False,
 ) -> _KernelRun:
     """Run ``n_steps`` steps. ``headway`` is (1 or n_steps, B or 1, L), C-contiguous.
     ``record_steps`` keeps every step's metrics and headways (else the last step's),
-    ``record_cells`` every step's cell, link and path outputs and log shares."""
+    ``record_cells`` every step's cell, link and path outputs and log shares; ``totals`` the
+    sums over the steps (else the kernel writes them into reused arrays, and so does it the
+    empty log-share trace without ``record_cells``)."""
     B = state.batch_size
     net = params.network
-    if not params.has_class.all():
+    k = _kernel_constants(params)
+    if not k.all_classes:
         absent = ~params.has_class
         if state.vehicles[:, absent].any() or state.queue[:, absent].any():
             raise ValueError("the state holds vehicles of a class that the scenario does not "
@@ -173,25 +232,27 @@ def _run_kernel(
     Rc = n_steps if record_cells else 1
     x_new, q_new, ls_new = np.empty((2, M, B)), np.empty((2, E, B)), np.empty((2, P, B))
     sh_new, stuck_new = np.empty((2, P, B)), np.empty((L, B))
+    sink = None if totals and record_cells else _sink(k, B, R, P)
+    views = (_batch_first(x_new), _batch_first(q_new), _batch_first(ls_new),
+             _batch_first(sh_new), _batch_first(stuck_new))
     run = _KernelRun(
-        State(_batch_first(x_new), _batch_first(q_new), _batch_first(ls_new),
-              _batch_first(sh_new), _batch_first(stuck_new), state.step + n_steps,
-              state.demand_scale),
-        totals=np.empty((6, B)), dest_totals=np.empty((2, R, B)),
+        _KernelState(*views, state.step + n_steps, state.demand_scale,
+                     (*views, x_new, q_new, ls_new, sh_new, stuck_new)),
+        totals=np.empty((6, B)) if totals or sink is None else sink[0],
+        dest_totals=np.empty((2, R, B)) if totals or sink is None else sink[1],
         metrics=np.empty((Rm, 6, B)), dest_metrics=np.empty((Rm, 2, R, B)),
         headway_applied=np.empty((Rm, L, B)),
         cell_out=np.empty((Rc, 6, K, B)), link_out=np.empty((Rc, 3, L, B)),
         path_lat=np.empty((Rc, P, B)),
-        ls_trace=np.empty((n_steps if record_cells else 0, 2, P, B)),
+        ls_trace=np.empty((n_steps, 2, P, B)) if record_cells or sink is None else sink[2],
     )
-    constants, lanes = _kernel_constants(params)
+    one = B == 1
     kn.simulate_kernel(  # type: ignore[call-arg]  # numba types a Dispatcher's call without arguments
-        _kernel_layout(state.vehicles), _kernel_layout(state.queue),
-        _kernel_layout(state.log_share), _kernel_layout(state.share),
-        _kernel_layout(state.stuck_s), state.step,
-        state.demand_scale, headway, n_steps, record_cells, *constants,
-        block_lanes_override or lanes, x_new, q_new, ls_new, sh_new, stuck_new, run.totals,
-        run.dest_totals, run.metrics,
+        *_kernel_inputs(state), state.step,
+        state.demand_scale, headway, n_steps, record_cells, _ONE_STATE if one else _LANE_BLOCKS,
+        block_lanes_override or k.lanes, k.fpar, k.ipar, k.demand,
+        k.workspace if one else _NO_WORKSPACE,
+        x_new, q_new, ls_new, sh_new, stuck_new, run.totals, run.dest_totals, run.metrics,
         run.dest_metrics, run.headway_applied, run.cell_out, run.link_out, run.path_lat,
         run.ls_trace,
     )
@@ -231,7 +292,7 @@ def advance(
     if n_steps < 1:
         raise ValueError(f"n_steps must be >= 1, got {n_steps}")
     headway = _headway_batch(headway_m, state.batch_size, params.network.num_links)
-    run = _run_kernel(state, headway, params, int(n_steps))
+    run = _run_kernel(state, headway, params, int(n_steps), totals=True)
     t = run.totals
     return (
         run.state,

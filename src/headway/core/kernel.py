@@ -65,14 +65,29 @@ __all__ = ["simulate_kernel"]
 _TINY = 1e-12
 
 
+@njit(cache=True, inline="always")
+def _block(work, pos, shape, carved, zero):
+    """A work array of ``shape`` and the workspace position after it. ``carved``: the next
+    block of the flat workspace ``work`` from ``pos`` (a view; the next block starts
+    ``layout.CARVE_PAD`` further), which saves the allocations on every call where they are a
+    large part of a call's cost (one state). Else allocated (zero-filled if ``zero``): fresh
+    arrays, which the compiler knows do not overlap, so that it vectorises the loops over
+    lane blocks without checks at run time."""
+    if carved:
+        size = 1
+        for s in shape:
+            size *= s
+        return work[pos:pos + size].reshape(shape), pos + size + lay.CARVE_PAD
+    return (np.zeros(shape) if zero else np.empty(shape)), pos
+
+
 # One function (exempt from the 100-line rule, docs/architecture.md): numba compiles it as one
 # unit with the inlined functions it calls, so that its loops over a block of states vectorise
 # and the block's work arrays stay in cache for all of its steps.
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
 def simulate_kernel(
-    x, q, ls, sh, stuck, tstep, dscale, headway, n_steps, record_cells,
-    dt, is_ctm, horizon, update_every, mu, has_class, same_weights, demand, od_f, cell_f, link_f,
-    idx_flat, idx_off, sizes, max_lanes,
+    x, q, ls, sh, stuck, tstep, dscale, headway, n_steps, record_cells, lanes_tag, max_lanes,
+    fpar, ipar, demand, work,
     x_new, q_new, ls_new, sh_new, stuck_new, totals, dest_totals, metrics, dest_metrics,
     headway_applied, cell_out, link_out, path_lat_out, ls_trace,
 ):
@@ -80,10 +95,16 @@ def simulate_kernel(
     ``q`` (2, E, B), ``ls`` and ``sh`` (2, P, B), ``stuck`` (L, B).
 
     ``headway`` is (H, B or 1, L): H = 1 holds it for all steps, H = n_steps gives each step
-    its own; a batch axis of 1 applies it to every state. ``idx_flat``/``idx_off`` pack the
-    index arrays named in ``layout.INDEX_NAMES``; ``sizes`` = (R destinations; most legs,
-    outgoing links and turns at one node); ``max_lanes`` is the widest lane block
-    (:func:`headway.core.layout.block_lanes`).
+    its own; a batch axis of 1 applies it to every state. ``lanes_tag`` is a tuple whose
+    length is a compile-time constant: length 1 compiles the kernel for one state (B = 1, one
+    lane: every lane loop runs once, known at compile time), length 2 for lane blocks of up
+    to ``max_lanes`` states (:func:`headway.core.layout.block_lanes`). ``fpar`` and ``ipar``
+    pack the scenario's float and integer constants (``layout.F_*``, ``layout.P_*``; ``ipar``
+    ends with the index arrays named in ``layout.INDEX_NAMES``, as offsets then the
+    concatenated arrays): few arguments, because numba checks every argument's type on each
+    call. ``work`` is the flat workspace the work arrays are cut from (size
+    :func:`headway.core.layout.work_size`), owned by the caller and reused between calls;
+    every value the kernel reads from it was written earlier in the same call.
 
     Outputs: the final state; ``totals`` (6, B) and ``dest_totals`` (2, R, B) summed over the
     steps; ``metrics`` (Rm, 6, B), ``dest_metrics`` (Rm, 2, R, B) and ``headway_applied``
@@ -92,7 +113,24 @@ def simulate_kernel(
     ``record_cells`` else 1; with ``record_cells``, ``ls_trace`` (n_steps, 2, P, B), the log
     shares that each step's demand used.
     """
-    fl, of = idx_flat, idx_off
+    single = len(lanes_tag) == 1
+    K, L, W = ipar[lay.P_K], ipar[lay.P_L], ipar[lay.P_W]
+    R, max_in = ipar[lay.P_R], ipar[lay.P_MAX_IN]
+    max_out, max_t = ipar[lay.P_MAX_OUT], ipar[lay.P_MAX_T]
+    is_ctm = ipar[lay.P_CTM] != 0
+    horizon, update_every = ipar[lay.P_HORIZON], ipar[lay.P_UPDATE]
+    has_class = ipar[lay.P_HAS_CLASS:lay.P_HAS_CLASS + 2] != 0
+    same_weights = ipar[lay.P_SAME_WEIGHTS] != 0
+    of = ipar[lay.P_HEADER:lay.P_HEADER + lay.N_INDEX + 1]
+    fl = ipar[lay.P_HEADER + lay.N_INDEX + 1:]
+    dt = fpar[lay.F_DT]
+    mu = fpar[lay.F_MU:lay.F_MU + 2]
+    f0 = lay.F_HEADER
+    od_f = fpar[f0:f0 + 4 * W].reshape((4, W))
+    f0 += 4 * W
+    cell_f = fpar[f0:f0 + lay.C_ROWS * K].reshape((lay.C_ROWS, K))
+    f0 += lay.C_ROWS * K
+    link_f = fpar[f0:f0 + lay.L_ROWS * L].reshape((lay.L_ROWS, L))
     cell_link = index_array(fl, of, lay.I_CELL_LINK)
     cell_slot = index_array(fl, of, lay.I_CELL_SLOT)
     link_cell = index_array(fl, of, lay.I_LINK_CELL)
@@ -125,60 +163,62 @@ def simulate_kernel(
     M = x.shape[1]
     E = q.shape[1]
     P = ls.shape[1]
-    K = cell_f.shape[1]
-    L = link_f.shape[1]
-    W = demand.shape[1]
     TE = te_turn.shape[0]
     n_olegs = oleg_link.shape[0]
     T = index_array(fl, of, lay.I_TURN_LEG).shape[0]
     N = node_leg.shape[0] - 1
-    R, max_in, max_out, max_t = sizes[0], sizes[1], sizes[2], sizes[3]
     Lg = L + n_olegs
-    C = max(min(B, max_lanes), 1)
-    hw = np.empty((L, C))
-    agg = np.empty((2, K, C))  # vehicles per cell and class at the start of the step
-    cell_o = np.zeros((6, K, C))
-    send = np.empty((K, C))
-    receive = np.empty((K, C))
-    inv_veh = np.empty((K, C))
-    move = np.empty((K, C))
-    xs = np.empty((2, M, C))
-    xn = np.empty((2, M, C))
-    qs = np.empty((2, E, C))
-    qn = np.empty((2, E, C))
-    lss = np.zeros((2, P, C))
-    lsn = np.zeros((2, P, C))
-    shs = np.zeros((2, P, C))
-    shn = np.zeros((2, P, C))
-    stk = np.empty((L, C))
-    split = np.zeros((2, TE, C))
-    eshare = np.zeros((2, E, C))
-    share = np.zeros((P, C))
-    log_tmp = np.zeros((P, C))
-    flat_scratch = np.zeros(max(P, W) * C)
-    peak = np.zeros((W, C))
-    total = np.zeros((W, C))
-    log_total = np.zeros((W, C))
-    path_lat = np.zeros((P, C))
-    link_lat = np.zeros((L, C))
-    leg_send = np.empty((Lg, C))
-    leg_prio = np.empty((Lg, C))
-    leg_ratio = np.empty((Lg, C))
-    link_sent = np.empty((L, C))  # vehicles each link sends in the step [veh]
-    leg_acc = np.empty((Lg, C))
-    turn_send = np.empty((T, C))
-    n_turn = np.zeros((max_t, C))
-    n_work = np.empty((2 * max_in + 3 * max_out + max_t + 2, C))
-    link_veh = np.empty((3, L, C))
-    dest_step = np.empty((2, R, C))
-    dest_sum = np.empty((2, R, C))
-    base = np.empty((W, C))
-    per_lane = np.empty((6, C))
-    sum_lane = np.empty((6, C))
-    scale_lane = np.empty(C)
-    t_lane = np.empty(C, np.int64)
-    do_update = np.empty(C)
-    row = np.empty(C)
+    C = 1 if single else max(min(B, max_lanes), 1)
+    pos = 0
+    hw, pos = _block(work, pos, (L, C), single, False)
+    # agg: vehicles per cell and class at the start of the step; link_sent: vehicles each link
+    # sends in the step [veh].
+    agg, pos = _block(work, pos, (2, K, C), single, False)
+    cell_o, pos = _block(work, pos, (6, K, C), single, True)
+    send, pos = _block(work, pos, (K, C), single, False)
+    receive, pos = _block(work, pos, (K, C), single, False)
+    inv_veh, pos = _block(work, pos, (K, C), single, False)
+    move, pos = _block(work, pos, (K, C), single, False)
+    xs, pos = _block(work, pos, (2, M, C), single, False)
+    xn, pos = _block(work, pos, (2, M, C), single, False)
+    qs, pos = _block(work, pos, (2, E, C), single, False)
+    qn, pos = _block(work, pos, (2, E, C), single, False)
+    lss, pos = _block(work, pos, (2, P, C), single, True)
+    lsn, pos = _block(work, pos, (2, P, C), single, True)
+    shs, pos = _block(work, pos, (2, P, C), single, True)
+    shn, pos = _block(work, pos, (2, P, C), single, True)
+    stk, pos = _block(work, pos, (L, C), single, False)
+    split, pos = _block(work, pos, (2, TE, C), single, True)
+    eshare, pos = _block(work, pos, (2, E, C), single, True)
+    share, pos = _block(work, pos, (P, C), single, True)
+    log_tmp, pos = _block(work, pos, (P, C), single, True)
+    flat_scratch, pos = _block(work, pos, (max(P, W) * C,), single, True)
+    peak, pos = _block(work, pos, (W, C), single, True)
+    total, pos = _block(work, pos, (W, C), single, True)
+    log_total, pos = _block(work, pos, (W, C), single, True)
+    path_lat, pos = _block(work, pos, (P, C), single, True)
+    link_lat, pos = _block(work, pos, (L, C), single, True)
+    leg_send, pos = _block(work, pos, (Lg, C), single, False)
+    leg_prio, pos = _block(work, pos, (Lg, C), single, False)
+    leg_ratio, pos = _block(work, pos, (Lg, C), single, False)
+    link_sent, pos = _block(work, pos, (L, C), single, False)
+    leg_acc, pos = _block(work, pos, (Lg, C), single, False)
+    turn_send, pos = _block(work, pos, (T, C), single, False)
+    n_turn, pos = _block(work, pos, (max_t, C), single, True)
+    n_work, pos = _block(work, pos, (2 * max_in + 3 * max_out + max_t + 2, C), single, False)
+    link_veh, pos = _block(work, pos, (3, L, C), single, False)
+    dest_step, pos = _block(work, pos, (2, R, C), single, False)
+    dest_sum, pos = _block(work, pos, (2, R, C), single, False)
+    base, pos = _block(work, pos, (W, C), single, False)
+    per_lane, pos = _block(work, pos, (6, C), single, False)
+    sum_lane, pos = _block(work, pos, (6, C), single, False)
+    scale_lane, pos = _block(work, pos, (C,), single, False)
+    t_lane_f, pos = _block(work, pos, (C,), single, False)
+    t_lane = t_lane_f.view(np.int64)
+    do_update, pos = _block(work, pos, (C,), single, False)
+    row, pos = _block(work, pos, (C,), single, False)
+    if single and pos != work.shape[0]:
+        raise ValueError("the workspace does not have layout.work_size(...) elements")
     inv_dt = 1.0 / dt
     # With one class absent the hot loops run over the other class only (c1); the absent
     # class's rows keep their loaded values (zero: checked by the caller).
@@ -188,7 +228,7 @@ def simulate_kernel(
     in_network, queued = per_lane[lay.M_NET], per_lane[lay.M_QUEUE]
     density_sum = per_lane[lay.M_DSUM]
     for b0 in range(0, B, C):
-        n = min(C, B - b0)
+        n = 1 if single else min(C, B - b0)
         # Unsigned batch offsets: numba then skips its negative-index wraparound, which
         # would otherwise keep these loops from vectorising.
         off = np.uint64(b0)
@@ -544,11 +584,6 @@ def simulate_kernel(
                     copy_lanes(lss[c], lsn[c], n)
                     copy_lanes(shs[c], shn[c], n)
             # Record the step.
-            for k in range(K):
-                for j in range(n):
-                    cell_o[lay.O_AV, k, j] = agg[0, k, j]
-                    cell_o[lay.O_HU, k, j] = agg[1, k, j]
-                    cell_o[lay.O_RHO, k, j] = (agg[0, k, j] + agg[1, k, j]) / cell_f[lay.C_LEN, k]
             rec = i if metrics.shape[0] > 1 else 0
             if rec == i or last_step:
                 store_lanes(per_lane, metrics[rec], off, n)
@@ -556,7 +591,13 @@ def simulate_kernel(
                 store_lanes(dest_step[1], dest_metrics[rec, 1], off, n)
                 store_lanes(hw, headway_applied[rec], off, n)
             rec = i if record_cells else 0
-            if record_cells or last_step:
+            if record_cells or last_step:  # the vehicles and densities only where stored
+                for k in range(K):
+                    for j in range(n):
+                        cell_o[lay.O_AV, k, j] = agg[0, k, j]
+                        cell_o[lay.O_HU, k, j] = agg[1, k, j]
+                        cell_o[lay.O_RHO, k, j] = ((agg[0, k, j] + agg[1, k, j])
+                                                   / cell_f[lay.C_LEN, k])
                 segment_sums_lanes(agg[0], link_cell, link_veh[lay.K_AV], n)
                 segment_sums_lanes(agg[1], link_cell, link_veh[lay.K_HU], n)
                 copy_lanes(stk, link_veh[lay.K_STUCK], n)

@@ -5,13 +5,24 @@ blocks (docs/benchmarks.md)."""
 from __future__ import annotations
 
 __all__ = [
-    "BLOCK_BYTES", "INDEX_NAMES", "LANES", "MIN_LANES", "block_lanes",
+    "BLOCK_BYTES", "INDEX_NAMES", "LANES", "MIN_LANES", "block_lanes", "work_size",
 ]
 
 # Rows of the packed per-cell parameter table.
 C_LEN, C_V, C_JAM, C_LANES, C_HH, C_NCMAX, C_MAXLAT, C_ALPHA0, C_INVLINK = range(9)
+C_ROWS = 9
 # Rows of the per-link table.
 L_HMIN, L_HMAX, L_HH, L_INVLEN = range(4)
+L_ROWS = 4
+# The kernel's packed float constants: dt [s], mu (AV, human) [1/s], then the per-OD,
+# per-cell and per-link tables, each flattened row by row.
+F_DT, F_MU = 0, 1
+F_HEADER = 3
+# The kernel's packed integer constants (flags 0/1), then the index arrays' offsets and the
+# index arrays themselves (INDEX_NAMES).
+(P_CTM, P_HORIZON, P_UPDATE, P_HAS_CLASS, _P_HAS_HUMAN, P_SAME_WEIGHTS, P_K, P_L, P_W, P_R,
+ P_MAX_IN, P_MAX_OUT, P_MAX_T) = range(13)
+P_HEADER = 13
 # Rows of the per-OD table: class shares (AV, human), then split weights ω (AV, human) [veh].
 # Rows of the per-step per-cell output table.
 O_AV, O_HU, O_RHO, O_NC, O_FLOW, O_LAT = range(6)
@@ -37,6 +48,7 @@ INDEX_NAMES = (
     I_TURN_IN, I_TURN_OUT, I_PATH_OD, I_PATH_ENTRY, I_PATH_LINK, I_PATH_LINKS, I_PATH_TE,
     I_PATH_TES, I_OD_PATH,
 ) = range(len(INDEX_NAMES))
+N_INDEX = len(INDEX_NAMES)
 
 # States per lane block (SIMD width of the inner loops); blocks of large networks are
 # narrower so that a block's work arrays stay near BLOCK_BYTES (docs/benchmarks.md), but not
@@ -55,3 +67,22 @@ def block_lanes(M: int, E: int, P: int, TE: int, K: int, L: int, n_olegs: int, T
     rows = (4 * M + 6 * E + 8 * P + 2 * TE + 13 * K + 4 * (L + n_olegs) + T + 6 * L + 4 * W + 4 * R
             + 6 * max_in + 4 * max_out + 2 * max_t + 16)
     return min(LANES, max(MIN_LANES, BLOCK_BYTES // (8 * rows)))
+
+
+#: The kernel's work arrays (blocks cut from its workspace), and the elements left after each
+#: (one cache line): blocks whose sizes are multiples of a large power of two would otherwise all
+#: start at the same offset modulo the page size, and their rows, read and written together,
+#: would compete for the same cache sets.
+WORK_BLOCKS = 44
+CARVE_PAD = 8
+
+
+def work_size(lanes: int, M: int, E: int, P: int, TE: int, K: int, L: int, n_olegs: int, T: int,
+              W: int, R: int, max_in: int, max_out: int, max_t: int) -> int:
+    """Elements of the kernel's flat workspace for lane blocks of ``lanes`` states: the rows of
+    the work arrays it cuts from it (in :func:`headway.core.kernel.simulate_kernel`), times
+    ``lanes``."""
+    Lg = L + n_olegs
+    rows = (4 * M + 6 * E + 11 * P + max(P, W) + 2 * TE + 12 * K + 4 * Lg + 7 * L + T + 4 * W
+            + 4 * R + max_t + (2 * max_in + 3 * max_out + max_t + 2) + 16)
+    return rows * lanes + WORK_BLOCKS * CARVE_PAD
