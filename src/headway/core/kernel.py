@@ -58,27 +58,11 @@ from headway.core.ops import (
     store_lanes,
 )
 from headway.core.route_choice import path_latency, route_update, route_weights, same_classes
-from headway.core.step_parts import demand_into_queues, stuck_time
+from headway.core.step_parts import demand_into_queues, stuck_time, unpack_constants, work_block
 
 __all__ = ["simulate_kernel"]
 
 _TINY = 1e-12
-
-
-@njit(cache=True, inline="always")
-def _block(work, pos, shape, carved, zero):
-    """A work array of ``shape`` and the workspace position after it. ``carved``: the next
-    block of the flat workspace ``work`` from ``pos`` (a view; the next block starts
-    ``layout.CARVE_PAD`` further), which saves the allocations on every call where they are a
-    large part of a call's cost (one state). Else allocated (zero-filled if ``zero``): fresh
-    arrays, which the compiler knows do not overlap, so that it vectorises the loops over
-    lane blocks without checks at run time."""
-    if carved:
-        size = 1
-        for s in shape:
-            size *= s
-        return work[pos:pos + size].reshape(shape), pos + size + lay.CARVE_PAD
-    return (np.zeros(shape) if zero else np.empty(shape)), pos
 
 
 # One function (exempt from the 100-line rule, docs/architecture.md): numba compiles it as one
@@ -95,16 +79,12 @@ def simulate_kernel(
     ``q`` (2, E, B), ``ls`` and ``sh`` (2, P, B), ``stuck`` (L, B).
 
     ``headway`` is (H, B or 1, L): H = 1 holds it for all steps, H = n_steps gives each step
-    its own; a batch axis of 1 applies it to every state. ``lanes_tag`` is a tuple whose
-    length is a compile-time constant: length 1 compiles the kernel for one state (B = 1, one
-    lane: every lane loop runs once, known at compile time), length 2 for lane blocks of up
-    to ``max_lanes`` states (:func:`headway.core.layout.block_lanes`). ``fpar`` and ``ipar``
-    pack the scenario's float and integer constants (``layout.F_*``, ``layout.P_*``; ``ipar``
-    ends with the index arrays named in ``layout.INDEX_NAMES``, as offsets then the
-    concatenated arrays): few arguments, because numba checks every argument's type on each
-    call. ``work`` is the flat workspace the work arrays are cut from (size
-    :func:`headway.core.layout.work_size`), owned by the caller and reused between calls;
-    every value the kernel reads from it was written earlier in the same call.
+    its own; a batch axis of 1 applies it to every state. The length of the tuple
+    ``lanes_tag`` selects a compiled variant: 1 for one state (B = 1: every lane loop runs
+    once, known at compile time; work arrays cut from the reused flat workspace ``work``,
+    size :func:`headway.core.layout.work_size`), 2 for lane blocks of up to ``max_lanes``
+    states (:func:`headway.core.layout.block_lanes`). ``fpar`` and ``ipar``: the scenario's
+    constants (:func:`headway.core.step_parts.unpack_constants`).
 
     Outputs: the final state; ``totals`` (6, B) and ``dest_totals`` (2, R, B) summed over the
     steps; ``metrics`` (Rm, 6, B), ``dest_metrics`` (Rm, 2, R, B) and ``headway_applied``
@@ -114,23 +94,8 @@ def simulate_kernel(
     shares that each step's demand used.
     """
     single = len(lanes_tag) == 1
-    K, L, W = ipar[lay.P_K], ipar[lay.P_L], ipar[lay.P_W]
-    R, max_in = ipar[lay.P_R], ipar[lay.P_MAX_IN]
-    max_out, max_t = ipar[lay.P_MAX_OUT], ipar[lay.P_MAX_T]
-    is_ctm = ipar[lay.P_CTM] != 0
-    horizon, update_every = ipar[lay.P_HORIZON], ipar[lay.P_UPDATE]
-    has_class = ipar[lay.P_HAS_CLASS:lay.P_HAS_CLASS + 2] != 0
-    same_weights = ipar[lay.P_SAME_WEIGHTS] != 0
-    of = ipar[lay.P_HEADER:lay.P_HEADER + lay.N_INDEX + 1]
-    fl = ipar[lay.P_HEADER + lay.N_INDEX + 1:]
-    dt = fpar[lay.F_DT]
-    mu = fpar[lay.F_MU:lay.F_MU + 2]
-    f0 = lay.F_HEADER
-    od_f = fpar[f0:f0 + 4 * W].reshape((4, W))
-    f0 += 4 * W
-    cell_f = fpar[f0:f0 + lay.C_ROWS * K].reshape((lay.C_ROWS, K))
-    f0 += lay.C_ROWS * K
-    link_f = fpar[f0:f0 + lay.L_ROWS * L].reshape((lay.L_ROWS, L))
+    (dt, mu, od_f, cell_f, link_f, K, L, W, R, max_in, max_out, max_t, is_ctm, horizon,
+     update_every, has_class, same_weights, fl, of) = unpack_constants(fpar, ipar)
     cell_link = index_array(fl, of, lay.I_CELL_LINK)
     cell_slot = index_array(fl, of, lay.I_CELL_SLOT)
     link_cell = index_array(fl, of, lay.I_LINK_CELL)
@@ -170,53 +135,53 @@ def simulate_kernel(
     Lg = L + n_olegs
     C = 1 if single else max(min(B, max_lanes), 1)
     pos = 0
-    hw, pos = _block(work, pos, (L, C), single, False)
+    hw, pos = work_block(work, pos, (L, C), single, False)
     # agg: vehicles per cell and class at the start of the step; link_sent: vehicles each link
     # sends in the step [veh].
-    agg, pos = _block(work, pos, (2, K, C), single, False)
-    cell_o, pos = _block(work, pos, (6, K, C), single, True)
-    send, pos = _block(work, pos, (K, C), single, False)
-    receive, pos = _block(work, pos, (K, C), single, False)
-    inv_veh, pos = _block(work, pos, (K, C), single, False)
-    move, pos = _block(work, pos, (K, C), single, False)
-    xs, pos = _block(work, pos, (2, M, C), single, False)
-    xn, pos = _block(work, pos, (2, M, C), single, False)
-    qs, pos = _block(work, pos, (2, E, C), single, False)
-    qn, pos = _block(work, pos, (2, E, C), single, False)
-    lss, pos = _block(work, pos, (2, P, C), single, True)
-    lsn, pos = _block(work, pos, (2, P, C), single, True)
-    shs, pos = _block(work, pos, (2, P, C), single, True)
-    shn, pos = _block(work, pos, (2, P, C), single, True)
-    stk, pos = _block(work, pos, (L, C), single, False)
-    split, pos = _block(work, pos, (2, TE, C), single, True)
-    eshare, pos = _block(work, pos, (2, E, C), single, True)
-    share, pos = _block(work, pos, (P, C), single, True)
-    log_tmp, pos = _block(work, pos, (P, C), single, True)
-    flat_scratch, pos = _block(work, pos, (max(P, W) * C,), single, True)
-    peak, pos = _block(work, pos, (W, C), single, True)
-    total, pos = _block(work, pos, (W, C), single, True)
-    log_total, pos = _block(work, pos, (W, C), single, True)
-    path_lat, pos = _block(work, pos, (P, C), single, True)
-    link_lat, pos = _block(work, pos, (L, C), single, True)
-    leg_send, pos = _block(work, pos, (Lg, C), single, False)
-    leg_prio, pos = _block(work, pos, (Lg, C), single, False)
-    leg_ratio, pos = _block(work, pos, (Lg, C), single, False)
-    link_sent, pos = _block(work, pos, (L, C), single, False)
-    leg_acc, pos = _block(work, pos, (Lg, C), single, False)
-    turn_send, pos = _block(work, pos, (T, C), single, False)
-    n_turn, pos = _block(work, pos, (max_t, C), single, True)
-    n_work, pos = _block(work, pos, (2 * max_in + 3 * max_out + max_t + 2, C), single, False)
-    link_veh, pos = _block(work, pos, (3, L, C), single, False)
-    dest_step, pos = _block(work, pos, (2, R, C), single, False)
-    dest_sum, pos = _block(work, pos, (2, R, C), single, False)
-    base, pos = _block(work, pos, (W, C), single, False)
-    per_lane, pos = _block(work, pos, (6, C), single, False)
-    sum_lane, pos = _block(work, pos, (6, C), single, False)
-    scale_lane, pos = _block(work, pos, (C,), single, False)
-    t_lane_f, pos = _block(work, pos, (C,), single, False)
+    agg, pos = work_block(work, pos, (2, K, C), single, False)
+    cell_o, pos = work_block(work, pos, (6, K, C), single, True)
+    send, pos = work_block(work, pos, (K, C), single, False)
+    receive, pos = work_block(work, pos, (K, C), single, False)
+    inv_veh, pos = work_block(work, pos, (K, C), single, False)
+    move, pos = work_block(work, pos, (K, C), single, False)
+    xs, pos = work_block(work, pos, (2, M, C), single, False)
+    xn, pos = work_block(work, pos, (2, M, C), single, False)
+    qs, pos = work_block(work, pos, (2, E, C), single, False)
+    qn, pos = work_block(work, pos, (2, E, C), single, False)
+    lss, pos = work_block(work, pos, (2, P, C), single, True)
+    lsn, pos = work_block(work, pos, (2, P, C), single, True)
+    shs, pos = work_block(work, pos, (2, P, C), single, True)
+    shn, pos = work_block(work, pos, (2, P, C), single, True)
+    stk, pos = work_block(work, pos, (L, C), single, False)
+    split, pos = work_block(work, pos, (2, TE, C), single, True)
+    eshare, pos = work_block(work, pos, (2, E, C), single, True)
+    share, pos = work_block(work, pos, (P, C), single, True)
+    log_tmp, pos = work_block(work, pos, (P, C), single, True)
+    flat_scratch, pos = work_block(work, pos, (max(P, W) * C,), single, True)
+    peak, pos = work_block(work, pos, (W, C), single, True)
+    total, pos = work_block(work, pos, (W, C), single, True)
+    log_total, pos = work_block(work, pos, (W, C), single, True)
+    path_lat, pos = work_block(work, pos, (P, C), single, True)
+    link_lat, pos = work_block(work, pos, (L, C), single, True)
+    leg_send, pos = work_block(work, pos, (Lg, C), single, False)
+    leg_prio, pos = work_block(work, pos, (Lg, C), single, False)
+    leg_ratio, pos = work_block(work, pos, (Lg, C), single, False)
+    link_sent, pos = work_block(work, pos, (L, C), single, False)
+    leg_acc, pos = work_block(work, pos, (Lg, C), single, False)
+    turn_send, pos = work_block(work, pos, (T, C), single, False)
+    n_turn, pos = work_block(work, pos, (max_t, C), single, True)
+    n_work, pos = work_block(work, pos, (2 * max_in + 3 * max_out + max_t + 2, C), single, False)
+    link_veh, pos = work_block(work, pos, (3, L, C), single, False)
+    dest_step, pos = work_block(work, pos, (2, R, C), single, False)
+    dest_sum, pos = work_block(work, pos, (2, R, C), single, False)
+    base, pos = work_block(work, pos, (W, C), single, False)
+    per_lane, pos = work_block(work, pos, (6, C), single, False)
+    sum_lane, pos = work_block(work, pos, (6, C), single, False)
+    scale_lane, pos = work_block(work, pos, (C,), single, False)
+    t_lane_f, pos = work_block(work, pos, (C,), single, False)
     t_lane = t_lane_f.view(np.int64)
-    do_update, pos = _block(work, pos, (C,), single, False)
-    row, pos = _block(work, pos, (C,), single, False)
+    do_update, pos = work_block(work, pos, (C,), single, False)
+    row, pos = work_block(work, pos, (C,), single, False)
     if single and pos != work.shape[0]:
         raise ValueError("the workspace does not have layout.work_size(...) elements")
     inv_dt = 1.0 / dt

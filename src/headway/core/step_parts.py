@@ -1,13 +1,16 @@
-"""Two parts of one kernel step, inlined into :func:`headway.core.kernel.simulate_kernel` (steps
-3 and the stuck time of its module docstring); lane blocks as there."""
+"""Parts of the kernel, inlined into :func:`headway.core.kernel.simulate_kernel`: two parts of one
+step (3 and the stuck time of its module docstring; lane blocks as there), the unpacking of
+its constants and its work arrays."""
 
 from __future__ import annotations
 
+import numpy as np
 from numba import njit
 
+from headway.core import layout as lay
 from headway.core.ops import fill_lanes, minimum
 
-__all__ = ["demand_into_queues", "stuck_time"]
+__all__ = ["demand_into_queues", "stuck_time", "unpack_constants", "work_block"]
 
 # A link holding more than _STUCK_MIN_VEH [veh] at the start of a step that sends fewer than
 # _STUCK_MAX_SENT_VEH [veh] during it is stuck for that step (``stuck_s`` grows by dt).
@@ -65,3 +68,43 @@ def stuck_time(agg, link_cell, link_sent, stk, row, dt, L, n):
             sent = link_sent[li, j]
             stuck_now = row[j] > _STUCK_MIN_VEH and sent < _STUCK_MAX_SENT_VEH
             stk[li, j] = stk[li, j] + dt if stuck_now else 0.0
+
+
+@njit(cache=True, inline="always")
+def unpack_constants(fpar, ipar):
+    """The scenario's constants from the kernel's two packed arrays (few arguments: numba
+    checks every argument's type on each call). ``fpar``: dt [s], mu (AV, human) [1/s], then
+    the per-OD, per-cell and per-link tables row by row (``layout.F_*``); ``ipar``: the sizes
+    and flags (``layout.P_*``), then the offsets of the index arrays of
+    ``layout.INDEX_NAMES`` and the concatenated arrays."""
+    K, L, W = ipar[lay.P_K], ipar[lay.P_L], ipar[lay.P_W]
+    f0 = lay.F_HEADER
+    od_f = fpar[f0:f0 + 4 * W].reshape((4, W))
+    f0 += 4 * W
+    cell_f = fpar[f0:f0 + lay.C_ROWS * K].reshape((lay.C_ROWS, K))
+    f0 += lay.C_ROWS * K
+    link_f = fpar[f0:f0 + lay.L_ROWS * L].reshape((lay.L_ROWS, L))
+    head = lay.P_HEADER
+    return (
+        fpar[lay.F_DT], fpar[lay.F_MU:lay.F_MU + 2], od_f, cell_f, link_f, K, L, W,
+        ipar[lay.P_R], ipar[lay.P_MAX_IN], ipar[lay.P_MAX_OUT], ipar[lay.P_MAX_T],
+        ipar[lay.P_CTM] != 0, ipar[lay.P_HORIZON], ipar[lay.P_UPDATE],
+        ipar[lay.P_HAS_CLASS:lay.P_HAS_CLASS + 2] != 0, ipar[lay.P_SAME_WEIGHTS] != 0,
+        ipar[head + lay.N_INDEX + 1:], ipar[head:head + lay.N_INDEX + 1],
+    )
+
+
+@njit(cache=True, inline="always")
+def work_block(work, pos, shape, carved, zero):
+    """A work array of ``shape`` and the workspace position after it. ``carved``: the next
+    block of the flat workspace ``work`` from ``pos`` (a view; the next block starts
+    ``layout.CARVE_PAD`` further), which saves the allocations on every call where they are a
+    large part of a call's cost (one state). Else allocated (zero-filled if ``zero``): fresh
+    arrays, which the compiler knows do not overlap, so that it vectorises the loops over
+    lane blocks without checks at run time."""
+    if carved:
+        size = 1
+        for s in shape:
+            size *= s
+        return work[pos:pos + size].reshape(shape), pos + size + lay.CARVE_PAD
+    return (np.zeros(shape) if zero else np.empty(shape)), pos
