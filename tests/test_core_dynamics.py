@@ -12,7 +12,9 @@ cap, applied headways within bounds, the step's outputs consistent with its stat
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import pickle
 from dataclasses import replace
 
 import numpy as np
@@ -334,6 +336,26 @@ def test_step_does_not_mutate_or_alias_inputs(braess_paper) -> None:
     assert_state_equal(s0, keep)
     for f in ("vehicles", "queue", "log_share", "share", "stuck_s"):
         assert not np.shares_memory(getattr(s0, f), getattr(s1, f)), f
+
+
+@pytest.mark.parametrize("duplicate", [copy.deepcopy, lambda s: pickle.loads(pickle.dumps(s))])
+@pytest.mark.parametrize("B", [1, 3])
+def test_a_copied_returned_state_steps_from_its_own_values(braess_paper, duplicate, B) -> None:
+    """A returned state keeps its kernel-layout arrays beside its views (dynamics._KernelState);
+    a copy of it, changed, must step from the changed values, like a plain State."""
+    p = make_params(braess_paper)
+    h = np.full((B, 5), 3.0)
+    s1, _ = step(initial_state(p, B), h, p)
+    changed = duplicate(s1)
+    changed.vehicles[:] = 0.5
+    changed.share[:, 1] = changed.share[:, 0]
+    got, _ = step(changed, h, p)
+    want, _ = step(copy_state(changed), h, p)
+    assert_state_equal(got, want)
+    s1.stuck_s.fill(7.0)  # in place on the returned state itself: the same memory
+    got, _ = step(s1, h, p)
+    want, _ = step(copy_state(s1), h, p)
+    assert_state_equal(got, want)
 
 
 # ------------------------------------------------------------------------------ semantics

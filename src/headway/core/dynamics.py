@@ -52,9 +52,12 @@ def _kernel_inputs(state: State) -> tuple[np.ndarray, ...]:
     """The state's (vehicles, queue, log_share, share, stuck_s) in the kernel's layout."""
     if type(state) is _KernelState:
         k = state.kernel_arrays
-        # The arrays stand only while the state still holds the views they were made with.
+        # The arrays stand only while the state still holds the views they were made with,
+        # and those are still views of them (a deep copy or a pickle copies each apart).
         if (state.vehicles is k[0] and state.queue is k[1] and state.log_share is k[2]
-                and state.share is k[3] and state.stuck_s is k[4]):
+                and state.share is k[3] and state.stuck_s is k[4] and k[0].base is k[5]
+                and k[1].base is k[6] and k[2].base is k[7] and k[3].base is k[8]
+                and k[4].base is k[9]):
             return k[5:]
     return (_kernel_layout(state.vehicles), _kernel_layout(state.queue),
             _kernel_layout(state.log_share), _kernel_layout(state.share),
