@@ -58,7 +58,7 @@ from headway.core.ops import (
     store_lanes,
 )
 from headway.core.route_choice import path_latency, route_update, route_weights, same_classes
-from headway.core.step_parts import demand_into_queues, stuck_time
+from headway.core.step_parts import demand_into_queues, stuck_time, unpack_constants, work_block
 
 __all__ = ["simulate_kernel"]
 
@@ -70,9 +70,8 @@ _TINY = 1e-12
 # and the block's work arrays stay in cache for all of its steps.
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
 def simulate_kernel(
-    x, q, ls, sh, stuck, tstep, dscale, headway, n_steps, record_cells,
-    dt, is_ctm, horizon, update_every, mu, has_class, same_weights, demand, od_f, cell_f, link_f,
-    idx_flat, idx_off, sizes, max_lanes,
+    x, q, ls, sh, stuck, tstep, dscale, headway, n_steps, record_cells, lanes_tag, max_lanes,
+    fpar, ipar, demand, work,
     x_new, q_new, ls_new, sh_new, stuck_new, totals, dest_totals, metrics, dest_metrics,
     headway_applied, cell_out, link_out, path_lat_out, ls_trace,
 ):
@@ -80,11 +79,12 @@ def simulate_kernel(
     ``q`` (2, E, B), ``ls`` and ``sh`` (2, P, B), ``stuck`` (L, B).
 
     ``headway`` is (H, B or 1, L): H = 1 holds it for all steps, H = n_steps gives each step
-    its own; a batch axis of 1 applies it to every state. ``idx_flat``/``idx_off`` pack the
-    index arrays named in ``layout.INDEX_NAMES``; ``sizes`` = (R destinations; most legs,
-    outgoing links and turns at one node); ``max_lanes`` is the widest lane block
-    (:func:`headway.core.layout.block_lanes`), or None for a batch of one state (B = 1: the
-    same steps, compiled for one lane).
+    its own; a batch axis of 1 applies it to every state. The length of the tuple
+    ``lanes_tag`` selects a compiled variant: 1 for one state (B = 1: every lane loop runs
+    once, known at compile time; work arrays cut from the reused flat workspace ``work``,
+    size :func:`headway.core.layout.work_size`), 2 for lane blocks of up to ``max_lanes``
+    states (:func:`headway.core.layout.block_lanes`). ``fpar`` and ``ipar``: the scenario's
+    constants (:func:`headway.core.step_parts.unpack_constants`).
 
     Outputs: the final state; ``totals`` (6, B) and ``dest_totals`` (2, R, B) summed over the
     steps; ``metrics`` (Rm, 6, B), ``dest_metrics`` (Rm, 2, R, B) and ``headway_applied``
@@ -93,7 +93,9 @@ def simulate_kernel(
     ``record_cells`` else 1; with ``record_cells``, ``ls_trace`` (n_steps, 2, P, B), the log
     shares that each step's demand used.
     """
-    fl, of = idx_flat, idx_off
+    single = len(lanes_tag) == 1
+    (dt, mu, od_f, cell_f, link_f, K, L, W, R, max_in, max_out, max_t, is_ctm, horizon,
+     update_every, has_class, same_weights, fl, of) = unpack_constants(fpar, ipar)
     cell_link = index_array(fl, of, lay.I_CELL_LINK)
     cell_slot = index_array(fl, of, lay.I_CELL_SLOT)
     link_cell = index_array(fl, of, lay.I_LINK_CELL)
@@ -126,65 +128,57 @@ def simulate_kernel(
     M = x.shape[1]
     E = q.shape[1]
     P = ls.shape[1]
-    K = cell_f.shape[1]
-    L = link_f.shape[1]
-    W = demand.shape[1]
     TE = te_turn.shape[0]
     n_olegs = oleg_link.shape[0]
     T = index_array(fl, of, lay.I_TURN_LEG).shape[0]
     N = node_leg.shape[0] - 1
-    R, max_in, max_out, max_t = sizes[0], sizes[1], sizes[2], sizes[3]
     Lg = L + n_olegs
-    # ``max_lanes`` None: one state, compiled apart (numba prunes the ``is None`` branches), so
-    # that every lane loop has the constant trip count 1 and compiles to straight code, not to
-    # a vector loop and its remainder (Chicago-Sketch at B = 1: 0.67 of the time).
-    if max_lanes is None:
-        C = 1
-    else:
-        C = max(min(B, max_lanes), 1)
-    hw = np.empty((L, C))
-    agg = np.empty((2, K, C))  # vehicles per cell and class at the start of the step
-    cell_o = np.zeros((6, K, C))
-    send = np.empty((K, C))
-    receive = np.empty((K, C))
-    inv_veh = np.empty((K, C))
-    move = np.empty((K, C))
-    xs = np.empty((2, M, C))
-    xn = np.empty((2, M, C))
-    qb = np.empty((2, E, C))  # origin queues, updated in place (demand in, then entries out)
-    lss = np.zeros((2, P, C))
-    lsn = np.zeros((2, P, C))
-    shs = np.zeros((2, P, C))
-    shn = np.zeros((2, P, C))
-    stk = np.empty((L, C))
-    split = np.zeros((2, TE, C))
-    eshare = np.zeros((2, E, C))
-    share = np.zeros((P, C))
-    log_tmp = np.zeros((P, C))
-    flat_scratch = np.zeros(max(P, W) * C)
-    peak = np.zeros((W, C))
-    total = np.zeros((W, C))
-    log_total = np.zeros((W, C))
-    path_lat = np.zeros((P, C))
-    link_lat = np.zeros((L, C))
-    leg_send = np.empty((Lg, C))
-    leg_prio = np.empty((Lg, C))
-    leg_ratio = np.empty((Lg, C))
-    link_sent = np.empty((L, C))  # vehicles each link sends in the step [veh]
-    leg_acc = np.empty((Lg, C))
-    turn_send = np.empty((T, C))
-    n_turn = np.zeros((max_t, C))
-    n_work = np.empty((2 * max_in + 3 * max_out + max_t + 2, C))
-    link_veh = np.empty((3, L, C))
-    dest_step = np.empty((2, R, C))
-    dest_sum = np.empty((2, R, C))
-    base = np.empty((W, C))
-    per_lane = np.empty((6, C))
-    sum_lane = np.empty((6, C))
-    scale_lane = np.empty(C)
-    t_lane = np.empty(C, np.int64)
-    do_update = np.empty(C)
-    row = np.empty(C)
+    C = 1 if single else max(min(B, max_lanes), 1)
+    pos = 0
+    hw, pos = work_block(work, pos, (L, C), single, False)
+    # agg: vehicles per cell and class at the start of the step; link_sent: vehicles each link
+    # sends in the step [veh].
+    agg, pos = work_block(work, pos, (2, K, C), single, False)
+    cell_o, pos = work_block(work, pos, (6, K, C), single, True)
+    send, pos = work_block(work, pos, (K, C), single, False)
+    receive, pos = work_block(work, pos, (K, C), single, False)
+    inv_veh, pos = work_block(work, pos, (K, C), single, False)
+    move, pos = work_block(work, pos, (K, C), single, False)
+    xs, pos = work_block(work, pos, (2, M, C), single, False)
+    xn, pos = work_block(work, pos, (2, M, C), single, False)
+    qb, pos = work_block(work, pos, (2, E, C), single, False)  # origin queues, in place
+    lss, pos = work_block(work, pos, (2, P, C), single, True)
+    lsn, pos = work_block(work, pos, (2, P, C), single, True)
+    shs, pos = work_block(work, pos, (2, P, C), single, True)
+    shn, pos = work_block(work, pos, (2, P, C), single, True)
+    stk, pos = work_block(work, pos, (L, C), single, False)
+    split, pos = work_block(work, pos, (2, TE, C), single, True)
+    eshare, pos = work_block(work, pos, (2, E, C), single, True)
+    share, pos = work_block(work, pos, (P, C), single, True)
+    log_tmp, pos = work_block(work, pos, (P, C), single, True)
+    flat_scratch, pos = work_block(work, pos, (max(P, W) * C,), single, True)
+    od_sums, pos = work_block(work, pos, (3, W, C), single, True)  # route choice, per OD
+    path_lat, pos = work_block(work, pos, (P, C), single, True)
+    link_lat, pos = work_block(work, pos, (L, C), single, True)
+    legs, pos = work_block(work, pos, (4, Lg, C), single, False)  # node model, per leg
+    leg_send, leg_prio, leg_ratio, leg_acc = legs[0], legs[1], legs[2], legs[3]
+    link_sent, pos = work_block(work, pos, (L, C), single, False)
+    turn_send, pos = work_block(work, pos, (T, C), single, False)
+    n_turn, pos = work_block(work, pos, (max_t, C), single, True)
+    n_work, pos = work_block(work, pos, (2 * max_in + 3 * max_out + max_t + 2, C), single, False)
+    link_veh, pos = work_block(work, pos, (3, L, C), single, False)
+    dest_step, pos = work_block(work, pos, (2, R, C), single, False)
+    dest_sum, pos = work_block(work, pos, (2, R, C), single, False)
+    base, pos = work_block(work, pos, (W, C), single, False)
+    per_lane, pos = work_block(work, pos, (6, C), single, False)
+    sum_lane, pos = work_block(work, pos, (6, C), single, False)
+    scale_lane, pos = work_block(work, pos, (C,), single, False)
+    t_lane_f, pos = work_block(work, pos, (C,), single, False)
+    t_lane = t_lane_f.view(np.int64)
+    do_update, pos = work_block(work, pos, (C,), single, False)
+    row, pos = work_block(work, pos, (C,), single, False)
+    if single and pos != work.shape[0]:
+        raise ValueError("the workspace does not have layout.work_size(...) elements")
     inv_dt = 1.0 / dt
     # With one class absent the hot loops run over the other class only (c1); the absent
     # class's rows keep their loaded values (zero: checked by the caller).
@@ -194,10 +188,7 @@ def simulate_kernel(
     in_network, queued = per_lane[lay.M_NET], per_lane[lay.M_QUEUE]
     density_sum = per_lane[lay.M_DSUM]
     for b0 in range(0, B, C):
-        if max_lanes is None:
-            n = 1
-        else:
-            n = min(C, B - b0)
+        n = 1 if single else min(C, B - b0)
         # Unsigned batch offsets: numba then skips its negative-index wraparound, which
         # would otherwise keep these loops from vectorising.
         off = np.uint64(b0)
@@ -556,14 +547,9 @@ def simulate_kernel(
                         continue
                     route_update(lss[c], lsn[c], shs[c], shn[c], link_lat, path_link_start,
                                   path_links, mu[c] * update_every, od_path, path_od,
-                                  do_update, log_tmp, share, peak, total, log_total,
+                                  do_update, log_tmp, share, od_sums[0], od_sums[1], od_sums[2],
                                   flat_scratch, n)
             # Record the step.
-            for k in range(K):
-                for j in range(n):
-                    cell_o[lay.O_AV, k, j] = agg[0, k, j]
-                    cell_o[lay.O_HU, k, j] = agg[1, k, j]
-                    cell_o[lay.O_RHO, k, j] = (agg[0, k, j] + agg[1, k, j]) / cell_f[lay.C_LEN, k]
             rec = i if metrics.shape[0] > 1 else 0
             if rec == i or last_step:
                 store_lanes(per_lane, metrics[rec], off, n)
@@ -571,7 +557,13 @@ def simulate_kernel(
                 store_lanes(dest_step[1], dest_metrics[rec, 1], off, n)
                 store_lanes(hw, headway_applied[rec], off, n)
             rec = i if record_cells else 0
-            if record_cells or last_step:
+            if record_cells or last_step:  # the vehicles and densities only where stored
+                for k in range(K):
+                    for j in range(n):
+                        cell_o[lay.O_AV, k, j] = agg[0, k, j]
+                        cell_o[lay.O_HU, k, j] = agg[1, k, j]
+                        cell_o[lay.O_RHO, k, j] = ((agg[0, k, j] + agg[1, k, j])
+                                                   / cell_f[lay.C_LEN, k])
                 segment_sums_lanes(agg[0], link_cell, link_veh[lay.K_AV], n)
                 segment_sums_lanes(agg[1], link_cell, link_veh[lay.K_HU], n)
                 copy_lanes(stk, link_veh[lay.K_STUCK], n)
