@@ -27,8 +27,8 @@ _DERIVED_KEYS = ("observation_size",)
 SHARED_MIN_EPISODES = 4
 SHARED_N_STEPS = 32
 #: Shared policy default: the initial mean action, -1 = the minimum headway on every link
-#: (within 0.02% of the best-global and best-constant baselines on siouxfalls); PPO learns where
-#: to deviate from it. From the middle of the range (SB3's 0), the siouxfalls policy ended far
+#: (within 0.02% of the best-global baseline on siouxfalls, 2.4% above the best constant per
+#: link); PPO learns where to deviate from it. From the middle of the range (SB3's 0), the siouxfalls policy ended far
 #: from the minimum on the links where a longer headway costs most (docs/control.md,
 #: "Network-scale targets").
 SHARED_INITIAL_ACTION = -1.0
