@@ -358,6 +358,35 @@ def test_a_copied_returned_state_steps_from_its_own_values(braess_paper, duplica
     assert_state_equal(got, want)
 
 
+def test_one_state_results_do_not_depend_on_the_reused_workspace(braess_paper) -> None:
+    """At B = 1 the kernel cuts its work arrays from a workspace kept per Params and not cleared
+    between calls (its ``zero`` blocks included): every block must be written before it is
+    read. With the workspace poisoned (NaN, then huge numbers) before each call, a step chain
+    and a rollout with per-cell series give the same numbers bit for bit."""
+    p = make_params(braess_paper)
+    rng = np.random.default_rng(1)
+    net = p.network
+    hs = rng.uniform(net.link_av_headway_min_m, net.link_av_headway_max_m, (12, 5))
+
+    def run(poison: float | None) -> list[np.ndarray]:
+        got: list[np.ndarray] = []
+        s = initial_state(p, 1)
+        for h in hs:
+            if poison is not None:
+                dyn._kernel_constants(p).workspace.fill(poison)
+            s, out = step(s, h[None], p)
+            got += [np.array(out.ttt_veh_s), np.array(out.cell_outflow_vps), np.array(s.share)]
+        if poison is not None:
+            dyn._kernel_constants(p).workspace.fill(poison)
+        r = rollout(p, hs[0], record_cells=True)
+        return got + [np.array(r.ttt_veh_s), np.array(r.path_share), np.array(r.cell_latency_s)]
+
+    clean = run(None)
+    for poison in (np.nan, 1e300):
+        for a, b in zip(clean, run(poison), strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
 # ------------------------------------------------------------------------------ semantics
 
 
