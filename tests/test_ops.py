@@ -98,3 +98,40 @@ def test_segment_log_normalise_lanes(scale: float) -> None:
         # Shares of a segment sum to 1 (a one-path OD gets log share exactly 0).
         np.testing.assert_allclose(np.exp(out[a:b]).sum(axis=0), 1.0, rtol=1e-13)
     np.testing.assert_array_equal(out[0], 0.0)
+
+
+def test_segment_sums_store_equals_segment_sums_lanes_at_an_offset() -> None:
+    rng = np.random.default_rng(3)
+    src = rng.random((9, 6))
+    starts = np.array([0, 2, 3, 7, 9])
+    ref = np.empty((4, 6))
+    ops.segment_sums_lanes(src, starts, ref, 6)
+    dst = np.full((4, 20), -1.0)
+    ops.segment_sums_store(src, starts, dst, np.uint64(11), 5)
+    assert np.array_equal(dst[:, 11:16], ref[:, :5])  # the same additions, bit for bit
+    assert (dst[:, :11] == -1.0).all() and (dst[:, 16:] == -1.0).all()
+
+
+@njit
+def _sum_of_unowned_views(a):
+    b = ops.unowned(a)
+    total = 0.0
+    for r in range(b.shape[0]):
+        row = b[r]  # a view of an array without an owner: not reference counted
+        row[0] += 1.0
+        total += row.sum()
+    return total
+
+
+def test_unowned_is_the_same_memory_and_leaves_the_owner_alone() -> None:
+    import sys
+
+    a = np.arange(12.0).reshape(3, 4)
+    before = sys.getrefcount(a)
+    total = _sum_of_unowned_views(a)
+    assert total == 66.0 + 3.0
+    assert np.array_equal(a[:, 0], [1.0, 5.0, 9.0])  # written through the unowned views
+    assert sys.getrefcount(a) == before  # no reference taken or dropped
+    for _ in range(1000):  # and none leaked or freed twice over many calls
+        _sum_of_unowned_views(a)
+    assert sys.getrefcount(a) == before and a[0, 0] == 1001.0

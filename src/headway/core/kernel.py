@@ -55,7 +55,9 @@ from headway.core.ops import (
     maximum,
     minimum,
     segment_sums_lanes,
+    segment_sums_store,
     store_lanes,
+    unowned,
 )
 from headway.core.route_choice import path_latency, route_update, route_weights, same_classes
 from headway.core.step_parts import demand_into_queues, stuck_time, unpack_constants, work_block
@@ -94,6 +96,16 @@ def simulate_kernel(
     shares that each step's demand used.
     """
     single = len(lanes_tag) == 1
+    # The arguments outlive the call: without their owners, the views made of them below and in
+    # the inlined functions are not reference counted (ops.unowned).
+    x, q, ls, sh, stuck = unowned(x), unowned(q), unowned(ls), unowned(sh), unowned(stuck)
+    tstep, dscale, headway = unowned(tstep), unowned(dscale), unowned(headway)
+    fpar, ipar, demand, work = unowned(fpar), unowned(ipar), unowned(demand), unowned(work)
+    x_new, q_new, ls_new, sh_new = unowned(x_new), unowned(q_new), unowned(ls_new), unowned(sh_new)
+    stuck_new, totals, dest_totals = unowned(stuck_new), unowned(totals), unowned(dest_totals)
+    metrics, dest_metrics = unowned(metrics), unowned(dest_metrics)
+    headway_applied, cell_out = unowned(headway_applied), unowned(cell_out)
+    link_out, path_lat_out, ls_trace = unowned(link_out), unowned(path_lat_out), unowned(ls_trace)
     (dt, mu, od_f, cell_f, link_f, K, L, W, R, max_in, max_out, max_t, is_ctm, horizon,
      update_every, has_class, same_weights, fl, of) = unpack_constants(fpar, ipar)
     cell_link = index_array(fl, of, lay.I_CELL_LINK)
@@ -134,12 +146,16 @@ def simulate_kernel(
     N = node_leg.shape[0] - 1
     Lg = L + n_olegs
     C = 1 if single else max(min(B, max_lanes), 1)
+    # Some loops run over every lane of a block, also those beyond a partial last block's n:
+    # there they must read finite numbers, so those work arrays start at zero; in full blocks
+    # every lane is written before it is read (and tested so at B = 1, where nothing is zeroed).
+    partial = B % C != 0
     pos = 0
     hw, pos = work_block(work, pos, (L, C), single, False)
     # agg: vehicles per cell and class at the start of the step; link_sent: vehicles each link
     # sends in the step [veh].
     agg, pos = work_block(work, pos, (2, K, C), single, False)
-    cell_o, pos = work_block(work, pos, (6, K, C), single, True)
+    cell_o, pos = work_block(work, pos, (6, K, C), single, partial)
     send, pos = work_block(work, pos, (K, C), single, False)
     receive, pos = work_block(work, pos, (K, C), single, False)
     inv_veh, pos = work_block(work, pos, (K, C), single, False)
@@ -147,26 +163,25 @@ def simulate_kernel(
     xs, pos = work_block(work, pos, (2, M, C), single, False)
     xn, pos = work_block(work, pos, (2, M, C), single, False)
     qb, pos = work_block(work, pos, (2, E, C), single, False)  # origin queues, in place
-    lss, pos = work_block(work, pos, (2, P, C), single, True)
-    lsn, pos = work_block(work, pos, (2, P, C), single, True)
-    shs, pos = work_block(work, pos, (2, P, C), single, True)
-    shn, pos = work_block(work, pos, (2, P, C), single, True)
+    lss, pos = work_block(work, pos, (2, P, C), single, partial)
+    lsn, pos = work_block(work, pos, (2, P, C), single, partial)
+    shs, pos = work_block(work, pos, (2, P, C), single, partial)
+    shn, pos = work_block(work, pos, (2, P, C), single, partial)
     stk, pos = work_block(work, pos, (L, C), single, False)
-    split, pos = work_block(work, pos, (2, TE, C), single, True)
-    eshare, pos = work_block(work, pos, (2, E, C), single, True)
-    share, pos = work_block(work, pos, (P, C), single, True)
-    log_tmp, pos = work_block(work, pos, (P, C), single, True)
-    flat_scratch, pos = work_block(work, pos, (max(P, W) * C,), single, True)
-    od_sums, pos = work_block(work, pos, (3, W, C), single, True)  # route choice, per OD
-    path_lat, pos = work_block(work, pos, (P, C), single, True)
-    link_lat, pos = work_block(work, pos, (L, C), single, True)
+    split, pos = work_block(work, pos, (2, TE, C), single, partial)
+    eshare, pos = work_block(work, pos, (2, E, C), single, partial)
+    share, pos = work_block(work, pos, (P, C), single, partial)
+    log_tmp, pos = work_block(work, pos, (P, C), single, partial)
+    flat_scratch, pos = work_block(work, pos, (max(P, W) * C,), single, partial)
+    od_sums, pos = work_block(work, pos, (3, W, C), single, partial)  # route choice, per OD
+    path_lat, pos = work_block(work, pos, (P, C), single, partial)
+    link_lat, pos = work_block(work, pos, (L, C), single, partial)
     legs, pos = work_block(work, pos, (4, Lg, C), single, False)  # node model, per leg
     leg_send, leg_prio, leg_ratio, leg_acc = legs[0], legs[1], legs[2], legs[3]
     link_sent, pos = work_block(work, pos, (L, C), single, False)
     turn_send, pos = work_block(work, pos, (T, C), single, False)
-    n_turn, pos = work_block(work, pos, (max_t, C), single, True)
+    n_turn, pos = work_block(work, pos, (max_t, C), single, partial)
     n_work, pos = work_block(work, pos, (2 * max_in + 3 * max_out + max_t + 2, C), single, False)
-    link_veh, pos = work_block(work, pos, (3, L, C), single, False)
     dest_step, pos = work_block(work, pos, (2, R, C), single, False)
     dest_sum, pos = work_block(work, pos, (2, R, C), single, False)
     base, pos = work_block(work, pos, (W, C), single, False)
@@ -557,20 +572,23 @@ def simulate_kernel(
                 store_lanes(dest_step[1], dest_metrics[rec, 1], off, n)
                 store_lanes(hw, headway_applied[rec], off, n)
             rec = i if record_cells else 0
-            if record_cells or last_step:  # the vehicles and densities only where stored
+            if record_cells or last_step:
+                # The vehicles and densities only where stored, written straight into the
+                # outputs (at B = 1024 the stores of a step's outputs cost about a third of a
+                # step: no copy through a work array).
+                cells_rec, links_rec = cell_out[rec], link_out[rec]
                 for k in range(K):
+                    length = cell_f[lay.C_LEN, k]
                     for j in range(n):
-                        cell_o[lay.O_AV, k, j] = agg[0, k, j]
-                        cell_o[lay.O_HU, k, j] = agg[1, k, j]
-                        cell_o[lay.O_RHO, k, j] = ((agg[0, k, j] + agg[1, k, j])
-                                                   / cell_f[lay.C_LEN, k])
-                segment_sums_lanes(agg[0], link_cell, link_veh[lay.K_AV], n)
-                segment_sums_lanes(agg[1], link_cell, link_veh[lay.K_HU], n)
-                copy_lanes(stk, link_veh[lay.K_STUCK], n)
-                for r in range(6):
-                    store_lanes(cell_o[r], cell_out[rec, r], off, n)
-                for r in range(3):
-                    store_lanes(link_veh[r], link_out[rec, r], off, n)
+                        bj = off + np.uint64(j)
+                        cells_rec[lay.O_AV, k, bj] = agg[0, k, j]
+                        cells_rec[lay.O_HU, k, bj] = agg[1, k, j]
+                        cells_rec[lay.O_RHO, k, bj] = (agg[0, k, j] + agg[1, k, j]) / length
+                for r in (lay.O_NC, lay.O_FLOW, lay.O_LAT):
+                    store_lanes(cell_o[r], cells_rec[r], off, n)
+                segment_sums_store(agg[0], link_cell, links_rec[lay.K_AV], off, n)
+                segment_sums_store(agg[1], link_cell, links_rec[lay.K_HU], off, n)
+                store_lanes(stk, links_rec[lay.K_STUCK], off, n)
                 store_lanes(path_lat, path_lat_out[rec], off, n)
             if record_cells:
                 store_lanes(lss[0], ls_trace[i, 0], off, n)

@@ -73,7 +73,7 @@ def block_lanes(M: int, E: int, P: int, TE: int, K: int, L: int, n_olegs: int, T
 #: (one cache line): blocks whose sizes are multiples of a large power of two would otherwise all
 #: start at the same offset modulo the page size, and their rows, read and written together,
 #: would compete for the same cache sets.
-WORK_BLOCKS = 38
+WORK_BLOCKS = 37
 CARVE_PAD = 8
 
 
@@ -83,6 +83,6 @@ def work_size(lanes: int, M: int, E: int, P: int, TE: int, K: int, L: int, n_ole
     the work arrays it cuts from it (in :func:`headway.core.kernel.simulate_kernel`), times
     ``lanes``."""
     Lg = L + n_olegs
-    rows = (4 * M + 4 * E + 11 * P + max(P, W) + 2 * TE + 12 * K + 4 * Lg + 7 * L + T + 4 * W
+    rows = (4 * M + 4 * E + 11 * P + max(P, W) + 2 * TE + 12 * K + 4 * Lg + 4 * L + T + 4 * W
             + 4 * R + max_t + (2 * max_in + 3 * max_out + max_t + 2) + 16)
     return rows * lanes + WORK_BLOCKS * CARVE_PAD

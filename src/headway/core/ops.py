@@ -14,7 +14,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 _LOG2E = 1.4426950408889634
 # ln 2 split in a high part with trailing zero bits (exact products with small integers) and
@@ -34,6 +36,35 @@ _TWO52_BITS = 0x4330000000000000  # 2**52: OR-ing a small integer in gives 2**52
 _TWO52_PLUS_BIAS = 4503599627370496.0 + 1023.0
 _SQRT2 = 1.4142135623730951
 (_A1, _A2, _A3, _A4, _A5, _A6, _A7, _A8, _A9, _A10) = tuple(1.0 / (2 * i + 1) for i in range(1, 11))
+
+
+@intrinsic
+def _without_owner(typingctx, array):  # type: ignore[no-untyped-def]  # numba's protocol
+    """``array`` with its meminfo and parent set to null (see :func:`unowned`)."""
+    if not isinstance(array, types.Array):
+        return None
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        out = context.make_array(array)(context, builder, value=args[0])
+        out.meminfo = cgutils.get_null_value(out.meminfo.type)  # type: ignore[no-untyped-call]
+        out.parent = cgutils.get_null_value(out.parent.type)  # type: ignore[no-untyped-call]
+        return out._getvalue()
+
+    return array(array), codegen
+
+
+@njit(cache=True, inline="always")
+def unowned(array: np.ndarray) -> np.ndarray:
+    """The same array without its owner, for use inside one compiled call while the original
+    stays alive.
+
+    Every view, slice and array argument of an inlined function is otherwise reference
+    counted: an atomic increment and decrement, through a call, on each. In the one-state
+    kernel those were about half of a step's time (docs/benchmarks.md); on an array without
+    an owner they stop at a null check. Only for arrays that outlive the call (arguments, and
+    views of them): an unowned array must not be returned or stored beyond it, and this is
+    for compiled code only (returned to Python, nothing would keep its memory alive)."""
+    return _without_owner(array)  # type: ignore[call-arg]  # typingctx is numba's
 
 
 @njit(cache=True, inline="always")
@@ -213,6 +244,22 @@ def segment_sums_lanes(
         for k in range(a + 1, b):
             for j in range(n):
                 out[r, j] += src[k, j]
+
+
+@njit(cache=True, inline="always")
+def segment_sums_store(
+    src: np.ndarray, starts: np.ndarray, dst: np.ndarray, off: np.uint64, n: int
+) -> None:
+    """``dst[r, off:off + n] = Σ src[starts[r]:starts[r + 1], :n]`` for non-empty segments:
+    :func:`segment_sums_lanes` (the same order of additions) into batch-last arrays (see
+    :func:`load_lanes`)."""
+    for r in range(starts.shape[0] - 1):
+        a, b = starts[r], starts[r + 1]
+        for j in range(n):
+            dst[r, off + np.uint64(j)] = src[a, j]
+        for k in range(a + 1, b):
+            for j in range(n):
+                dst[r, off + np.uint64(j)] += src[k, j]
 
 
 @njit(cache=True, inline="always")
