@@ -30,6 +30,11 @@ per-window ratios). Only the public API is used (``headway.load_scenario``, ``ma
 simulation time, and the peak resident memory. Chicago-Sketch runs at B = 1 with route choice
 every 12 steps and every step; Sioux Falls at B = 64 as converted (every step). The targets
 are those of issue 9.
+
+``--per-call`` splits the cost of a call into a part per step and a part per call: it times
+``advance`` with 1, 10 and 100 steps per call (best of 9 repeats; one revision after the
+other), so that per step = (t_100 - t_10) / 90 and per call = t_10 - 10 x per step; and one
+``step`` call.
 """
 
 from __future__ import annotations
@@ -91,6 +96,33 @@ def _episode_runner(params: Any, api: str, batch: int) -> Callable[[], None]:
     }[api]
 
 
+def _per_call(params: Any, batch: int) -> dict[str, float]:
+    """Seconds per ``advance`` call of 1, 10 and 100 steps and per ``step`` call (best of 9)."""
+    import numpy as np
+
+    import headway
+
+    net = params.network
+    headway_m = np.broadcast_to(net.link_human_headway_m, (batch, net.num_links)).copy()
+    state = headway.initial_state(params, batch)
+    for _ in range(20):  # compile / warm up, and a state with vehicles on the links
+        state, _ = headway.step(state, headway_m, params)
+    out: dict[str, float] = {}
+    for name, n in (("advance_1", 1), ("advance_10", 10), ("advance_100", 100), ("step", 0)):
+        calls = max(5, int((4000 if batch == 1 else 40) / max(n, 1)))
+        best = float("inf")
+        for _ in range(9):
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                if n:
+                    headway.advance(state, headway_m, params, n)
+                else:
+                    headway.step(state, headway_m, params)
+            best = min(best, (time.perf_counter() - t0) / calls)
+        out[name] = best
+    return out
+
+
 def _worker() -> None:
     """Serve measurement requests, one JSON object per line on stdin and stdout."""
     import headway
@@ -107,6 +139,8 @@ def _worker() -> None:
                 "horizon_steps": params.horizon_steps,
                 "control_interval_steps": params.control_interval_steps,
             }
+        elif req["op"] == "per_call":
+            reply = _per_call(params, int(req["batch"]))
         elif req["op"] == "window":
             key = (req["api"], int(req["batch"]))
             if key not in runners:
@@ -258,6 +292,16 @@ def bench_throughput(args: argparse.Namespace) -> None:
             target = TARGETS.get(batch)
             line += f" {med[0] / target:12.2f}" if target else f" {'':12s}"
             print(line, flush=True)
+    if args.per_call:
+        print(f"\n{'revision':>20} {'B':>5} {'per step us':>12} {'per call us':>12} "
+              f"{'advance(10) us':>15} {'step() us':>10}")
+        for batch in args.batches:
+            for w in workers:
+                t = w.ask({"op": "per_call", "batch": batch})
+                per_step = (t["advance_100"] - t["advance_10"]) / 90
+                fixed = t["advance_10"] - 10 * per_step
+                print(f"{w.label:>20} {batch:5d} {per_step * 1e6:12.3f} {fixed * 1e6:12.2f} "
+                      f"{t['advance_10'] * 1e6:15.2f} {t['step'] * 1e6:10.2f}", flush=True)
     for w in workers:
         w.close()
 
@@ -328,6 +372,8 @@ def main() -> None:
     ap.add_argument("--network-against", metavar="REV",
                     help="also time the networks on this revision (one that can load them)")
     ap.add_argument("--repeats", type=int, default=3, help="episodes per network configuration")
+    ap.add_argument("--per-call", action="store_true",
+                    help="also split a call's cost into per step and per call (see above)")
     args = ap.parse_args()
     if args.worker:
         _worker()

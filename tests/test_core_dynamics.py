@@ -538,3 +538,24 @@ def test_a_schedule_constant_in_time_equals_the_same_headways_per_step(braess_pa
     assert _rollout_bits(p, h) == _rollout_bits(p, per_step)
     batch = np.repeat(per_step[:, None, :], 3, axis=1)
     assert _rollout_bits(p, h, state=initial_state(p, 3)) == _rollout_bits(p, batch)
+
+
+def test_a_changed_inlined_module_drops_the_kernels_cached_code(tmp_path, monkeypatch) -> None:
+    """numba keys the kernel's cache on core/kernel.py alone; kernel_cache deletes the cached
+    machine code when a module the kernel inlines changed, and only then."""
+    from headway.core import kernel_cache
+
+    cached = [tmp_path / "kernel.simulate_kernel-73.py311.nbi",
+              tmp_path / "kernel.simulate_kernel-73.py311.1.nbc"]
+    other = tmp_path / "kernel.node_model-259.py311.nbi"
+    for path in (*cached, other):
+        path.write_bytes(b"machine code")
+    assert kernel_cache.drop_stale_kernel_cache(tmp_path) == 2  # no stamp yet: stale
+    assert not any(p.exists() for p in cached) and other.exists()
+    for path in cached:
+        path.write_bytes(b"machine code")
+    assert kernel_cache.drop_stale_kernel_cache(tmp_path) == 0  # the same sources: kept
+    assert all(p.exists() for p in cached)
+    monkeypatch.setattr(kernel_cache, "_sources_digest", lambda: "an edited ops.py")
+    assert kernel_cache.drop_stale_kernel_cache(tmp_path) == 2
+    assert not any(p.exists() for p in cached)

@@ -16,12 +16,15 @@ import numpy as np
 
 from headway.core import kernel as kn
 from headway.core import layout as lay
+from headway.core.kernel_cache import drop_stale_kernel_cache
 from headway.core.params import Params, as_params
 from headway.core.scenario import Scenario
 from headway.core.state import FloatRecord, IntervalTotals, Outputs, State, StepOutput
 
 __all__ = ["HeadwayPolicy", "ProgressCallback", "Rollout", "Summary", "advance", "initial_state",
            "rollout", "step"]
+
+drop_stale_kernel_cache()  # before the kernel's first call loads its cache
 
 # The kernel works on batch-last arrays (states on the last, contiguous axis); State and
 # StepOutput show them batch-first, as views, so that no copy is made between steps.

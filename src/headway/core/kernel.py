@@ -60,7 +60,13 @@ from headway.core.ops import (
     unowned,
 )
 from headway.core.route_choice import path_latency, route_update, route_weights, same_classes
-from headway.core.step_parts import demand_into_queues, stuck_time, unpack_constants, work_block
+from headway.core.step_parts import (
+    demand_into_queues,
+    index_arrays,
+    stuck_time,
+    unpack_constants,
+    work_block,
+)
 
 __all__ = ["simulate_kernel"]
 
@@ -108,34 +114,10 @@ def simulate_kernel(
     link_out, path_lat_out, ls_trace = unowned(link_out), unowned(path_lat_out), unowned(ls_trace)
     (dt, mu, od_f, cell_f, link_f, K, L, W, R, max_in, max_out, max_t, is_ctm, horizon,
      update_every, has_class, same_weights, fl, of) = unpack_constants(fpar, ipar)
-    cell_link = index_array(fl, of, lay.I_CELL_LINK)
-    cell_slot = index_array(fl, of, lay.I_CELL_SLOT)
-    link_cell = index_array(fl, of, lay.I_LINK_CELL)
-    link_ld = index_array(fl, of, lay.I_LINK_LD)
-    link_ctrl = index_array(fl, of, lay.I_LINK_CTRL)
-    ld_dest = index_array(fl, of, lay.I_LD_DEST)
-    ld_exits = index_array(fl, of, lay.I_LD_EXITS)
-    ld_te = index_array(fl, of, lay.I_LD_TE)
-    te_turn = index_array(fl, of, lay.I_TE_TURN)
-    te_src = index_array(fl, of, lay.I_TE_SRC)
-    te_dst = index_array(fl, of, lay.I_TE_DST)
-    entry_od = index_array(fl, of, lay.I_ENTRY_OD)
-    entry_slot = index_array(fl, of, lay.I_ENTRY_SLOT)
-    entry_dest = index_array(fl, of, lay.I_ENTRY_DEST)
-    oleg_link = index_array(fl, of, lay.I_OLEG_LINK)
-    oleg_entry = index_array(fl, of, lay.I_OLEG_ENTRY)
-    node_leg = index_array(fl, of, lay.I_NODE_LEG)
-    node_legs = index_array(fl, of, lay.I_NODE_LEGS)
-    node_out = index_array(fl, of, lay.I_NODE_OUT)
-    node_out_cell = index_array(fl, of, lay.I_NODE_OUT_CELL)
-    node_turn = index_array(fl, of, lay.I_NODE_TURN)
-    node_merges = index_array(fl, of, lay.I_NODE_MERGES)
-    turn_in = index_array(fl, of, lay.I_TURN_IN)
-    turn_out = index_array(fl, of, lay.I_TURN_OUT)
-    od_path = index_array(fl, of, lay.I_OD_PATH)
-    path_od = index_array(fl, of, lay.I_PATH_OD)
-    path_link_start = index_array(fl, of, lay.I_PATH_LINK)
-    path_links = index_array(fl, of, lay.I_PATH_LINKS)
+    (cell_link, cell_slot, link_cell, link_ld, link_ctrl, ld_dest, ld_exits, ld_te, te_turn,
+     te_src, te_dst, entry_od, entry_slot, entry_dest, oleg_link, oleg_entry, node_leg, node_legs,
+     node_out, node_out_cell, node_turn, node_merges, turn_in, turn_out, od_path, path_od,
+     path_link_start, path_links) = index_arrays(fl, of)
     B = x.shape[2]
     M = x.shape[1]
     E = q.shape[1]

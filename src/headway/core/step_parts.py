@@ -8,9 +8,9 @@ import numpy as np
 from numba import njit
 
 from headway.core import layout as lay
-from headway.core.ops import fill_lanes, minimum
+from headway.core.ops import fill_lanes, index_array, minimum
 
-__all__ = ["demand_into_queues", "stuck_time", "unpack_constants", "work_block"]
+__all__ = ["demand_into_queues", "index_arrays", "stuck_time", "unpack_constants", "work_block"]
 
 # A link holding more than _STUCK_MIN_VEH [veh] at the start of a step that sends fewer than
 # _STUCK_MAX_SENT_VEH [veh] during it is stuck for that step (``stuck_s`` grows by dt).
@@ -98,6 +98,43 @@ def unpack_constants(fpar, ipar):
         ipar[lay.P_CTM] != 0, ipar[lay.P_HORIZON], ipar[lay.P_UPDATE],
         ipar[lay.P_HAS_CLASS:lay.P_HAS_CLASS + 2] != 0, ipar[lay.P_SAME_WEIGHTS] != 0,
         ipar[head + lay.N_INDEX + 1:], ipar[head:head + lay.N_INDEX + 1],
+    )
+
+
+@njit(cache=True, inline="always")
+def index_arrays(fl, of):
+    """The kernel's index arrays, views of the packed integers (see :func:`unpack_constants`),
+    in the order that :func:`headway.core.kernel.simulate_kernel` unpacks them: cell_link, cell_slot, link_cell, ...
+    (``layout.I_*``; the names there)."""
+    return (
+        index_array(fl, of, lay.I_CELL_LINK),
+        index_array(fl, of, lay.I_CELL_SLOT),
+        index_array(fl, of, lay.I_LINK_CELL),
+        index_array(fl, of, lay.I_LINK_LD),
+        index_array(fl, of, lay.I_LINK_CTRL),
+        index_array(fl, of, lay.I_LD_DEST),
+        index_array(fl, of, lay.I_LD_EXITS),
+        index_array(fl, of, lay.I_LD_TE),
+        index_array(fl, of, lay.I_TE_TURN),
+        index_array(fl, of, lay.I_TE_SRC),
+        index_array(fl, of, lay.I_TE_DST),
+        index_array(fl, of, lay.I_ENTRY_OD),
+        index_array(fl, of, lay.I_ENTRY_SLOT),
+        index_array(fl, of, lay.I_ENTRY_DEST),
+        index_array(fl, of, lay.I_OLEG_LINK),
+        index_array(fl, of, lay.I_OLEG_ENTRY),
+        index_array(fl, of, lay.I_NODE_LEG),
+        index_array(fl, of, lay.I_NODE_LEGS),
+        index_array(fl, of, lay.I_NODE_OUT),
+        index_array(fl, of, lay.I_NODE_OUT_CELL),
+        index_array(fl, of, lay.I_NODE_TURN),
+        index_array(fl, of, lay.I_NODE_MERGES),
+        index_array(fl, of, lay.I_TURN_IN),
+        index_array(fl, of, lay.I_TURN_OUT),
+        index_array(fl, of, lay.I_OD_PATH),
+        index_array(fl, of, lay.I_PATH_OD),
+        index_array(fl, of, lay.I_PATH_LINK),
+        index_array(fl, of, lay.I_PATH_LINKS),
     )
 
 
