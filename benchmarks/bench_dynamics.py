@@ -43,6 +43,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import shutil
 import statistics
 import subprocess
@@ -311,7 +312,12 @@ def _with_update_interval(toml: Path, k: int, tmp: Path) -> Path:
     dest = tmp / f"{toml.parent.name}-k{k}"
     shutil.copytree(toml.parent, dest)
     text = (dest / toml.name).read_text()
-    text = text.replace("[route_choice]\n", f"[route_choice]\nupdate_interval_steps = {k}\n", 1)
+    # Replace the interval the converted scenario sets, or add it to its [route_choice] table.
+    text, found = re.subn(r"(?m)^update_interval_steps\s*=.*$", f"update_interval_steps = {k}",
+                          text)
+    if not found:
+        text = text.replace("[route_choice]\n", f"[route_choice]\nupdate_interval_steps = {k}\n",
+                            1)
     (dest / toml.name).write_text(text)
     return dest / toml.name
 
