@@ -100,14 +100,14 @@ def test_segment_log_normalise_lanes(scale: float) -> None:
     np.testing.assert_array_equal(out[0], 0.0)
 
 
-def test_segment_sums_store_equals_segment_sums_lanes_at_an_offset() -> None:
+def test_segment_sums_lanes_at_an_offset_are_the_same_sums() -> None:
     rng = np.random.default_rng(3)
     src = rng.random((9, 6))
     starts = np.array([0, 2, 3, 7, 9])
     ref = np.empty((4, 6))
     ops.segment_sums_lanes(src, starts, ref, 6)
     dst = np.full((4, 20), -1.0)
-    ops.segment_sums_store(src, starts, dst, np.uint64(11), 5)
+    ops.segment_sums_lanes(src, starts, dst, 5, np.uint64(11))
     assert np.array_equal(dst[:, 11:16], ref[:, :5])  # the same additions, bit for bit
     assert (dst[:, :11] == -1.0).all() and (dst[:, 16:] == -1.0).all()
 

@@ -55,7 +55,6 @@ from headway.core.ops import (
     maximum,
     minimum,
     segment_sums_lanes,
-    segment_sums_store,
     store_lanes,
     unowned,
 )
@@ -568,8 +567,8 @@ def simulate_kernel(
                         cells_rec[lay.O_RHO, k, bj] = (agg[0, k, j] + agg[1, k, j]) / length
                 for r in (lay.O_NC, lay.O_FLOW, lay.O_LAT):
                     store_lanes(cell_o[r], cells_rec[r], off, n)
-                segment_sums_store(agg[0], link_cell, links_rec[lay.K_AV], off, n)
-                segment_sums_store(agg[1], link_cell, links_rec[lay.K_HU], off, n)
+                segment_sums_lanes(agg[0], link_cell, links_rec[lay.K_AV], n, off)
+                segment_sums_lanes(agg[1], link_cell, links_rec[lay.K_HU], n, off)
                 store_lanes(stk, links_rec[lay.K_STUCK], off, n)
                 store_lanes(path_lat, path_lat_out[rec], off, n)
             if record_cells:

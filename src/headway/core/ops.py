@@ -26,6 +26,7 @@ _LN2_LO = 1.9082149292705877e-10
 # 1.5 * 2**52: adding it rounds a double to an integer held in the low mantissa bits.
 _ROUND_SHIFT = 6755399441055744.0
 _ROUND_SHIFT_BITS = 0x4338000000000000
+_NO_OFFSET = np.uint64(0)
 _EXP_MIN_ARG = -708.0  # exp below this is under 1e-307: returned as exp(-708) (see exp_lanes)
 _INV_FACTORIAL = tuple(1.0 / math.factorial(i) for i in range(14))
 (_F2, _F3, _F4, _F5, _F6, _F7, _F8, _F9, _F10, _F11, _F12, _F13) = _INV_FACTORIAL[2:]
@@ -234,32 +235,17 @@ def copy_lanes(src: np.ndarray, dst: np.ndarray, n: int) -> None:
 
 @njit(cache=True, inline="always")
 def segment_sums_lanes(
-    src: np.ndarray, starts: np.ndarray, out: np.ndarray, n: int
+    src: np.ndarray, starts: np.ndarray, out: np.ndarray, n: int, off: np.uint64 = _NO_OFFSET
 ) -> None:
-    """``out[r] = Σ src[starts[r]:starts[r + 1]]`` per lane, for non-empty segments."""
+    """``out[r, off:off + n] = Σ src[starts[r]:starts[r + 1], :n]`` per lane, for non-empty
+    segments; ``off`` (unsigned, see :func:`load_lanes`) places the sums in a batch-last array."""
     for r in range(starts.shape[0] - 1):
         a, b = starts[r], starts[r + 1]
         for j in range(n):
-            out[r, j] = src[a, j]
+            out[r, off + np.uint64(j)] = src[a, j]
         for k in range(a + 1, b):
             for j in range(n):
-                out[r, j] += src[k, j]
-
-
-@njit(cache=True, inline="always")
-def segment_sums_store(
-    src: np.ndarray, starts: np.ndarray, dst: np.ndarray, off: np.uint64, n: int
-) -> None:
-    """``dst[r, off:off + n] = Σ src[starts[r]:starts[r + 1], :n]`` for non-empty segments:
-    :func:`segment_sums_lanes` (the same order of additions) into batch-last arrays (see
-    :func:`load_lanes`)."""
-    for r in range(starts.shape[0] - 1):
-        a, b = starts[r], starts[r + 1]
-        for j in range(n):
-            dst[r, off + np.uint64(j)] = src[a, j]
-        for k in range(a + 1, b):
-            for j in range(n):
-                dst[r, off + np.uint64(j)] += src[k, j]
+                out[r, off + np.uint64(j)] += src[k, j]
 
 
 @njit(cache=True, inline="always")
