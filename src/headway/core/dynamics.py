@@ -147,7 +147,8 @@ def _kernel_constants(p: Params) -> _KernelConstants:
             ipar=np.concatenate([header, p.index_offsets, p.index_flat]).astype(np.int64),
             demand=np.ascontiguousarray(p.demand_vps, dtype=float),
             lanes=lay.block_lanes(*sizes), sizes=sizes,
-            dims=(sizes[0], sizes[1], sizes[2], sizes[4], sizes[5], sizes[9]), all_classes=bool(p.has_class.all()),
+            dims=(sizes[0], sizes[1], sizes[2], sizes[4], sizes[5], sizes[9]),
+            all_classes=bool(p.has_class.all()),
             workspace=np.zeros(lay.work_size(1, *sizes)), sinks={},
         )
         p.__dict__["_kernel_constants"] = cached  # a cache, not state: Params stays frozen

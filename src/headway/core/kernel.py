@@ -555,8 +555,7 @@ def simulate_kernel(
             rec = i if record_cells else 0
             if record_cells or last_step:
                 # The vehicles and densities only where stored, written straight into the
-                # outputs (at B = 1024 the stores of a step's outputs cost about a third of a
-                # step: no copy through a work array).
+                # outputs: no copy through a work array (docs/benchmarks.md).
                 cells_rec, links_rec = cell_out[rec], link_out[rec]
                 for k in range(K):
                     length = cell_f[lay.C_LEN, k]
