@@ -18,8 +18,8 @@ Sections:
   run; its ``best_model.zip``, the best of the run's evaluations, with the last ``model.zip``
   shown beside it) against uniform, minimum, best-global, best-constant and feedback on
   siouxfalls, the share of best-constant's improvement over uniform it reaches, its training
-  wall time and agent-decisions/s inside ``learn``; then the same model file, unchanged, on Anaheim imported
-  with ``headway import tntp``'s default conversion (``--anaheim DIR`` of the TNTP files,
+  wall time and agent-decisions/s inside ``learn``; then the same model file, unchanged, on
+  Anaheim imported with ``headway import tntp``'s default conversion (``--anaheim DIR`` of the TNTP files,
   default ``../shared/data/tntp/Anaheim``) against uniform and minimum.
 
     python benchmarks/bench_control.py [--timesteps 60000] [--scenarios braess-paper,braess8-paper]

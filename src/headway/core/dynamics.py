@@ -107,9 +107,6 @@ class _KernelConstants:
     """The widest lane block (:func:`headway.core.layout.block_lanes`)."""
     sizes: tuple[int, ...]
     """(M, E, P, TE, K, L, olegs, T, W, R, max_in, max_out, max_t) for layout.work_size."""
-    dims: tuple[int, int, int, int, int, int]
-    """(M, E, P, K, L, R): the sizes of the kernel's arrays (read once: the Network's sizes
-    are properties)."""
     all_classes: bool
     workspace: np.ndarray
     """The kernel's flat workspace for one state (B = 1), reused between calls: the kernel
@@ -146,9 +143,7 @@ def _kernel_constants(p: Params) -> _KernelConstants:
                                  p.cell_table.ravel(), p.link_table.ravel()]).astype(float),
             ipar=np.concatenate([header, p.index_offsets, p.index_flat]).astype(np.int64),
             demand=np.ascontiguousarray(p.demand_vps, dtype=float),
-            lanes=lay.block_lanes(*sizes), sizes=sizes,
-            dims=(sizes[0], sizes[1], sizes[2], sizes[4], sizes[5], sizes[9]),
-            all_classes=bool(p.has_class.all()),
+            lanes=lay.block_lanes(*sizes), sizes=sizes, all_classes=bool(p.has_class.all()),
             workspace=np.zeros(lay.work_size(1, *sizes)), sinks={},
         )
         p.__dict__["_kernel_constants"] = cached  # a cache, not state: Params stays frozen
@@ -236,7 +231,8 @@ def _run_kernel(
         if state.vehicles[:, absent].any() or state.queue[:, absent].any():
             raise ValueError("the state holds vehicles of a class that the scenario does not "
                              "have (no demand and no initial vehicles of it)")
-    M, E, P, K, L, R = k.dims
+    # From the sizes read once per Params (the Network's sizes are properties).
+    M, E, P, _, K, L, _, _, _, R = k.sizes[:10]
     Rm = n_steps if record_steps else 1
     Rc = n_steps if record_cells else 1
     x_new, q_new, ls_new = np.empty((2, M, B)), np.empty((2, E, B)), np.empty((2, P, B))

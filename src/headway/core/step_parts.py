@@ -104,8 +104,8 @@ def unpack_constants(fpar, ipar):
 @njit(cache=True, inline="always")
 def index_arrays(fl, of):
     """The kernel's index arrays, views of the packed integers (see :func:`unpack_constants`),
-    in the order that :func:`headway.core.kernel.simulate_kernel` unpacks them: cell_link, cell_slot, link_cell, ...
-    (``layout.I_*``; the names there)."""
+    in the order that :func:`headway.core.kernel.simulate_kernel` unpacks them: cell_link,
+    cell_slot, link_cell, ... (``layout.I_*``; the names there)."""
     return (
         index_array(fl, of, lay.I_CELL_LINK),
         index_array(fl, of, lay.I_CELL_SLOT),
