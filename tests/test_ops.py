@@ -135,3 +135,30 @@ def test_unowned_is_the_same_memory_and_leaves_the_owner_alone() -> None:
     for _ in range(1000):  # and none leaked or freed twice over many calls
         _sum_of_unowned_views(a)
     assert sys.getrefcount(a) == before and a[0, 0] == 1001.0
+
+
+@njit
+def _carved_blocks(flat, start):
+    a = ops.carve(flat, start, (2, 3))  # elements start .. start + 5, C order
+    b = ops.carve(flat, start + 6, (4,))
+    c = ops.carve(a, 3, (3,))  # from a C-ordered 2-D array: its second row
+    a[1, 2] = -1.0  # written through to flat
+    return a.sum(), b.sum(), c.sum(), a.strides[0], a.strides[1]
+
+
+def test_carve_is_the_reshaped_slice_on_the_same_memory() -> None:
+    import sys
+
+    flat = np.arange(20.0)
+    ref = flat.copy()
+    before = sys.getrefcount(flat)
+    a_sum, b_sum, c_sum, s0, s1 = _carved_blocks(flat, 5)
+    assert a_sum == ref[5:11].sum() - ref[10] - 1.0
+    assert b_sum == ref[11:15].sum()
+    assert c_sum == ref[8] + ref[9] - 1.0  # the same memory as a's second row, written
+    assert (s0, s1) == (24, 8)
+    assert flat[10] == -1.0 and np.array_equal(np.delete(flat, 10), np.delete(ref, 10))
+    assert sys.getrefcount(flat) == before  # no owner taken or dropped
+    for _ in range(1000):
+        _carved_blocks(flat, 5)
+    assert sys.getrefcount(flat) == before

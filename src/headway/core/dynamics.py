@@ -202,14 +202,15 @@ class _KernelRun:
 
     def output(self) -> StepOutput:
         """The last step as a :class:`StepOutput` of batch-first views."""
-        # Unpacking a table into its rows makes the row views in one call.
-        m = tuple(self.metrics[-1])
-        dest_in, dest_out = self.dest_metrics[-1].transpose(0, 2, 1)
-        c = tuple(self.cell_out[-1].transpose(0, 2, 1))
+        # Rows by index, not by iterating an array: numpy ends an iteration by raising and
+        # formatting an IndexError, which costs more than the views (profiled at B = 1).
+        m = self.metrics[-1]
+        dest = self.dest_metrics[-1]
+        c = self.cell_out[-1].transpose(0, 2, 1)
         lk = self.link_out[-1]
         return StepOutput(
             m[lay.M_TTT], m[lay.M_DSUM], m[lay.M_IN], m[lay.M_OUT], m[lay.M_NET],
-            m[lay.M_QUEUE], dest_in, dest_out, c[lay.O_AV], c[lay.O_HU], c[lay.O_RHO],
+            m[lay.M_QUEUE], dest[0].T, dest[1].T, c[lay.O_AV], c[lay.O_HU], c[lay.O_RHO],
             c[lay.O_NC], c[lay.O_FLOW], c[lay.O_LAT], lk[:2].transpose(2, 0, 1),
             lk[lay.K_STUCK].T, self.path_lat[-1].T, self.headway_applied[-1].T,
         )
@@ -238,8 +239,9 @@ def _run_kernel(
     x_new, q_new, ls_new = np.empty((2, M, B)), np.empty((2, E, B)), np.empty((2, P, B))
     sh_new, stuck_new = np.empty((2, P, B)), np.empty((L, B))
     sink = None if totals and record_cells else _sink(k, B, R, P)
-    views = (_batch_first(x_new), _batch_first(q_new), _batch_first(ls_new),
-             _batch_first(sh_new), _batch_first(stuck_new))
+    # _batch_first, written out: its call and lookup cost more than the transposes at B = 1.
+    views = (x_new.transpose(2, 0, 1), q_new.transpose(2, 0, 1), ls_new.transpose(2, 0, 1),
+             sh_new.transpose(2, 0, 1), stuck_new.T)
     run = _KernelRun(
         _KernelState(*views, state.step + n_steps, state.demand_scale,
                      (*views, x_new, q_new, ls_new, sh_new, stuck_new)),

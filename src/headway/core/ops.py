@@ -68,6 +68,47 @@ def unowned(array: np.ndarray) -> np.ndarray:
     return _without_owner(array)  # type: ignore[call-arg]  # typingctx is numba's
 
 
+@intrinsic
+def _carved_block(typingctx, flat, start, shape):  # type: ignore[no-untyped-def]  # numba's protocol
+    """A C-ordered array of ``shape`` on ``flat``'s data from element ``start``, without an
+    owner (see :func:`carve`)."""
+    if not (isinstance(flat, types.Array) and flat.layout == "C"
+            and isinstance(start, types.Integer) and isinstance(shape, types.BaseTuple)
+            and all(isinstance(s, types.Integer) for s in shape)):
+        return None
+    ndim = len(shape)
+    result = types.Array(flat.dtype, ndim, "C")
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        flat_v, start_v, shape_v = args
+        src = context.make_array(flat)(context, builder, value=flat_v)
+        out = context.make_array(result)(context, builder)
+        intp = context.get_value_type(types.intp)
+        dims = [context.cast(builder, builder.extract_value(shape_v, i), shape[i], types.intp)
+                for i in range(ndim)]
+        item = context.get_abi_sizeof(context.get_data_type(flat.dtype))
+        strides = [intp(item)] * ndim
+        for i in range(ndim - 2, -1, -1):
+            strides[i] = builder.mul(strides[i + 1], dims[i + 1])
+        start_i = context.cast(builder, start_v, start, types.intp)
+        context.populate_array(out, data=builder.gep(src.data, [start_i]), shape=dims,
+                               strides=strides, itemsize=intp(item), meminfo=None)
+        return out._getvalue()
+
+    return result(flat, start, shape), codegen
+
+
+@njit(cache=True, inline="always")
+def carve(flat: np.ndarray, start: int, shape: tuple[int, ...]) -> np.ndarray:
+    """``flat.ravel()[start:start + prod(shape)].reshape(shape)`` for a C-contiguous ``flat``,
+    without the slice's bounds checks and the reshape's call into numba's C helper, and
+    without an owner (as :func:`unowned`: for compiled code only, while ``flat`` stays alive).
+    The kernel cuts its 37 work arrays and its constant tables this way on every call: through
+    reshape they cost about 1 us per call at B = 1 (docs/benchmarks.md). The caller keeps the
+    blocks inside ``flat``."""
+    return _carved_block(flat, start, shape)  # type: ignore[call-arg]  # typingctx is numba's
+
+
 @njit(cache=True, inline="always")
 def scatter_add_lanes(values: np.ndarray, index: np.ndarray, out: np.ndarray, n: int) -> None:
     """``out[index[i], :n] += values[i, :n]`` for every row i; rows with ``index[i] >=

@@ -8,7 +8,7 @@ from numba import njit
 
 from headway.core import ops
 from headway.core.layout import I_LD_TE, I_PATH_ENTRY, I_PATH_OD, I_PATH_TE, I_PATH_TES
-from headway.core.ops import copy_lanes, fill_lanes, index_array, maximum, segment_sums_lanes
+from headway.core.ops import carve, copy_lanes, fill_lanes, index_array, maximum, segment_sums_lanes
 
 __all__ = ["path_latency", "route_update", "route_weights", "same_classes"]
 
@@ -136,11 +136,11 @@ def route_update(lss_c, lsn_c, shs_c, shn_c, link_lat, path_link_start, path_lin
         for p in range(a, b):
             for j in range(C):
                 term[p, j] = x[p, j] - peak[w, j]
-    term_flat = term.reshape(P * C)
+    term_flat = carve(term, 0, (P * C,))
     ops.exp_lanes(term_flat, term_flat, scratch, P * C)
     segment_sums_lanes(term, od_path, total, C)
     # total is in [1, paths of the OD]: the maximum contributes exactly 1.
-    ops.log_lanes(total.reshape(W * C), log_total.reshape(W * C), scratch, W * C)
+    ops.log_lanes(carve(total, 0, (W * C,)), carve(log_total, 0, (W * C,)), scratch, W * C)
     for w in range(W):
         for j in range(C):
             peak[w, j] += log_total[w, j]

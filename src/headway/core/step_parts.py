@@ -8,7 +8,7 @@ import numpy as np
 from numba import njit
 
 from headway.core import layout as lay
-from headway.core.ops import fill_lanes, index_array, minimum
+from headway.core.ops import carve, fill_lanes, index_array, minimum
 
 __all__ = ["demand_into_queues", "index_arrays", "stuck_time", "unpack_constants", "work_block"]
 
@@ -86,11 +86,11 @@ def unpack_constants(fpar, ipar):
     ``layout.INDEX_NAMES`` and the concatenated arrays."""
     K, L, W = ipar[lay.P_K], ipar[lay.P_L], ipar[lay.P_W]
     f0 = lay.F_HEADER
-    od_f = fpar[f0:f0 + 4 * W].reshape((4, W))
+    od_f = carve(fpar, f0, (4, W))
     f0 += 4 * W
-    cell_f = fpar[f0:f0 + lay.C_ROWS * K].reshape((lay.C_ROWS, K))
+    cell_f = carve(fpar, f0, (lay.C_ROWS, K))
     f0 += lay.C_ROWS * K
-    link_f = fpar[f0:f0 + lay.L_ROWS * L].reshape((lay.L_ROWS, L))
+    link_f = carve(fpar, f0, (lay.L_ROWS, L))
     head = lay.P_HEADER
     return (
         fpar[lay.F_DT], fpar[lay.F_MU:lay.F_MU + 2], od_f, cell_f, link_f, K, L, W,
@@ -150,5 +150,5 @@ def work_block(work, pos, shape, carved, zero):
         size = 1
         for s in shape:
             size *= s
-        return work[pos:pos + size].reshape(shape), pos + size + lay.CARVE_PAD
+        return carve(work, pos, shape), pos + size + lay.CARVE_PAD
     return (np.zeros(shape) if zero else np.empty(shape)), pos
