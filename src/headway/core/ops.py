@@ -73,10 +73,12 @@ def _carved_block(typingctx, flat, start, shape):  # type: ignore[no-untyped-def
     """A C-ordered array of ``shape`` on ``flat``'s data from element ``start``, without an
     owner (see :func:`carve`)."""
     if not (isinstance(flat, types.Array) and flat.layout == "C"
-            and isinstance(start, types.Integer) and isinstance(shape, types.BaseTuple)
-            and all(isinstance(s, types.Integer) for s in shape)):
+            and isinstance(start, types.Integer) and isinstance(shape, types.BaseTuple)):
         return None
-    ndim = len(shape)
+    dim_types = tuple(shape.types)  # type: ignore[attr-defined]  # UniTuple and Tuple have it
+    if not all(isinstance(s, types.Integer) for s in dim_types):
+        return None
+    ndim = len(dim_types)
     result = types.Array(flat.dtype, ndim, "C")
 
     def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
@@ -84,7 +86,7 @@ def _carved_block(typingctx, flat, start, shape):  # type: ignore[no-untyped-def
         src = context.make_array(flat)(context, builder, value=flat_v)
         out = context.make_array(result)(context, builder)
         intp = context.get_value_type(types.intp)
-        dims = [context.cast(builder, builder.extract_value(shape_v, i), shape[i], types.intp)
+        dims = [context.cast(builder, builder.extract_value(shape_v, i), dim_types[i], types.intp)
                 for i in range(ndim)]
         item = context.get_abi_sizeof(context.get_data_type(flat.dtype))
         strides = [intp(item)] * ndim
