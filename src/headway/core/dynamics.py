@@ -111,12 +111,11 @@ class _KernelConstants:
     workspace: np.ndarray
     """The kernel's flat workspace for one state (B = 1), reused between calls: the kernel
     holds the GIL (it is not ``nogil``), so no two calls use it at once. Zeros at first."""
-    sinks: dict[int, tuple[np.ndarray, ...]]
-    """Outputs that a call does not return, by batch size (see ``_sink``)."""
 
 
-#: Batch sizes whose unreturned outputs are kept per Params (see ``_sink``).
-_MAX_SINKS = 4
+#: The outputs that a call does not return: empty, so that the kernel neither sums nor
+#: stores the totals (their batch axis is 0), and records no log shares without record_cells.
+_NO_TOTALS, _NO_DEST_TOTALS, _NO_TRACE = np.empty((6, 0)), np.empty((2, 0, 0)), np.empty((0,) * 4)
 #: The kernel allocates its work arrays for lane blocks (B > 1).
 _NO_WORKSPACE = np.empty(0)
 #: ``lanes_tag`` of the kernel (its length selects the compiled variant, see simulate_kernel).
@@ -144,21 +143,10 @@ def _kernel_constants(p: Params) -> _KernelConstants:
             ipar=np.concatenate([header, p.index_offsets, p.index_flat]).astype(np.int64),
             demand=np.ascontiguousarray(p.demand_vps, dtype=float),
             lanes=lay.block_lanes(*sizes), sizes=sizes, all_classes=bool(p.has_class.all()),
-            workspace=np.zeros(lay.work_size(1, *sizes)), sinks={},
+            workspace=np.zeros(lay.work_size(1, *sizes)),
         )
         p.__dict__["_kernel_constants"] = cached  # a cache, not state: Params stays frozen
     return cached
-
-
-def _sink(k: _KernelConstants, B: int, R: int, P: int) -> tuple[np.ndarray, ...]:
-    """Arrays, reused, for the kernel outputs that a call does not return: the totals (6, B)
-    and (2, R, B), and the empty log-share trace (0, 2, P, B)."""
-    sink = k.sinks.get(B)
-    if sink is None:
-        if len(k.sinks) >= _MAX_SINKS:
-            k.sinks.clear()
-        sink = k.sinks[B] = (np.empty((6, B)), np.empty((2, R, B)), np.empty((0, 2, P, B)))
-    return sink
 
 
 def _headway_batch(headway_m: np.ndarray, batch: int, links: int) -> np.ndarray:
@@ -223,8 +211,7 @@ def _run_kernel(
     """Run ``n_steps`` steps. ``headway`` is (1 or n_steps, B or 1, L), C-contiguous.
     ``record_steps`` keeps every step's metrics and headways (else the last step's),
     ``record_cells`` every step's cell, link and path outputs and log shares; ``totals`` the
-    sums over the steps (else the kernel writes them into reused arrays, and so does it the
-    empty log-share trace without ``record_cells``)."""
+    sums over the steps (else the kernel does not compute them)."""
     B = state.vehicles.shape[0]
     k = _kernel_constants(params)
     if not k.all_classes:
@@ -238,20 +225,19 @@ def _run_kernel(
     Rc = n_steps if record_cells else 1
     x_new, q_new, ls_new = np.empty((2, M, B)), np.empty((2, E, B)), np.empty((2, P, B))
     sh_new, stuck_new = np.empty((2, P, B)), np.empty((L, B))
-    sink = None if totals and record_cells else _sink(k, B, R, P)
     # _batch_first, written out: its call and lookup cost more than the transposes at B = 1.
     views = (x_new.transpose(2, 0, 1), q_new.transpose(2, 0, 1), ls_new.transpose(2, 0, 1),
              sh_new.transpose(2, 0, 1), stuck_new.T)
     run = _KernelRun(
         _KernelState(*views, state.step + n_steps, state.demand_scale,
                      (*views, x_new, q_new, ls_new, sh_new, stuck_new)),
-        totals=np.empty((6, B)) if totals or sink is None else sink[0],
-        dest_totals=np.empty((2, R, B)) if totals or sink is None else sink[1],
+        totals=np.empty((6, B)) if totals else _NO_TOTALS,
+        dest_totals=np.empty((2, R, B)) if totals else _NO_DEST_TOTALS,
         metrics=np.empty((Rm, 6, B)), dest_metrics=np.empty((Rm, 2, R, B)),
         headway_applied=np.empty((Rm, L, B)),
         cell_out=np.empty((Rc, 6, K, B)), link_out=np.empty((Rc, 3, L, B)),
         path_lat=np.empty((Rc, P, B)),
-        ls_trace=np.empty((n_steps, 2, P, B)) if record_cells or sink is None else sink[2],
+        ls_trace=np.empty((n_steps, 2, P, B)) if record_cells else _NO_TRACE,
     )
     one = B == 1
     kn.simulate_kernel(  # type: ignore[call-arg]  # numba types a Dispatcher's call without arguments

@@ -94,7 +94,7 @@ def simulate_kernel(
     constants (:func:`headway.core.step_parts.unpack_constants`).
 
     Outputs: the final state; ``totals`` (6, B) and ``dest_totals`` (2, R, B) summed over the
-    steps; ``metrics`` (Rm, 6, B), ``dest_metrics`` (Rm, 2, R, B) and ``headway_applied``
+    steps (or (6, 0) and (2, 0, 0): not computed); ``metrics`` (Rm, 6, B), ``dest_metrics`` (Rm, 2, R, B) and ``headway_applied``
     (Rm, L, B) with Rm = n_steps or 1 (the last step); ``cell_out`` (Rc, 6, K, B),
     ``link_out`` (Rc, 3, L, B), ``path_lat_out`` (Rc, P, B) with Rc = n_steps if
     ``record_cells`` else 1; with ``record_cells``, ``ls_trace`` (n_steps, 2, P, B), the log
@@ -183,6 +183,7 @@ def simulate_kernel(
     entered, exited = per_lane[lay.M_IN], per_lane[lay.M_OUT]
     in_network, queued = per_lane[lay.M_NET], per_lane[lay.M_QUEUE]
     density_sum = per_lane[lay.M_DSUM]
+    want_totals = totals.shape[1] != 0  # else (6, 0): the caller does not return them
     for b0 in range(0, B, C):
         n = 1 if single else min(C, B - b0)
         # Unsigned batch offsets: numba then skips its negative-index wraparound, which
@@ -213,7 +214,8 @@ def simulate_kernel(
                     for j in range(n):
                         agg[c, k, j] += xs[c, s, j]
         same = same_classes(shs, has_class, mu, n)
-        route_weights(shs, has_class, same, same_weights, od_f, fl, of, split, eshare, row, n)
+        route_weights(shs, has_class, same, same_weights, od_f, fl, of, split, eshare, row, n,
+                      True)
         for i in range(n_steps):
             if i < headway.shape[0]:
                 hrow = headway[i]
@@ -517,13 +519,14 @@ def simulate_kernel(
                         density_sum[j] += agg[c1, k, j] * inv_len
             for j in range(n):
                 per_lane[lay.M_TTT, j] = (in_network[j] + queued[j]) * dt
-            for r in range(6):
-                for j in range(n):
-                    sum_lane[r, j] += per_lane[r, j]
-            for c in range(2):
-                for d in range(R):
+            if want_totals:
+                for r in range(6):
                     for j in range(n):
-                        dest_sum[c, d, j] += dest_step[c, d, j]
+                        sum_lane[r, j] += per_lane[r, j]
+                for c in range(2):
+                    for d in range(R):
+                        for j in range(n):
+                            dest_sum[c, d, j] += dest_step[c, d, j]
             # 7. Route choice (eqs. 5-7), every update_every steps.
             if need_lat:
                 # A link's latency: the sum of its cells' (eq. 4); all lanes, see _route_update.
@@ -582,13 +585,15 @@ def simulate_kernel(
             if any_update > 0 and not last_step:
                 # ``same`` still holds: equal inputs gave equal new shares.
                 route_weights(shs, has_class, same, same_weights, od_f, fl, of, split, eshare, row,
-                               n)
+                               n, False)
         # Store the block's state after the last step (now in xs, qb, lss, shs) and its totals.
         for c in range(2):
             store_lanes(xs[c], x_new[c], off, n)
             store_lanes(qb[c], q_new[c], off, n)
             store_lanes(lss[c], ls_new[c], off, n)
             store_lanes(shs[c], sh_new[c], off, n)
-            store_lanes(dest_sum[c], dest_totals[c], off, n)
         store_lanes(stk, stuck_new, off, n)
-        store_lanes(sum_lane, totals, off, n)
+        if want_totals:
+            store_lanes(sum_lane, totals, off, n)
+            store_lanes(dest_sum[0], dest_totals[0], off, n)
+            store_lanes(dest_sum[1], dest_totals[1], off, n)
