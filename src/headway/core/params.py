@@ -260,15 +260,11 @@ def _ld_index(net: Network, links: np.ndarray, dests: np.ndarray) -> np.ndarray:
 def _pack_indices(net: Network) -> tuple[np.ndarray, np.ndarray]:
     """The index arrays of ``kernel.INDEX_NAMES`` as one flat int64 array and offsets (one
     kernel argument instead of thirty: numba checks every argument's type on each call)."""
-    te_per_ld = np.diff(net.ld_te_start)
     extra = {
         "link_controllable": net.link_controllable.astype(np.int64),
         "ld_exits": net.ld_exits.astype(np.int64),
         "entry_dest": net.od_dest[net.entry_od],
         "node_merges": net.node_merges.astype(np.int64),
-        # 1 for a turn entry that shares its (link, destination) with another: the others'
-        # split ratio is 1 whatever the shares (route_choice.route_weights).
-        "te_branches": np.repeat(te_per_ld >= 2, te_per_ld).astype(np.int64),
     }
     parts = [np.asarray(extra[n] if n in extra else getattr(net, n), dtype=np.int64)
              for n in lay.INDEX_NAMES]

@@ -7,14 +7,7 @@ from __future__ import annotations
 from numba import njit
 
 from headway.core import ops
-from headway.core.layout import (
-    I_LD_TE,
-    I_PATH_ENTRY,
-    I_PATH_OD,
-    I_PATH_TE,
-    I_PATH_TES,
-    I_TE_BRANCHES,
-)
+from headway.core.layout import I_LD_TE, I_PATH_ENTRY, I_PATH_OD, I_PATH_TE, I_PATH_TES
 from headway.core.ops import carve, copy_lanes, fill_lanes, index_array, maximum, segment_sums_lanes
 
 __all__ = ["path_latency", "route_update", "route_weights", "same_classes"]
@@ -25,16 +18,14 @@ _SHARE_FLOOR = 5.148200222412013e-131  # exp(-300): the smallest split weight of
 
 @njit(cache=True, error_model="numpy", inline="always")
 def route_weights(sh, has_class, same, same_weights, od_f, idx_flat, idx_off, split, eshare,
-                  row, n, first):
+                  row, n):
     """From the route shares ``sh`` (2, P, lanes): ``eshare`` (2, E, .), the share of each
     origin entry in its OD's demand, and ``split`` (2, TE, .), the node split ratios. With
     ``same`` (both classes' shares equal), the AV entry shares serve the humans too; if also
     ``same_weights`` (the classes' split weights ω are proportional: the same ratios in exact
     arithmetic), so do the AV splits (the same numbers, computed once).
 
-    A turn entry alone in its (link, destination) has split ratio 1 whatever the shares (half
-    of Sioux Falls' turn entries): written on the ``first`` call for a lane block only, and not
-    summed. A share of 0 (below e^-300: see :func:`route_update`) carries no demand; as a split
+    A share of 0 (below e^-300: see :func:`route_update`) carries no demand; as a split
     weight it counts as e^-300, which keeps every LD entry's weights positive normal numbers.
     """
     path_od = index_array(idx_flat, idx_off, I_PATH_OD)
@@ -42,7 +33,6 @@ def route_weights(sh, has_class, same, same_weights, od_f, idx_flat, idx_off, sp
     path_te_start = index_array(idx_flat, idx_off, I_PATH_TE)
     path_te = index_array(idx_flat, idx_off, I_PATH_TES)
     ld_te = index_array(idx_flat, idx_off, I_LD_TE)
-    te_branches = index_array(idx_flat, idx_off, I_TE_BRANCHES)
     P = path_od.shape[0]
     G = ld_te.shape[0] - 1
     for c in range(2):
@@ -54,11 +44,7 @@ def route_weights(sh, has_class, same, same_weights, od_f, idx_flat, idx_off, sp
             copy_lanes(split[0], sp, n)
             copy_lanes(eshare[0], eshare[1], n)
             continue
-        for te in range(te_branches.shape[0]):
-            if te_branches[te]:
-                sp[te, :n] = 0.0
-            elif first:
-                sp[te, :n] = 1.0
+        fill_lanes(sp, 0.0, n)
         if reuse:
             copy_lanes(eshare[0], eshare[1], n)
         else:
@@ -75,12 +61,14 @@ def route_weights(sh, has_class, same, same_weights, od_f, idx_flat, idx_off, sp
                 row[j] = wgt * maximum(shc[p, j], _SHARE_FLOOR)
             for k in range(path_te_start[p], path_te_start[p + 1]):
                 te = path_te[k]
-                if te_branches[te]:
-                    for j in range(n):
-                        sp[te, j] += row[j]
+                for j in range(n):
+                    sp[te, j] += row[j]
         for g in range(G):
             a, b = ld_te[g], ld_te[g + 1]
-            if b - a < 2:
+            if b - a == 1:
+                sp[a, :n] = 1.0
+                continue
+            if b == a:
                 continue
             for j in range(n):
                 row[j] = sp[a, j]
