@@ -94,8 +94,9 @@ def simulate_kernel(
     constants (:func:`headway.core.step_parts.unpack_constants`).
 
     Outputs: the final state; ``totals`` (6, B) and ``dest_totals`` (2, R, B) summed over the
-    steps (or (6, 0) and (2, 0, 0): not computed); ``metrics`` (Rm, 6, B), ``dest_metrics`` (Rm, 2, R, B) and ``headway_applied``
-    (Rm, L, B) with Rm = n_steps or 1 (the last step); ``cell_out`` (Rc, 6, K, B),
+    steps (given as (6, 0) and (2, 0, 0): not computed); ``metrics`` (Rm, 6, B),
+    ``dest_metrics`` (Rm, 2, R, B) and ``headway_applied`` (Rm, L, B) with Rm = n_steps or 1
+    (the last step); ``cell_out`` (Rc, 6, K, B),
     ``link_out`` (Rc, 3, L, B), ``path_lat_out`` (Rc, P, B) with Rc = n_steps if
     ``record_cells`` else 1; with ``record_cells``, ``ls_trace`` (n_steps, 2, P, B), the log
     shares that each step's demand used.
