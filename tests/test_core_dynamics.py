@@ -559,3 +559,29 @@ def test_a_changed_inlined_module_drops_the_kernels_cached_code(tmp_path, monkey
     monkeypatch.setattr(kernel_cache, "_sources_digest", lambda: "an edited ops.py")
     assert kernel_cache.drop_stale_kernel_cache(tmp_path) == 2
     assert not any(p.exists() for p in cached)
+
+
+@pytest.mark.parametrize("batch", [1, 3])
+def test_the_path_series_are_recorded_apart_from_the_cell_series(braess_paper, batch) -> None:
+    """``record_paths`` keeps or drops the per-path series alone: every other series is the
+    same bit for bit, and the path series recorded without the cell ones are those recorded
+    with them (the step-by-step path of a feedback callable included)."""
+    p = make_params(braess_paper)
+    rng = np.random.default_rng(7)
+    sched = rng.uniform(2.0, 30.0, (p.horizon_steps, batch, p.network.num_links))
+    state = initial_state(p, batch)
+    full = rollout(p, sched, state=state)
+    no_paths = rollout(p, sched, state=state, record_paths=False)
+    only_paths = rollout(p, sched, state=state, record_cells=False, record_paths=True)
+    T, P = p.horizon_steps, p.network.num_paths
+    assert full.path_share.shape == (T, batch, 2, P)
+    assert no_paths.path_share.shape == (T, batch, 2, 0)
+    assert no_paths.path_latency_s.shape == (T, batch, 0)
+    for f in ("cell_density_vpm", "link_vehicles", "link_stuck_s", "ttt_veh_s", "headway_m"):
+        assert np.array_equal(getattr(full, f), getattr(no_paths, f)), f
+    assert only_paths.cell_density_vpm.shape == (T, batch, 0)
+    assert np.array_equal(only_paths.path_share, full.path_share)
+    assert np.array_equal(only_paths.path_latency_s, full.path_latency_s)
+    by_step = rollout(p, lambda s, k: sched[k], state=state, record_paths=False)
+    assert np.array_equal(by_step.cell_density_vpm, full.cell_density_vpm)
+    assert by_step.path_share.shape == (T, batch, 2, 0)

@@ -112,7 +112,10 @@ def simulate(
     if out is not None and out.exists() and not out.is_dir():
         raise fail(f"--out: {out} exists and is not a directory")
     with StepProgress("simulate", "steps") as progress:
-        result, clipping = simulate_with_clipping(controller, params, progress=progress)
+        # No per-path series: nothing below reads them, and on a large network they are
+        # most of a recorded run's memory (docs/benchmarks.md).
+        result, clipping = simulate_with_clipping(controller, params, progress=progress,
+                                                  record_paths=False)
     if clipping.clipped:
         typer.echo(clipping.warning(), err=True)
     label = clipping.label()

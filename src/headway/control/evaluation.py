@@ -91,11 +91,12 @@ def _baseline_rows(p: Params) -> np.ndarray:
 
 def simulate(controller: Controller, scenario_or_params: Scenario | Params,
              batch_size: int = 1, record_cells: bool = True,
-             progress: ProgressCallback | None = None) -> Rollout:
+             progress: ProgressCallback | None = None,
+             record_paths: bool | None = None) -> Rollout:
     """Reset ``controller`` and simulate the scenario's horizon with it as the feedback callable
-    (``progress``: :func:`headway.core.dynamics.rollout`). A controller whose headways are
-    constant (``constant_headway_m``) runs as the same open-loop schedule instead: the same
-    result, without one kernel call per step."""
+    (``progress``, ``record_cells``, ``record_paths``: :func:`headway.core.dynamics.rollout`).
+    A controller whose headways are constant (``constant_headway_m``) runs as the same
+    open-loop schedule instead: the same result, without one kernel call per step."""
     p = as_params(scenario_or_params)
     controller.reset(p, batch_size)
     state = initial_state(p, batch_size)
@@ -103,17 +104,20 @@ def simulate(controller: Controller, scenario_or_params: Scenario | Params,
     headway = constant() if constant is not None else None
     if headway is not None:
         schedule = np.broadcast_to(headway, (p.horizon_steps, *np.shape(headway)))
-        return rollout(p, schedule, state=state, record_cells=record_cells, progress=progress)
-    return rollout(p, controller, state=state, record_cells=record_cells, progress=progress)
+        return rollout(p, schedule, state=state, record_cells=record_cells, progress=progress,
+                       record_paths=record_paths)
+    return rollout(p, controller, state=state, record_cells=record_cells, progress=progress,
+                   record_paths=record_paths)
 
 
 def simulate_with_clipping(controller: Controller, scenario_or_params: Scenario | Params,
                            record_cells: bool = True, progress: ProgressCallback | None = None,
-                           ) -> tuple[Rollout, Clipping]:
+                           record_paths: bool | None = None) -> tuple[Rollout, Clipping]:
     """:func:`simulate` (one state), and how the controller's requested headways were clipped
     to the links' bounds (:class:`headway.control.clipping.Clipping`)."""
     monitor = ClipMonitor(controller)
-    result = simulate(monitor, scenario_or_params, record_cells=record_cells, progress=progress)
+    result = simulate(monitor, scenario_or_params, record_cells=record_cells, progress=progress,
+                      record_paths=record_paths)
     return result, monitor.report()
 
 

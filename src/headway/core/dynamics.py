@@ -207,11 +207,13 @@ class _KernelRun:
 def _run_kernel(
     state: State, headway: np.ndarray, params: Params, n_steps: int,
     record_steps: bool = False, record_cells: bool = False, totals: bool = False,
+    record_paths: bool = False,
 ) -> _KernelRun:
     """Run ``n_steps`` steps. ``headway`` is (1 or n_steps, B or 1, L), C-contiguous.
     ``record_steps`` keeps every step's metrics and headways (else the last step's),
-    ``record_cells`` every step's cell, link and path outputs and log shares; ``totals`` the
-    sums over the steps (else the kernel does not compute them)."""
+    ``record_cells`` every step's cell and link outputs, ``record_paths`` every step's path
+    latencies and log shares; ``totals`` the sums over the steps (else the kernel does not
+    compute them)."""
     B = state.vehicles.shape[0]
     k = _kernel_constants(params)
     if not k.all_classes:
@@ -236,8 +238,8 @@ def _run_kernel(
         metrics=np.empty((Rm, 6, B)), dest_metrics=np.empty((Rm, 2, R, B)),
         headway_applied=np.empty((Rm, L, B)),
         cell_out=np.empty((Rc, 6, K, B)), link_out=np.empty((Rc, 3, L, B)),
-        path_lat=np.empty((Rc, P, B)),
-        ls_trace=np.empty((n_steps, 2, P, B)) if record_cells else _NO_TRACE,
+        path_lat=np.empty((n_steps if record_paths else 1, P, B)),
+        ls_trace=np.empty((n_steps, 2, P, B)) if record_paths else _NO_TRACE,
     )
     one = B == 1
     kn.simulate_kernel(  # type: ignore[call-arg]  # numba types a Dispatcher's call without arguments
@@ -323,8 +325,9 @@ class Summary(FloatRecord):
 class Rollout(Outputs):
     """Per-step series of a batch of simulations: every field of :class:`Outputs` with a
     leading (T,) axis of steps, e.g. ``ttt_veh_s`` (T, B), ``cell_density_vpm`` (T, B, K),
-    ``link_vehicles`` (T, B, 2, L); the per-cell, per-link and per-path series are empty (size 0
-    on their last axis) when the rollout did not record cells. Read-only by convention."""
+    ``link_vehicles`` (T, B, 2, L); the per-cell and per-link series are empty (size 0 on their
+    last axis) when the rollout did not record cells, the per-path ones (``path_share``,
+    ``path_latency_s``) when it did not record paths. Read-only by convention."""
 
     params: Params
     headway_m: np.ndarray
@@ -381,6 +384,7 @@ def rollout(
     record_cells: bool = True,
     progress: ProgressCallback | None = None,
     progress_every_steps: int | None = None,
+    record_paths: bool | None = None,
 ) -> Rollout:
     """Simulate a whole horizon.
 
@@ -393,6 +397,10 @@ def rollout(
             schedule (1 for a callable).
         record_cells: keep per-cell, per-link and per-path series (set False for fast batched
             evaluation; per-step metrics and per-destination flows are always kept).
+        record_paths: keep the per-path series (``path_share``, ``path_latency_s``); default
+            ``record_cells``. False with ``record_cells``: the cell and link series only, which
+            on a large network is most of the memory saved (Chicago-Sketch: 33,624 paths, 1.5
+            GiB of path series over 2,000 steps, against 0.3 GiB of cell and link series).
         progress: if given, called as ``progress(steps_done, T)`` after every
             ``progress_every_steps`` steps (default T / 100, rounded up) and after the last.
             An array schedule then runs as consecutive kernel calls of that many steps, as
@@ -401,6 +409,7 @@ def rollout(
     """
     p = as_params(scenario_or_params)
     T, L = p.horizon_steps, p.network.num_links
+    paths = record_cells if record_paths is None else bool(record_paths)
     if callable(headway_schedule):
         B = state.batch_size if state is not None else 1
     else:
@@ -417,7 +426,7 @@ def rollout(
         # A feedback controller sees every state: one kernel call per step.
         for k in range(T):
             head = _headway_batch(headway_schedule(state, k), state.batch_size, L)
-            runs.append(_run_kernel(state, head, p, 1, True, record_cells))
+            runs.append(_run_kernel(state, head, p, 1, True, record_cells, record_paths=paths))
             state = _take_state(runs[-1])
             if progress is not None and ((k + 1) % chunk == 0 or k + 1 == T):
                 progress(k + 1, T)
@@ -428,7 +437,7 @@ def rollout(
         for lo in range(0, T, chunk):
             n = min(chunk, T - lo)
             part = held if held is not None else np.ascontiguousarray(sched[lo:lo + n])
-            runs.append(_run_kernel(state, part, p, n, True, record_cells))
+            runs.append(_run_kernel(state, part, p, n, True, record_cells, record_paths=paths))
             state = _take_state(runs[-1])
             if progress is not None:
                 progress(lo + n, T)
@@ -451,13 +460,16 @@ def rollout(
         link_out = series("link_out")  # (T, 3, L, B)
         cells["link_vehicles"] = link_out[:, :2].transpose(0, 3, 1, 2)
         cells["link_stuck_s"] = link_out[:, lay.K_STUCK].transpose(0, 2, 1)
+    else:
+        empty = np.zeros((T, B, 0))
+        cells = {name: empty for name in (*_CELL_FIELDS, "link_stuck_s")}
+        cells["link_vehicles"] = np.zeros((T, B, 2, 0))
+    if paths:
         cells["path_latency_s"] = series("path_lat").transpose(0, 2, 1)
         log_share = series("ls_trace")
         path_share = np.exp(log_share, out=log_share).transpose(0, 3, 1, 2)
     else:
-        empty = np.zeros((T, B, 0))
-        cells = {name: empty for name in (*_CELL_FIELDS, "link_stuck_s", "path_latency_s")}
-        cells["link_vehicles"] = np.zeros((T, B, 2, 0))
+        cells["path_latency_s"] = np.zeros((T, B, 0))
         path_share = np.zeros((T, B, 2, 0))
     return Rollout(
         params=p,

@@ -93,13 +93,12 @@ def simulate_kernel(
     states (:func:`headway.core.layout.block_lanes`). ``fpar`` and ``ipar``: the scenario's
     constants (:func:`headway.core.step_parts.unpack_constants`).
 
-    Outputs: the final state; ``totals`` (6, B) and ``dest_totals`` (2, R, B) summed over the
-    steps (given as (6, 0) and (2, 0, 0): not computed); ``metrics`` (Rm, 6, B),
-    ``dest_metrics`` (Rm, 2, R, B) and ``headway_applied`` (Rm, L, B) with Rm = n_steps or 1
-    (the last step); ``cell_out`` (Rc, 6, K, B),
-    ``link_out`` (Rc, 3, L, B), ``path_lat_out`` (Rc, P, B) with Rc = n_steps if
-    ``record_cells`` else 1; with ``record_cells``, ``ls_trace`` (n_steps, 2, P, B), the log
-    shares that each step's demand used.
+    Outputs: the final state; ``totals`` (6, B), ``dest_totals`` (2, R, B) summed over the steps
+    (given as (6, 0), (2, 0, 0): not computed); ``metrics`` (Rm, 6, B), ``dest_metrics``
+    (Rm, 2, R, B), ``headway_applied`` (Rm, L, B), Rm = n_steps or 1 (the last step); ``cell_out``
+    (Rc, 6, K, B), ``link_out`` (Rc, 3, L, B), Rc = n_steps if ``record_cells`` else 1; the
+    per-path series ``path_lat_out`` (Rp, P, B), ``ls_trace`` (Rp, 2, P, B) (the log shares of
+    each step's demand) with Rp = n_steps, or (1, P, B) and (0, ...): not recorded.
     """
     single = len(lanes_tag) == 1
     # The arguments outlive the call: without their owners, the views made of them below and in
@@ -185,6 +184,7 @@ def simulate_kernel(
     in_network, queued = per_lane[lay.M_NET], per_lane[lay.M_QUEUE]
     density_sum = per_lane[lay.M_DSUM]
     want_totals = totals.shape[1] != 0  # else (6, 0): the caller does not return them
+    rec_paths = ls_trace.shape[0] != 0  # the per-path series of every step (see the docstring)
     for b0 in range(0, B, C):
         n = 1 if single else min(C, B - b0)
         # Unsigned batch offsets: numba then skips its negative-index wraparound, which
@@ -531,7 +531,7 @@ def simulate_kernel(
             if need_lat:
                 # A link's latency: the sum of its cells' (eq. 4); all lanes, see _route_update.
                 segment_sums_lanes(cell_o[lay.O_LAT], link_cell, link_lat, C)
-            if record_cells or last_step:
+            if rec_paths or last_step:
                 path_latency(link_lat, path_link_start, path_links, path_lat, n)
             if any_update > 0:
                 same = same_classes(lss, has_class, mu, n)
@@ -572,8 +572,9 @@ def simulate_kernel(
                 segment_sums_lanes(agg[0], link_cell, links_rec[lay.K_AV], n, off)
                 segment_sums_lanes(agg[1], link_cell, links_rec[lay.K_HU], n, off)
                 store_lanes(stk, links_rec[lay.K_STUCK], off, n)
-                store_lanes(path_lat, path_lat_out[rec], off, n)
-            if record_cells:
+            if rec_paths or last_step:
+                store_lanes(path_lat, path_lat_out[i if rec_paths else 0], off, n)
+            if rec_paths:
                 store_lanes(lss[0], ls_trace[i, 0], off, n)
                 store_lanes(lss[1], ls_trace[i, 1], off, n)
             xs, xn = xn, xs
