@@ -399,6 +399,34 @@ def test_cli_optimize_out_is_a_file(app: typer.Typer, tmp_path: Path) -> None:
 # ------------------------------------------------------------------------- learned
 
 
+def test_a_run_folder_as_controller_is_its_best_model(tmp_path: Path) -> None:
+    """``-c DIR`` takes the run's best_model.zip (what load_policy and reproduce take), and
+    names it in the row label; a folder without one (training not yet evaluated) gives its
+    model.zip."""
+    sb3 = pytest.importorskip("stable_baselines3")
+    from headway.envs.gym_env import HeadwayEnv
+
+    env = HeadwayEnv("two-route")
+    for seed, name in ((0, "model.zip"), (1, "best_model.zip")):
+        sb3.PPO("MlpPolicy", env, n_steps=32, batch_size=32, seed=seed,
+                device="cpu").save(tmp_path / name)
+    (tmp_path / "config.json").write_text(json.dumps({"algo": "ppo", "env": {}}))
+    p = env.params
+
+    def ttt(spec: str) -> float:
+        return simulate(controller_from_spec(spec, p), p).summary().ttt_veh_h
+
+    last, best = ttt(str(tmp_path / "model.zip")), ttt(str(tmp_path / "best_model.zip"))
+    assert last != best  # the two policies differ, so the test below tells them apart
+    ctrl = controller_from_spec(str(tmp_path), p)
+    assert isinstance(ctrl, LearnedController) and ctrl.model_path.name == "best_model.zip"
+    assert ctrl.name == f"{tmp_path} (best_model.zip)"
+    assert ttt(str(tmp_path)) == best
+    (tmp_path / "best_model.zip").unlink()
+    assert ttt(str(tmp_path)) == last
+    assert controller_from_spec(str(tmp_path), p).name.endswith("(model.zip)")
+
+
 def test_learned_controller_matches_the_env(tmp_path: Path) -> None:
     sb3 = pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize

@@ -60,6 +60,7 @@ __all__ = [
     "ObservationNormalizer",
     "algo_class",
     "load_policy",
+    "run_model_file",
     "save_policy",
 ]
 
@@ -271,6 +272,17 @@ def load_policy(path: Path | str, which: Literal["best", "last"] = "best",
     raise ValueError(f"{model_path}: no SB3 loader could read it ({'; '.join(errors)})")
 
 
+def run_model_file(path: Path | str) -> Path:
+    """The model file a controller spec names: a model file itself, or a run folder's
+    ``best_model.zip`` (the policy :func:`load_policy` and ``headway reproduce`` take), or its
+    ``model.zip`` while training has not written the best one yet."""
+    p = Path(path)
+    if not p.is_dir():
+        return p
+    best = p / "best_model.zip"
+    return best if best.is_file() else p / "model.zip"
+
+
 class LearnedController(BaseController):
     """A learned policy as a controller [needs the ``rl`` extra].
 
@@ -283,13 +295,14 @@ class LearnedController(BaseController):
     bounds).
 
     Args:
-        model_path: a model file, or a run folder (its ``model.zip``); loaded at the first
-            :meth:`reset` by :func:`load_policy`.
+        model_path: a model file, or a run folder (its ``best_model.zip``, else its
+            ``model.zip``: :func:`run_model_file`); loaded at the first :meth:`reset` by
+            :func:`load_policy`.
         algorithm: SB3 class name (``"PPO"``, ...) to skip the look-up.
         env_config: environment options, overriding the run's ``config.json``.
         deterministic: use the policy's mean action (True) or sample it.
         device: torch device for inference.
-        name: label for tables; default the path.
+        name: label for tables; default the path (for a folder, with the file's name).
     """
 
     def __init__(self, model_path: str | Path, algorithm: str | None = None,
@@ -298,12 +311,13 @@ class LearnedController(BaseController):
         path = Path(model_path)
         if algorithm is not None and not isinstance(algorithm, str):
             raise TypeError("algorithm must be an SB3 class name such as 'PPO'")
-        self.model_path = path / "model.zip" if path.is_dir() else path
+        self.model_path = run_model_file(path)
         self.algorithm = algorithm
         self.env_config = env_config
         self.deterministic = bool(deterministic)
         self.device = device
-        self.name = name if name is not None else str(model_path)
+        default = f"{model_path} ({self.model_path.name})" if path.is_dir() else str(model_path)
+        self.name = name if name is not None else default
         self.policy_: LearnedPolicy | None = None
 
     @classmethod

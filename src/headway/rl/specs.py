@@ -15,7 +15,7 @@ from headway.control.controllers import (
 )
 from headway.core.params import Params, as_params
 from headway.core.scenario import Scenario
-from headway.rl.policy import LearnedController
+from headway.rl.policy import LearnedController, run_model_file
 
 __all__ = ["SPEC_HELP", "controller_from_spec"]
 
@@ -41,8 +41,8 @@ def controller_from_spec(spec: str, scenario: Scenario | Params | None = None,
     ``scenario``, or read from ``from_dir`` (a ``headway optimize`` folder: its
     ``best_global.csv`` / ``best_constant.csv``); ``feedback``, ``feedback:<K>`` or
     ``feedback:<K>,<r0>`` (:class:`headway.control.controllers.FeedbackController`); a path to a
-    schedule CSV (``*.csv``); a path to an SB3 model (``*.zip``, or a folder holding
-    ``model.zip``; central or shared policy).
+    schedule CSV (``*.csv``); a path to an SB3 model (``*.zip``, or a run folder: its
+    ``best_model.zip``, else its ``model.zip``; central or shared policy).
 
     With ``scenario`` given, the controller is checked against it (link count, CSV contents,
     model observation size) so that errors show before any simulation. Raises ValueError (with a
@@ -69,9 +69,9 @@ def controller_from_spec(spec: str, scenario: Scenario | Params | None = None,
     else:
         path = Path(text)
         if path.suffix.lower() == ".zip" or path.is_dir():
-            if not (path / "model.zip" if path.is_dir() else path).is_file():
+            if not run_model_file(path).is_file():
                 raise ValueError(f"controller {spec!r}: model file not found")
-            ctrl = LearnedController(path, name=text)
+            ctrl = LearnedController(path, name=text if not path.is_dir() else None)
         elif path.suffix.lower() == ".csv" or path.is_file():
             if not path.is_file():
                 raise ValueError(f"controller {spec!r}: schedule file not found")
