@@ -196,11 +196,13 @@ class _KernelRun:
         dest = self.dest_metrics[-1]
         c = self.cell_out[-1].transpose(0, 2, 1)
         lk = self.link_out[-1]
+        # (3, L, B), or (1, L, B) with one cell per link: the cells' AV and human rows serve.
+        veh = lk[:2] if lk.shape[0] == 3 else self.cell_out[-1][lay.O_AV:lay.O_HU + 1]
         return StepOutput(
             m[lay.M_TTT], m[lay.M_DSUM], m[lay.M_IN], m[lay.M_OUT], m[lay.M_NET],
             m[lay.M_QUEUE], dest[0].T, dest[1].T, c[lay.O_AV], c[lay.O_HU], c[lay.O_RHO],
-            c[lay.O_NC], c[lay.O_FLOW], c[lay.O_LAT], lk[:2].transpose(2, 0, 1),
-            lk[lay.K_STUCK].T, self.path_lat[-1].T, self.headway_applied[-1].T,
+            c[lay.O_NC], c[lay.O_FLOW], c[lay.O_LAT], veh.transpose(2, 0, 1),
+            lk[-1].T, self.path_lat[-1].T, self.headway_applied[-1].T,
         )
 
 
@@ -237,7 +239,8 @@ def _run_kernel(
         dest_totals=np.empty((2, R, B)) if totals else _NO_DEST_TOTALS,
         metrics=np.empty((Rm, 6, B)), dest_metrics=np.empty((Rm, 2, R, B)),
         headway_applied=np.empty((Rm, L, B)),
-        cell_out=np.empty((Rc, 6, K, B)), link_out=np.empty((Rc, 3, L, B)),
+        # With one cell per link, a link's vehicles are its cell's: only stuck_s is recorded.
+        cell_out=np.empty((Rc, 6, K, B)), link_out=np.empty((Rc, 3 if K > L else 1, L, B)),
         path_lat=np.empty((n_steps if record_paths else 1, P, B)),
         ls_trace=np.empty((n_steps, 2, P, B)) if record_paths else _NO_TRACE,
     )
@@ -457,9 +460,10 @@ def rollout(
         cell_out = series("cell_out")  # (T, 6, K, B)
         for name, row in _CELL_FIELDS.items():
             cells[name] = cell_out[:, row].transpose(0, 2, 1)
-        link_out = series("link_out")  # (T, 3, L, B)
-        cells["link_vehicles"] = link_out[:, :2].transpose(0, 3, 1, 2)
-        cells["link_stuck_s"] = link_out[:, lay.K_STUCK].transpose(0, 2, 1)
+        link_out = series("link_out")  # (T, 3, L, B), or (T, 1, L, B) (see _run_kernel)
+        veh = link_out[:, :2] if link_out.shape[1] == 3 else cell_out[:, lay.O_AV:lay.O_HU + 1]
+        cells["link_vehicles"] = veh.transpose(0, 3, 1, 2)
+        cells["link_stuck_s"] = link_out[:, -1].transpose(0, 2, 1)
     else:
         empty = np.zeros((T, B, 0))
         cells = {name: empty for name in (*_CELL_FIELDS, "link_stuck_s")}

@@ -72,9 +72,8 @@ __all__ = ["simulate_kernel"]
 _TINY = 1e-12
 
 
-# One function (exempt from the 100-line rule, docs/architecture.md): numba compiles it as one
-# unit with the inlined functions it calls, so that its loops over a block of states vectorise
-# and the block's work arrays stay in cache for all of its steps.
+# One function (exempt from the 100-line rule, docs/architecture.md): numba compiles it and the
+# functions it inlines as one unit, so its lane loops vectorise and a block stays in cache.
 @njit(cache=True, error_model="numpy", fastmath={"contract"})
 def simulate_kernel(
     x, q, ls, sh, stuck, tstep, dscale, headway, n_steps, record_cells, lanes_tag, max_lanes,
@@ -94,11 +93,11 @@ def simulate_kernel(
     constants (:func:`headway.core.step_parts.unpack_constants`).
 
     Outputs: the final state; ``totals`` (6, B), ``dest_totals`` (2, R, B) summed over the steps
-    (given as (6, 0), (2, 0, 0): not computed); ``metrics`` (Rm, 6, B), ``dest_metrics``
-    (Rm, 2, R, B), ``headway_applied`` (Rm, L, B), Rm = n_steps or 1 (the last step); ``cell_out``
-    (Rc, 6, K, B), ``link_out`` (Rc, 3, L, B), Rc = n_steps if ``record_cells`` else 1; the
-    per-path series ``path_lat_out`` (Rp, P, B), ``ls_trace`` (Rp, 2, P, B) (the log shares of
-    each step's demand) with Rp = n_steps, or (1, P, B) and (0, ...): not recorded.
+    (or (6, 0), (2, 0, 0): not computed); ``metrics`` (Rm, 6, B), ``dest_metrics`` (Rm, 2, R, B),
+    ``headway_applied`` (Rm, L, B), Rm = n_steps or 1 (the last step); ``cell_out`` (Rc, 6, K, B),
+    ``link_out`` (Rc, 3 or 1 (stuck only: one cell per link), L, B), Rc = n_steps if
+    ``record_cells`` else 1; ``path_lat_out`` (n_steps, P, B), ``ls_trace`` (n_steps, 2, P, B),
+    the log shares of each step's demand (or (1, P, B), (0, ...): the last step's latency only).
     """
     single = len(lanes_tag) == 1
     # The arguments outlive the call: without their owners, the views made of them below and in
@@ -569,9 +568,10 @@ def simulate_kernel(
                         cells_rec[lay.O_RHO, k, bj] = (agg[0, k, j] + agg[1, k, j]) / length
                 for r in (lay.O_NC, lay.O_FLOW, lay.O_LAT):
                     store_lanes(cell_o[r], cells_rec[r], off, n)
-                segment_sums_lanes(agg[0], link_cell, links_rec[lay.K_AV], n, off)
-                segment_sums_lanes(agg[1], link_cell, links_rec[lay.K_HU], n, off)
-                store_lanes(stk, links_rec[lay.K_STUCK], off, n)
+                if links_rec.shape[0] == 3:  # else one cell per link: the cells' rows serve
+                    segment_sums_lanes(agg[0], link_cell, links_rec[lay.K_AV], n, off)
+                    segment_sums_lanes(agg[1], link_cell, links_rec[lay.K_HU], n, off)
+                store_lanes(stk, links_rec[links_rec.shape[0] - 1], off, n)  # K_STUCK or 0
             if rec_paths or last_step:
                 store_lanes(path_lat, path_lat_out[i if rec_paths else 0], off, n)
             if rec_paths:

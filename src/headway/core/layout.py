@@ -28,7 +28,8 @@ P_HEADER = 13
 O_AV, O_HU, O_RHO, O_NC, O_FLOW, O_LAT = range(6)
 # Columns of the per-step metrics table.
 M_TTT, M_DSUM, M_IN, M_OUT, M_NET, M_QUEUE = range(6)
-# Rows of the per-step per-link output table: AV and human vehicles at the end, stuck time.
+# Rows of the per-step per-link output table: AV and human vehicles at the end, stuck time; with
+# one cell per link the stuck time alone (the vehicles are the cells' O_AV and O_HU rows).
 K_AV, K_HU, K_STUCK = range(3)
 # The packed index arrays (``Params.index_table``), in this order.
 INDEX_NAMES = (
