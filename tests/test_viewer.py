@@ -273,3 +273,27 @@ def test_cli_says_when_it_lays_out_the_nodes(runs: dict[str, Path], tmp_path: Pa
     code, _, stderr = _cli([str(runs["bare"]), "--out", str(tmp_path / "p.html")])
     assert code == 0
     assert stderr.startswith("note: ") and "laid out automatically" in stderr
+
+
+def test_csv_columns_are_written_by_dtype_as_each_cell_would_be() -> None:
+    """links.csv formats a column by its dtype (one format per column, not a type test per
+    cell): the text of every cell is the per-cell rule's, NaN, infinities, -0, denormals,
+    integers, booleans, strings and mixed objects included."""
+    import csv
+    import io
+
+    from headway.viz.viewer.run_folder import _cell_text, _csv
+
+    table = {
+        "f": np.array([1.0, -0.0, np.nan, np.inf, -np.inf, 5e-324, 123456789.123456, 1 / 3]),
+        "i": np.array([0, -5, 2**40, 7, 8, 9, 10, 11], dtype=np.int64),
+        "b": np.array([True, False] * 4),
+        "s": np.array(["a", "b,c", "", "d", "e", "f", "g", "h"]),
+        "o": np.array([1, "x", 2.5, np.nan, 3, 4, 5, 6], dtype=object),
+        "f32": np.linspace(0.1, 0.8, 8, dtype=np.float32),
+    }
+    rows = list(csv.reader(io.StringIO(_csv(table))))
+    assert rows[0] == list(table)
+    for j, col in enumerate(table.values()):
+        assert [r[j] for r in rows[1:]] == [_cell_text(v) for v in col.tolist()]
+    assert [r[0] for r in rows[1:4]] == ["1", "-0", "nan"]

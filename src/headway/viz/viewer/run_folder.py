@@ -377,11 +377,23 @@ def _cell_text(v: Any) -> str:
     return "nan" if math.isnan(x) else f"{x:.10g}"
 
 
+def _column_text(column: np.ndarray) -> list[str]:
+    """A column's cells as :func:`_cell_text` writes them, by the column's dtype: one format
+    per column instead of a type test per cell (a Chicago-Sketch links.csv has about a million
+    cells). ``.10g`` writes NaN as ``nan``, as ``_cell_text`` does."""
+    c = np.asarray(column)
+    if c.dtype.kind == "f":
+        return list(map("{:.10g}".format, c.tolist()))
+    if c.dtype.kind in "iub":
+        return [str(int(v)) for v in c.tolist()]
+    return [_cell_text(v) for v in c.tolist()]
+
+
 def _csv(table: dict[str, np.ndarray]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(table)
-    cols = [[_cell_text(v) for v in np.asarray(c).tolist()] for c in table.values()]
+    cols = [_column_text(c) for c in table.values()]
     w.writerows(zip(*cols, strict=True))
     return buf.getvalue()
 
