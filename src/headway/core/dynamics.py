@@ -114,7 +114,8 @@ class _KernelConstants:
 
 
 #: The outputs that a call does not return: empty, so that the kernel neither sums nor
-#: stores the totals (their batch axis is 0), and records no log shares without record_cells.
+#: stores the totals (their batch axis is 0), and records no per-path series without
+#: record_paths.
 _NO_TOTALS, _NO_DEST_TOTALS, _NO_TRACE = np.empty((6, 0)), np.empty((2, 0, 0)), np.empty((0,) * 4)
 #: The kernel allocates its work arrays for lane blocks (B > 1).
 _NO_WORKSPACE = np.empty(0)
@@ -196,7 +197,8 @@ class _KernelRun:
         dest = self.dest_metrics[-1]
         c = self.cell_out[-1].transpose(0, 2, 1)
         lk = self.link_out[-1]
-        # (3, L, B), or (1, L, B) with one cell per link: the cells' AV and human rows serve.
+        # (3, L, B), or (1, L, B) with one cell per link: the cells' AV and human rows serve
+        # (written out here and in rollout: a shared helper's call costs more at B = 1).
         veh = lk[:2] if lk.shape[0] == 3 else self.cell_out[-1][lay.O_AV:lay.O_HU + 1]
         return StepOutput(
             m[lay.M_TTT], m[lay.M_DSUM], m[lay.M_IN], m[lay.M_OUT], m[lay.M_NET],

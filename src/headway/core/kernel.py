@@ -229,14 +229,14 @@ def simulate_kernel(
                         for j in range(n):
                             hw[li, j] = minimum(maximum(hrow[off + np.uint64(j), li], lo), hi)
             # 2. Cells: eqs. 1, 3, 4; sending and receiving [veh per step]. The link latencies
-            # are only summed for a route-choice update, a recorded step and the last step.
+            # are only summed for a route choice update, recorded path latencies, the last step.
             any_update = 0
             for j in range(n):
                 u = (t_lane[j] + 1) % update_every == 0
                 do_update[j] = 1.0 if u else 0.0
                 any_update += u
             last_step = i == n_steps - 1
-            need_lat = any_update > 0 or record_cells or last_step
+            need_lat = any_update > 0 or rec_paths or last_step
             for k in range(K):
                 length = cell_f[lay.C_LEN, k]
                 v = cell_f[lay.C_V, k]
