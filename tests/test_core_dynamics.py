@@ -585,3 +585,48 @@ def test_the_path_series_are_recorded_apart_from_the_cell_series(braess_paper, b
     by_step = rollout(p, lambda s, k: sched[k], state=state, record_paths=False)
     assert np.array_equal(by_step.cell_density_vpm, full.cell_density_vpm)
     assert by_step.path_share.shape == (T, batch, 2, 0)
+
+
+@pytest.mark.parametrize("batch", [1, 3])
+def test_step_outputs_made_when_read_are_the_rollouts_rows(braess_paper, batch) -> None:
+    """``step`` and ``advance`` return outputs whose fields are made when first read
+    (state.deferred): read after later calls, in any order, each is the rollout's row of its
+    step bit for bit, and the interval totals are the rollout's sums. Such an output reads,
+    assigns, replaces, copies and pickles like the plain dataclass."""
+    p = make_params(braess_paper)
+    rng = np.random.default_rng(3)
+    n = 6
+    sched = rng.uniform(2.0, 30.0, (n, batch, p.network.num_links))
+    s = initial_state(p, batch)
+    outs = []
+    for h in sched:
+        s, out = step(s, h, p)
+        outs.append(out)
+    _, totals, last = advance(initial_state(p, batch), sched[0], p, n)
+    r = rollout(p, np.concatenate([sched, np.repeat(sched[-1:], p.horizon_steps - n, 0)]),
+                state=initial_state(p, batch))
+    held = rollout(p, np.repeat(sched[:1], p.horizon_steps, 0), state=initial_state(p, batch))
+    names = list(StepOutput.__dataclass_fields__)
+    for k in rng.permutation(n):
+        for f in rng.permutation(names):
+            want = getattr(r, "headway_m" if f == "headway_applied_m" else f)[k]
+            assert np.array_equal(getattr(outs[k], f), want), (k, f)
+    for f in names:
+        want = getattr(held, "headway_m" if f == "headway_applied_m" else f)[n - 1]
+        assert np.array_equal(getattr(last, f), want), f
+    for f in ("ttt_veh_s", "density_sum_vpm", "vehicles_entered", "vehicles_exited"):
+        np.testing.assert_allclose(getattr(totals, f), getattr(held, f)[:n].sum(axis=0),
+                                   rtol=1e-13, err_msg=f)
+    out = outs[0]
+    assert isinstance(out, StepOutput) and repr(out).startswith("StepOutput(ttt_veh_s=")
+    assert out.cell_density_vpm is out.cell_density_vpm
+    mine = np.full(batch, 5.0)
+    out.ttt_veh_s = mine
+    assert out.ttt_veh_s is mine
+    other = dataclasses.replace(out, vehicles_queued=mine)
+    assert other.vehicles_queued is mine and other.ttt_veh_s is mine
+    for duplicate in (copy.copy, copy.deepcopy, lambda o: pickle.loads(pickle.dumps(o))):
+        twin = duplicate(out)
+        assert type(twin) is StepOutput
+        for f in names:
+            assert np.array_equal(getattr(twin, f), getattr(out, f)), f

@@ -19,7 +19,14 @@ from headway.core import layout as lay
 from headway.core.kernel_cache import drop_stale_kernel_cache
 from headway.core.params import Params, as_params
 from headway.core.scenario import Scenario
-from headway.core.state import FloatRecord, IntervalTotals, Outputs, State, StepOutput
+from headway.core.state import (
+    FloatRecord,
+    IntervalTotals,
+    Outputs,
+    State,
+    StepOutput,
+    deferred,
+)
 
 __all__ = ["HeadwayPolicy", "ProgressCallback", "Rollout", "Summary", "advance", "initial_state",
            "rollout", "step"]
@@ -190,22 +197,52 @@ class _KernelRun:
     ls_trace: np.ndarray
 
     def output(self) -> StepOutput:
-        """The last step as a :class:`StepOutput` of batch-first views."""
-        # Rows by index, not by iterating an array: numpy ends an iteration by raising and
-        # formatting an IndexError, which costs more than the views (profiled at B = 1).
-        m = self.metrics[-1]
-        dest = self.dest_metrics[-1]
-        c = self.cell_out[-1].transpose(0, 2, 1)
-        lk = self.link_out[-1]
-        # (3, L, B), or (1, L, B) with one cell per link: the cells' AV and human rows serve
-        # (written out here and in rollout: a shared helper's call costs more at B = 1).
-        veh = lk[:2] if lk.shape[0] == 3 else self.cell_out[-1][lay.O_AV:lay.O_HU + 1]
-        return StepOutput(
-            m[lay.M_TTT], m[lay.M_DSUM], m[lay.M_IN], m[lay.M_OUT], m[lay.M_NET],
-            m[lay.M_QUEUE], dest[0].T, dest[1].T, c[lay.O_AV], c[lay.O_HU], c[lay.O_RHO],
-            c[lay.O_NC], c[lay.O_FLOW], c[lay.O_LAT], veh.transpose(2, 0, 1),
-            lk[-1].T, self.path_lat[-1].T, self.headway_applied[-1].T,
-        )
+        """The last step as a :class:`StepOutput` of batch-first views, made when read."""
+        return _step_output((self.metrics, self.dest_metrics, self.cell_out, self.link_out,
+                             self.path_lat, self.headway_applied))
+
+
+def _vehicle_rows(link_out: np.ndarray, cell_out: np.ndarray) -> np.ndarray:
+    """(R, 2, L, B) vehicles per class and link of recorded steps: the link rows of
+    ``link_out`` (R, 3, L, B), or with one cell per link ((R, 1, L, B): stuck time only) the
+    cells' AV and human rows, which are the links'."""
+    return link_out[:, :2] if link_out.shape[1] == 3 else cell_out[:, lay.O_AV:lay.O_HU + 1]
+
+
+_CELL_FIELDS = {
+    "cell_av_veh": lay.O_AV, "cell_human_veh": lay.O_HU, "cell_density_vpm": lay.O_RHO,
+    "cell_critical_density_vpm": lay.O_NC, "cell_outflow_vps": lay.O_FLOW,
+    "cell_latency_s": lay.O_LAT,
+}
+
+
+def _row(part: int, row: int, last: bool = True) -> Callable[[tuple[np.ndarray, ...]], np.ndarray]:
+    """Row ``row`` of source array ``part`` (of the last recorded step if ``last``), batch-first
+    (a (B,) row, or the transposed (n, B) one)."""
+    if last:
+        return lambda src: src[part][-1, row].T
+    return lambda src: src[part][row].T
+
+
+# StepOutput from (metrics, dest_metrics, cell_out, link_out, path_lat, headway_applied) and
+# IntervalTotals from (totals, dest_totals), as the kernel wrote them.
+_METRIC_ROWS = {"ttt_veh_s": lay.M_TTT, "density_sum_vpm": lay.M_DSUM,
+                "vehicles_entered": lay.M_IN, "vehicles_exited": lay.M_OUT}
+_step_output = deferred(StepOutput, {
+    **{name: _row(0, r) for name, r in _METRIC_ROWS.items()},
+    "vehicles_in_network": _row(0, lay.M_NET), "vehicles_queued": _row(0, lay.M_QUEUE),
+    "vehicles_entered_per_destination": _row(1, 0), "vehicles_exited_per_destination": _row(1, 1),
+    **{name: _row(2, r) for name, r in _CELL_FIELDS.items()},
+    "link_vehicles": lambda src: _vehicle_rows(src[3], src[2])[-1].transpose(2, 0, 1),
+    "link_stuck_s": _row(3, -1),
+    "path_latency_s": lambda src: src[4][-1].T,
+    "headway_applied_m": lambda src: src[5][-1].T,
+})
+_interval_totals = deferred(IntervalTotals, {
+    **{name: _row(0, r, last=False) for name, r in _METRIC_ROWS.items()},
+    "vehicles_entered_per_destination": _row(1, 0, last=False),
+    "vehicles_exited_per_destination": _row(1, 1, last=False),
+})
 
 
 def _run_kernel(
@@ -293,13 +330,7 @@ def advance(
         raise ValueError(f"n_steps must be >= 1, got {n_steps}")
     headway = _headway_batch(headway_m, state.batch_size, params.network.num_links)
     run = _run_kernel(state, headway, params, int(n_steps), totals=True)
-    t = run.totals
-    return (
-        run.state,
-        IntervalTotals(t[lay.M_TTT], t[lay.M_DSUM], t[lay.M_IN], t[lay.M_OUT],
-                       run.dest_totals[0].T, run.dest_totals[1].T),
-        run.output(),
-    )
+    return run.state, _interval_totals((run.totals, run.dest_totals)), run.output()
 
 
 # ------------------------------------------------------------------------------ rollouts
@@ -463,8 +494,7 @@ def rollout(
         for name, row in _CELL_FIELDS.items():
             cells[name] = cell_out[:, row].transpose(0, 2, 1)
         link_out = series("link_out")  # (T, 3, L, B), or (T, 1, L, B) (see _run_kernel)
-        veh = link_out[:, :2] if link_out.shape[1] == 3 else cell_out[:, lay.O_AV:lay.O_HU + 1]
-        cells["link_vehicles"] = veh.transpose(0, 3, 1, 2)
+        cells["link_vehicles"] = _vehicle_rows(link_out, cell_out).transpose(0, 3, 1, 2)
         cells["link_stuck_s"] = link_out[:, -1].transpose(0, 2, 1)
     else:
         empty = np.zeros((T, B, 0))
@@ -504,9 +534,3 @@ def _progress_chunk(T: int, every_steps: int | None) -> int:
         raise ValueError(f"progress_every_steps must be a positive integer, got {every_steps!r}")
     return every_steps
 
-
-_CELL_FIELDS = {
-    "cell_av_veh": lay.O_AV, "cell_human_veh": lay.O_HU, "cell_density_vpm": lay.O_RHO,
-    "cell_critical_density_vpm": lay.O_NC, "cell_outflow_vps": lay.O_FLOW,
-    "cell_latency_s": lay.O_LAT,
-}

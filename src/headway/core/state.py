@@ -2,19 +2,21 @@
 step produced) and :class:`IntervalTotals` (sums over several steps). Leading axis B: the batch.
 
 State, StepOutput and IntervalTotals are slotted, not frozen, dataclasses: a frozen
-dataclass's constructor costs about 7x more, paid on every step at B = 1. Class axis: index 0
-is autonomous vehicles (AV), index 1 human-driven vehicles.
+dataclass's constructor costs about 7x more, paid on every step at B = 1. The dynamics return
+their outputs as :func:`deferred` subclasses, whose fields are made when first read. Class
+axis: index 0 is autonomous vehicles (AV), index 1 human-driven vehicles.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, fields
-from typing import Any, cast
+from typing import Any, TypeVar, cast
 
 import numpy as np
 
 __all__ = ["AV", "HUMAN", "STATE_FIELDS", "FloatRecord", "IntervalTotals", "Outputs", "State",
-           "StepOutput"]
+           "StepOutput", "deferred"]
 
 class FloatRecord:
     """Mixin of a dataclass of numbers (totals, statistics): :meth:`as_dict` for JSON."""
@@ -148,3 +150,60 @@ class IntervalTotals:
     """(B, R) demand that arrived, by destination [veh]."""
     vehicles_exited_per_destination: np.ndarray
     """(B, R) vehicles that arrived, by destination [veh]."""
+
+
+_Record = TypeVar("_Record")
+
+
+def deferred(
+    record: type[_Record], makers: dict[str, Callable[[tuple[np.ndarray, ...]], np.ndarray]],
+) -> Callable[[tuple[np.ndarray, ...]], _Record]:
+    """A constructor of ``record`` (a slotted dataclass of arrays) from source arrays ``src``
+    whose fields are made by ``makers[name](src)`` when first read, then kept.
+
+    Making every field of a :class:`StepOutput` (18 views of the kernel's arrays) cost about
+    4 µs per call, a quarter of a ``step`` at B = 1 (docs/benchmarks.md), and most callers read
+    a few. The object is an instance of a subclass of ``record``: fields, assignment,
+    ``dataclasses.replace`` and ``repr`` work as on ``record``, and a pickle or copy is a plain
+    ``record`` with every field made.
+    """
+    names = tuple(f.name for f in fields(cast(Any, record)))
+    if set(names) != set(makers):
+        raise ValueError(f"makers must name exactly the fields of {record.__name__}")
+    empty = [None] * len(names)
+
+    def accessor(index: int, make: Callable[[tuple[np.ndarray, ...]], np.ndarray]) -> property:
+        def get(self: Any) -> np.ndarray:
+            value = self._values[index]
+            if value is None:
+                value = self._values[index] = make(self._src)
+            return value
+
+        def set_(self: Any, value: np.ndarray) -> None:
+            self._values[index] = value
+
+        return property(get, set_)
+
+    def init(self: Any, *args: Any, **kwargs: Any) -> None:  # every field given, as on record
+        self._src, self._values = (), empty.copy()
+        cast(Any, record).__init__(self, *args, **kwargs)
+
+    def reduce(self: Any) -> tuple[Any, tuple[np.ndarray, ...]]:
+        return record, tuple(getattr(self, n) for n in names)
+
+    def repr_(self: Any) -> str:
+        return record.__qualname__ + cast(Any, record).__repr__(self)[len(type(self).__qualname__):]
+
+    namespace: dict[str, Any] = {
+        "__slots__": ("_src", "_values"), "__init__": init, "__reduce__": reduce,
+        "__repr__": repr_, "__doc__": record.__doc__,
+        **{name: accessor(i, makers[name]) for i, name in enumerate(names)},
+    }
+    cls: Any = type(f"Deferred{record.__name__}", (record,), namespace)
+
+    def construct(src: tuple[np.ndarray, ...]) -> _Record:
+        obj = cls.__new__(cls)
+        obj._src, obj._values = src, empty.copy()
+        return cast(_Record, obj)
+
+    return construct
