@@ -282,32 +282,26 @@ def simulate_kernel(
             # 3. New demand joins the origin queues.
             demand_into_queues(demand, t_lane, horizon, scale_lane, base, entry_od, entry_dest,
                                od_f, eshare, qb, entered, dest_step, both, c1, W, E, n)
-            # 4. Legs: sending, priority (capacity), vehicles bound for each turn.
+            # 4. Legs: the share of its vehicles a link sends (its sending, and its priority,
+            # are set below where the node model reads them), vehicles bound for each turn.
             for li in range(L):
                 k = link_cell[li + 1] - 1
-                v = cell_f[lay.C_V, k]
                 for j in range(n):
-                    leg_send[li, j] = send[k, j]
-                    leg_prio[li, j] = v * cell_o[lay.O_NC, k, j]
                     leg_ratio[li, j] = send[k, j] * inv_veh[k, j]
                     leg_acc[li, j] = 1.0  # links that no path uses send nothing
             for o in range(n_olegs):
-                k = link_cell[oleg_link[o]]
-                v = cell_f[lay.C_V, k]
+                sent = leg_send[L + o]
                 for j in range(n):
-                    row[j] = 0.0
+                    sent[j] = 0.0
+                    leg_ratio[L + o, j] = 1.0
+                    leg_acc[L + o, j] = 1.0
                 for e in range(oleg_entry[o], oleg_entry[o + 1]):
                     if both:
                         for j in range(n):
-                            row[j] += qb[0, e, j] + qb[1, e, j]
+                            sent[j] += qb[0, e, j] + qb[1, e, j]
                     else:
                         for j in range(n):
-                            row[j] += qb[c1, e, j]
-                for j in range(n):
-                    leg_send[L + o, j] = row[j]
-                    leg_prio[L + o, j] = v * cell_o[lay.O_NC, k, j]
-                    leg_ratio[L + o, j] = 1.0
-                    leg_acc[L + o, j] = 1.0
+                            sent[j] += qb[c1, e, j]
             fill_lanes(turn_send, 0.0, n)
             for te in range(TE):
                 t = te_turn[te]
@@ -347,6 +341,12 @@ def simulate_kernel(
                                 lim = receive[r, j] / st if st > 0.0 else 1.0
                                 leg_acc[leg, j] = minimum(leg_acc[leg, j], lim)
                     continue
+                for leg in legs:  # sending (links) and priority (capacity) of the node's legs
+                    k = link_cell[leg + 1] - 1 if leg < L else link_cell[oleg_link[leg - L]]
+                    for j in range(n):
+                        leg_prio[leg, j] = cell_f[lay.C_V, k] * cell_o[lay.O_NC, k, j]
+                    if leg < L:
+                        leg_send[leg, :n] = send[k, :n]
                 for t in range(t0, t0 + n_t):
                     leg = legs[turn_in[t]]
                     if leg >= L:  # an origin leg: one turn, all of its queue
