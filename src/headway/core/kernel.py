@@ -343,10 +343,9 @@ def simulate_kernel(
                     continue
                 for leg in legs:  # sending (links) and priority (capacity) of the node's legs
                     k = link_cell[leg + 1] - 1 if leg < L else link_cell[oleg_link[leg - L]]
-                    for j in range(n):
+                    for j in range(n):  # an origin leg's sending: its queues, set above
                         leg_prio[leg, j] = cell_f[lay.C_V, k] * cell_o[lay.O_NC, k, j]
-                    if leg < L:
-                        leg_send[leg, :n] = send[k, :n]
+                        leg_send[leg, j] = send[k, j] if leg < L else leg_send[leg, j]
                 for t in range(t0, t0 + n_t):
                     leg = legs[turn_in[t]]
                     if leg >= L:  # an origin leg: one turn, all of its queue
