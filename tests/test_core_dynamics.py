@@ -561,6 +561,19 @@ def test_a_changed_inlined_module_drops_the_kernels_cached_code(tmp_path, monkey
     assert not any(p.exists() for p in cached)
 
 
+def test_kernel_is_cached_reads_the_cache_folder(tmp_path, braess_paper) -> None:
+    from headway.core import kernel_cache
+
+    p = make_params(braess_paper)
+    step(initial_state(p, 1), p.network.link_human_headway_m[None], p)  # compiled or loaded
+    assert not kernel_cache.kernel_is_cached(tmp_path)
+    (tmp_path / "kernel.simulate_kernel-77.py311.nbi").write_bytes(b"index only")
+    assert not kernel_cache.kernel_is_cached(tmp_path)
+    (tmp_path / "kernel.simulate_kernel-77.py311.1.nbc").write_bytes(b"machine code")
+    assert kernel_cache.kernel_is_cached(tmp_path)
+    assert kernel_cache.kernel_is_cached()  # the kernel's own folder, after the call above
+
+
 @pytest.mark.parametrize("batch", [1, 3])
 def test_the_path_series_are_recorded_apart_from_the_cell_series(braess_paper, batch) -> None:
     """``record_paths`` keeps or drops the per-path series alone: every other series is the

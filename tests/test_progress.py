@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import io
+import time
 
 import numpy as np
 import pytest
@@ -142,6 +143,38 @@ def test_a_long_job_prints_whole_lines_on_a_pipe() -> None:
     assert lines[-1] == "simulate: done, 100 steps in 10.0 s"
     assert len(lines) == 9  # 20 % ... 90 %, done
     assert "\x1b" not in text and "…" not in text
+
+
+def test_the_time_left_leaves_out_a_slow_start() -> None:
+    """A minute of start-up (compiling the kernel on a fresh install), then 0.1 s per step:
+    the time left is projected from the rate since the first report, not from the start."""
+    lines = _run(0.1, terminal=False, first_extra_s=60.0).splitlines()
+    assert lines[0] == "simulate:  10% (10 of 100 steps), 61.0 s"  # no rate yet
+    assert lines[1] == "simulate:  20% (20 of 100 steps), 62.0 s, about 8 s left"
+    assert lines[-1] == "simulate: done, 100 steps in 70.0 s"
+    # The same start, then a job that is as good as done: no line of "about 0 s left".
+    assert _run(0.001, terminal=False, first_extra_s=60.0).splitlines() == [
+        "simulate:  10% (10 of 100 steps), 60.0 s", "simulate: done, 100 steps in 60.1 s"]
+
+
+def test_a_slow_first_report_prints_the_waiting_note_once() -> None:
+    buf = io.StringIO()
+    out = Console(file=buf, force_terminal=False, width=PIPE_WIDTH)
+    with StepProgress("simulate", show_after_s=0.05, out=out, waiting_note="compiling") as bar:
+        deadline = time.monotonic() + 30.0
+        while "compiling" not in buf.getvalue() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        bar(10, 100)
+        bar(100, 100)
+    text = buf.getvalue()
+    assert text.splitlines()[0] == "simulate: compiling"
+    assert text.count("compiling") == 1
+    buf = io.StringIO()
+    out = Console(file=buf, force_terminal=False, width=PIPE_WIDTH)
+    with StepProgress("simulate", show_after_s=0.2, out=out, waiting_note="compiling") as bar:
+        bar(10, 100)  # before the note is due: the timer is stopped
+        time.sleep(0.4)
+    assert "compiling" not in buf.getvalue()
 
 
 def test_a_long_job_draws_a_bar_on_a_terminal() -> None:

@@ -230,9 +230,14 @@ def test_simplify_reverts_irrelevant_changes() -> None:
 # ---------------------------------------------------------------------- end to end
 
 
-def test_reproduce_smoke_end_to_end_and_resume(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_reproduce_smoke_end_to_end_and_resume(tmp_path: Path, capsys: pytest.CaptureFixture,
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    from headway.core import kernel_cache
+
     out = tmp_path / "rep"
+    monkeypatch.setattr(kernel_cache, "kernel_is_cached", lambda: False)  # as on a fresh install
     assert main(["reproduce", "--budget", "smoke", "--jobs", "2", "--out", str(out)]) == 0
+    assert "compiles the simulation kernel" in capsys.readouterr().err
     for name in ("report.md", "report.html", "results.json"):
         assert (out / name).stat().st_size > 0
     results = json.loads((out / "results.json").read_text())
@@ -268,6 +273,7 @@ def test_reproduce_smoke_end_to_end_and_resume(tmp_path: Path, capsys: pytest.Ca
     # Rerunning resumes: nothing is recomputed, the table is identical.
     stamps = {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*.json")}
     assert main(["reproduce", "--budget", "smoke", "--jobs", "2", "--out", str(out)]) == 0
+    assert "compiles" not in capsys.readouterr().err  # nothing to run, nothing to compile
     assert {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*.json")} == stamps
     again = json.loads((out / "results.json").read_text())
     assert again["runs_reused"] == n_runs and again["compute_s"] == pytest.approx(

@@ -90,6 +90,7 @@ def reproduce(
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
+    from headway.core.kernel_cache import kernel_is_cached
     from headway.experiments.execute import execute
     from headway.experiments.plan import Reproduction
     from headway.experiments.report import build_report
@@ -107,6 +108,10 @@ def reproduce(
     command = "headway reproduce " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else (
         f"headway reproduce --budget {budget}")
     reused = len({s.run_id for s in rep.specs if result_path(out, s).is_file()})
+    if reused < len(rep.specs) and not kernel_is_cached():
+        typer.echo("reproduce: the first run after installing headway compiles the simulation "
+                   "kernel (numba): a few minutes before the first runs finish, once, then "
+                   "cached", err=True)
     t0 = time.perf_counter()
     with Progress(
         TextColumn("[bold]reproduce[/bold] {task.description}"), BarColumn(),

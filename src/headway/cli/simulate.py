@@ -26,6 +26,12 @@ from headway.viz.network_map import (
 from headway.viz.text import StepProgress
 from headway.viz.viewer import RunFolderError, read_run_folder, write_run_folder, write_viewer
 
+#: Shown when a simulation's first steps take long: numba compiles the kernel on its first use
+#: after an install (about a minute per variant, docs/benchmarks.md), then loads it from its
+#: cache in well under a second.
+COMPILING_NOTE = ("no step done yet: the first run after installing headway compiles the "
+                  "simulation kernel (numba; about a minute, once, then cached)")
+
 __all__ = ["scenarios_app", "simulate"]
 
 scenarios_app = command_group(
@@ -111,7 +117,7 @@ def simulate(
         raise fail(f"--record-every must be a positive number of steps, got {record_every}")
     if out is not None and out.exists() and not out.is_dir():
         raise fail(f"--out: {out} exists and is not a directory")
-    with StepProgress("simulate", "steps") as progress:
+    with StepProgress("simulate", "steps", waiting_note=COMPILING_NOTE) as progress:
         # No per-path series: nothing below reads them, and on a large network they are
         # most of a recorded run's memory (docs/benchmarks.md).
         result, clipping = simulate_with_clipping(controller, params, progress=progress,

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from headway.core import equations, kernel, layout, node_model, ops, route_choice, step_parts
 
-__all__ = ["drop_stale_kernel_cache"]
+__all__ = ["drop_stale_kernel_cache", "kernel_is_cached"]
 
 _INLINED = (equations, layout, node_model, ops, route_choice, step_parts)
 _STAMP = "kernel.inlined-sources.sha256"
@@ -27,16 +27,33 @@ def _sources_digest() -> str:
     return h.hexdigest()
 
 
+def _cache_folder() -> Path | None:
+    folder = getattr(getattr(kernel.simulate_kernel, "_cache", None), "_cache_path", None)
+    return None if folder is None else Path(folder)
+
+
+def kernel_is_cached(cache_dir: Path | None = None) -> bool:
+    """Whether numba's cache (in ``cache_dir``, default the kernel's cache folder) holds
+    compiled machine code of the kernel, so that its first call loads it (well under a second)
+    instead of compiling it (about a minute per variant: one state, and lane blocks). True
+    also when the folder cannot be found (nothing is known, so nothing is to be said)."""
+    cache_dir = _cache_folder() if cache_dir is None else cache_dir
+    if cache_dir is None:
+        return True
+    try:
+        return any(cache_dir.glob("kernel.simulate_kernel-*.nbc"))
+    except OSError:
+        return True
+
+
 def drop_stale_kernel_cache(cache_dir: Path | None = None) -> int:
     """Delete the kernel's cached machine code if the modules it inlines changed since the
     stamp in ``cache_dir`` (default: the kernel's numba cache folder) was written; then write
     the stamp. Returns the number of cache files deleted (0 if the stamp matched, or if the
     folder cannot be found or written, when numba's own behaviour is left as it is)."""
+    cache_dir = _cache_folder() if cache_dir is None else cache_dir
     if cache_dir is None:
-        folder = getattr(getattr(kernel.simulate_kernel, "_cache", None), "_cache_path", None)
-        if folder is None:
-            return 0
-        cache_dir = Path(folder)
+        return 0
     digest = _sources_digest()
     stamp = cache_dir / _STAMP
     try:

@@ -4,6 +4,7 @@ inside the functions)."""
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 from types import TracebackType
@@ -27,12 +28,14 @@ def console(stderr: bool = False) -> Any:
 class StepProgress:
     """Progress of a job of known length on stderr, shown only when the job is expected to take
     more than ``show_after_s`` seconds: a rich bar on a terminal; on a pipe (a log file, CI) one
-    whole line at every tenth of the job and one at the end.
+    whole line at every tenth of the job (none once the time left is under half a second)
+    and one at the end.
 
     Call it as ``progress(done, total)`` (e.g. the ``progress`` callback of
     :func:`headway.core.dynamics.rollout`); use it as a context manager so that the bar is
-    closed. The expected duration is projected from the rate since the first report, which
-    leaves out the start-up of the first chunk (loading the compiled kernel).
+    closed. The expected duration and the time left are projected from the rate since the
+    first report, which leaves out the start-up of the first chunk (loading the compiled
+    kernel, or compiling it on the first run after an install).
 
     Args:
         label: what is running (``"simulate"``).
@@ -40,15 +43,22 @@ class StepProgress:
         show_after_s: the expected duration above which progress is shown [s].
         clock: seconds since an arbitrary origin (for tests).
         out: the rich console (default :func:`console` on stderr).
+        waiting_note: printed once (after the label) if the first report has not come
+            ``show_after_s`` seconds of wall time after entering the context, e.g. why the
+            start can be slow.
     """
 
     def __init__(self, label: str, unit: str = "steps", show_after_s: float = 3.0,
-                 clock: Callable[[], float] = time.monotonic, out: Any = None) -> None:
+                 clock: Callable[[], float] = time.monotonic, out: Any = None,
+                 waiting_note: str | None = None) -> None:
         self.label = label
         self.unit = unit
         self.show_after_s = show_after_s
+        self.waiting_note = waiting_note
         self._clock = clock
         self._out = out
+        self._out_lock = threading.Lock()
+        self._timer: threading.Timer | None = None
         self._t0 = clock()
         self._first: tuple[float, int] | None = None
         self._bar: Any = None
@@ -65,6 +75,7 @@ class StepProgress:
         now = self._clock()
         if self._first is None:
             self._first = (now, done)
+            self._cancel_timer()
         if not self._shown and not self._expected_long(now, done, total):
             return
         if not self._shown:
@@ -85,10 +96,25 @@ class StepProgress:
         rate = (done - d1) / (now - t1)
         return elapsed + (total - done) / rate > self.show_after_s
 
+    def _console(self) -> Any:
+        # Also called from the waiting note's timer thread.
+        with self._out_lock:
+            if self._out is None:
+                self._out = console(stderr=True)
+            return self._out
+
+    def _note_waiting(self) -> None:
+        self._console().print(f"{self.label}: {self.waiting_note}", markup=False,
+                              highlight=False)
+
+    def _cancel_timer(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+
     def _start(self, total: int) -> None:
         self._shown = True
-        out = self._out if self._out is not None else console(stderr=True)
-        self._out = out
+        out = self._console()
         if not out.is_terminal:
             return
         from rich.progress import (
@@ -118,18 +144,29 @@ class StepProgress:
         if tenth < self._next_tenth:
             return
         self._next_tenth = tenth + 1
-        rate = done / elapsed if elapsed > 0 else float("inf")
-        left = f", about {(total - done) / rate:.0f} s left" if rate > 0 else ""
+        assert self._first is not None
+        t1, d1 = self._first
+        left = ""
+        if done > d1 and now > t1:  # no rate yet at the first report
+            left_s = (total - done) * (now - t1) / (done - d1)
+            if left_s < 0.5:  # as good as done (after a slow start): the last line says so
+                return
+            left = f", about {left_s:.0f} s left"
         self._out.print(f"{self.label}: {100 * done // total:3d}% ({done:,} of {total:,} "
                         f"{self.unit}), {elapsed:.1f} s{left}", markup=False, highlight=False)
 
     def close(self) -> None:
-        """Stop the bar (its last state stays on the terminal)."""
+        """Stop the bar (its last state stays on the terminal) and the waiting note's timer."""
+        self._cancel_timer()
         if self._bar is not None:
             self._bar.stop()
             self._bar = None
 
     def __enter__(self) -> StepProgress:
+        if self.waiting_note is not None and self._first is None:
+            self._timer = threading.Timer(self.show_after_s, self._note_waiting)
+            self._timer.daemon = True
+            self._timer.start()
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
