@@ -27,8 +27,8 @@ from headway.viz.text import StepProgress
 from headway.viz.viewer import RunFolderError, read_run_folder, write_run_folder, write_viewer
 
 #: Shown when a simulation's first steps take long: numba compiles the kernel on its first use
-#: after an install (about a minute per variant, docs/benchmarks.md), then loads it from its
-#: cache in well under a second.
+#: after an install (a cold `headway simulate braess-paper` did its first step after 74.9 s,
+#: docs/viewer.md), then loads it from its cache.
 COMPILING_NOTE = ("no step done yet: the first run after installing headway compiles the "
                   "simulation kernel (numba; about a minute, once, then cached)")
 

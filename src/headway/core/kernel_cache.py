@@ -34,8 +34,8 @@ def _cache_folder() -> Path | None:
 
 def kernel_is_cached(cache_dir: Path | None = None) -> bool:
     """Whether numba's cache (in ``cache_dir``, default the kernel's cache folder) holds
-    compiled machine code of the kernel, so that its first call loads it (well under a second)
-    instead of compiling it (about a minute per variant: one state, and lane blocks). True
+    compiled machine code of the kernel, so that its first call loads it instead of compiling
+    it (about a minute, docs/viewer.md; once for one state and once for lane blocks). True
     also when the folder cannot be found (nothing is known, so nothing is to be said)."""
     cache_dir = _cache_folder() if cache_dir is None else cache_dir
     if cache_dir is None:
