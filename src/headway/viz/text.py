@@ -85,16 +85,20 @@ class StepProgress:
         else:
             self._print_line(now, done, total)
 
+    def _seconds_left(self, now: float, done: int, total: int) -> float | None:
+        """The time left at the rate since the first report [s]; None before there is one."""
+        assert self._first is not None
+        t1, d1 = self._first
+        if done <= d1 or now <= t1:
+            return None
+        return (total - done) * (now - t1) / (done - d1)
+
     def _expected_long(self, now: float, done: int, total: int) -> bool:
         elapsed = now - self._t0
         if elapsed >= self.show_after_s:
             return True
-        assert self._first is not None
-        t1, d1 = self._first
-        if done <= d1 or now <= t1:
-            return False
-        rate = (done - d1) / (now - t1)
-        return elapsed + (total - done) / rate > self.show_after_s
+        left_s = self._seconds_left(now, done, total)
+        return left_s is not None and elapsed + left_s > self.show_after_s
 
     def _console(self) -> Any:
         # Also called from the waiting note's timer thread.
@@ -144,11 +148,9 @@ class StepProgress:
         if tenth < self._next_tenth:
             return
         self._next_tenth = tenth + 1
-        assert self._first is not None
-        t1, d1 = self._first
         left = ""
-        if done > d1 and now > t1:  # no rate yet at the first report
-            left_s = (total - done) * (now - t1) / (done - d1)
+        left_s = self._seconds_left(now, done, total)
+        if left_s is not None:  # None at the first report: no rate yet
             if left_s < 0.5:  # as good as done (after a slow start): the last line says so
                 return
             left = f", about {left_s:.0f} s left"
