@@ -214,7 +214,8 @@ def simulate_kernel(
                     for j in range(n):
                         agg[c, k, j] += xs[c, s, j]
         same = same_classes(shs, has_class, mu, n)
-        route_weights(shs, has_class, same, same_weights, od_f, fl, of, split, eshare, row, n)
+        route_weights(shs, has_class, same, same_weights, od_f, fl, of, split, eshare, row, True,
+                      n)
         for i in range(n_steps):
             if i < headway.shape[0]:
                 hrow = headway[i]
@@ -585,7 +586,7 @@ def simulate_kernel(
             if any_update > 0 and not last_step:
                 # ``same`` still holds: equal inputs gave equal new shares.
                 route_weights(shs, has_class, same, same_weights, od_f, fl, of, split, eshare, row,
-                               n)
+                              False, n)
         # Store the block's state after the last step (now in xs, qb, lss, shs) and its totals.
         for c in range(2):
             store_lanes(xs[c], x_new[c], off, n)

@@ -39,15 +39,16 @@ INDEX_NAMES = (
     "node_leg_start", "node_legs", "node_out_start", "node_out_cell", "node_turn_start",
     "node_merges",
     "turn_leg", "turn_in_local", "turn_out_local", "path_od", "path_entry", "path_link_start",
-    "path_links", "path_te_start", "path_te", "od_path_start",
+    "path_links", "path_split_te_start", "path_split_te", "split_ld", "te_unsplit",
+    "od_path_start",
 )
 (
     I_CELL_LINK, I_CELL_SLOT, I_LINK_CELL, I_LINK_LD, I_LINK_CTRL, I_LD_DEST, I_LD_EXITS,
     I_LD_TE, I_TE_TURN, I_TE_SRC, I_TE_DST, I_ENTRY_OD, I_ENTRY_SLOT, I_ENTRY_DEST, I_OLEG_LINK,
     I_OLEG_ENTRY, I_NODE_LEG, I_NODE_LEGS, I_NODE_OUT, I_NODE_OUT_CELL, I_NODE_TURN,
     I_NODE_MERGES, I_TURN_LEG,
-    I_TURN_IN, I_TURN_OUT, I_PATH_OD, I_PATH_ENTRY, I_PATH_LINK, I_PATH_LINKS, I_PATH_TE,
-    I_PATH_TES, I_OD_PATH,
+    I_TURN_IN, I_TURN_OUT, I_PATH_OD, I_PATH_ENTRY, I_PATH_LINK, I_PATH_LINKS, I_PATH_SPLIT_TE,
+    I_PATH_SPLIT_TES, I_SPLIT_LD, I_TE_UNSPLIT, I_OD_PATH,
 ) = range(len(INDEX_NAMES))
 N_INDEX = len(INDEX_NAMES)
 

@@ -260,7 +260,18 @@ def _ld_index(net: Network, links: np.ndarray, dests: np.ndarray) -> np.ndarray:
 def _pack_indices(net: Network) -> tuple[np.ndarray, np.ndarray]:
     """The index arrays of ``kernel.INDEX_NAMES`` as one flat int64 array and offsets (one
     kernel argument instead of thirty: numba checks every argument's type on each call)."""
+    # Route choice sets the split ratios only at LD entries with two or more turn entries
+    # (route_choice.route_weights); a turn entry that is its LD entry's only one keeps ratio 1.
+    te_per_ld = np.diff(net.ld_te_start)
+    te_is_split = np.repeat(te_per_ld >= 2, te_per_ld)
+    keep = te_is_split[net.path_te]
+    path_of_te = np.repeat(np.arange(net.num_paths), np.diff(net.path_te_start))
+    split_te_per_path = np.bincount(path_of_te[keep], minlength=net.num_paths)
     extra = {
+        "path_split_te_start": np.concatenate([[0], np.cumsum(split_te_per_path)]),
+        "path_split_te": net.path_te[keep],
+        "split_ld": np.flatnonzero(te_per_ld >= 2),
+        "te_unsplit": np.flatnonzero(~te_is_split),
         "link_controllable": net.link_controllable.astype(np.int64),
         "ld_exits": net.ld_exits.astype(np.int64),
         "entry_dest": net.od_dest[net.entry_od],

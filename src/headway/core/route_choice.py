@@ -7,7 +7,15 @@ from __future__ import annotations
 from numba import njit
 
 from headway.core import ops
-from headway.core.layout import I_LD_TE, I_PATH_ENTRY, I_PATH_OD, I_PATH_TE, I_PATH_TES
+from headway.core.layout import (
+    I_LD_TE,
+    I_PATH_ENTRY,
+    I_PATH_OD,
+    I_PATH_SPLIT_TE,
+    I_PATH_SPLIT_TES,
+    I_SPLIT_LD,
+    I_TE_UNSPLIT,
+)
 from headway.core.ops import carve, copy_lanes, fill_lanes, index_array, maximum, segment_sums_lanes
 
 __all__ = ["path_latency", "route_update", "route_weights", "same_classes"]
@@ -18,57 +26,71 @@ _SHARE_FLOOR = 5.148200222412013e-131  # exp(-300): the smallest split weight of
 
 @njit(cache=True, error_model="numpy", inline="always")
 def route_weights(sh, has_class, same, same_weights, od_f, idx_flat, idx_off, split, eshare,
-                  row, n):
+                  row, init, n):
     """From the route shares ``sh`` (2, P, lanes): ``eshare`` (2, E, .), the share of each
     origin entry in its OD's demand, and ``split`` (2, TE, .), the node split ratios. With
     ``same`` (both classes' shares equal), the AV entry shares serve the humans too; if also
     ``same_weights`` (the classes' split weights ω are proportional: the same ratios in exact
     arithmetic), so do the AV splits (the same numbers, computed once).
 
+    Only LD entries with two or more turn entries have ratios to compute (``split_ld``); a
+    turn entry that is its LD entry's only one has ratio 1, set where ``init`` (a lane block's
+    first call: nothing else writes these rows). ``row`` is a (lanes,) scratch row.
+
     A share of 0 (below e^-300: see :func:`route_update`) carries no demand; as a split
     weight it counts as e^-300, which keeps every LD entry's weights positive normal numbers.
     """
     path_od = index_array(idx_flat, idx_off, I_PATH_OD)
     path_entry = index_array(idx_flat, idx_off, I_PATH_ENTRY)
-    path_te_start = index_array(idx_flat, idx_off, I_PATH_TE)
-    path_te = index_array(idx_flat, idx_off, I_PATH_TES)
+    path_te_start = index_array(idx_flat, idx_off, I_PATH_SPLIT_TE)
+    path_te = index_array(idx_flat, idx_off, I_PATH_SPLIT_TES)
+    split_ld = index_array(idx_flat, idx_off, I_SPLIT_LD)
     ld_te = index_array(idx_flat, idx_off, I_LD_TE)
     P = path_od.shape[0]
-    G = ld_te.shape[0] - 1
     for c in range(2):
         if not has_class[c]:
             continue
         sp = split[c]
+        if init:
+            for te in index_array(idx_flat, idx_off, I_TE_UNSPLIT):
+                sp[te, :n] = 1.0
         reuse = same and c == 1
-        if reuse and same_weights:
-            copy_lanes(split[0], sp, n)
-            copy_lanes(eshare[0], eshare[1], n)
-            continue
-        fill_lanes(sp, 0.0, n)
         if reuse:
             copy_lanes(eshare[0], eshare[1], n)
         else:
             fill_lanes(eshare[c], 0.0, n)
+        for g in split_ld:
+            for te in range(ld_te[g], ld_te[g + 1]):
+                if reuse and same_weights:
+                    sp[te, :n] = split[0, te, :n]
+                else:
+                    sp[te, :n] = 0.0
+        if reuse and same_weights:
+            continue
         es = eshare[c]
         shc = sh[c]
         for p in range(P):
-            e = path_entry[p]
-            wgt = od_f[2 + c, path_od[p]]
             if not reuse:
+                e = path_entry[p]
                 for j in range(n):
                     es[e, j] += shc[p, j]
+            wgt = od_f[2 + c, path_od[p]]
+            k0, k1 = path_te_start[p], path_te_start[p + 1]
+            if k1 == k0:
+                continue
             for j in range(n):
                 row[j] = wgt * maximum(shc[p, j], _SHARE_FLOOR)
-            for k in range(path_te_start[p], path_te_start[p + 1]):
+            for k in range(k0, k1):
                 te = path_te[k]
                 for j in range(n):
                     sp[te, j] += row[j]
-        for g in range(G):
+        for g in split_ld:
             a, b = ld_te[g], ld_te[g + 1]
-            if b - a == 1:
-                sp[a, :n] = 1.0
-                continue
-            if b == a:
+            if b - a == 2:  # the most common case, in one pass
+                for j in range(n):
+                    r = 1.0 / (sp[a, j] + sp[a + 1, j])
+                    sp[a, j] *= r
+                    sp[a + 1, j] *= r
                 continue
             for j in range(n):
                 row[j] = sp[a, j]

@@ -66,6 +66,12 @@ def stuck_time(agg, link_cell, link_sent, stk, row, dt, L, n):
     else 0. ``row`` is a (lanes,) scratch row."""
     for li in range(L):
         first, last = link_cell[li], link_cell[li + 1] - 1
+        if first == last:  # one cell: the same numbers in one pass
+            for j in range(n):
+                held = agg[0, first, j] + agg[1, first, j]
+                stuck_now = held > _STUCK_MIN_VEH and link_sent[li, j] < _STUCK_MAX_SENT_VEH
+                stk[li, j] = stk[li, j] + dt if stuck_now else 0.0
+            continue
         for j in range(n):
             row[j] = agg[0, first, j] + agg[1, first, j]
         for k in range(first + 1, last + 1):
