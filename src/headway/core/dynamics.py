@@ -163,7 +163,19 @@ def _headway_batch(headway_m: np.ndarray, batch: int, links: int) -> np.ndarray:
     headway = np.asarray(headway_m, dtype=float)
     if headway.ndim != 2 or headway.shape[1] != links or headway.shape[0] not in (1, batch):
         headway = np.broadcast_to(headway, (1, links) if headway.ndim < 2 else (batch, links))
-    return np.ascontiguousarray(headway)[None]
+    batch_view = np.ascontiguousarray(headway)[None]
+    batch_view.flags.writeable = False  # a view of our own: see _read_only
+    return batch_view
+
+
+def _read_only(headway: np.ndarray) -> np.ndarray:
+    """A read-only view of the kernel's headway argument. Numba compiles a kernel variant per
+    argument type, and read-only is part of the type: a held schedule (a broadcast, read-only)
+    and a user's array would otherwise each cost a compilation of about a minute on a cold
+    cache (docs/benchmarks.md)."""
+    view = headway.view()
+    view.flags.writeable = False
+    return view
 
 
 #: What a chunk's state is replaced by once taken (see ``_take_state``).
@@ -472,7 +484,7 @@ def rollout(
         held = np.ascontiguousarray(sched[:1]) if sched.strides[0] == 0 else None
         for lo in range(0, T, chunk):
             n = min(chunk, T - lo)
-            part = held if held is not None else np.ascontiguousarray(sched[lo:lo + n])
+            part = _read_only(held if held is not None else np.ascontiguousarray(sched[lo:lo + n]))
             runs.append(_run_kernel(state, part, p, n, True, record_cells, record_paths=paths))
             state = _take_state(runs[-1])
             if progress is not None:
