@@ -540,6 +540,27 @@ def test_a_schedule_constant_in_time_equals_the_same_headways_per_step(braess_pa
     assert _rollout_bits(p, h, state=initial_state(p, 3)) == _rollout_bits(p, batch)
 
 
+def test_the_kernel_gets_a_read_only_headway_whatever_the_callers_array(braess_paper) -> None:
+    """Headways from a writable array, a read-only one and a held (broadcast) schedule reach
+    the kernel with one type: numba compiles a variant per argument type, a minute each on a
+    cold cache. The caller's array stays writable."""
+    from headway.core import kernel
+
+    p = make_params(braess_paper)
+    L = p.network.num_links
+    writable = np.full((3, L), 10.0)
+    frozen = np.full((3, L), 10.0)
+    frozen.flags.writeable = False
+    s = initial_state(p, 3)
+    step(s, writable, p)
+    advance(s, frozen, p, 2)
+    rollout(p, np.full((p.horizon_steps, L), 10.0), state=s, record_cells=False)
+    rollout(p, 10.0, state=s, record_cells=False)
+    assert writable.flags.writeable
+    seen = {str(sig[7]) for sig in kernel.simulate_kernel.signatures}
+    assert seen == {"readonly array(float64, 3d, C)"}
+
+
 def test_a_changed_inlined_module_drops_the_kernels_cached_code(tmp_path, monkeypatch) -> None:
     """numba keys the kernel's cache on core/kernel.py alone; kernel_cache deletes the cached
     machine code when a module the kernel inlines changed, and only then."""
