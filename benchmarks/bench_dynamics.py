@@ -20,7 +20,11 @@ a folder under the system's temporary directory (kept, so that its numba cache s
 between runs). The two workers measure in alternating windows of ``--seconds`` (new, old, old,
 new, ...), so that a change in the machine's load hits both; each rate is the median of
 ``--windows`` windows, and the ratio column is new / old of those medians (with the range of the
-per-window ratios). Only the public API is used (``headway.load_scenario``, ``make_params``,
+per-window ratios). ``--processes N`` runs N workers per revision and gives each window to
+every one of them in turn (each rate is then the median of N x ``--windows`` windows): one
+process of a revision can run 10-15% slower or faster than another of the same revision for
+its whole life (docs/benchmarks.md), which a single pair of processes would take for the
+revisions' difference. Only the public API is used (``headway.load_scenario``, ``make_params``,
 ``initial_state``, ``step``, ``advance``, ``rollout``), which older revisions share.
 
 ``--chicago DIR`` and ``--siouxfalls DIR`` (folders written by
@@ -262,27 +266,34 @@ def _load() -> str:
 
 
 def bench_throughput(args: argparse.Namespace) -> None:
-    workers = [Worker("new", REPO / "src", args.scenario)]
+    sources = [("new", REPO / "src")]
     if args.against:
-        workers.append(Worker(f"old ({args.against})", export_revision(args.against),
-                              args.scenario))
+        sources.append((f"old ({args.against})", export_revision(args.against)))
+    # groups[r][k]: revision r's k-th worker process.
+    groups = [[Worker(label if args.processes == 1 else f"{label} #{k + 1}", src, args.scenario)
+               for k in range(args.processes)] for label, src in sources]
+    workers = [g[0] for g in groups]  # the per-call split asks the first of each revision
     info = workers[0].info
     print(f"scenario {args.scenario}: {info['links']} links, {info['paths']} paths, "
           f"{info['horizon_steps']} steps per episode, control interval "
-          f"{info['control_interval_steps']} steps")
-    for w in workers:
-        print(f"  {w.label}: {w.info['headway']}")
+          f"{info['control_interval_steps']} steps; {args.processes} worker process(es) per "
+          f"revision")
+    for g in groups:
+        for w in g:
+            print(f"  {w.label}: {w.info['headway']}")
     cols = f"{'API':>14} {'B':>5} {'new state-steps/s':>18} {'spread':>21}"
     if args.against:
         cols += f" {'old state-steps/s':>18} {'spread':>21} {'new/old':>7} {'per window':>13}"
     print(cols + f" {'target ratio':>12}")
     for api in args.apis:
         for batch in args.batches:
-            rates: list[list[float]] = [[] for _ in workers]
+            rates: list[list[float]] = [[] for _ in groups]
             for k in range(args.windows):
-                order = range(len(workers)) if k % 2 == 0 else reversed(range(len(workers)))
-                for i in order:
-                    rates[i].append(workers[i].window(api, batch, args.seconds))
+                for proc in range(args.processes):
+                    turn = k * args.processes + proc
+                    order = range(len(groups)) if turn % 2 == 0 else reversed(range(len(groups)))
+                    for i in order:
+                        rates[i].append(groups[i][proc].window(api, batch, args.seconds))
             med = [statistics.median(r) for r in rates]
             line = (f"{api:>14} {batch:5d} {med[0]:18,.0f} "
                     f"{f'{min(rates[0]):,.0f}-{max(rates[0]):,.0f}':>21}")
@@ -303,8 +314,9 @@ def bench_throughput(args: argparse.Namespace) -> None:
                 fixed = t["advance_10"] - 10 * per_step
                 print(f"{w.label:>20} {batch:5d} {per_step * 1e6:12.3f} {fixed * 1e6:12.2f} "
                       f"{t['advance_10'] * 1e6:15.2f} {t['step'] * 1e6:10.2f}", flush=True)
-    for w in workers:
-        w.close()
+    for g in groups:
+        for w in g:
+            w.close()
 
 
 def _with_update_interval(toml: Path, k: int, tmp: Path) -> Path:
@@ -368,7 +380,10 @@ def main() -> None:
                     help=argparse.SUPPRESS)
     ap.add_argument("--scenario", default="braess-paper")
     ap.add_argument("--seconds", type=float, default=2.0, help="wall time per window [s]")
-    ap.add_argument("--windows", type=int, default=3, help="windows per revision and row")
+    ap.add_argument("--windows", type=int, default=3,
+                    help="windows per worker process and row")
+    ap.add_argument("--processes", type=int, default=2,
+                    help="worker processes per revision (see above)")
     ap.add_argument("--batches", type=int, nargs="*", default=[1, 1024])
     ap.add_argument("--apis", nargs="+", choices=APIS, default=list(APIS))
     ap.add_argument("--against", metavar="REV", help="also measure this git revision")
@@ -381,6 +396,8 @@ def main() -> None:
     ap.add_argument("--per-call", action="store_true",
                     help="also split a call's cost into per step and per call (see above)")
     args = ap.parse_args()
+    if args.processes < 1 or args.windows < 1:
+        ap.error("--processes and --windows must be at least 1")
     if args.worker:
         _worker()
         return
