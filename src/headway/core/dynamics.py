@@ -163,19 +163,17 @@ def _headway_batch(headway_m: np.ndarray, batch: int, links: int) -> np.ndarray:
     headway = np.asarray(headway_m, dtype=float)
     if headway.ndim != 2 or headway.shape[1] != links or headway.shape[0] not in (1, batch):
         headway = np.broadcast_to(headway, (1, links) if headway.ndim < 2 else (batch, links))
-    batch_view = np.ascontiguousarray(headway)[None]
-    batch_view.flags.writeable = False  # a view of our own: see _read_only
-    return batch_view
+    return _read_only(np.ascontiguousarray(headway)[None])
 
 
 def _read_only(headway: np.ndarray) -> np.ndarray:
-    """A read-only view of the kernel's headway argument. Numba compiles a kernel variant per
-    argument type, and read-only is part of the type: a held schedule (a broadcast, read-only)
-    and a user's array would otherwise each cost a compilation of about a minute on a cold
-    cache (docs/benchmarks.md)."""
-    view = headway.view()
-    view.flags.writeable = False
-    return view
+    """``headway``, the kernel's headway argument, made read-only: an array this module made
+    (a view or a copy), never the caller's own. Numba compiles a kernel variant per argument
+    type, and read-only is part of the type: a held schedule (a broadcast, read-only) and a
+    user's array would otherwise each cost a compilation of about a minute on a cold cache
+    (docs/benchmarks.md)."""
+    headway.flags.writeable = False
+    return headway
 
 
 #: What a chunk's state is replaced by once taken (see ``_take_state``).
@@ -484,6 +482,7 @@ def rollout(
         held = np.ascontiguousarray(sched[:1]) if sched.strides[0] == 0 else None
         for lo in range(0, T, chunk):
             n = min(chunk, T - lo)
+            # A slice is a new view: the caller's array keeps its flags.
             part = _read_only(held if held is not None else np.ascontiguousarray(sched[lo:lo + n]))
             runs.append(_run_kernel(state, part, p, n, True, record_cells, record_paths=paths))
             state = _take_state(runs[-1])
