@@ -59,6 +59,12 @@ def demand_into_queues(demand, t_lane, horizon, scale_lane, base, entry_od, entr
                 q[c1, e, j] = q[c1, e, j] + a1
 
 
+@njit(cache=True, inline="always")
+def _stuck_after(stuck_s, held_veh, sent_veh, dt):
+    """A link's stuck time after a step [s] (see :func:`stuck_time`)."""
+    return stuck_s + dt if held_veh > _STUCK_MIN_VEH and sent_veh < _STUCK_MAX_SENT_VEH else 0.0
+
+
 @njit(cache=True, error_model="numpy", inline="always")
 def stuck_time(agg, link_cell, link_sent, stk, row, dt, L, n):
     """Per link: ``stk += dt`` [s] while it held more than _STUCK_MIN_VEH at the start of the
@@ -66,11 +72,10 @@ def stuck_time(agg, link_cell, link_sent, stk, row, dt, L, n):
     else 0. ``row`` is a (lanes,) scratch row."""
     for li in range(L):
         first, last = link_cell[li], link_cell[li + 1] - 1
-        if first == last:  # one cell: the same numbers in one pass
+        if first == last:  # one cell: its vehicles read directly, in one pass
             for j in range(n):
                 held = agg[0, first, j] + agg[1, first, j]
-                stuck_now = held > _STUCK_MIN_VEH and link_sent[li, j] < _STUCK_MAX_SENT_VEH
-                stk[li, j] = stk[li, j] + dt if stuck_now else 0.0
+                stk[li, j] = _stuck_after(stk[li, j], held, link_sent[li, j], dt)
             continue
         for j in range(n):
             row[j] = agg[0, first, j] + agg[1, first, j]
@@ -78,9 +83,7 @@ def stuck_time(agg, link_cell, link_sent, stk, row, dt, L, n):
             for j in range(n):
                 row[j] += agg[0, k, j] + agg[1, k, j]
         for j in range(n):
-            sent = link_sent[li, j]
-            stuck_now = row[j] > _STUCK_MIN_VEH and sent < _STUCK_MAX_SENT_VEH
-            stk[li, j] = stk[li, j] + dt if stuck_now else 0.0
+            stk[li, j] = _stuck_after(stk[li, j], row[j], link_sent[li, j], dt)
 
 
 @njit(cache=True, inline="always")
