@@ -35,6 +35,10 @@ One step, in order (paper equations in brackets):
    ``split[c, (l, d) -> j] = W[c, l -> j, d] / Σ_j' W[c, l -> j', d]`` with
    ``W[c, l -> j, d] = Σ_{paths p of d using l then j} ω[c, w(p)] share[c, p]``.
 
+Most loops over a block's lanes write one row each, also where one loop could compute two:
+at B = 1024 the fused loops that wrote two or three rows took up to twice as long
+(docs/benchmarks.md, "loops that write one row").
+
 A class absent from the scenario (no demand and no initial vehicles) is skipped: its log
 shares are not updated (they route no one) and its vehicles and queues (zero) are not touched.
 """
@@ -205,12 +209,18 @@ def simulate_kernel(
         fill_lanes(sum_lane, 0.0, n)
         fill_lanes(dest_sum[0], 0.0, n)
         fill_lanes(dest_sum[1], 0.0, n)
-        # Cell aggregates of the loaded state; later steps reuse the previous step's end.
+        # Cell aggregates of the loaded state, summed as at the end of a step; later steps
+        # reuse the previous step's end.
         for c in range(2):
             for k in range(K):
+                s0, s1 = cell_slot[k], cell_slot[k + 1]
+                if s1 == s0:
+                    for j in range(n):
+                        agg[c, k, j] = 0.0
+                    continue
                 for j in range(n):
-                    agg[c, k, j] = 0.0
-                for s in range(cell_slot[k], cell_slot[k + 1]):
+                    agg[c, k, j] = xs[c, s0, j]
+                for s in range(s0 + 1, s1):
                     for j in range(n):
                         agg[c, k, j] += xs[c, s, j]
         same = same_classes(shs, has_class, mu, n)
@@ -289,6 +299,7 @@ def simulate_kernel(
                 k = link_cell[li + 1] - 1
                 for j in range(n):
                     leg_ratio[li, j] = send[k, j] * inv_veh[k, j]
+                for j in range(n):
                     leg_acc[li, j] = 1.0  # links that no path uses send nothing
             for o in range(n_olegs):
                 sent = leg_send[L + o]
@@ -398,9 +409,9 @@ def simulate_kernel(
                         if exits:
                             for j in range(n):
                                 row[j] += (xs[0, s, j] + xs[1, s, j]) * ratio[j]
-                        for j in range(n):
-                            xn[0, s, j] = xs[0, s, j] - xs[0, s, j] * frac[j]
-                            xn[1, s, j] = xs[1, s, j] - xs[1, s, j] * frac[j]
+                        for c in range(2):
+                            for j in range(n):
+                                xn[c, s, j] = xs[c, s, j] - xs[c, s, j] * frac[j]
                     else:
                         if exits:
                             for j in range(n):
@@ -410,6 +421,7 @@ def simulate_kernel(
                 for j in range(n):
                     a = leg_acc[li, j]
                     link_sent[li, j] = send[last, j] * a + row[j] * (1.0 - a)
+                for j in range(n):
                     cell_flow[last, j] = link_sent[li, j] * inv_dt
             exited[:n] = 0.0
             for li in range(L):
@@ -432,10 +444,11 @@ def simulate_kernel(
                     if ld_exits[g]:
                         d = ld_dest[g]
                         if both:
+                            ratio, arrived = leg_ratio[li], dest_step[1, d]
                             for j in range(n):
-                                out = xs[0, s, j] * leg_ratio[li, j] + xs[1, s, j] * leg_ratio[li, j]
-                                exited[j] += out
-                                dest_step[1, d, j] += out
+                                exited[j] += xs[0, s, j] * ratio[j] + xs[1, s, j] * ratio[j]
+                            for j in range(n):
+                                arrived[j] += xs[0, s, j] * ratio[j] + xs[1, s, j] * ratio[j]
                         else:
                             for j in range(n):
                                 out = xs[c1, s, j] * leg_ratio[li, j]
@@ -445,9 +458,9 @@ def simulate_kernel(
                     for te in range(ld_te[g], ld_te[g + 1]):
                         dst = te_dst[te]
                         if both:
-                            for j in range(n):
-                                xn[0, dst, j] += (xs[0, s, j] * move[last, j]) * split[0, te, j]
-                                xn[1, dst, j] += (xs[1, s, j] * move[last, j]) * split[1, te, j]
+                            for c in range(2):
+                                for j in range(n):
+                                    xn[c, dst, j] += (xs[c, s, j] * move[last, j]) * split[c, te, j]
                         else:
                             for j in range(n):
                                 xn[c1, dst, j] += ((xs[c1, s, j] * move[last, j])
@@ -496,17 +509,16 @@ def simulate_kernel(
                         agg[1, k, j] = 0.0
                     continue
                 if both:
-                    for j in range(n):
-                        agg[0, k, j] = xn[0, s0, j]
-                        agg[1, k, j] = xn[1, s0, j]
-                    for s in range(s0 + 1, s1):
+                    for c in range(2):
                         for j in range(n):
-                            agg[0, k, j] += xn[0, s, j]
-                            agg[1, k, j] += xn[1, s, j]
+                            agg[c, k, j] = xn[c, s0, j]
+                        for s in range(s0 + 1, s1):
+                            for j in range(n):
+                                agg[c, k, j] += xn[c, s, j]
                     for j in range(n):
-                        tot = agg[0, k, j] + agg[1, k, j]
-                        in_network[j] += tot
-                        density_sum[j] += tot * inv_len
+                        in_network[j] += agg[0, k, j] + agg[1, k, j]
+                    for j in range(n):
+                        density_sum[j] += (agg[0, k, j] + agg[1, k, j]) * inv_len
                 else:  # the absent class's row stays as loaded (zero)
                     for j in range(n):
                         agg[c1, k, j] = xn[c1, s0, j]
@@ -559,13 +571,13 @@ def simulate_kernel(
                 # The vehicles and densities only where stored, written straight into the
                 # outputs: no copy through a work array (docs/benchmarks.md).
                 cells_rec, links_rec = cell_out[rec], link_out[rec]
+                store_lanes(agg[0], cells_rec[lay.O_AV], off, n)
+                store_lanes(agg[1], cells_rec[lay.O_HU], off, n)
+                density_rec = cells_rec[lay.O_RHO]
                 for k in range(K):
                     length = cell_f[lay.C_LEN, k]
                     for j in range(n):
-                        bj = off + np.uint64(j)
-                        cells_rec[lay.O_AV, k, bj] = agg[0, k, j]
-                        cells_rec[lay.O_HU, k, bj] = agg[1, k, j]
-                        cells_rec[lay.O_RHO, k, bj] = (agg[0, k, j] + agg[1, k, j]) / length
+                        density_rec[k, off + np.uint64(j)] = (agg[0, k, j] + agg[1, k, j]) / length
                 for r in (lay.O_NC, lay.O_FLOW, lay.O_LAT):
                     store_lanes(cell_o[r], cells_rec[r], off, n)
                 if links_rec.shape[0] == 3:  # else one cell per link: the cells' rows serve

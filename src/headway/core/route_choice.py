@@ -145,16 +145,14 @@ def route_update(lss_c, lsn_c, shs_c, shn_c, link_lat, path_link_start, path_lin
                 li = path_links[k]
                 for j in range(C):
                     x[p, j] += link_lat[li, j]
+            for j in range(C):
+                x[p, j] = lss_c[p, j] - m * x[p, j]
             if p == a:
                 for j in range(C):
-                    v = lss_c[p, j] - m * x[p, j]
-                    x[p, j] = v
-                    peak[w, j] = v
+                    peak[w, j] = x[p, j]
             else:
                 for j in range(C):
-                    v = lss_c[p, j] - m * x[p, j]
-                    x[p, j] = v
-                    peak[w, j] = maximum(peak[w, j], v)
+                    peak[w, j] = maximum(peak[w, j], x[p, j])
         for p in range(a, b):
             for j in range(C):
                 term[p, j] = x[p, j] - peak[w, j]
@@ -172,8 +170,11 @@ def route_update(lss_c, lsn_c, shs_c, shn_c, link_lat, path_link_start, path_lin
         for j in range(n):
             up = do_update[j] > 0.0
             ls_new = x[p, j] - peak[w, j]
-            share = term[p, j] * total[w, j] if ls_new > _LOG_SHARE_ZERO else 0.0
             lsn_c[p, j] = ls_new if up else lss_c[p, j]
+        for j in range(n):
+            up = do_update[j] > 0.0
+            ls_new = x[p, j] - peak[w, j]
+            share = term[p, j] * total[w, j] if ls_new > _LOG_SHARE_ZERO else 0.0
             shn_c[p, j] = share if up else shs_c[p, j]
 
 
