@@ -58,6 +58,7 @@ from headway.core.ops import (
     load_lanes,
     maximum,
     minimum,
+    row_sum_lanes,
     segment_sums_lanes,
     store_lanes,
     unowned,
@@ -213,16 +214,7 @@ def simulate_kernel(
         # reuse the previous step's end.
         for c in range(2):
             for k in range(K):
-                s0, s1 = cell_slot[k], cell_slot[k + 1]
-                if s1 == s0:
-                    for j in range(n):
-                        agg[c, k, j] = 0.0
-                    continue
-                for j in range(n):
-                    agg[c, k, j] = xs[c, s0, j]
-                for s in range(s0 + 1, s1):
-                    for j in range(n):
-                        agg[c, k, j] += xs[c, s, j]
+                row_sum_lanes(xs[c], cell_slot[k], cell_slot[k + 1], agg[c, k], n)
         same = same_classes(shs, has_class, mu, n)
         route_weights(shs, has_class, same, same_weights, od_f, fl, of, split, eshare, row, True,
                       n)
@@ -502,29 +494,18 @@ def simulate_kernel(
             density_sum[:n] = 0.0
             for k in range(K):
                 s0, s1 = cell_slot[k], cell_slot[k + 1]
-                inv_len = cell_f[lay.C_INVLINK, k]
-                if s1 == s0:
-                    for j in range(n):
-                        agg[0, k, j] = 0.0
-                        agg[1, k, j] = 0.0
+                if s1 == s0:  # no slots: its sums stay 0, as set at the call's start
                     continue
+                inv_len = cell_f[lay.C_INVLINK, k]
                 if both:
-                    for c in range(2):
-                        for j in range(n):
-                            agg[c, k, j] = xn[c, s0, j]
-                        for s in range(s0 + 1, s1):
-                            for j in range(n):
-                                agg[c, k, j] += xn[c, s, j]
+                    row_sum_lanes(xn[0], s0, s1, agg[0, k], n)
+                    row_sum_lanes(xn[1], s0, s1, agg[1, k], n)
                     for j in range(n):
                         in_network[j] += agg[0, k, j] + agg[1, k, j]
                     for j in range(n):
                         density_sum[j] += (agg[0, k, j] + agg[1, k, j]) * inv_len
                 else:  # the absent class's row stays as loaded (zero)
-                    for j in range(n):
-                        agg[c1, k, j] = xn[c1, s0, j]
-                    for s in range(s0 + 1, s1):
-                        for j in range(n):
-                            agg[c1, k, j] += xn[c1, s, j]
+                    row_sum_lanes(xn[c1], s0, s1, agg[c1, k], n)
                     for j in range(n):
                         in_network[j] += agg[c1, k, j]
                         density_sum[j] += agg[c1, k, j] * inv_len

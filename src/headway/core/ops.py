@@ -277,6 +277,20 @@ def copy_lanes(src: np.ndarray, dst: np.ndarray, n: int) -> None:
 
 
 @njit(cache=True, inline="always")
+def row_sum_lanes(src: np.ndarray, a: int, b: int, dst: np.ndarray, n: int) -> None:
+    """``dst[:n] = Σ src[a:b, :n]`` per lane, summed in row order (0 for an empty range)."""
+    if b == a:
+        for j in range(n):
+            dst[j] = 0.0
+        return
+    for j in range(n):
+        dst[j] = src[a, j]
+    for k in range(a + 1, b):
+        for j in range(n):
+            dst[j] += src[k, j]
+
+
+@njit(cache=True, inline="always")
 def segment_sums_lanes(
     src: np.ndarray, starts: np.ndarray, out: np.ndarray, n: int, off: np.uint64 = _NO_OFFSET
 ) -> None:

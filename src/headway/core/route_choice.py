@@ -16,7 +16,15 @@ from headway.core.layout import (
     I_SPLIT_LD,
     I_TE_UNSPLIT,
 )
-from headway.core.ops import carve, copy_lanes, fill_lanes, index_array, maximum, segment_sums_lanes
+from headway.core.ops import (
+    carve,
+    copy_lanes,
+    fill_lanes,
+    index_array,
+    maximum,
+    row_sum_lanes,
+    segment_sums_lanes,
+)
 
 __all__ = ["path_latency", "route_update", "route_weights", "same_classes"]
 
@@ -92,11 +100,7 @@ def route_weights(sh, has_class, same, same_weights, od_f, idx_flat, idx_off, sp
                     sp[a, j] *= r
                     sp[a + 1, j] *= r
                 continue
-            for j in range(n):
-                row[j] = sp[a, j]
-            for te in range(a + 1, b):
-                for j in range(n):
-                    row[j] += sp[te, j]
+            row_sum_lanes(sp, a, b, row, n)
             for j in range(n):
                 row[j] = 1.0 / row[j]
             for te in range(a, b):
