@@ -112,6 +112,20 @@ def test_segment_sums_lanes_at_an_offset_are_the_same_sums() -> None:
     assert (dst[:, :11] == -1.0).all() and (dst[:, 16:] == -1.0).all()
 
 
+def test_row_sum_lanes_adds_the_rows_in_order_and_gives_zero_for_no_rows() -> None:
+    rng = np.random.default_rng(4)
+    src = rng.random((7, 6)) * 10.0 ** rng.integers(-8, 8, (7, 1))
+    dst = np.full(6, -1.0)
+    ops.row_sum_lanes(src, 2, 6, dst, 5)
+    ref = ((src[2] + src[3]) + src[4]) + src[5]
+    assert np.array_equal(dst[:5], ref[:5])  # left to right, bit for bit
+    assert dst[5] == -1.0  # lanes beyond n untouched
+    ops.row_sum_lanes(src, 3, 4, dst, 6)
+    assert np.array_equal(dst, src[3])
+    ops.row_sum_lanes(src, 3, 3, dst, 4)
+    assert np.array_equal(dst, [0.0, 0.0, 0.0, 0.0, src[3, 4], src[3, 5]])
+
+
 @njit
 def _sum_of_unowned_views(a):
     b = ops.unowned(a)
