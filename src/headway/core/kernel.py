@@ -36,8 +36,9 @@ One step, in order (paper equations in brackets):
    ``W[c, l -> j, d] = Σ_{paths p of d using l then j} ω[c, w(p)] share[c, p]``.
 
 Most loops over a block's lanes write one row each, also where one loop could compute two:
-at B = 1024 the fused loops that wrote two or three rows took up to twice as long
-(docs/benchmarks.md, "loops that write one row").
+at B = 1024 the fused loops that wrote two or three rows took up to twice as long. The cell
+loop of step 2 is the exception: split, it was slower (docs/benchmarks.md, "loops that write
+one row").
 
 A class absent from the scenario (no demand and no initial vehicles) is skipped: its log
 shares are not updated (they route no one) and its vehicles and queues (zero) are not touched.
