@@ -56,11 +56,20 @@ class _JaxOps:
         return target.at[..., ids].set(values)
 
     @staticmethod
-    def cat_last(a: Any, b: Any) -> Any:
-        return jnp.concatenate([a, b], axis=-1)
+    def concat(arrays: list[Any], axis: int) -> Any:
+        return jnp.concatenate(arrays, axis=axis)
 
 
 _OPS = _JaxOps()
+
+
+def _block_steps(T: int) -> int:
+    """Steps per checkpointed block: a divisor of T near √T (no padded steps), else √T."""
+    root = max(1, math.isqrt(T))
+    for d in sorted(range(max(1, root // 2), 2 * root + 1), key=lambda d: abs(d - root)):
+        if T % d == 0:
+            return d
+    return root
 
 
 class JaxTwin:
@@ -75,7 +84,7 @@ class JaxTwin:
         self._statics = {k: getattr(tables, k) for k in tables.__dataclass_fields__
                          if k not in arrays}
         T = tables.horizon_steps
-        self.block_steps = block_steps or max(1, math.isqrt(T))
+        self.block_steps = block_steps or _block_steps(T)
         self._value = jax.jit(self._episode_ttt)
         self._value_grad = jax.jit(jax.value_and_grad(self._total_ttt, argnums=0, has_aux=True))
         self._records = jax.jit(self._episode_records)
@@ -88,8 +97,8 @@ class JaxTwin:
         x = jnp.broadcast_to(t.initial_vehicles, (B,) + t.initial_vehicles.shape)
         ls = jnp.broadcast_to(t.initial_log_share, (B,) + t.initial_log_share.shape)
         sh = jnp.exp(ls)
-        E, TE, L = t.entry_od.shape[0], t.te_src.shape[0], t.link_last_cell.shape[0]
-        split, eshare = st.route_weights(_OPS, t, sh, jnp.ones((B, 2, TE)))
+        E, L = t.entry_od.shape[0], t.link_last_cell.shape[0]
+        split, eshare = st.route_weights(_OPS, t, sh)
         return st.Carry(vehicles=x, queue=jnp.zeros((B, 2, E)), log_share=ls, share=sh,
                         stuck_s=jnp.zeros((B, L)), split=split, entry_share=eshare)
 

@@ -41,7 +41,7 @@ class Ops(Protocol):
     def seg_min(self, values: Array, ids: Array, n: int) -> Array: ...
     def add_at(self, target: Array, ids: Array, values: Array) -> Array: ...
     def set_at(self, target: Array, ids: Array, values: Array) -> Array: ...
-    def cat_last(self, a: Array, b: Array) -> Array: ...
+    def concat(self, arrays: list[Array], axis: int) -> Array: ...
     def stop(self, a: Array) -> Array: ...
     def ones_like(self, a: Array) -> Array: ...
 
@@ -223,10 +223,10 @@ def step(o: Ops, t: Any, carry: Carry, headway_m: Array, demand_row_vps: Array,
     last = t.link_last_cell
     ratio = send[:, last] * inv_veh[:, last]  # (B, L)
     oleg_send = o.seg_sum(q[:, 0] + q[:, 1], t.entry_oleg, t.oleg_first_cell.shape[0])
-    leg_send = o.cat_last(send[:, last], oleg_send)
+    leg_send = o.concat([send[:, last], oleg_send], -1)
     cap = t.cell_free_flow_speed_mps * crit
-    leg_prio = o.cat_last(cap[:, last], cap[:, t.oleg_first_cell])
-    leg_ratio = o.cat_last(ratio, o.ones_like(oleg_send))
+    leg_prio = o.concat([cap[:, last], cap[:, t.oleg_first_cell]], -1)
+    leg_ratio = o.concat([ratio, o.ones_like(oleg_send)], -1)
     src = x[:, :, t.te_src] * carry.split
     turn_veh = o.seg_sum(src[:, 0] + src[:, 1], t.te_turn, t.turn_leg.shape[0])
     is_oleg = t.turn_leg >= L
@@ -287,34 +287,47 @@ def step(o: Ops, t: Any, carry: Carry, headway_m: Array, demand_row_vps: Array,
 
 def route_update(o: Ops, t: Any, carry: Carry, link_latency_s: Array) -> Carry:
     """Step 7, eqs. 5-7 in log space per OD and class, with the exponent ``k μ ℓ_p`` (k the
-    update interval), then the split ratios and entry shares that follow."""
+    update interval), then the split ratios and entry shares that follow. With
+    ``t.same_route`` (both classes present, equal μ: their shares start equal and see the same
+    path latencies, so they stay equal) one class is computed and serves both."""
     path_lat = o.seg_sum(link_latency_s[:, t.path_link_link], t.path_link_path,
                          t.path_od.shape[0])  # eq. 5, (B, P)
-    mu = t.mu_per_class * t.update_interval_steps
-    xp = carry.log_share - mu[None, :, None] * path_lat[:, None, :]
+    n_cls = 1 if t.same_route else 2
+    mu = t.mu_per_class[:n_cls] * t.update_interval_steps
+    log_share = carry.log_share[:, :n_cls]
+    xp = log_share - mu[None, :, None] * path_lat[:, None, :]
     peak = o.stop(o.seg_max(xp, t.path_od, t.num_ods))  # no derivative: it cancels
     term = o.exp(xp - peak[:, :, t.path_od])
     total = o.seg_sum(term, t.path_od, t.num_ods)
     lsn = xp - (peak + o.log(total))[:, :, t.path_od]
     shn = o.where(lsn > _LOG_SHARE_ZERO, term * (1.0 / total)[:, :, t.path_od], 0.0 * term)
-    present = t.has_class[None, :, None]
-    ls = o.where(present, lsn, carry.log_share)
-    sh = o.where(present, shn, carry.share)
-    split, eshare = route_weights(o, t, sh, carry.split)
+    if t.same_route:
+        ls, sh = o.concat([lsn, lsn], 1), o.concat([shn, shn], 1)
+    else:
+        present = t.has_class[None, :, None]
+        ls = o.where(present, lsn, carry.log_share)
+        sh = o.where(present, shn, carry.share)
+    split, eshare = route_weights(o, t, sh)
     return carry._replace(log_share=ls, share=sh, split=split, entry_share=eshare)
 
 
-def route_weights(o: Ops, t: Any, share: Array, split_like: Array) -> tuple[Array, Array]:
+def route_weights(o: Ops, t: Any, share: Array) -> tuple[Array, Array]:
     """The node split ratios (B, 2, TE) and origin entry shares (B, 2, E) from the route
-    shares (docs/model.md, "Split ratios at nodes")."""
+    shares (docs/model.md, "Split ratios at nodes"); computed once for both classes where
+    their shares are equal and their split weights ω proportional (the same ratios)."""
     E, TE = t.entry_od.shape[0], t.te_src.shape[0]
-    eshare = o.seg_sum(share, t.path_entry, E)
-    weight = t.split_weight_veh[:, t.path_od][None] * _max(
-        o, share, _SHARE_FLOOR + 0.0 * share)  # (B, 2, P)
+    one = t.same_route and t.same_split_weights
+    sh = share[:, :1] if one else share
+    eshare = o.seg_sum(share[:, :1] if t.same_route else share, t.path_entry, E)
+    weight = t.split_weight_veh[:sh.shape[1], t.path_od][None] * _max(
+        o, sh, _SHARE_FLOOR + 0.0 * sh)  # (B, classes, P)
     w_te = o.seg_sum(weight[:, :, t.path_te_path], t.path_te_te, TE)
     ld_sum = o.seg_sum(w_te, t.te_ld, t.num_ld)
     ld_te = ld_sum[:, :, t.te_ld]
     ok = t.te_split & (ld_te > 0.0)
-    split = o.where(ok, w_te * (1.0 / _safe(o, ok, ld_te)), o.ones_like(split_like))
+    split = o.where(ok, w_te * (1.0 / _safe(o, ok, ld_te)), o.ones_like(w_te))
+    if one:
+        split = o.concat([split, split], 1)
+    if t.same_route:
+        eshare = o.concat([eshare, eshare], 1)
     return split, eshare
-

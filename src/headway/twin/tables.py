@@ -38,6 +38,11 @@ class TwinTables:
     """(2,) route-choice rationality (AV, human) [1/s]."""
     has_class: np.ndarray
     """(2,) bool: whether the class exists in the episode (route choice skips an absent one)."""
+    same_route: bool
+    """Both classes present with equal μ: their shares are equal at every step (they start
+    uniform and see the same path latencies), so route choice is computed once."""
+    same_split_weights: bool
+    """The classes' split weights ω are proportional: equal shares give equal split ratios."""
     demand_vps: np.ndarray
     """(horizon_steps + 1, W) OD demand at the start of each step [veh/s]."""
     class_share: np.ndarray
@@ -186,6 +191,10 @@ def twin_tables(params: Params) -> TwinTables:
         max_legs_per_node=int(leg_counts.max(initial=1)),
         mu_per_class=np.asarray(params.mu_per_class, dtype=float),
         has_class=np.asarray(params.has_class, dtype=bool),
+        same_route=bool(params.has_class.all() and params.mu_per_class[0] == params.mu_per_class[1]
+                        and np.array_equal(params.initial_log_share[0],
+                                           params.initial_log_share[1])),
+        same_split_weights=bool(params.same_split_weights),
         demand_vps=np.asarray(params.demand_vps, dtype=float),
         class_share=np.asarray(params.class_share_per_od, dtype=float),
         split_weight_veh=np.asarray(params.split_weight_veh, dtype=float),
