@@ -130,8 +130,12 @@ def cells(o: Ops, t: Any, agg: Array, headway_link_m: Array, dt: float, is_ctm: 
     wave = v * crit / (jam - crit)
     room = _max(o, jam - density, 0.0 * density)
     flow = _min(o, v * density, wave * room)  # eq. 3
+    # Eq. 4 capped: min(N / f, max latency), the division only where it is below the cap (at
+    # jam density f -> 0 and the derivative of N / f would reach the gradient as inf x 0).
     safe_flow = _max(o, flow, _TINY_FLOW_VPS + 0.0 * flow)
-    congested = _min(o, veh / safe_flow, t.cell_max_latency_s + 0.0 * veh)  # eq. 4
+    capped = veh >= t.cell_max_latency_s * safe_flow
+    congested = o.where(capped, t.cell_max_latency_s + 0.0 * veh,
+                        veh / o.where(capped, o.ones_like(safe_flow), safe_flow))
     latency = o.where(density <= crit, length / v + 0.0 * veh, congested)
     send = _min(o, flow * dt, veh)
     receive = room * length
