@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet --upgrade pip
 	# CPU torch first: this exact version lies on local disk; anything else pulls a CUDA build.
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[rl,test,ray]'
+	$(BIN)/pip install --quiet -e '.[rl,test,ray,grad]'
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -95,8 +95,10 @@ def optimize_report(result: OptimizeResult, scenario: Scenario, params: Params,
 def optimize(
     scenario: Annotated[str, typer.Argument(help="Built-in scenario name or TOML path.")],
     budget: Annotated[
-        int, typer.Option("--budget", help="CMA-ES evaluations (simulated episodes).")
-    ] = 3000,
+        int | None,
+        typer.Option("--budget", help="CMA-ES evaluations (simulated episodes; default 3000), or "
+                     "with --method gradient Adam iterations (default 200)."),
+    ] = None,
     out: Annotated[
         Path | None,
         typer.Option("--out", help="Output folder (default runs/optimize/<scenario>)."),
@@ -115,23 +117,56 @@ def optimize(
     json_out: Annotated[
         bool, typer.Option("--json", help="Print optimize.json on stdout instead of a summary.")
     ] = False,
+    method: Annotated[
+        str, typer.Option("--method", help="cma-es (sampling) or gradient (projected Adam on the "
+                          "differentiable twin's exact gradients, docs/optimize.md).")
+    ] = "cma-es",
+    lr: Annotated[
+        float, typer.Option("--lr", help="Gradient: first Adam step, in box units.")
+    ] = 0.05,
+    starts: Annotated[
+        str, typer.Option("--starts", help="Gradient: comma-separated starts among minimum, "
+                          "uniform, constant.")
+    ] = "minimum,uniform,constant",
+    time_limit: Annotated[
+        float | None, typer.Option("--time-limit", help="Gradient: stop after this many seconds.")
+    ] = None,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Gradient: go on from DIR/gradient_state.npz.")
+    ] = False,
 ) -> None:
-    """Best open-loop AV-headway schedule by CMA-ES (started at the best constant per link).
+    """Best open-loop AV-headway schedule by CMA-ES (started at the best constant per link) or
+    by exact gradients (--method gradient).
 
     Writes DIR/schedule.csv (for `headway simulate --headway`), DIR/best_constant.csv,
     DIR/optimize.json and DIR/convergence.png.
     """
+    if method not in ("cma-es", "gradient"):
+        raise fail(f"--method must be cma-es or gradient, got {method!r}")
+    if method == "gradient":
+        from headway.cli.optimize_gradient import check_gradient_options, run_gradient
+
+        iterations = 200 if budget is None else budget
+        names = check_gradient_options(iterations, lr, starts, time_limit)
+        if objective != "ttt":
+            raise fail("--method gradient minimises TTT only (--objective ttt)")
+        if constant_budget < 3:
+            raise fail(f"--constant-budget must be at least 3, got {constant_budget}")
+        sc, params = load_or_fail(scenario)
+        if not params.network.link_controllable.any():
+            raise fail(f"{scenario}: the scenario has no controllable link")
+        out_dir = _out_folder(out, sc.name)
+        run_gradient(sc, params, out_dir, iterations, lr, names, time_limit, constant_budget,
+                     seed, resume, json_out)
+        return
+    if resume:
+        raise fail("--resume goes with --method gradient")
+    budget = 3000 if budget is None else budget
     _check_optimize_options(objective, budget, constant_budget, popsize, sigma, seed)
     sc, params = load_or_fail(scenario)
     if not params.network.link_controllable.any():
         raise fail(f"{scenario}: the scenario has no controllable link")
-    out_dir = Path(out) if out is not None else Path("runs") / "optimize" / sc.name
-    if out_dir.exists() and not out_dir.is_dir():
-        raise fail(f"--out {out_dir}: exists and is not a folder")
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise fail(f"--out {out_dir}: {exc.strerror or exc}") from None
+    out_dir = _out_folder(out, sc.name)
     opt = ScheduleOptimizer(budget=budget, objective="ttt" if objective == "ttt" else "density_sum",
                             popsize=popsize, sigma0=sigma,
                             constant_budget=constant_budget, seed=seed)
@@ -159,6 +194,18 @@ def optimize(
         typer.echo(json.dumps(json_ready(doc)))
         return
     _print_optimize_summary(doc, result, params, sc.name, out_dir)
+
+
+def _out_folder(out: Path | None, name: str) -> Path:
+    """The output folder (default runs/optimize/<scenario>), created."""
+    out_dir = Path(out) if out is not None else Path("runs") / "optimize" / name
+    if out_dir.exists() and not out_dir.is_dir():
+        raise fail(f"--out {out_dir}: exists and is not a folder")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise fail(f"--out {out_dir}: {exc.strerror or exc}") from None
+    return out_dir
 
 
 def _check_optimize_options(objective: str, budget: int, constant_budget: int, popsize: int,

@@ -20,7 +20,7 @@ import numpy as np
 from headway.twin import step as st
 from headway.twin.tables import TwinTables
 
-jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_enable_x64", True)  # type: ignore[no-untyped-call]
 
 __all__ = ["JaxTwin"]
 
@@ -29,11 +29,26 @@ class _JaxOps:
     """:class:`headway.twin.step.Ops` for jax.numpy (scatters along the last axis)."""
 
     inf = math.inf
-    where = staticmethod(jnp.where)
-    exp = staticmethod(jnp.exp)
-    log = staticmethod(jnp.log)
-    stop = staticmethod(jax.lax.stop_gradient)
-    ones_like = staticmethod(jnp.ones_like)
+
+    @staticmethod
+    def where(c: Any, a: Any, b: Any) -> Any:
+        return jnp.where(c, a, b)
+
+    @staticmethod
+    def exp(a: Any) -> Any:
+        return jnp.exp(a)
+
+    @staticmethod
+    def log(a: Any) -> Any:
+        return jnp.log(a)
+
+    @staticmethod
+    def ones_like(a: Any) -> Any:
+        return jnp.ones_like(a)
+
+    @staticmethod
+    def stop(a: Any) -> Any:
+        return jax.lax.stop_gradient(a)
 
     @staticmethod
     def seg_sum(values: Any, ids: Any, n: int) -> Any:

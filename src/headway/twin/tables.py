@@ -136,7 +136,7 @@ class TwinTables:
 def twin_tables(params: Params) -> TwinTables:
     """The twin's constants for ``params`` (the kernel's, unpacked into named arrays)."""
     net = params.network
-    L, K = net.num_links, net.num_cells
+    K = net.num_cells
     first = np.asarray(net.link_first_cell)
     last_cell = first[1:] - 1
     cell_link = np.asarray(net.cell_link)

@@ -1,0 +1,187 @@
+"""``headway optimize SCENARIO --method gradient``: the best open-loop schedule by projected Adam
+on the differentiable twin's exact gradients (docs/optimize.md, "Gradient").
+
+Writes the same files as the CMA-ES optimiser (schedule.csv, best_constant.csv when the
+constant start ran, optimize.json, convergence.png) and ``gradient_state.npz``, from which
+``--resume`` goes on after Ctrl-C (the same schedule as a run that was never stopped).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import typer
+
+from headway.cli.errors import fail
+from headway.control.evaluation import baselines, improvement_pct
+from headway.control.gradient import GRADIENT_STARTS, GradientOptimizer, GradientState
+from headway.control.optimize import HistoryRecord, OptimizeResult
+from headway.core.files import atomic_write_json, atomic_write_text, json_ready
+from headway.core.params import Params
+from headway.core.scenario import Scenario
+from headway.core.schedule import schedule_to_csv
+from headway.viz.plots import plot_convergence
+
+__all__ = ["STATE_FILE", "check_gradient_options", "run_gradient"]
+
+STATE_FILE = "gradient_state.npz"
+
+
+def check_gradient_options(iterations: int, learning_rate: float, starts: str,
+                           time_limit_s: float | None) -> tuple[str, ...]:
+    """The starts named in ``starts`` (comma-separated); bad options fail with one line."""
+    if iterations < 1:
+        raise fail(f"--budget must be a positive number of gradient iterations, got {iterations}")
+    if not (math.isfinite(learning_rate) and 0 < learning_rate <= 1):
+        raise fail(f"--lr must be in (0, 1] (box units), got {learning_rate}")
+    names = tuple(s.strip() for s in starts.split(",") if s.strip())
+    if not names or any(s not in GRADIENT_STARTS for s in names):
+        raise fail(f"--starts must be a comma-separated list of {', '.join(GRADIENT_STARTS)}, "
+                   f"got {starts!r}")
+    if time_limit_s is not None and not (math.isfinite(time_limit_s) and time_limit_s > 0):
+        raise fail(f"--time-limit must be a positive number of seconds, got {time_limit_s}")
+    return names
+
+
+def run_gradient(sc: Scenario, params: Params, out_dir: Path, iterations: int,
+                 learning_rate: float, starts: tuple[str, ...], time_limit_s: float | None,
+                 constant_budget: int, seed: int, resume: bool, json_out: bool) -> None:
+    """Run the gradient optimiser with progress on stderr and write its files."""
+    state_path = out_dir / STATE_FILE
+    saved = None
+    if resume:
+        if not state_path.is_file():
+            raise fail(f"--resume: {state_path} does not exist (run without --resume first)")
+        try:
+            saved = GradientState.load(state_path)
+        except (OSError, ValueError, KeyError) as exc:
+            raise fail(f"--resume: {state_path} is not a gradient state ({exc})") from None
+        if saved.starts != starts:
+            raise fail(f"--resume: {state_path} was made with --starts "
+                       f"{','.join(saved.starts)}, not {','.join(starts)}")
+    opt = GradientOptimizer(iterations=iterations, starts=starts, learning_rate=learning_rate,
+                            constant_budget=constant_budget, time_limit_s=time_limit_s,
+                            seed=seed)
+    t0 = time.perf_counter()
+    done0 = saved.iteration if saved is not None else 0
+    last = [0.0]
+
+    def progress(rec: HistoryRecord) -> None:
+        now = time.perf_counter()
+        n = len(starts)
+        it = rec.evaluations // n
+        if now - last[0] < 2.0 and it < iterations:
+            return
+        last[0] = now
+        rate = (it - done0) / max(now - t0, 1e-9)
+        left = (iterations - it) / rate if rate > 0 else math.nan
+        print(f"gradient {it:>5d}/{iterations} iterations  best {rec.best_value:,.2f} veh·h  "
+              f"{now - t0:,.0f} s, about {left:,.0f} s left", file=sys.stderr, flush=True)
+
+    if saved is None:
+        print(f"gradient: compiling the twin and evaluating {len(starts)} starts "
+              f"({', '.join(starts)})", file=sys.stderr, flush=True)
+    try:
+        result = opt.optimize(params, progress=progress, resume=saved,
+                              checkpoint=lambda s: s.save(state_path))
+    except ValueError as exc:
+        raise fail(str(exc)) from None
+    doc = gradient_report(result, sc, params, iterations, learning_rate, starts)
+    doc["wall_seconds"] = time.perf_counter() - t0
+    files = ["schedule.csv", "optimize.json", "convergence.png", STATE_FILE]
+    atomic_write_text(out_dir / "schedule.csv", schedule_to_csv(result.schedule_m, params))
+    if result.initial is not None:
+        atomic_write_text(out_dir / "best_constant.csv",
+                          schedule_to_csv(result.initial.schedule_m, params))
+        files.insert(1, "best_constant.csv")
+    doc["files"] = files
+    atomic_write_json(out_dir / "optimize.json", doc)
+    plot_convergence(result.curves(), out_dir / "convergence.png", "best TTT [veh·h]",
+                     {"uniform": doc["uniform_ttt_veh_h"], "minimum": doc["minimum_ttt_veh_h"]},
+                     title=f"{sc.name}: best open-loop schedule (gradient)")
+    if result.interrupted:
+        print(f"interrupted: kept the best schedule so far ({result.ttt_veh_h:,.2f} veh·h) in "
+              f"{out_dir}; go on with the same command and --resume", file=sys.stderr)
+    if json_out:
+        typer.echo(json.dumps(json_ready(doc)))
+        return
+    _print_summary(doc, sc.name, out_dir)
+
+
+def gradient_report(result: OptimizeResult, sc: Scenario, params: Params, iterations: int,
+                    learning_rate: float, starts: tuple[str, ...]) -> dict[str, Any]:
+    """The ``optimize.json`` document of a gradient run (TTT [veh·h], time [s])."""
+    base = baselines(params)
+    ttt_u, ttt_m = base.uniform.ttt_veh_h, base.minimum.ttt_veh_h
+    init = result.initial
+    departs = _departures(result, params)
+    return {
+        "scenario": sc.name,
+        "objective": "ttt",
+        "method": "gradient: projected Adam on the differentiable twin's exact gradients",
+        "best_ttt_veh_h": result.ttt_veh_h,
+        "best_density_sum": result.density_sum,
+        "uniform_ttt_veh_h": ttt_u,
+        "minimum_ttt_veh_h": ttt_m,
+        "best_constant_ttt_veh_h": init.ttt_veh_h if init is not None else None,
+        "improvement_vs_uniform_pct": improvement_pct(result.ttt_veh_h, ttt_u),
+        "improvement_vs_minimum_pct": improvement_pct(result.ttt_veh_h, ttt_m),
+        "start_objective": result.start_value,
+        "evaluations": result.evaluations,
+        "iterations": len(result.history),
+        "budget": iterations,
+        "learning_rate": learning_rate,
+        "starts": list(starts),
+        "seconds": result.seconds,
+        "seed": result.seed,
+        "interrupted": result.interrupted,
+        "decisions": int(result.decisions_m.shape[0]),
+        "control_interval_steps": params.control_interval_steps,
+        "departures_from_minimum": departs,
+        "history": [[h.evaluations, h.best_value] for h in result.history],
+    }
+
+
+def _departures(result: OptimizeResult, params: Params, top: int = 10) -> list[dict[str, Any]]:
+    """The links whose schedule departs most from their minimum headway: link id, mean
+    departure over the horizon [m], the decisions (start times [min]) where it is above 10%
+    of the link's range."""
+    net = params.network
+    lo = np.asarray(net.link_av_headway_min_m)
+    span = np.asarray(net.link_av_headway_max_m) - lo
+    ctrl = np.asarray(net.link_controllable, dtype=bool) & (span > 0)
+    above = np.where(ctrl, result.decisions_m - lo, 0.0)  # (D, L)
+    mean = above.mean(axis=0)
+    order = [int(i) for i in np.argsort(-mean) if mean[i] > 0][:top]
+    minutes = np.arange(result.decisions_m.shape[0]) * params.control_interval_steps * params.dt_s
+    out = []
+    for i in order:
+        when = minutes[above[:, i] > 0.1 * span[i]] / 60.0
+        out.append({"link": net.link_ids[i], "mean_above_minimum_m": float(mean[i]),
+                    "decision_starts_min": [float(x) for x in when]})
+    return out
+
+
+def _print_summary(doc: dict[str, Any], name: str, out_dir: Path) -> None:
+    rows = [("uniform", doc["uniform_ttt_veh_h"]), ("minimum", doc["minimum_ttt_veh_h"])]
+    if doc["best_constant_ttt_veh_h"] is not None:
+        rows.append(("best constant", doc["best_constant_ttt_veh_h"]))
+    rows.append(("gradient schedule", doc["best_ttt_veh_h"]))
+    typer.echo(f"scenario {name}: {doc['decisions']} decisions, {doc['iterations']} gradient "
+               f"iterations from {', '.join(doc['starts'])} in {doc['seconds']:.1f} s")
+    width = max(len(label) for label, _ in rows)
+    typer.echo(f"  {'':{width}s} {'TTT [veh·h]':>12s} {'vs uniform':>11s} {'vs minimum':>11s}")
+    for label, ttt in rows:
+        typer.echo(f"  {label:{width}s} {ttt:12.3f} "
+                   f"{improvement_pct(ttt, doc['uniform_ttt_veh_h']):10.2f}%"
+                   f" {improvement_pct(ttt, doc['minimum_ttt_veh_h']):10.2f}%")
+    for d in doc["departures_from_minimum"][:5]:
+        typer.echo(f"  link {d['link']}: {d['mean_above_minimum_m']:.2f} m above its minimum "
+                   f"on average")
+    typer.echo(f"  wrote {', '.join(doc['files'])} to {out_dir}")
