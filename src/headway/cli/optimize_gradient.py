@@ -134,7 +134,7 @@ def gradient_report(result: OptimizeResult, sc: Scenario, params: Params, iterat
         "improvement_vs_minimum_pct": improvement_pct(result.ttt_veh_h, ttt_m),
         "start_objective": result.start_value,
         "evaluations": result.evaluations,
-        "iterations": len(result.history),
+        "iterations": sum(h.stage == "gradient" for h in result.history),
         "budget": iterations,
         "learning_rate": learning_rate,
         "starts": list(starts),

@@ -69,8 +69,8 @@ class GradientState:
     def save(self, path: Path) -> None:
         """Write atomically (a temporary sibling, then a rename)."""
         tmp = path.with_name(path.name + ".tmp.npz")
-        hist = np.array([[h.evaluations, h.best_value, h.batch_best, h.batch_median]
-                         for h in self.history], dtype=float).reshape(-1, 4)
+        hist = np.array([[h.evaluations, h.best_value, h.batch_best, h.batch_median,
+                          h.stage == "final"] for h in self.history], dtype=float).reshape(-1, 5)
         np.savez(tmp, starts=np.array(self.starts), z=self.z, m=self.m, v=self.v,
                  iteration=self.iteration, best_value=self.best_value, best_z=self.best_z,
                  start_values=self.start_values, history=hist,
@@ -83,7 +83,7 @@ class GradientState:
     def load(cls, path: Path) -> GradientState:
         with np.load(path) as f:
             hist = [HistoryRecord(int(r[0]), float(r[1]), float(r[2]), float(r[3]), math.nan,
-                                  "gradient") for r in f["history"]]
+                                  "final" if r[4] else "gradient") for r in f["history"]]
             const = f["constant_m"]
             return cls(starts=tuple(str(s) for s in f["starts"]), z=f["z"].copy(),
                        m=f["m"].copy(), v=f["v"].copy(), iteration=int(f["iteration"]),
@@ -193,10 +193,11 @@ class GradientOptimizer:
                     progress(state.history[-1])
                 if checkpoint is not None and k % checkpoint_every == 0:
                     checkpoint(state)
-            if state.iteration >= self.iterations:
+            final = bool(state.history) and state.history[-1].stage == "final"
+            if state.iteration >= self.iterations and not final:
                 # The last step's point has not been evaluated yet.
                 values = np.asarray(twin.ttt_veh_h(expand_decisions(box.decisions(state.z), p)))
-                self._track(state, values, p, count_only=True)
+                self._track(state, values, p, stage="final")
         except KeyboardInterrupt:
             interrupted = True
         state.seconds = elapsed0 + time.perf_counter() - t0
@@ -228,8 +229,10 @@ class GradientOptimizer:
 
     @staticmethod
     def _track(state: GradientState, values: np.ndarray, p: Params,
-               count_only: bool = False) -> None:
-        if state.iteration == 0 and not count_only:
+               stage: str = "gradient") -> None:
+        """Record an evaluation of every start (``stage`` "gradient" for an iteration's,
+        "final" for the point after the last step)."""
+        if state.iteration == 0 and stage == "gradient":
             state.start_values = values.copy()
         i = int(np.argmin(values))
         if values[i] < state.best_value:
@@ -237,7 +240,7 @@ class GradientOptimizer:
             state.best_z = state.z[i].copy()
         evaluations = (len(state.history) + 1) * values.shape[0]
         state.history.append(HistoryRecord(evaluations, state.best_value, float(values[i]),
-                                           float(np.median(values)), math.nan, "gradient"))
+                                           float(np.median(values)), math.nan, stage))
 
     def _result(self, p: Params, box: _Box, state: GradientState,
                 interrupted: bool) -> OptimizeResult:
