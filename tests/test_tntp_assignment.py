@@ -394,3 +394,33 @@ def test_cli_malformed_file_exits_2(app: typer.Typer, tmp_path: Path) -> None:
         app, ["assign", str(BRAESS_NET), str(BRAESS_TRIPS), "--out", str(tmp_path / "no" / "f.csv")]
     )
     assert result.exit_code == 2 and result.stderr.startswith("error: ")
+
+
+def test_braess_system_optimum_is_the_closed_form() -> None:
+    """The system optimum of Braess's example leaves the middle link (3->4) empty, 3 vehicles per outer
+    route at 83 each (TSTT 498 against the equilibrium's 552: 4/3 would be linear costs' worst
+    case); its marginal costs are equal on the used routes."""
+    from headway.assignment.equilibrium import system_optimum
+
+    net, trips = read_tntp_network(BRAESS_NET), read_tntp_trips(BRAESS_TRIPS)
+    so = system_optimum(net, trips, gap=1e-10, max_seconds=30)
+    np.testing.assert_allclose(so.link_flow, [3, 3, 3, 0, 3], atol=1e-4)  # link 3: 3->4
+    assert so.tstt == pytest.approx(498.0, rel=1e-6)
+    np.testing.assert_allclose(so.link_cost, net.link_cost(so.link_flow), rtol=1e-12)
+    ue = user_equilibrium(net, trips, gap=1e-10, max_seconds=30)
+    assert ue.tstt == pytest.approx(552.0, rel=1e-9)
+
+
+def test_siouxfalls_system_optimum_is_below_equilibrium_and_optimal(
+        siouxfalls: tuple[TntpNetwork, TntpTrips]) -> None:
+    """SO TSTT below UE's; and no feasible direction toward the UE flows lowers TSTT (first-
+    order optimality along the segment between them)."""
+    from headway.assignment.equilibrium import system_optimum
+
+    net, trips = siouxfalls
+    so = system_optimum(net, trips, gap=1e-6, max_seconds=60)
+    ue = user_equilibrium(net, trips, gap=1e-6, max_seconds=60)
+    assert so.tstt < ue.tstt
+    marginal = net.link_cost(so.link_flow) + so.link_flow * net.link_cost_slope(so.link_flow)
+    # d TSTT along x_so -> x_ue, relative to TSTT: non-negative up to the solver's gap
+    assert float(marginal @ (ue.link_flow - so.link_flow)) >= -1e-5 * so.tstt

@@ -15,7 +15,6 @@ import headway
 import headway.core.builtins
 from headway.control.evaluation import expand_decisions
 from headway.control.gradient import GradientOptimizer, GradientState, decision_gradient
-
 from headway.twin import make_twin
 
 BUILTINS = headway.builtin_names()

@@ -87,6 +87,7 @@ import numpy as np
 from headway.assignment.problem import (
     PathSet,
     Problem,
+    SystemOptimumProblem,
     relative_gap,
     segment_logsumexp,
     segment_min,
@@ -97,6 +98,7 @@ __all__ = [
     "AssignmentResult",
     "IterationRecord",
     "relative_gap",
+    "system_optimum",
     "user_equilibrium",
 ]
 # Armijo constant and backtracking limits for the global step factor lambda.
@@ -310,8 +312,11 @@ def user_equilibrium(
     max_seconds: float = 600.0,
     max_iterations: int = 100_000,
     progress: Callable[[IterationRecord], None] | None = None,
+    system: bool = False,
 ) -> AssignmentResult:
-    """Static user equilibrium by the exponential-weights route choice of paper eqs. 6–7.
+    """Static user equilibrium by the exponential-weights route choice of paper eqs. 6–7
+    (``system=True``: the system optimum, the equilibrium under marginal costs; see
+    :func:`system_optimum`).
 
     See the module docstring for the algorithm, the step-size rule and why it converges.
 
@@ -336,7 +341,7 @@ def user_equilibrium(
     start = time.perf_counter()
     if not gap >= 0:
         raise ValueError(f"gap must be >= 0, got {gap}")
-    prob = Problem(network, trips)
+    prob = SystemOptimumProblem(network, trips) if system else Problem(network, trips)
     paths = PathSet(prob.num_links, prob.num_od)
     demand, num_od = prob.demand, prob.num_od
 
@@ -388,15 +393,35 @@ def user_equilibrium(
         iteration += 1
 
     final = history[-1]
+    if system:  # report the real link times and TSTT, not the marginal ones
+        link_cost = network.link_cost(x)
     return AssignmentResult(
         link_flow=x,
         link_cost=link_cost,
         iterations=iteration,
         relative_gap=final.relative_gap,
-        tstt=final.tstt,
+        tstt=float(x @ link_cost) if system else final.tstt,
         sptt=sptt,
         converged=final.relative_gap <= gap,
         history=tuple(history),
         elapsed_s=time.perf_counter() - start,
         num_paths=paths.num_paths,
     )
+
+
+def system_optimum(
+    network: TntpNetwork,
+    trips: TntpTrips,
+    *,
+    gap: float = 1e-4,
+    max_seconds: float = 600.0,
+    max_iterations: int = 100_000,
+    progress: Callable[[IterationRecord], None] | None = None,
+) -> AssignmentResult:
+    """Static system optimum: the link flows of least total travel time ``TSTT = Σ_l x_l
+    t_l(x_l)``, found as the user equilibrium under the marginal costs ``t + x t'`` (every
+    used path of an OD has the same, least marginal cost). The result's ``link_cost`` and
+    ``tstt`` are the real BPR times and TSTT; ``relative_gap`` and the history are those of
+    the marginal-cost equilibrium. Arguments as :func:`user_equilibrium`."""
+    return user_equilibrium(network, trips, gap=gap, max_seconds=max_seconds,
+                            max_iterations=max_iterations, progress=progress, system=True)

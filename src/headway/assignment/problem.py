@@ -252,3 +252,21 @@ class Problem:
             pred, self.od_row[ods], self.od_source[ods], self.od_target[ods]
         )
 
+
+class SystemOptimumProblem(Problem):
+    """The same instance with marginal link costs ``t(x) + x t'(x)`` [min]: a user
+    equilibrium under them is the system optimum (minimum ``TSTT = Σ_l x_l t_l(x_l)``), since
+    their Beckmann potential ``∫ (t + s t') ds`` is ``x t(x)``, TSTT itself."""
+
+    def cost(self, x: np.ndarray) -> np.ndarray:
+        return self.network.link_cost(x) + x * self.network.link_cost_slope(x)
+
+    def slope(self, x: np.ndarray) -> np.ndarray:
+        """``d/dx (t + x t') = 2 t' + x t''`` [min per veh/h]."""
+        net = self.network
+        xs = np.asarray(x, dtype=np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            second = (net.free_flow_time * net.b * net.power * (net.power - 1.0)
+                      * (xs / net.capacity) ** (net.power - 2.0) / net.capacity**2)
+        second = np.where(np.isfinite(second), second, 0.0)
+        return 2.0 * net.link_cost_slope(xs) + xs * second

@@ -11,7 +11,12 @@ import numpy as np
 import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from headway.assignment.equilibrium import AssignmentResult, IterationRecord, user_equilibrium
+from headway.assignment.equilibrium import (
+    AssignmentResult,
+    IterationRecord,
+    system_optimum,
+    user_equilibrium,
+)
 from headway.assignment.tntp import TntpNetwork, read_tntp_network, read_tntp_trips
 from headway.assignment.units import TIME_UNITS_S, tntp_time_unit
 from headway.cli.errors import fail
@@ -44,8 +49,13 @@ def assign(
             "--out", help="Write link flows as CSV from,to,volume,cost (veh/h, the file's time "
                           "unit).")
     ] = None,
+    system: Annotated[
+        bool, typer.Option("--system-optimum/--no-system-optimum",
+                           help="Also the system optimum (least TSTT) and UE / SO.")
+    ] = True,
 ) -> None:
-    """Static user equilibrium (BPR costs) by the paper's exponential-weights route choice."""
+    """Static user equilibrium (BPR costs) by the paper's exponential-weights route choice,
+    and the system optimum beside it (the routing inefficiency before any control)."""
     try:
         network = read_tntp_network(net)
         demand = read_tntp_trips(trips)
@@ -103,6 +113,17 @@ def assign(
     print(f"  = sum over links of flow [veh/h] x time [{unit}], i.e. one hour of demand; "
           f"{why}")
     print(f"paths: {result.num_paths}   elapsed: {result.elapsed_s:.2f} s")
+    if system:
+        try:
+            so = system_optimum(network, demand, gap=gap, max_seconds=max_seconds)
+        except ValueError as exc:
+            raise fail(str(exc)) from None
+        so_h = so.tstt * TIME_UNITS_S[unit] / 3600.0
+        ue_h = tstt_unit * TIME_UNITS_S[unit] / 3600.0
+        print(f"system optimum: {so_h:,.4f} veh·h (marginal-cost gap {so.relative_gap:.2e}, "
+              f"{so.iterations} iterations, {so.elapsed_s:.2f} s); user equilibrium / system "
+              f"optimum = {ue_h / so_h:.4f} ({100 * (ue_h - so_h) / ue_h:.2f}% of the UE's TSTT "
+              f"is lost to selfish routing)")
     if out is not None:
         try:
             write_flows_csv(Path(out), network, result)
