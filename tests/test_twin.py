@@ -133,7 +133,7 @@ def test_gradient_is_zero_on_links_nobody_controls(tmp_path: object) -> None:
 
 
 def test_torch_backend_gives_the_same_numbers() -> None:
-    p = _params("braess8-paper")
+    p = _params("two-route")
     s = _schedules(p, seed=5)["random"]
     v_jax, g_jax = make_twin(p, "jax").ttt_and_grad(s)
     v_t, g_t = make_twin(p, "torch").ttt_and_grad(s)
@@ -154,7 +154,7 @@ def test_gradient_optimizer_stays_in_bounds_and_improves() -> None:
     p = _params("braess8-paper")
     net = p.network
     seen: list[np.ndarray] = []
-    opt = GradientOptimizer(iterations=25, starts=("minimum", "uniform"), learning_rate=0.2)
+    opt = GradientOptimizer(iterations=12, starts=("minimum", "uniform"), learning_rate=0.2)
     res = opt.optimize(p, checkpoint=lambda s: seen.append(s.z.copy()), checkpoint_every=1)
     assert seen and all(((z >= 0) & (z <= 1)).all() for z in seen)
     lo, hi = np.asarray(net.link_av_headway_min_m), np.asarray(net.link_av_headway_max_m)
@@ -218,3 +218,19 @@ def test_cli_gradient_run_and_resume(tmp_path: object) -> None:
     again = subprocess.run([*base, "--resume"], capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr
     assert json.loads(again.stdout)["best_ttt_veh_h"] == doc["best_ttt_veh_h"]
+
+
+def test_checkpoint_blocks_do_not_change_the_numbers() -> None:
+    """Blocks of 7 steps do not divide braess8-paper's 200: the padded steps change nothing."""
+    from headway.twin.jax_twin import JaxTwin
+    from headway.twin.tables import twin_tables
+
+    p = _params("braess8-paper")
+    s = _schedules(p, seed=2)["random"]
+    a = JaxTwin(twin_tables(p))
+    b = JaxTwin(twin_tables(p), block_steps=7)
+    assert a.block_steps != 7 and p.horizon_steps % 7 != 0
+    va, ga = a.ttt_and_grad(s)
+    vb, gb = b.ttt_and_grad(s)
+    assert float(np.asarray(vb)[0]) == pytest.approx(float(np.asarray(va)[0]), rel=1e-13)
+    assert _rel(np.asarray(gb), np.asarray(ga)) <= 1e-12

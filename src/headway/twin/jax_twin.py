@@ -119,12 +119,20 @@ class JaxTwin:
 
     def _one_step(self, t: SimpleNamespace, carry: st.Carry, hw: Any, k: Any, valid: Any,
                   demand_scale: Any) -> tuple[st.Carry, st.StepRecord]:
+        """One step and, at the end of every update interval, route choice. ``valid`` is
+        None, or False for the padding steps after the horizon (the carry is kept)."""
         row = t.demand_vps[jnp.minimum(k, t.horizon_steps)]
         new, rec = st.step(_OPS, t, carry, hw, row, demand_scale)
-        update = ((k + 1) % t.update_interval_steps == 0) & valid
-        new = jax.lax.cond(update, lambda c: st.route_update(_OPS, t, c, rec.link_latency_s),
-                           lambda c: c, new)
-        new = jax.tree_util.tree_map(lambda a, b: jnp.where(valid, a, b), new, carry)
+        update = (k + 1) % t.update_interval_steps == 0
+        if valid is not None:
+            update = update & valid
+        if t.update_interval_steps == 1 and valid is None:
+            new = st.route_update(_OPS, t, new, rec.link_latency_s)
+        else:
+            new = jax.lax.cond(update, lambda c: st.route_update(_OPS, t, c, rec.link_latency_s),
+                               lambda c: c, new)
+        if valid is not None:
+            new = jax.tree_util.tree_map(lambda a, b: jnp.where(valid, a, b), new, carry)
         return new, rec
 
     def _episode_ttt(self, headway_m: Any, demand_scale: Any, arrays: dict[str, Any]) -> Any:
@@ -145,8 +153,8 @@ class JaxTwin:
         def block(carry: st.Carry, inp: tuple[Any, ...]) -> tuple[st.Carry, Any]:
             def body(c: st.Carry, one: tuple[Any, ...]) -> tuple[st.Carry, Any]:
                 h, k, v = one
-                c2, rec = self._one_step(t, c, h, k, v, demand_scale)
-                return c2, jnp.where(v, rec.ttt_veh_s, 0.0)
+                c2, rec = self._one_step(t, c, h, k, v if pad else None, demand_scale)
+                return c2, jnp.where(v, rec.ttt_veh_s, 0.0) if pad else rec.ttt_veh_s
             c_out, ttt = jax.lax.scan(body, carry, inp)
             return c_out, ttt.sum(axis=0)
 
@@ -165,7 +173,7 @@ class JaxTwin:
 
         def body(c: st.Carry, one: tuple[Any, ...]) -> tuple[st.Carry, st.StepRecord]:
             h, k = one
-            return self._one_step(t, c, h, k, jnp.bool_(True), demand_scale)
+            return self._one_step(t, c, h, k, None, demand_scale)
 
         _, recs = jax.lax.scan(body, self._initial(t, B),
                                (jnp.moveaxis(headway_m, 1, 0), jnp.arange(T)))
