@@ -154,14 +154,20 @@ def test_plan_sweeps_and_network_row_follow_the_budget() -> None:
         assert len(shared) == b.network.seeds
         assert {s.setting("timesteps") for s in shared} == {b.network.timesteps}
         assert {"baselines", "best_global", "feedback", "best_constant"} <= {s.kind for s in mine}
-        assert "cmaes" not in {s.kind for s in mine} and "train" not in {s.kind for s in mine}
+        assert "train" not in {s.kind for s in mine}
+        # the open-loop bounds the shared policy is measured against
+        [grad] = [s for s in mine if s.kind == "gradient"]
+        [cma] = [s for s in mine if s.kind == "cmaes"]
+        assert grad.setting("iterations") == b.network.gradient_iterations > 0
+        assert cma.setting("budget") == b.network.cma_budget > 0
     smoke = [s for s in plan(BUDGETS["smoke"]) if s.kind == "best_global"
              and s.scenario in NETWORK_SCENARIOS]
     assert [s.setting("grid_points") for s in smoke] == [3]
 
 
 @pytest.mark.parametrize("bad", [{"seeds": 0}, {"timesteps": 1.5}, {"constant_budget": True},
-                                 {"n_steps": 0}])
+                                 {"n_steps": 0}, {"gradient_iterations": -1},
+                                 {"cma_budget": 2.5}])
 def test_network_budget_rejects_bad_numbers(bad: dict) -> None:
     from headway.experiments.budgets import NetworkBudget
 

@@ -42,6 +42,10 @@ class NetworkBudget:
             budget shortens it so that one update is a few network steps.
         global_grid: the best-global search's (grid points, refinements)
             (:class:`headway.control.best_global.GlobalHeadwayOptimizer`; None: its defaults).
+        gradient_iterations: Adam iterations of the gradient schedule
+            (:class:`headway.control.gradient.GradientOptimizer`, from the minimum and the best
+            constant; 0: none), the bound the shared policy is measured against.
+        cma_budget: evaluations of the CMA-ES schedule (0: none), the other bound.
     """
 
     seeds: int
@@ -49,12 +53,19 @@ class NetworkBudget:
     constant_budget: int
     n_steps: int | None = None
     global_grid: tuple[int, int] | None = None
+    gradient_iterations: int = 0
+    cma_budget: int = 0
 
     def __post_init__(self) -> None:
         for name in ("seeds", "timesteps", "constant_budget"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"NetworkBudget.{name} must be a positive integer, got {v!r}")
+        for name in ("gradient_iterations", "cma_budget"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"NetworkBudget.{name} must be a non-negative integer, got "
+                                 f"{v!r}")
         if self.n_steps is not None and (not isinstance(self.n_steps, int) or self.n_steps < 1):
             raise ValueError(f"NetworkBudget.n_steps must be None or a positive integer, got "
                              f"{self.n_steps!r}")
@@ -126,7 +137,7 @@ BUDGETS: dict[str, Budget] = {
         # One PPO update: 4 steps x the shared default's 4 episodes x siouxfalls' 76 agents
         # (PPO always trains whole rollouts); a 3-point best-global grid.
         network=NetworkBudget(seeds=1, timesteps=4 * 4 * 76, constant_budget=4, n_steps=4,
-                              global_grid=(3, 0)),
+                              global_grid=(3, 0), gradient_iterations=2, cma_budget=8),
         notes="pipeline check only: policies are barely trained", conclusive=False,
     ),
     "quick": Budget(
@@ -147,7 +158,10 @@ BUDGETS: dict[str, Budget] = {
         # rate decaying over 200k, both seeds kept their untrained first evaluation.
         # The best-constant search gets the `-c best-constant` default (300 evaluations, about
         # 40 s): with 30 it never leaves the common grid on 76 links (docs/control.md).
-        network=NetworkBudget(seeds=2, timesteps=300_000, constant_budget=300),
+        # The bounds: 60 gradient iterations from the minimum and the best constant, and CMA-ES
+        # at 1,000 evaluations (docs/optimize.md, "Gradient").
+        network=NetworkBudget(seeds=2, timesteps=300_000, constant_budget=300,
+                              gradient_iterations=60, cma_budget=1000),
         notes=("minutes-scale: 100k decisions per Table 1 training run (200k on braess8-paper) "
                "and 30k per sweep run, where the paper trains 4M time steps (Training details)"),
     ),
@@ -156,7 +170,8 @@ BUDGETS: dict[str, Budget] = {
         train_timesteps={"*": 4_000_000, "braess8-paper": 10_000_000},
         hp="paper", mu_values=MU_VALUES, alpha_values=ALPHA_VALUES, cma_budget=6000,
         constant_budget=300, gif_frames=60, eval_freq=50_000,
-        network=NetworkBudget(seeds=5, timesteps=300_000, constant_budget=300),
+        network=NetworkBudget(seeds=5, timesteps=300_000, constant_budget=300,
+                              gradient_iterations=300, cma_budget=3000),
         notes=("the paper's step counts: 4M environment steps (Braess) and 10M (8-link) per "
                "training run with its PPO settings; hours per run at the --hp paper throughput of "
                "docs/benchmarks.md (benchmarks/bench_training.py), so meant for --jobs on a large "

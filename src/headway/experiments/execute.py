@@ -112,13 +112,20 @@ def execute(spec: RunSpec, out_dir_text: str) -> dict[str, Any]:
                 out[name]["run_folder"] = _write_viewer_run(out_dir, spec, sc, base.result, i,
                                                             name)
         return out
-    if spec.kind in ("best_constant", "cmaes"):
+    if spec.kind in ("best_constant", "cmaes", "gradient"):
+        from headway.control.gradient import GradientOptimizer
         from headway.control.optimize import ConstantOptimizer, ScheduleOptimizer
 
-        budget = int(spec.setting("budget"))
-        if spec.kind == "best_constant":
-            res = ConstantOptimizer(budget=budget, seed=spec.seed).optimize(params)
+        if spec.kind == "gradient":
+            res = GradientOptimizer(
+                iterations=int(spec.setting("iterations")), starts=("minimum", "constant"),
+                constant_budget=max(3, int(spec.setting("constant_budget"))), seed=spec.seed,
+            ).optimize(params)
+        elif spec.kind == "best_constant":
+            res = ConstantOptimizer(budget=int(spec.setting("budget")),
+                                    seed=spec.seed).optimize(params)
         else:
+            budget = int(spec.setting("budget"))
             res = ScheduleOptimizer(
                 budget=budget, constant_budget=max(3, budget // 10), seed=spec.seed
             ).optimize(params)

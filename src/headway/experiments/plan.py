@@ -75,6 +75,12 @@ def plan(budget: Budget) -> list[RunSpec]:
                 specs.append(RunSpec("train_shared", sc, seed,
                                      settings=tuple(sorted(shared.items()))))
             baselines(sc, None, None, True, net.constant_budget, grid)
+            if net.gradient_iterations:  # the bounds the shared policy is measured against
+                specs.append(RunSpec("gradient", sc, 0, settings=(
+                    ("constant_budget", net.constant_budget),
+                    ("iterations", net.gradient_iterations))))
+            if net.cma_budget:
+                specs.append(RunSpec("cmaes", sc, 0, settings=(("budget", net.cma_budget),)))
     for sc in TABLE_SCENARIOS:
         entries(sc, table=True)
     for mu in budget.mu_values:

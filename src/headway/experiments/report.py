@@ -105,6 +105,7 @@ class _Results:
         base = self.get("baselines", scenario, mu, alpha)
         const = self.get("best_constant", scenario, mu, alpha)
         cma = self.get("cmaes", scenario, mu, alpha)
+        grad = self.get("gradient", scenario, mu, alpha)
         learned = [r["ttt_veh_h"] for r in self.get("train", scenario, mu, alpha)]
         shared = [r["ttt_veh_h"] for r in self.get("train_shared", scenario, mu, alpha)]
         one = {kind: (runs[0]["ttt_veh_h"] if runs else float("nan")) for kind, runs in (
@@ -114,6 +115,7 @@ class _Results:
             "minimum": base[0]["minimum"]["ttt_veh_h"] if base else float("nan"),
             "best_constant": const[0]["ttt_veh_h"] if const else float("nan"),
             "cmaes": cma[0]["ttt_veh_h"] if cma else float("nan"),
+            "gradient": grad[0]["ttt_veh_h"] if grad else float("nan"),
             "learned": learned,
             "shared": shared,
             **one,
@@ -249,7 +251,8 @@ def _budgets_used(budget: Budget, res: _Results) -> str:
     for kind, label, planned in (
             ("best_constant", "best constant per link", budget.constant_budget),
             ("cmaes", "CMA-ES schedule", budget.cma_budget),
-            ("best_global", "best global headway", None)):
+            ("best_global", "best global headway", None),
+            ("gradient", "gradient schedule (value + gradient of each start)", None)):
         done = [int(r["evaluations"]) for r in res.runs(kind) if "evaluations" in r]
         if not done:
             continue
@@ -314,9 +317,9 @@ def _table1(res: _Results, summary: dict[str, Any], style: _Style) -> list[Block
 
 
 def _network_row(res: _Results, summary: dict[str, Any], style: _Style) -> list[Block]:
-    """Table 1's network row: the baselines and the shared per-link policy on a real network
-    (no CMA-ES schedule or central policy there: one action per link and decision is too many
-    for either at this scale)."""
+    """Table 1's network row: the baselines, the open-loop bounds (the gradient schedule and
+    the CMA-ES schedule, where the budget runs them) and the shared per-link policy on a real
+    network; the policy's gain over the minimum headway as a share of the bound's."""
     rows, notes = [], []
     for name in NETWORK_SCENARIOS:
         e = res.entry(name)
@@ -326,12 +329,24 @@ def _network_row(res: _Results, summary: dict[str, Any], style: _Style) -> list[
         gain = e["uniform"] - e["best_constant"]
         share = 100.0 * (e["uniform"] - e["shared_mean"]) / gain if gain > 0 else float("nan")
         e["shared_share_of_best_constant_pct"] = share
+        bounds = [e[k] for k in ("gradient", "cmaes") if np.isfinite(e[k])]
+        e["bound"] = min(bounds) if bounds else float("nan")
+        room = e["minimum"] - e["bound"]
+        way = 100.0 * (e["minimum"] - e["shared_mean"]) / room if room > 0 else float("nan")
+        e["shared_way_to_bound_pct"] = way
         shared = (_fmt(e["shared_mean"]) if len(e["shared"]) < 2
                   else f"{_fmt(e['shared_mean'])} ± {_fmt(e['shared_std'])}")
         rows.append((name, _fmt(e["uniform"]), _fmt(e["minimum"]), _fmt(e["best_global"]),
-                     _fmt(e["best_constant"]), _fmt(e["feedback"]), shared,
-                     _fmt(improvement_pct(e["shared_mean"], e["uniform"])),
-                     _fmt(improvement_pct(e["shared_mean"], e["minimum"])), _fmt(share, 0)))
+                     _fmt(e["best_constant"]), _fmt(e["feedback"]), _fmt(e["gradient"]),
+                     _fmt(e["cmaes"]), shared,
+                     _fmt(improvement_pct(e["shared_mean"], e["minimum"])), _fmt(way, 0),
+                     _fmt(share, 0)))
+        if np.isfinite(e["bound"]):
+            which = "gradient" if e["bound"] == e["gradient"] else "CMA-ES"
+            notes.append(f"**{name} bound.** The best open-loop schedule found ({which}, "
+                         f"{_fmt(e['bound'])} veh·h) is {_fmt(improvement_pct(e['bound'], e['minimum']))}% "
+                         f"below the minimum headway; the shared policy goes {_fmt(way, 0)}% of "
+                         "the way from the minimum to it.")
         if not style.conclusive:
             continue
         others = {k: e[k] for k in ("uniform", "minimum", "best_global", "best_constant",
@@ -344,11 +359,14 @@ def _network_row(res: _Results, summary: dict[str, Any], style: _Style) -> list[
     if not rows:
         return []
     return [Block("p", "**Network row**: the shared per-link policy of `headway train SCENARIO "
-                       "--policy shared` on a real network (TTT [veh·h]; no CMA-ES schedule or "
-                       "central policy at this scale)."),
+                       "--policy shared` on a real network, against the baselines and two "
+                       "open-loop bounds, the gradient schedule (`headway optimize --method "
+                       "gradient`) and the CMA-ES schedule (TTT [veh·h]; no central policy at "
+                       "this scale)."),
             Block("table", header=("network", "uniform", "minimum", "best global",
-                                   "best constant", "feedback", "shared policy",
-                                   "shared vs uniform [%]", "shared vs minimum [%]",
+                                   "best constant", "feedback", "gradient schedule",
+                                   "CMA-ES schedule", "shared policy",
+                                   "shared vs minimum [%]", "% of the way to the bound",
                                    "% of best-constant improvement"), rows=tuple(rows)),
             *(Block("p", n) for n in notes)]
 
