@@ -38,8 +38,10 @@ NETWORKS = {
     "Anaheim": ("Anaheim_net.tntp", "Anaheim_trips.tntp", None, [], 416, 914, 1406, 38),
     "Chicago-Sketch": ("ChicagoSketch_net.tntp", "ChicagoSketch_trips.tntp",
                        "ChicagoSketch_node.tntp", [], 933, 2950, 93_135, 0),
-    # Braess-Example documents no units: its import needs the length unit.
-    "Braess-Example": ("Braess_net.tntp", "Braess_trips.tntp", None, ["length_unit=mi"],
+    # Braess-Example documents no units: its import needs the length unit; its capacities
+    # (1 veh/h) and b (1e9) are abstract, so the connector repair is off.
+    "Braess-Example": ("Braess_net.tntp", "Braess_trips.tntp", None,
+                       ["length_unit=mi", "connectors=keep"],
                        4, 5, 1, 0),
 }
 
@@ -310,7 +312,7 @@ _TNTP_ERRORS = [
      r"bad_net\.tntp:8: term_node: unknown node 9"),
     (_NET.replace("\t3\t2\t1000", "\t3\t2\t0"), None, r"bad_net\.tntp:8: capacity must be "
                                                       "positive"),
-    (_NET.replace("\t3\t2\t1000\t500", "\t3\t2\t1000\t0"), None,
+    (_NET.replace("\t3\t2\t1000\t500\t1", "\t3\t2\t1000\t0\t0"), None,
      r"bad_net\.tntp: line 8: length: must be > 0"),
     (_NET.replace("Length (ft)", "Length"), None,
      r"bad_net\.tntp: length: unit unknown.*-o length_unit"),

@@ -36,6 +36,7 @@ from headway.core import spec
 from headway.core.files import atomic_write_folder
 from headway.core.scenario import Scenario
 from headway.core.write import DEFAULT_INLINE_LIMIT, scenario_files
+from headway.networks.connectors import suspicious_links
 from headway.networks.options import LENGTH_UNITS_M, ImportOptions
 
 __all__ = [
@@ -46,12 +47,11 @@ __all__ = [
     "build_scenario",
     "coordinate_unit",
     "coordinates_m",
+    "demand_against_capacity",
     "reachable_pairs",
     "write_scenario_dir",
 ]
 
-#: Speeds above this in a file are reported (kept as they are) [m/s]; 180 km/h.
-_FAST_MPS = 50.0
 #: Relative margin on the CFL bound of the AV minimum headway, against float round-off.
 _CFL_MARGIN = 1e-9
 
@@ -113,6 +113,9 @@ class RawNetwork:
     od_flow_vps: np.ndarray
     notes: tuple[str, ...] = ()
     adjustments: tuple[Adjustment, ...] = ()
+    link_placeholder: np.ndarray | None = None
+    """(L,) links whose capacity was a placeholder (set by the connector rule,
+    :mod:`headway.networks.connectors`); not judged by the suspicious-link checks."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -133,6 +136,8 @@ class ImportResult:
     """Every change to the file's data, with counts."""
     vehicles: float
     """Vehicles the demand releases over the loading window [veh]."""
+    load_lines: tuple[str, ...] = ()
+    """The demand against the network's capacity (:func:`demand_against_capacity`)."""
 
     def summary_lines(self) -> list[str]:
         """What the scenario holds and every adjustment, as the command prints it."""
@@ -148,6 +153,7 @@ class ImportResult:
             f"profile, scale {o.demand_scale:g}, AV share {o.av_share:g})",
             f"horizon    {s.horizon_s:,g} s = {sim.horizon_steps:,} steps of dt {sim.dt_s:g} s",
         ]
+        out += [f"demand     {n}" for n in self.load_lines]
         out += [f"note       {n}" for n in self.notes]
         out += [f"adjusted   {a.line()}" for a in self.adjustments] or ["adjusted   nothing"]
         return out
@@ -215,9 +221,8 @@ def _links(raw: RawNetwork, o: ImportOptions, dt: float) -> tuple[list[spec.Link
         adjustments.append(Adjustment(int(av_min_raised.sum()), (
             f"links: AV minimum headway {o.av_headway_min_factor:g} x human raised to the CFL "
             f"bound (cell + v dt) / (cell x jam per lane) at dt = {dt:g} s")))
-    fast = (~slowed) & (v > _FAST_MPS)
-    notes = [f"{int(fast.sum()):,} links have a free-flow speed above {_FAST_MPS:g} m/s "
-             f"(up to {v[fast].max():.1f} m/s) in the file; kept"] if fast.any() else []
+    notes = suspicious_links(raw.link_ids, raw.link_from, raw.link_to, C,
+                             np.where(slowed, 0.0, v), raw.link_placeholder)
 
     ids = raw.node_ids
     specs = [
@@ -253,7 +258,8 @@ def reachable_pairs(raw: RawNetwork) -> np.ndarray:
     return ok
 
 
-def _demand(raw: RawNetwork, o: ImportOptions) -> tuple[list[spec.DemandSpec], list[Adjustment], float]:
+def _demand(raw: RawNetwork, o: ImportOptions) -> tuple[list[spec.DemandSpec], list[Adjustment],
+                                                       float, np.ndarray]:
     adjustments: list[Adjustment] = []
     keep = raw.od_origin != raw.od_destination
     if (~keep).any():
@@ -280,7 +286,28 @@ def _demand(raw: RawNetwork, o: ImportOptions) -> tuple[list[spec.DemandSpec], l
                    tuple(float(rates[i]) * f for f in factors))
         for i in np.flatnonzero(keep).tolist()
     ]
-    return specs, adjustments, float(rates[keep].sum() * w)
+    return specs, adjustments, float(rates[keep].sum() * w), keep
+
+
+def demand_against_capacity(raw: RawNetwork, keep: np.ndarray, scale: float) -> list[str]:
+    """The demand [veh/h] that leaves each origin against the capacity of the links out of it,
+    network-wide and for the most loaded origins (``keep``: the OD pairs imported)."""
+    n = len(raw.node_ids)
+    demand = np.bincount(raw.od_origin[keep], weights=raw.od_flow_vps[keep] * scale,
+                         minlength=n) * 3600.0
+    out_cap = np.bincount(raw.link_from, weights=raw.capacity_vps, minlength=n) * 3600.0
+    origins = np.flatnonzero(demand > 0)
+    if origins.size == 0:
+        return ["none"]
+    ratio = demand[origins] / np.where(out_cap[origins] > 0, out_cap[origins], np.inf)
+    over = origins[ratio > 1.0]
+    worst = int(origins[np.argmax(ratio)])
+    lines = [f"{demand.sum():,.0f} veh/h from {origins.size:,} origins, whose links out carry "
+             f"{out_cap[origins].sum():,.0f} veh/h ({demand.sum() / out_cap[origins].sum():.0%})"]
+    lines.append(f"{over.size:,} origins demand more than their links out carry"
+                 + (f"; the most loaded, {raw.node_ids[worst]}: {demand[worst]:,.0f} against "
+                    f"{out_cap[worst]:,.0f} veh/h" if over.size else ""))
+    return lines
 
 
 def build_scenario(raw: RawNetwork, options: ImportOptions) -> ImportResult:
@@ -288,7 +315,7 @@ def build_scenario(raw: RawNetwork, options: ImportOptions) -> ImportResult:
     o = options
     dt, dt_note = _time_step(raw.free_flow_time_s, o)
     links, link_adjustments, link_notes = _links(raw, o, dt)
-    demand, demand_adjustments, vehicles = _demand(raw, o)
+    demand, demand_adjustments, vehicles, keep = _demand(raw, o)
     nodes = []
     for i, nid in enumerate(raw.node_ids):
         x, y = (float(c) for c in raw.node_xy_m[i])
@@ -314,6 +341,7 @@ def build_scenario(raw: RawNetwork, options: ImportOptions) -> ImportResult:
         notes=(*raw.notes, dt_note, *link_notes),
         adjustments=(*raw.adjustments, *demand_adjustments, *link_adjustments),
         vehicles=vehicles,
+        load_lines=tuple(demand_against_capacity(raw, keep, o.demand_scale)),
     )
 
 

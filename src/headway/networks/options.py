@@ -174,13 +174,58 @@ class ImportOptions:
         True, "GMNS: whether paths may pass through nodes that carry a zone_id",
         "GMNS has no such flag; Path4GMNS's Sioux Falls makes every node a zone",
     )
+    connectors: Literal["repair", "keep"] = _opt(
+        "repair",
+        "links the static model treats as uncongested or whose numbers are placeholders (b = 0, "
+        "capacity <= placeholder_capacity_low_vph or >= placeholder_capacity_high_vph, length 0): "
+        "repair (capacity, length and time by the connector rule of docs/networks.md) or keep",
+        "ours: a static model never congests such a link, the dynamic model takes its capacity "
+        "literally (1 veh/h passes one car an hour)",
+    )
+    placeholder_capacity_low_vph: float = _opt(
+        1.0, "capacities at or below this are placeholders [veh/h]",
+        "Barcelona and Winnipeg of the collection give every link capacity 1",
+    )
+    placeholder_capacity_high_vph: float = _opt(
+        99_999.0, "capacities at or above this are placeholders [veh/h]",
+        "the collection's Berlin networks give zone connectors 999,999, Terrassa 1,499,990",
+    )
+    placeholder_b_reference: float = _opt(
+        0.15,
+        "when every link's capacity is a placeholder, capacity = (this / b)^(1/power) for links "
+        "with b > 0 (b of the file is then b / capacity^power) [dimensionless]",
+        "Winnipeg README: capacity 'arbitrarily set to 1, while the B value is in fact "
+        "B/capacity^power'; 0.15 is the BPR b of the collection's other networks",
+    )
+    connector_speed_kph: float = _opt(
+        50.0, "free-flow speed of a connector whose file length or time is 0 [km/h]",
+        "ours: an urban speed limit",
+    )
+    connector_length_m: float = _opt(
+        100.0, "length of a connector whose file length and time are both 0 [m]",
+        "ours: one short block; long enough to store the vehicles the connector carries per step",
+    )
+    gmns_zone_connectors: Literal["activity", "all", "error"] = _opt(
+        "activity",
+        "GMNS: a zone_id on several nodes gets a centroid node with connectors both ways to its "
+        "activity nodes (activity_zone_id, if the file marks any for that zone) or to all its "
+        "nodes (all); error refuses such files. A node marked as the zone's centroid "
+        "(node_type centroid, activity_type 'centroid node') that has links is the zone itself",
+        "osm2gmns assigns every node of an area its zone_id and writes one centroid node per zone",
+    )
+    unknown_zones: Literal["drop", "error"] = _opt(
+        "drop", "GMNS: demand rows naming a zone that no node has: drop (counted) or error",
+        "Path4GMNS's Lima sample has demand for zones its node.csv does not list",
+    )
     name: str | None = _opt(None, "scenario name; none = from the file names", "")
 
     def __post_init__(self) -> None:
         self._check_units()
         positive = ("capacity_per_lane_vph", "jam_density_vpm_per_lane", "av_headway_min_factor",
                     "loading_window_s", "demand_scale", "max_dt_s", "min_dt_s",
-                    "control_interval_s")
+                    "control_interval_s", "placeholder_capacity_low_vph",
+                    "placeholder_capacity_high_vph", "placeholder_b_reference",
+                    "connector_speed_kph", "connector_length_m")
         for name in positive:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
@@ -197,10 +242,16 @@ class ImportOptions:
                              f"{self.av_headway_min_factor!r} and {self.av_headway_max_factor!r}")
         if not 0.0 <= self.av_share <= 1.0:
             raise ValueError(f"av_share: must be in [0, 1], got {self.av_share!r}")
+        if self.placeholder_capacity_low_vph >= self.placeholder_capacity_high_vph:
+            raise ValueError("placeholder_capacity_low_vph must be below "
+                             "placeholder_capacity_high_vph")
         if self.min_dt_s > self.max_dt_s:
             raise ValueError(f"min_dt_s = {self.min_dt_s} exceeds max_dt_s = {self.max_dt_s}")
         for name, allowed in (("demand_profile", ("constant", "triangle")),
-                              ("link_model", ("ctm", "paper"))):
+                              ("link_model", ("ctm", "paper")),
+                              ("connectors", ("repair", "keep")),
+                              ("unknown_zones", ("drop", "error")),
+                              ("gmns_zone_connectors", ("activity", "all", "error"))):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name}: must be one of {', '.join(allowed)}, "
                                  f"got {getattr(self, name)!r}")

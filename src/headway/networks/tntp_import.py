@@ -1,10 +1,11 @@
 """``headway import tntp``: a network of the TransportationNetworks collection (TNTP text format,
 read by :mod:`headway.assignment.tntp`) to a scenario, by the rules of :mod:`headway.networks.build`.
 
-Units (``docs/networks.md`` has the table per network): lengths in the unit the file's
-``<ORIGINAL HEADER>`` names, else the one the network's README in the collection gives, else the
-``length_unit`` option is required; free-flow times in the header's unit, else minutes (the
-collection's convention); capacities and trips in veh/h. Nodes numbered below ``<FIRST THRU
+Units (``docs/networks.md`` has the table per network): lengths and free-flow times in the
+unit the file's ``<ORIGINAL HEADER>`` names, else the one the network's README in the collection
+gives, else inferred from the file's speeds (:mod:`headway.networks.infer_units`), else the
+``length_unit`` / ``time_unit`` options are required; capacities and trips in veh/h. Zone
+connectors and placeholder capacities are repaired by :mod:`headway.networks.connectors`. Nodes numbered below ``<FIRST THRU
 NODE>`` become zone nodes (``through = false``). Link ids are ``"tail-head"`` (``"tail-head~2"``
 for a second parallel link).
 """
@@ -20,10 +21,12 @@ from headway.assignment.tntp import TntpNetwork, read_tntp_network, read_tntp_tr
 from headway.assignment.units import (
     KNOWN_COORDINATE_UNITS,
     KNOWN_LENGTH_UNITS,
+    KNOWN_TIME_UNITS,
     header_unit,
     tntp_time_unit,
 )
 from headway.networks.build import (
+    Adjustment,
     ImportResult,
     NetworkFileError,
     RawNetwork,
@@ -31,18 +34,14 @@ from headway.networks.build import (
     coordinate_unit,
     coordinates_m,
 )
+from headway.networks.connectors import capacity_from_b, placeholder_mask, repair_links
+from headway.networks.infer_units import UnitsUnclear, infer_units
 from headway.networks.options import FLOW_UNITS_VPS, LENGTH_UNITS_M, TIME_UNITS_S, ImportOptions
 
-__all__ = ["read_tntp_nodes", "tntp_length_unit", "tntp_time_unit", "tntp_to_scenario"]
+__all__ = ["read_tntp_nodes", "tntp_time_unit", "tntp_to_scenario", "tntp_units"]
 
 
-def tntp_length_unit(net: TntpNetwork, option: str = "auto") -> tuple[str, str]:
-    """The length unit of ``net`` and why: ``option`` unless ``auto``, else the unit its
-    ``<ORIGINAL HEADER>`` names, else the collection's README for that file.
-
-    Raises:
-        NetworkFileError: ``auto`` and neither the header nor the README gives a unit.
-    """
+def _documented_length_unit(net: TntpNetwork, option: str) -> tuple[str, str] | None:
     if option != "auto":
         return option, f"lengths in {option} (length_unit given)"
     if (found := header_unit(net, ("length",))) is not None:
@@ -50,11 +49,49 @@ def tntp_length_unit(net: TntpNetwork, option: str = "auto") -> tuple[str, str]:
     if net.path.name.lower() in KNOWN_LENGTH_UNITS:
         unit, why = KNOWN_LENGTH_UNITS[net.path.name.lower()]
         return unit, f"lengths in {unit} ({why})"
-    raise NetworkFileError(
-        str(net.path), "length",
-        "unit unknown: the file's header names none and the collection documents none for this "
-        "file; pass -o length_unit=mi|ft|km|m",
-    )
+    return None
+
+
+def _documented_time_unit(net: TntpNetwork, option: str) -> tuple[str, str] | None:
+    if option != "auto" or header_unit(net, _TIME_KEYS) is not None \
+            or net.path.name.lower() in KNOWN_TIME_UNITS:
+        return tntp_time_unit(net, option)
+    return None
+
+
+_TIME_KEYS = ("free flow time", "fftt", "free_flow_time")
+
+
+def tntp_units(net: TntpNetwork, options: ImportOptions, evidence: np.ndarray | None = None
+               ) -> tuple[str, str, list[str]]:
+    """The (length unit, time unit, notes) of ``net``: the option unless ``auto``, else the
+    unit its ``<ORIGINAL HEADER>`` names, else the collection's README for that file, else
+    inferred from the file's speeds over the ``evidence`` links
+    (:mod:`headway.networks.infer_units`).
+
+    Raises:
+        NetworkFileError: the units are neither documented nor inferable (none or several
+            readings give plausible speeds); the message lists the readings.
+    """
+    length = _documented_length_unit(net, options.length_unit)
+    time = _documented_time_unit(net, options.time_unit)
+    if length is not None and time is not None:
+        return length[0], time[0], [length[1], time[1]]
+    ev = np.ones(net.num_links, dtype=bool) if evidence is None else evidence
+    try:
+        lu, tu, why = infer_units(net.length, net.free_flow_time, ev,
+                                  None if length is None else length[0],
+                                  None if time is None else time[0])
+    except UnitsUnclear as exc:
+        missing = " ".join(f"-o {k}_unit=..." for k, v in (("length", length), ("time", time))
+                           if v is None)
+        raise NetworkFileError(
+            str(net.path), "length" if length is None else "free_flow_time",
+            f"unit unknown: the file's header names none and the collection documents none; "
+            f"{exc}; pass {missing}") from None
+    notes = [length[1] if length is not None else f"lengths in {lu} ({why})",
+             time[1] if time is not None else f"free-flow times in {tu} ({why})"]
+    return lu, tu, notes
 
 
 def read_tntp_nodes(path: str | Path, num_nodes: int) -> tuple[np.ndarray, list[int]]:
@@ -133,13 +170,32 @@ def tntp_to_scenario(
     o = options or ImportOptions()
     net = read_tntp_network(net_path)
     trips = read_tntp_trips(trips_path)
-    length_unit, length_note = tntp_length_unit(net, o.length_unit)
-    time_unit, time_note = tntp_time_unit(net, o.time_unit)
-    notes = [length_note, time_note]
+    flow = FLOW_UNITS_VPS[o.flow_unit]
+    cap_vph = net.capacity * flow * 3600.0
+    adjustments: list[Adjustment] = []
+    repair = o.connectors == "repair"
+    if repair:
+        cap_vph, recovered = capacity_from_b(cap_vph, net.b, net.power, o)
+        if recovered:
+            adjustments.append(Adjustment(recovered, (
+                "links: capacity (1 on every link of the file) recovered from b = "
+                f"{o.placeholder_b_reference:g} / capacity^power")))
+        placeholder, reasons = placeholder_mask(cap_vph, net.b, o)
+    else:
+        placeholder, reasons = np.zeros(net.num_links, dtype=bool), []
+    length_unit, time_unit, notes = tntp_units(net, o, ~placeholder)
     lines = net.line if net.line is not None else np.arange(1, net.num_links + 1)
-    for i in np.flatnonzero(net.length <= 0).tolist()[:1]:
+    bad = (net.length < 0) | ((net.length == 0) & (net.free_flow_time <= 0) & ~placeholder)
+    for i in np.flatnonzero(bad).tolist()[:1]:
         raise NetworkFileError(str(net.path), f"line {lines[i]}: length",
-                               f"must be > 0, got {net.length[i]:g}")
+                               f"must be > 0, got {net.length[i]:g} (a link that is not a "
+                               "placeholder needs a length or a free-flow time)")
+    link_ids = _link_ids(net.init_node, net.term_node)
+    zero_real = np.flatnonzero((net.length == 0) & ~placeholder)
+    if zero_real.size:
+        notes.append(f"{zero_real.size:,} links that are not placeholders have length 0: "
+                     + ", ".join(f"{link_ids[i]} (line {lines[i]})" for i in zero_real[:5])
+                     + (" and more" if zero_real.size > 5 else "") + "; length from their time")
     if trips.num_zones > net.num_nodes:
         raise NetworkFileError(
             str(trips.path), "<NUMBER OF ZONES>",
@@ -157,7 +213,15 @@ def tntp_to_scenario(
         inputs.append(Path(nodes_path).name)
     else:
         xy = np.full((net.num_nodes, 2), np.nan)
-    flow = FLOW_UNITS_VPS[o.flow_unit]
+    length_m = net.length * LENGTH_UNITS_M[length_unit]
+    fft_s = net.free_flow_time * TIME_UNITS_S[time_unit]
+    cap_vps = cap_vph / 3600.0
+    if placeholder.any() or (length_m <= 0).any():
+        adjustments += [Adjustment(n, f"links found as placeholders: {why}") for n, why in reasons]
+        fixed = repair_links(net.num_nodes, net.init_node - 1, net.term_node - 1, length_m, fft_s,
+                             cap_vps, placeholder, o)
+        length_m, fft_s, cap_vps = fixed.length_m, fixed.free_flow_time_s, fixed.capacity_vps
+        adjustments += [Adjustment(n, why) for n, why in fixed.changes]
     name = re.sub(r"_net$", "", net.path.stem, flags=re.IGNORECASE) or net.path.stem
     raw = RawNetwork(
         name=name,
@@ -166,16 +230,18 @@ def tntp_to_scenario(
         node_ids=tuple(str(n) for n in node_numbers.tolist()),
         node_xy_m=xy,
         node_through=node_numbers >= first_thru,
-        link_ids=_link_ids(net.init_node, net.term_node),
+        link_ids=link_ids,
         link_from=net.init_node - 1,
         link_to=net.term_node - 1,
-        length_m=net.length * LENGTH_UNITS_M[length_unit],
-        free_flow_time_s=net.free_flow_time * TIME_UNITS_S[time_unit],
-        capacity_vps=net.capacity * flow,
+        length_m=length_m,
+        free_flow_time_s=fft_s,
+        capacity_vps=cap_vps,
         lanes=None,
         od_origin=trips.origin - 1,
         od_destination=trips.destination - 1,
         od_flow_vps=trips.flow * flow,
         notes=(*notes, _zone_note(first_thru, o.first_thru_node is not None)),
+        adjustments=tuple(adjustments),
+        link_placeholder=placeholder,
     )
     return build_scenario(raw, o)
