@@ -10,6 +10,19 @@ numba cache is warm after the first load (the first repetition's excess is compi
 
     python benchmarks/bench_import.py [--data ../shared/data/tntp] [--repeat 3]
     python benchmarks/bench_import.py --networks Chicago-Sketch --repeat 2
+
+``--collection DIR`` instead imports every network of a copy of the TransportationNetworks
+collection (one folder per network, as its repository has them) and ``--gmns DIR`` every GMNS
+folder under DIR (Path4GMNS's ``data/``), each with the default options (plus the units
+:data:`UNITS` gives where the collection documents none and the inference refuses), at
+``--demand-scale auto``, then simulates the scale found with every AV at the minimum headway and
+at the human headway, and prints one row per network: size, the import's adjustments, the
+scale, the share of vehicles that arrived within the horizon and the gridlocked links
+(docs/networks.md, "The collection"):
+
+    python benchmarks/bench_import.py --collection /path/to/TransportationNetworks --skip Berlin-Center
+    python benchmarks/bench_import.py --gmns /path/to/Path4GMNS/data
+    python benchmarks/bench_import.py --collection DIR --only Berlin-Center --scale 1   # no search
 """
 
 from __future__ import annotations
@@ -18,13 +31,21 @@ import argparse
 import tempfile
 import time
 import tomllib
+from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import headway
 from headway.core.params import make_params
 from headway.core.parse import parse_scenario
 from headway.core.tables import resolve_tables
-from headway.networks import ImportOptions, tntp_to_scenario, write_scenario_dir
+from headway.networks import (
+    ImportOptions,
+    ImportResult,
+    gmns_to_scenario,
+    tntp_to_scenario,
+    write_scenario_dir,
+)
 
 NETWORKS = [
     ("SiouxFalls", "SiouxFalls_net.tntp", "SiouxFalls_trips.tntp", "SiouxFalls_node.tntp", {}),
@@ -34,6 +55,96 @@ NETWORKS = [
 ]
 
 
+#: Units for the networks whose units neither the collection nor the inference settles
+#: (the inference lists the plausible readings and refuses), and the reason for the choice.
+UNITS: dict[str, tuple[list[str], str]] = {
+    "Berlin-Mitte-Center": (["length_unit=ft", "time_unit=s"], "as inferred for Berlin-Center"),
+    "Berlin-Mitte-Prenzlauerberg-Friedrichshain-Center": (["length_unit=ft", "time_unit=s"],
+                                                          "as inferred for Berlin-Center"),
+    "Berlin-Prenzlauerberg-Center": (["length_unit=ft", "time_unit=s"],
+                                     "as inferred for Berlin-Center"),
+    "Berlin-Tiergarten": (["length_unit=ft", "time_unit=s"], "as inferred for Berlin-Center"),
+    "Eastern-Massachusetts": (["length_unit=mi", "time_unit=h"], "a US highway network"),
+    "Braess-Example": (["length_unit=mi", "connectors=keep"], "abstract: no units"),
+    "Sioux_Falls": (["length_unit=mi", "speed_unit=mph"], "Path4GMNS's units"),
+    "Braess_Paradox": (["length_unit=mi", "speed_unit=mph"], "Path4GMNS's units"),
+    "Two_Corridor": (["length_unit=mi", "speed_unit=mph"], "Path4GMNS's units"),
+}
+
+
+def _files(folder: Path) -> tuple[Path, Path, Path | None] | None:
+    net = sorted(folder.glob("*_[nN]et.tntp"))
+    trips = sorted(folder.glob("*_[tT]rips.tntp"))
+    nodes = sorted(folder.glob("*_node.tntp"))
+    if not net or not trips:
+        return None
+    return net[0], trips[0], nodes[0] if nodes else None
+
+
+def _converter(folder: Path, files: tuple[Path, Path, Path | None] | None
+               ) -> Callable[[ImportOptions], ImportResult]:
+    if files is None:
+        return lambda o: gmns_to_scenario(folder, o)
+    net, trips, nodes = files
+    return lambda o: tntp_to_scenario(net, trips, nodes, o)
+
+
+def collection(folders: list[Path], gmns: bool, scale: float | None = None) -> None:
+    """One row per network folder (module docstring)."""
+    import numpy as np
+
+    from headway.core.trips import gridlock_report
+    from headway.networks.autoscale import with_auto_scale
+
+    for folder in folders:
+        files = None if gmns else _files(folder)
+        if not gmns and files is None:
+            continue
+        settings, why = UNITS.get(folder.name, ([], ""))
+        t0 = time.perf_counter()
+        try:
+            opts = ImportOptions().with_settings(settings)
+            convert = _converter(folder, files)
+            if scale is not None:
+                opts = replace(opts, demand_scale=scale)
+            first = convert(opts)
+            if scale is None:
+                result, found = with_auto_scale(
+                    lambda s, o=opts, c=convert: c(replace(o, demand_scale=s)), first,
+                    progress=lambda line: print("   ", line, flush=True))
+                shown = found.scale
+            else:
+                result, shown = first, scale
+        except ValueError as exc:
+            print(f"{folder.name}: error: {exc}", flush=True)
+            continue
+        t1 = time.perf_counter()
+        with tempfile.TemporaryDirectory() as tmp:
+            write_scenario_dir(result, Path(tmp) / "s")
+            sc = headway.load_scenario(Path(tmp) / "s" / "scenario.toml")
+        params = make_params(sc)
+        net_ = params.network
+        both = np.stack([net_.link_av_headway_min_m, net_.link_human_headway_m])
+        r = headway.rollout(params, np.broadcast_to(both, (params.horizon_steps, *both.shape)),
+                            record_cells=False)
+        shares = []
+        for i in range(2):
+            summ = r.summary(i)
+            shares.append((summ.vehicles_exited / max(summ.vehicles_entered, 1e-12),
+                           gridlock_report(r, index=i).count))
+        t2 = time.perf_counter()
+        changed = "; ".join(a.line() for a in result.adjustments) or "nothing"
+        print(f"{folder.name}: {len(sc.nodes):,} nodes, {len(sc.links):,} links, "
+              f"{len(sc.demand):,} OD pairs | options: {' '.join(settings) or 'defaults'}"
+              f"{' (' + why + ')' if why else ''} | scale {shown:.4g} | minimum headway: "
+              f"{shares[0][0]:.2%} arrived, {shares[0][1]} gridlocked links | uniform: "
+              f"{shares[1][0]:.2%}, {shares[1][1]} gridlocked | import + auto scale "
+              f"{t1 - t0:.0f} s, load + simulate {t2 - t1:.0f} s", flush=True)
+        print(f"    changed: {changed}", flush=True)
+        for n in result.notes:
+            print(f"    note: {n}", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path,
@@ -41,7 +152,20 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--networks", nargs="+", choices=[n[0] for n in NETWORKS],
                     default=[n[0] for n in NETWORKS])
+    ap.add_argument("--collection", type=Path, default=None,
+                    help="a copy of the TransportationNetworks collection (module docstring)")
+    ap.add_argument("--gmns", type=Path, default=None, help="a folder of GMNS folders")
+    ap.add_argument("--only", nargs="+", default=None, help="network folder names to run")
+    ap.add_argument("--skip", nargs="+", default=[], help="network folder names to skip")
+    ap.add_argument("--scale", type=float, default=None,
+                    help="a fixed demand scale instead of --demand-scale auto")
     args = ap.parse_args()
+    if args.collection is not None or args.gmns is not None:
+        root = args.collection if args.collection is not None else args.gmns
+        folders = sorted(d for d in root.iterdir() if d.is_dir() and d.name not in args.skip
+                         and (args.only is None or d.name in args.only))
+        collection(folders, gmns=args.collection is None, scale=args.scale)
+        return
     with tempfile.TemporaryDirectory() as tmp:
         for folder, net, trips, nodes, opts in NETWORKS:
             if folder not in args.networks:

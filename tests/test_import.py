@@ -314,8 +314,11 @@ _TNTP_ERRORS = [
                                                       "positive"),
     (_NET.replace("\t3\t2\t1000\t500\t1", "\t3\t2\t1000\t0\t0"), None,
      r"bad_net\.tntp: line 8: length: must be > 0"),
-    (_NET.replace("Length (ft)", "Length"), None,
-     r"bad_net\.tntp: length: unit unknown.*-o length_unit"),
+    # Lengths 10 and times 0.25: km and h (40 km/h, 10 km links) and mi and h (64 km/h) are
+    # both plausible readings, so the import refuses to guess.
+    (_NET.replace("Length (ft)", "Length").replace("1000\t500\t1\t", "1000\t10\t0.25\t"),
+     None, r"bad_net\.tntp: length: unit unknown.*2 readings.*km and h: median 40 km/h.*mi and "
+           r"h: median 64 km/h.*-o length_unit=\.\.\. -o time_unit=\.\.\."),
     (_NET, "<NUMBER OF ZONES> 2\n<END OF METADATA>\nOrigin 1\n 2 : lots;\n",
      r"bad_trips\.tntp:4: demand is not a number"),
     (_NET, "<NUMBER OF ZONES> 5\n<END OF METADATA>\nOrigin 1\n 2 : 1;\n",
@@ -381,6 +384,8 @@ _GMNS_ERRORS = [
     ("link.csv", "9003,3,4,1,", "9003,3,4,maybe,",
      r"link\.csv: line 6: directed: expected true or false"),
     ("node.csv", ",3,103,", ",2,103,", r"node\.csv: line 4: node_id: duplicate node id '2'"),
+    # Several nodes of one zone get a centroid unless -o gmns_zone_connectors=error (the
+    # multi-node zones themselves: tests/test_import_zones.py).
     ("node.csv", ",,,200,", ",,,100,", r"node\.csv: line 6: zone_id: zone '100' is also node "
                                        r"'1'.s \(line 2\); headway needs one node per zone"),
     ("demand.csv", "100,200,1500", "100,300,1500",
@@ -394,7 +399,8 @@ _GMNS_ERRORS = [
 def test_gmns_errors_one_line_exit_2_nothing_written(tmp_path: Path, file: str, old: str,
                                                      new: str, pattern: str) -> None:
     folder = _gmns_case(tmp_path, file, old, new)
-    _check_failed(["gmns", folder], tmp_path, pattern)
+    strict = ["-o", "gmns_zone_connectors=error", "-o", "unknown_zones=error"]
+    _check_failed(["gmns", folder, *strict], tmp_path, pattern)
 
 
 def test_gmns_bad_config_unit_and_out_folder_rules(tmp_path: Path) -> None:
