@@ -62,19 +62,22 @@ class ImportOptions:
         "unit of link lengths: m, km, ft, mi or auto",
         "auto: TNTP: the unit the file's <ORIGINAL HEADER> names (Anaheim 'Length (ft)', "
         "Chicago-Sketch 'length (miles)'), else the network's README in the TransportationNetworks "
-        "collection (SiouxFalls: mi, see docs/networks.md); GMNS: config.csv long_length, else m "
-        "(osm2gmns writes metres)",
+        "collection (SiouxFalls: mi, see docs/networks.md), else inferred from the file's speeds "
+        "(docs/networks.md, Units); GMNS: config.csv long_length, else inferred from the node "
+        "coordinates, else m (osm2gmns writes metres)",
     )
     time_unit: str = _opt(
         _AUTO,
         "unit of TNTP free-flow times: s, min, h or auto",
-        "auto: the unit the file's <ORIGINAL HEADER> names, else min (the collection's "
-        "convention; its READMEs give minutes for Anaheim and Chicago-Sketch)",
+        "auto: the unit the file's <ORIGINAL HEADER> names, else the network's README, else "
+        "inferred from the file's speeds (docs/networks.md, Units; the collection's READMEs give "
+        "minutes for Anaheim and Chicago-Sketch)",
     )
     speed_unit: str = _opt(
         _AUTO,
         "unit of GMNS free_speed: m/s, km/h, mph, ft/min or auto",
-        "auto: config.csv speed, else km/h (osm2gmns); Path4GMNS files use mph",
+        "auto: config.csv speed, else mph when the lengths are in miles, else km/h (osm2gmns); "
+        "Path4GMNS files use mph",
     )
     flow_unit: str = _opt(
         "veh/h",
