@@ -64,7 +64,6 @@ UNITS: dict[str, tuple[list[str], str]] = {
     "Berlin-Prenzlauerberg-Center": (["length_unit=ft", "time_unit=s"],
                                      "as inferred for Berlin-Center"),
     "Berlin-Tiergarten": (["length_unit=ft", "time_unit=s"], "as inferred for Berlin-Center"),
-    "Eastern-Massachusetts": (["length_unit=mi", "time_unit=h"], "a US highway network"),
     "Braess-Example": (["length_unit=mi", "connectors=keep"], "abstract: no units"),
     "Sioux_Falls": (["length_unit=mi", "speed_unit=mph"], "Path4GMNS's units"),
     "Braess_Paradox": (["length_unit=mi", "speed_unit=mph"], "Path4GMNS's units"),

@@ -139,8 +139,10 @@ def test_auto_scale_is_the_largest_feasible_scale(tmp_path: Path) -> None:
     # The road passes 1,800 veh/h for 2 h: about 3,600 of the 3,600 s x rate vehicles, less
     # the trip time; the scale found must be feasible and 10% more must not be.
     assert 0.2 < found.scale < 1.0
-    assert found.best() is not None and found.best().feasible(0.99)
-    assert any(t.scale > found.scale and not t.feasible(0.99) and t.scale < 1.1 * found.scale
+    best = found.best()
+    assert best is not None and found.feasible(best)
+    assert found.reference_share == pytest.approx(1.0)  # every trip arrives at free flow
+    assert any(t.scale > found.scale and not found.feasible(t) and t.scale < 1.1 * found.scale
                for t in found.trials)
     assert found.rollouts <= 6
     for scale, ok in ((found.scale, True), (1.1 * found.scale, False)):

@@ -24,6 +24,7 @@ KNOWN_LENGTH_UNITS: dict[str, tuple[str, str]] = {
         "read as miles with times in minutes they give 60 mph"),
     "anaheim_net.tntp": ("ft", "Anaheim README: Distance: feet"),
     "chicagosketch_net.tntp": ("mi", "Chicago-Sketch README: Distance: miles"),
+    "ema_net.tntp": ("mi", "Eastern-Massachusetts README: Distance: miles"),
 }
 #: Free-flow time units the collection's READMEs give, for files whose header names none.
 KNOWN_TIME_UNITS: dict[str, tuple[str, str]] = {
@@ -31,6 +32,7 @@ KNOWN_TIME_UNITS: dict[str, tuple[str, str]] = {
         "min", "SiouxFalls README: units of 0.01 hours, 'often viewed as if they were minutes'"),
     "braess_net.tntp": (
         "min", "Braess-Example README gives no unit: its times are abstract; read as minutes"),
+    "ema_net.tntp": ("h", "Eastern-Massachusetts README: Time: hours"),
 }
 #: Coordinate units the collection's READMEs give for node files.
 KNOWN_COORDINATE_UNITS: dict[str, tuple[str, str]] = {

@@ -6,8 +6,10 @@ A trip table made for a static assignment often asks more of a network than a dy
 carry in its horizon (the built-in ``siouxfalls`` runs at 0.38 of its file). The search runs the
 imported scenario with every AV at the human headway (``uniform``) and several demand scales at
 once, one batch member each (``initial_state(..., demand_scale=...)``, a batched rollout), and
-calls a scale *feasible* when at least ``completed`` of the vehicles that entered arrive within
-the horizon and no link is gridlocked (:func:`headway.core.trips.gridlock_report`). It brackets
+calls a scale *feasible* when the share of the vehicles that entered and arrive within the
+horizon is at least ``completed`` times the share at free flow (scale ``base`` x 1e-3, run as an
+extra batch member of the first rollout: a trip that starts late in the loading window may not
+arrive by the horizon even on empty roads) and no link is gridlocked (:func:`headway.core.trips.gridlock_report`). It brackets
 the largest feasible scale by steps of 4x from the file's demand, then narrows the bracket with
 ``batch`` geometric points per rollout until its ends differ by less than ``tolerance``; the
 result is the bracket's feasible end, rounded down to three significant digits.
@@ -38,6 +40,8 @@ COMPLETED = 0.99
 TOLERANCE = 0.05
 #: Bracketing step [dimensionless].
 _STEP = 4.0
+#: Factor on the starting scale of the free-flow reference run.
+_FREE_FLOW = 1e-3
 #: Largest and smallest factor on the file's demand the search tries.
 _MAX_FACTOR, _MIN_FACTOR = 1e6, 1e-6
 
@@ -55,9 +59,9 @@ class ScaleTrial:
     time_per_vehicle_s: float
     """Total travel time / vehicles entered [s]."""
 
-    def feasible(self, completed: float) -> bool:
-        """At least ``completed`` arrived and nothing gridlocked."""
-        return self.completed_share >= completed and self.gridlocked_links == 0
+    def feasible(self, completed: float, reference: float = 1.0) -> bool:
+        """At least ``completed`` x ``reference`` arrived and nothing gridlocked."""
+        return self.completed_share >= completed * reference and self.gridlocked_links == 0
 
 
 @dataclass(frozen=True)
@@ -72,6 +76,12 @@ class AutoScale:
     """Every scale simulated, in order."""
     rollouts: int
     """Batched rollouts run."""
+    reference_share: float = 1.0
+    """Share of the vehicles that arrive at free flow (scale x 1e-3) [0-1]."""
+
+    def feasible(self, trial: ScaleTrial) -> bool:
+        """Whether ``trial`` meets this search's criterion."""
+        return trial.feasible(self.completed, self.reference_share)
 
     def best(self) -> ScaleTrial | None:
         """The trial at :attr:`scale`."""
@@ -83,6 +93,9 @@ class AutoScale:
         free = min(self.trials, key=lambda t: t.scale)
         crit = (f"the largest scale at which >= {self.completed:.1%} of the vehicles arrive "
                 "within the horizon with no gridlocked link, every AV at the human headway")
+        if self.reference_share < 1.0 - 1e-9:
+            crit += (f" ({self.completed:.1%} of the {self.reference_share:.2%} that arrive at "
+                     "free flow)")
         if best is None:
             return f"demand_scale auto: no scale down to {free.scale:g} meets {crit}"
         congestion = (f", {best.time_per_vehicle_s / free.time_per_vehicle_s:.2f} x the time "
@@ -138,11 +151,16 @@ def find_demand_scale(
 
     lo, hi = 0.0, math.inf  # feasible, infeasible
     exponents = list(range(-(batch // 2), batch - batch // 2))
+    reference = -1.0
     while hi == math.inf or lo == 0.0:
         scales = [base * _STEP ** k for k in exponents]
-        got = run(scales)
-        ok = [t.scale for t in got if t.feasible(completed)]
-        bad = [t.scale for t in got if not t.feasible(completed)]
+        if reference < 0:
+            free, *got = run([base * _FREE_FLOW, *scales])
+            reference = free.completed_share
+        else:
+            got = run(scales)
+        ok = [t.scale for t in got if t.feasible(completed, reference)]
+        bad = [t.scale for t in got if not t.feasible(completed, reference)]
         if ok:
             lo = max(lo, max(ok))
         if bad:
@@ -154,19 +172,19 @@ def find_demand_scale(
         if not _MIN_FACTOR <= _STEP ** exponents[0] <= _MAX_FACTOR:
             break
     if lo == 0.0:
-        return AutoScale(0.0, completed, tuple(trials), rollouts)
+        return AutoScale(0.0, completed, tuple(trials), rollouts, reference)
     while hi < math.inf and hi / lo > 1.0 + tolerance:
         ratio = hi / lo
         scales = [lo * ratio ** ((k + 1) / (batch + 1)) for k in range(batch)]
         got = run(scales)
         for t in got:
-            if t.feasible(completed):
+            if t.feasible(completed, reference):
                 lo = max(lo, t.scale)
             elif t.scale > lo:
                 hi = min(hi, t.scale)
     shown = _round_down(lo)
     trials = [replace(t, scale=shown) if t.scale == lo else t for t in trials]
-    return AutoScale(shown, completed, tuple(trials), rollouts)
+    return AutoScale(shown, completed, tuple(trials), rollouts, reference)
 
 
 def _round_down(x: float) -> float:
