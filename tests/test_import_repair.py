@@ -169,3 +169,25 @@ def test_cli_demand_scale_auto_records_the_scale_and_criterion(tmp_path: Path) -
     bad = CliRunner().invoke(app, [*args[:-1], "lots"])
     assert bad.exit_code == 2 and "--demand-scale: expected a number or auto" in bad.stderr
     assert not (tmp_path / "o2").exists()
+
+
+def test_one_free_flow_time_on_every_link_is_replaced_by_length_over_speed(
+        tmp_path: Path) -> None:
+    # The asymmetric networks' layout (Hessen, Terrassa, Winnipeg): 0.75 on every link, the
+    # speed column holds the speed; lengths in km.
+    rows = [(1, 3, 2000, 0.5, 50), (3, 4, 2000, 1.2, 80), (4, 2, 2000, 0.4, 50)]
+    body = "".join(f"\t{a}\t{b}\t{c}\t{length}\t0.75\t0.15\t4\t{v}\t0\t1\t;\n"
+                   for a, b, c, length, v in rows)
+    (tmp_path / "x_net.tntp").write_text(_HEAD.format(n=3) + body)
+    (tmp_path / "x_trips.tntp").write_text("<NUMBER OF ZONES> 2\n<END OF METADATA>\nOrigin 1\n"
+                                           " 2 : 100;\n")
+    r = tntp_to_scenario(tmp_path / "x_net.tntp", tmp_path / "x_trips.tntp",
+                         options=ImportOptions(length_unit="km"))
+    lk = r.scenario.links[r.scenario.link_index["3-4"]]
+    assert lk.free_flow_speed_mps == pytest.approx(80 / 3.6)
+    assert any("every link has the free-flow time 0.75 (a placeholder)" in n for n in r.notes)
+    assert any(n == "free-flow times in h (the speed column read as length per hour)"
+               for n in r.notes)
+    # Without the length unit, km and h (53 km/h) and mi and h (85 km/h) are both plausible.
+    with pytest.raises(ValueError, match=r"2 readings.*km and h.*mi and h"):
+        tntp_to_scenario(tmp_path / "x_net.tntp", tmp_path / "x_trips.tntp")

@@ -62,24 +62,27 @@ def _documented_time_unit(net: TntpNetwork, option: str) -> tuple[str, str] | No
 _TIME_KEYS = ("free flow time", "fftt", "free_flow_time")
 
 
-def tntp_units(net: TntpNetwork, options: ImportOptions, evidence: np.ndarray | None = None
+def tntp_units(net: TntpNetwork, options: ImportOptions, evidence: np.ndarray | None = None,
+               times: np.ndarray | None = None, time_known: tuple[str, str] | None = None
                ) -> tuple[str, str, list[str]]:
     """The (length unit, time unit, notes) of ``net``: the option unless ``auto``, else the
     unit its ``<ORIGINAL HEADER>`` names, else the collection's README for that file, else
     inferred from the file's speeds over the ``evidence`` links
-    (:mod:`headway.networks.infer_units`).
+    (:mod:`headway.networks.infer_units`). ``times`` replaces the file's free-flow times
+    (in the unit ``time_known`` gives, with its reason) when they were derived.
 
     Raises:
         NetworkFileError: the units are neither documented nor inferable (none or several
             readings give plausible speeds); the message lists the readings.
     """
     length = _documented_length_unit(net, options.length_unit)
-    time = _documented_time_unit(net, options.time_unit)
+    time = _documented_time_unit(net, options.time_unit) if time_known is None else time_known
+    time_values = net.free_flow_time if times is None else times
     if length is not None and time is not None:
         return length[0], time[0], [length[1], time[1]]
     ev = np.ones(net.num_links, dtype=bool) if evidence is None else evidence
     try:
-        lu, tu, why = infer_units(net.length, net.free_flow_time, ev,
+        lu, tu, why = infer_units(net.length, time_values, ev,
                                   None if length is None else length[0],
                                   None if time is None else time[0])
     except UnitsUnclear as exc:
@@ -92,6 +95,22 @@ def tntp_units(net: TntpNetwork, options: ImportOptions, evidence: np.ndarray | 
     notes = [length[1] if length is not None else f"lengths in {lu} ({why})",
              time[1] if time is not None else f"free-flow times in {tu} ({why})"]
     return lu, tu, notes
+
+
+def _times(net: TntpNetwork, o: ImportOptions) -> tuple[np.ndarray, tuple[str, str] | None, str]:
+    """The free-flow times to use: the file's, or, when every link has the same one and a speed
+    (the collection's Hessen, Terrassa and Winnipeg asymmetric networks: 0.75 on every link),
+    length / speed, in hours when the speed is in length units per hour."""
+    t = net.free_flow_time
+    if (net.num_links < 2 or o.connectors == "keep" or np.ptp(t) > 0
+            or not (net.speed > 0).all()):
+        return t, None, ""
+    derived = net.length / net.speed
+    unit = o.time_unit if o.time_unit != "auto" else "h"
+    why = "time_unit given" if o.time_unit != "auto" else "the speed column read as length per hour"
+    return derived, (unit, f"free-flow times in {unit} ({why})"), (
+        f"every link has the free-flow time {t[0]:g} (a placeholder) and a speed: free-flow "
+        "times are length / speed")
 
 
 def read_tntp_nodes(path: str | Path, num_nodes: int) -> tuple[np.ndarray, list[int]]:
@@ -183,9 +202,13 @@ def tntp_to_scenario(
         placeholder, reasons = placeholder_mask(cap_vph, net.b, o)
     else:
         placeholder, reasons = np.zeros(net.num_links, dtype=bool), []
-    length_unit, time_unit, notes = tntp_units(net, o, ~placeholder)
+    fft_file, time_known, time_note = _times(net, o)
+    length_unit, time_unit, notes = tntp_units(net, o, ~placeholder, fft_file, time_known)
+    notes += [time_note] if time_note else []
     lines = net.line if net.line is not None else np.arange(1, net.num_links + 1)
-    bad = (net.length < 0) | ((net.length == 0) & (net.free_flow_time <= 0) & ~placeholder)
+    # With derived times a link of length 0 has time 0: the length-0 rule gives it both.
+    bad = (net.length < 0) | ((net.length == 0) & (fft_file <= 0) & ~placeholder
+                              & (time_known is None))
     for i in np.flatnonzero(bad).tolist()[:1]:
         raise NetworkFileError(str(net.path), f"line {lines[i]}: length",
                                f"must be > 0, got {net.length[i]:g} (a link that is not a "
@@ -195,7 +218,7 @@ def tntp_to_scenario(
     if zero_real.size:
         notes.append(f"{zero_real.size:,} links that are not placeholders have length 0: "
                      + ", ".join(f"{link_ids[i]} (line {lines[i]})" for i in zero_real[:5])
-                     + (" and more" if zero_real.size > 5 else "") + "; length from their time")
+                     + (" and more" if zero_real.size > 5 else "") + "; set by the length-0 rule")
     if trips.num_zones > net.num_nodes:
         raise NetworkFileError(
             str(trips.path), "<NUMBER OF ZONES>",
@@ -214,7 +237,7 @@ def tntp_to_scenario(
     else:
         xy = np.full((net.num_nodes, 2), np.nan)
     length_m = net.length * LENGTH_UNITS_M[length_unit]
-    fft_s = net.free_flow_time * TIME_UNITS_S[time_unit]
+    fft_s = fft_file * TIME_UNITS_S[time_unit]
     cap_vps = cap_vph / 3600.0
     if placeholder.any() or (length_m <= 0).any():
         adjustments += [Adjustment(n, f"links found as placeholders: {why}") for n, why in reasons]
