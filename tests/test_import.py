@@ -405,7 +405,7 @@ def test_gmns_bad_config_unit_and_out_folder_rules(tmp_path: Path) -> None:
     out.mkdir()
     (out / "keep.txt").write_text("mine")
     code, _, err = _run("gmns", folder, "--out", out)
-    assert code == 2 and err.startswith("error: --out:") and "not an empty folder" in err
+    assert code == 2 and err.startswith("error: --out:") and "already holds files" in err
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
     (out / "keep.txt").unlink()  # an empty folder is replaced
     code, _, err = _run("gmns", folder, "--out", out, "-o", "av_share=2")

@@ -23,7 +23,14 @@ from headway.control.evaluation import (
     improvement_pct,
 )
 from headway.control.optimize import OBJECTIVES, HistoryRecord, OptimizeResult, ScheduleOptimizer
-from headway.core.files import atomic_write_json, atomic_write_text, json_ready
+from headway.core.files import (
+    FolderInUseError,
+    atomic_write_json,
+    atomic_write_text,
+    check_out_folder,
+    json_ready,
+    staged_folder,
+)
 from headway.core.params import Params
 from headway.core.scenario import Scenario
 from headway.core.schedule import schedule_to_csv
@@ -115,23 +122,25 @@ def optimize(
     json_out: Annotated[
         bool, typer.Option("--json", help="Print optimize.json on stdout instead of a summary.")
     ] = False,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace the --out folder if it already holds files.")
+    ] = False,
 ) -> None:
     """Best open-loop AV-headway schedule by CMA-ES (started at the best constant per link).
 
     Writes DIR/schedule.csv (for `headway simulate --headway`), DIR/best_constant.csv,
-    DIR/optimize.json and DIR/convergence.png.
+    DIR/optimize.json and DIR/convergence.png: whole or not at all; a DIR that already holds
+    files is refused unless --force replaces it.
     """
     _check_optimize_options(objective, budget, constant_budget, popsize, sigma, seed)
     sc, params = load_or_fail(scenario)
     if not params.network.link_controllable.any():
         raise fail(f"{scenario}: the scenario has no controllable link")
     out_dir = Path(out) if out is not None else Path("runs") / "optimize" / sc.name
-    if out_dir.exists() and not out_dir.is_dir():
-        raise fail(f"--out {out_dir}: exists and is not a folder")
     try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise fail(f"--out {out_dir}: {exc.strerror or exc}") from None
+        check_out_folder(out_dir, force)
+    except FolderInUseError as exc:
+        raise fail(f"--out: {exc}") from None
     opt = ScheduleOptimizer(budget=budget, objective="ttt" if objective == "ttt" else "density_sum",
                             popsize=popsize, sigma0=sigma,
                             constant_budget=constant_budget, seed=seed)
@@ -144,17 +153,21 @@ def optimize(
     doc["wall_seconds"] = wall
     doc["files"] = ["schedule.csv", "best_constant.csv", "best_global.csv", "optimize.json",
                     "convergence.png"]
-    atomic_write_text(out_dir / "schedule.csv", schedule_to_csv(result.schedule_m, params))
-    atomic_write_text(out_dir / "best_global.csv", schedule_to_csv(best_global.schedule_m, params))
-    if result.initial is not None:
-        atomic_write_text(out_dir / "best_constant.csv",
-                          schedule_to_csv(result.initial.schedule_m, params))
-    atomic_write_json(out_dir / "optimize.json", doc)
-    key = "ttt_veh_h" if result.objective == "ttt" else "density_sum"
-    refs = {"uniform": doc[f"uniform_{key}"], "minimum": doc[f"minimum_{key}"]}
-    unit = "TTT [veh·h]" if result.objective == "ttt" else "density sum [veh/m·steps]"
-    plot_convergence(result.curves(), out_dir / "convergence.png", f"best {unit}", refs,
-                     title=f"{sc.name}: best open-loop schedule (CMA-ES)")
+    try:
+        with staged_folder(out_dir, force) as tmp:
+            atomic_write_text(tmp / "schedule.csv", schedule_to_csv(result.schedule_m, params))
+            atomic_write_text(tmp / "best_global.csv", schedule_to_csv(best_global.schedule_m, params))
+            if result.initial is not None:
+                atomic_write_text(tmp / "best_constant.csv",
+                                  schedule_to_csv(result.initial.schedule_m, params))
+            atomic_write_json(tmp / "optimize.json", doc)
+            key = "ttt_veh_h" if result.objective == "ttt" else "density_sum"
+            refs = {"uniform": doc[f"uniform_{key}"], "minimum": doc[f"minimum_{key}"]}
+            unit = "TTT [veh·h]" if result.objective == "ttt" else "density sum [veh/m·steps]"
+            plot_convergence(result.curves(), tmp / "convergence.png", f"best {unit}", refs,
+                             title=f"{sc.name}: best open-loop schedule (CMA-ES)")
+    except OSError as exc:
+        raise fail(f"--out {out_dir}: {exc.strerror or exc}") from None
     if json_out:
         typer.echo(json.dumps(json_ready(doc)))
         return

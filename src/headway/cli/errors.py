@@ -50,7 +50,17 @@ def load_or_fail(scenario: str) -> tuple[Scenario, Params]:
 
 class ErrorReportingGroup(TyperGroup):
     """The app's command group: runs a command and turns its errors into one stderr line and
-    an exit status (2 for usage errors, 130 after Ctrl-C)."""
+    an exit status (2 for usage errors, 130 after Ctrl-C: a line ``interrupted``, with what
+    was kept when the command says, e.g. :class:`headway.core.files.Interrupted`)."""
+
+    def invoke(self, ctx: Any) -> Any:
+        # Here, not in main: typer turns Ctrl-C into a silent exit status 130 before main
+        # sees it.
+        try:
+            return super().invoke(ctx)
+        except KeyboardInterrupt as exc:
+            typer.echo(f"interrupted: {exc}" if str(exc) else "interrupted", err=True)
+            raise typer.Exit(130) from None
 
     def main(self, args: Any = None, prog_name: str | None = None,  # type: ignore[override]
              complete_var: str | None = None, standalone_mode: bool = True,
@@ -63,7 +73,7 @@ class ErrorReportingGroup(TyperGroup):
             typer.echo(f"error: {exc.format_message()}", err=True)
             code = exc.exit_code
         except (typer.Abort, KeyboardInterrupt):
-            typer.echo("aborted", err=True)
+            typer.echo("interrupted", err=True)
             code = 130
         if standalone_mode:
             sys.exit(code)

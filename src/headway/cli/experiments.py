@@ -9,7 +9,14 @@ from typing import Annotated
 import typer
 
 from headway.cli.errors import fail
-from headway.core.files import atomic_write_json, atomic_write_text, csv_text
+from headway.core.files import (
+    FolderInUseError,
+    atomic_write_json,
+    atomic_write_text,
+    check_out_folder,
+    csv_text,
+    staged_folder,
+)
 from headway.core.parse import load_scenario
 from headway.core.write import scenario_to_toml
 from headway.viz import text
@@ -24,8 +31,12 @@ def paradox(
     out: Annotated[Path, typer.Option(help="Write candidates.csv, search.json, the scenario.")] = Path(
         "runs/paradox"
     ),
+    force: Annotated[bool, typer.Option(
+        "--force", help="Replace the --out folder if it already holds files.")] = False,
 ) -> None:
-    """Search variants of braess-paper where the minimum AV headway raises TTT above uniform."""
+    """Search variants of braess-paper where the minimum AV headway raises TTT above uniform.
+    The --out folder is written whole or not at all; one that already holds files is refused
+    unless --force replaces it."""
     from rich.progress import Progress
 
     from headway.experiments.paradox import SearchSpace, build_scenario, search
@@ -34,6 +45,10 @@ def paradox(
         raise fail(f"--samples must be >= 1, got {samples}")
     if link_model not in ("paper", "ctm"):
         raise fail(f"--link-model must be paper or ctm, got {link_model!r}")
+    try:
+        check_out_folder(out, force)
+    except FolderInUseError as exc:
+        raise fail(f"--out: {exc}") from None
     space = SearchSpace(link_model="ctm" if link_model == "ctm" else "paper")
     with Progress(transient=True, console=text.console()) as bar:
         task = bar.add_task("simulating variants", total=samples)
@@ -52,24 +67,26 @@ def paradox(
          f"{c.variant.mu:.5g}", c.variant.initial_load]
         for c in result.ranked
     ]
-    atomic_write_text(out / "candidates.csv", csv_text(
-        ["increase_pct", "ttt_uniform_veh_h", "ttt_minimum_veh_h", "lanes", "lengths_m",
-         "demand_scale", "mu", "initial_load"], rows))
-    atomic_write_json(out / "search.json", {
-        "samples": samples, "seed": seed, "link_model": link_model, "seconds": result.seconds,
-        "invalid": result.invalid, "best_raw": result.simplified_from.as_dict(),
-        "best": best.as_dict(),
-    })
+    with staged_folder(out, force) as tmp:
+        atomic_write_text(tmp / "candidates.csv", csv_text(
+            ["increase_pct", "ttt_uniform_veh_h", "ttt_minimum_veh_h", "lanes", "lengths_m",
+             "demand_scale", "mu", "initial_load"], rows))
+        atomic_write_json(tmp / "search.json", {
+            "samples": samples, "seed": seed, "link_model": link_model,
+            "seconds": result.seconds, "invalid": result.invalid,
+            "best_raw": result.simplified_from.as_dict(), "best": best.as_dict(),
+        })
+        if best.increase_pct > 0:
+            sc = build_scenario(base, best.variant, space, "braess-paradox")
+            sc = sc.with_changes(description=(
+                "Braess-like loss: the minimum AV headway raises TTT above uniform "
+                "(found by `headway paradox`)"))
+            note = (f"Found by: headway paradox --samples {samples} --seed {seed} "
+                    f"--link-model {link_model}\nTTT uniform {best.ttt_uniform_veh_h:.2f} veh·h, "
+                    f"minimum {best.ttt_minimum_veh_h:.2f} veh·h ({best.increase_pct:+.2f}%).\n"
+                    "See docs/paradox.md for the search and the mechanism.")
+            atomic_write_text(tmp / "braess-paradox.toml", scenario_to_toml(sc, note))
     if best.increase_pct > 0:
-        sc = build_scenario(base, best.variant, space, "braess-paradox")
-        sc = sc.with_changes(description=(
-            "Braess-like loss: the minimum AV headway raises TTT above uniform "
-            "(found by `headway paradox`)"))
-        note = (f"Found by: headway paradox --samples {samples} --seed {seed} "
-                f"--link-model {link_model}\nTTT uniform {best.ttt_uniform_veh_h:.2f} veh·h, "
-                f"minimum {best.ttt_minimum_veh_h:.2f} veh·h ({best.increase_pct:+.2f}%).\n"
-                "See docs/paradox.md for the search and the mechanism.")
-        atomic_write_text(out / "braess-paradox.toml", scenario_to_toml(sc, note))
         typer.echo(f"wrote candidates.csv, search.json, braess-paradox.toml to {out}")
     else:
         typer.echo(f"no variant where minimum is worse; wrote candidates.csv, search.json to {out}")

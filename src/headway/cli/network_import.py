@@ -25,7 +25,10 @@ import_app = command_group(
     "import", "Convert TNTP or GMNS network files into a scenario folder (docs/networks.md).")
 
 _OPTION_HELP = "Conversion option KEY=VALUE, repeatable; `headway import options` lists them."
-Out = Annotated[Path, typer.Option("--out", help="Folder to write (must not exist or be empty).")]
+Out = Annotated[Path, typer.Option(
+    "--out", help="Folder to write (must not exist or be empty, unless --force).")]
+Force = Annotated[bool, typer.Option(
+    "--force", help="Replace the --out folder if it already holds files.")]
 Settings = Annotated[list[str] | None, typer.Option("--option", "-o", help=_OPTION_HELP)]
 InlineLimit = Annotated[
     int, typer.Option("--inline-limit", min=0,
@@ -34,12 +37,12 @@ InlineLimit = Annotated[
 
 
 def _import(convert: Callable[[ImportOptions], ImportResult], settings: list[str] | None,
-            out: Path, inline_limit: int) -> None:
+            out: Path, inline_limit: int, force: bool) -> None:
     """Options, conversion, writing, report; any input error becomes one ``error:`` line."""
     started = time.perf_counter()
     try:
         result = convert(ImportOptions().with_settings(settings or []))
-        written = write_scenario_dir(result, out, inline_limit)
+        written = write_scenario_dir(result, out, inline_limit, force)
     except ValueError as exc:  # ScenarioError, NetworkFileError and the TNTP reader's errors
         raise fail(str(exc)) from None
     for line in result.summary_lines():
@@ -57,11 +60,12 @@ def tntp(
     ] = None,
     option: Settings = None,
     inline_limit: InlineLimit = DEFAULT_INLINE_LIMIT,
+    force: Force = False,
 ) -> None:
     """Import a TNTP network (TransportationNetworks collection) and its hourly trip table."""
     from headway.networks import tntp_to_scenario
 
-    _import(lambda o: tntp_to_scenario(net, trips, nodes, o), option, out, inline_limit)
+    _import(lambda o: tntp_to_scenario(net, trips, nodes, o), option, out, inline_limit, force)
 
 
 @import_app.command("gmns")
@@ -70,11 +74,12 @@ def gmns(
     out: Out,
     option: Settings = None,
     inline_limit: InlineLimit = DEFAULT_INLINE_LIMIT,
+    force: Force = False,
 ) -> None:
     """Import a GMNS network (osm2gmns, Path4GMNS, DTALite) with its demand.csv."""
     from headway.networks import gmns_to_scenario
 
-    _import(lambda o: gmns_to_scenario(folder, o), option, out, inline_limit)
+    _import(lambda o: gmns_to_scenario(folder, o), option, out, inline_limit, force)
 
 
 @import_app.command("options")

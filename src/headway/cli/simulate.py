@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 from typing import Annotated
@@ -12,6 +13,7 @@ from headway.cli.errors import command_group, fail, load_or_fail
 from headway.control.evaluation import simulate_with_clipping
 from headway.core.builtins import builtin_descriptions, builtin_names, builtin_path
 from headway.core.dynamics import Rollout
+from headway.core.files import FolderInUseError, Interrupted, check_out_folder, staged_folder
 from headway.core.scenario import Scenario
 from headway.core.series import run_series
 from headway.core.trips import GRIDLOCK_THRESHOLD_S, gridlock_report, trip_statistics
@@ -86,6 +88,8 @@ def simulate(
     gridlock_after: Annotated[float, typer.Option(
         help="Report a link as gridlocked once it has held vehicles that could not move for "
              "this long [s] (docs/model.md, Trips and gridlock).")] = GRIDLOCK_THRESHOLD_S,
+    force: Annotated[bool, typer.Option(
+        "--force", help="Replace the --out folder if it already holds files.")] = False,
 ) -> None:
     """Simulate a scenario under a headway schedule; print TTT, vehicle counts and trip
     statistics (trips, completed trips, mean trip time and delay).
@@ -94,7 +98,8 @@ def simulate(
     warns on stderr and shows the applied value ("5 → 18 m"). A run expected to take more than
     a few seconds shows its progress on stderr. Links whose vehicles could not move for
     --gridlock-after seconds are named in a warning on stderr and in summary.json
-    ("gridlock")."""
+    ("gridlock"). The --out folder is written whole or not at all (also after Ctrl-C); one that
+    already holds files is refused unless --force replaces it."""
     sc, params = load_or_fail(scenario)
     try:
         controller = controller_from_spec(headway, params)
@@ -115,13 +120,19 @@ def simulate(
         raise fail(f"--gridlock-after must be a positive time in seconds, got {gridlock_after:g}")
     if record_every < 1:
         raise fail(f"--record-every must be a positive number of steps, got {record_every}")
-    if out is not None and out.exists() and not out.is_dir():
-        raise fail(f"--out: {out} exists and is not a directory")
-    with StepProgress("simulate", "steps", waiting_note=COMPILING_NOTE) as progress:
-        # No per-path series: nothing below reads them, and on a large network they are
-        # most of a recorded run's memory (docs/benchmarks.md).
-        result, clipping = simulate_with_clipping(controller, params, progress=progress,
-                                                  record_paths=False)
+    if out is not None:
+        try:
+            check_out_folder(out, force)
+        except FolderInUseError as exc:
+            raise fail(f"--out: {exc}") from None
+    try:
+        with StepProgress("simulate", "steps", waiting_note=COMPILING_NOTE) as progress:
+            # No per-path series: nothing below reads them, and on a large network they are
+            # most of a recorded run's memory (docs/benchmarks.md).
+            result, clipping = simulate_with_clipping(controller, params, progress=progress,
+                                                      record_paths=False)
+    except KeyboardInterrupt:
+        raise Interrupted.nothing_written(out) from None
     if clipping.clipped:
         typer.echo(clipping.warning(), err=True)
     label = clipping.label()
@@ -138,23 +149,25 @@ def simulate(
     _echo_trips(trips.summary_fields(), gridlock.count)
     if out is None:
         return
-    links, network = run_series(result, record_every=record_every)
-    written = write_run_folder(out, sc, {"scenario": sc.name, "headway": label, **summary},
-                               links, network, links_format, header_comment=(
-                                   f"simulated by: headway simulate {scenario} --headway "
-                                   f"{headway}"))
-    title = f"{sc.name}: AV headway {label}"
-    if plot:
-        written += _write_heatmaps(result, out, title)
-    if map_png or gif:
-        written += _write_maps(sc, result, out, title,
-                               panel_times_s if map_png else None, gif_frames if gif else 0)
-    if html:
-        try:
-            write_viewer([read_run_folder(out)], out / "view.html")
-        except RunFolderError as exc:  # pragma: no cover - the folder was just written
-            raise fail(str(exc)) from None
-        written.append("view.html")
+    with staged_folder(out, force) as tmp:
+        links, network = run_series(result, record_every=record_every)
+        written = write_run_folder(tmp, sc, {"scenario": sc.name, "headway": label, **summary},
+                                   links, network, links_format, header_comment=(
+                                       f"simulated by: headway simulate {scenario} --headway "
+                                       f"{headway}"))
+        title = f"{sc.name}: AV headway {label}"
+        if plot:
+            written += _write_heatmaps(result, tmp, title)
+        if map_png or gif:
+            written += _write_maps(sc, result, tmp, title,
+                                   panel_times_s if map_png else None, gif_frames if gif else 0)
+        if html:
+            try:
+                run = dataclasses.replace(read_run_folder(tmp), path=out)
+            except RunFolderError as exc:  # pragma: no cover - the folder was just written
+                raise fail(str(exc)) from None
+            write_viewer([run], tmp / "view.html")
+            written.append("view.html")
     typer.echo(f"  wrote {', '.join(written)} to {out}")
 
 

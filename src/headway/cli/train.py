@@ -8,6 +8,7 @@ Exit status: 0 when the run completes, 130 after Ctrl-C (a checkpoint is saved; 
 
 from __future__ import annotations
 
+import shutil
 from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Any
@@ -17,6 +18,7 @@ from rich.console import Console
 from rich.table import Table
 
 from headway.cli.errors import fail, load_or_fail
+from headway.core.files import check_out_folder
 from headway.envs.config import AGENT_REWARDS, env_config
 from headway.envs.spaces import controlled_indices
 from headway.rl.config import POLICY_KINDS, TrainConfig, load_run_config
@@ -99,6 +101,9 @@ def train(
         "--tensorboard/--no-tensorboard", help="Write TensorBoard logs.")] = False,
     progress: Annotated[bool, typer.Option(
         "--progress/--no-progress", help="Show a progress bar.")] = True,
+    force: Annotated[bool, typer.Option(
+        "--force", help="Start afresh in an --out folder that already holds files (they are "
+                        "deleted first).")] = False,
 ) -> None:
     """Train a policy that sets the AV headway (PPO by default), evaluating it periodically
     on the nominal scenario. Writes DIR/model.zip, config.json, eval.csv and evaluation.json.
@@ -128,6 +133,8 @@ def train(
         if resume is not None:
             if out is not None and Path(out) != Path(resume):
                 raise fail("give either --out or --resume, not both")
+            if force:
+                raise fail("--force starts a new run; it does not go with --resume")
             fixed = {"scenario": scenario, "--algo": algo, "--hp": hp, "--seed": seed,
                      "--n-envs": n_envs, "--reward": reward, "--policy": policy}
             cfg = _resumed_config(resume, fixed, env_given, timesteps, eval_freq,
@@ -144,6 +151,10 @@ def train(
             from headway.rl.run import check_run_dir
 
             try:
+                if force:
+                    check_out_folder(run_dir, force)  # a folder (or nothing), not a file
+                    if run_dir.is_dir():
+                        shutil.rmtree(run_dir)
                 check_run_dir(run_dir, resume=False)
             except FileExistsError as exc:
                 raise fail(str(exc)) from None

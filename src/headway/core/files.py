@@ -1,10 +1,14 @@
-"""Writing result files: one atomic write, one JSON conversion, CSV text.
+"""Writing result files: one atomic write, one run-folder rule, one JSON conversion, CSV text.
 
 Every file headway writes goes through :func:`atomic_write_bytes`: the data goes to a temporary
 file in the target's folder, is flushed to disk (``fsync``), then renamed over the target, so a
 reader never sees a half-written file and a crash leaves the old file or the new one. The
 temporary file is created with mode ``0o666`` filtered by the process umask, so results get the
 permissions of any other file the user creates (``0o644`` under the usual umask ``022``).
+
+Every command that writes a run folder does so through :func:`staged_folder`: into a
+temporary folder beside it, renamed at the end, so the folder is whole or absent; a folder
+that already holds files is refused unless the user forces it (and then replaced whole).
 """
 
 from __future__ import annotations
@@ -15,14 +19,17 @@ import json
 import math
 import os
 import secrets
-from collections.abc import Iterable, Mapping, Sequence
+import shutil
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["atomic_write_bytes", "atomic_write_folder", "atomic_write_json", "atomic_write_text",
-           "csv_text", "json_ready"]
+__all__ = ["FolderInUseError", "Interrupted", "atomic_write_bytes", "atomic_write_folder",
+           "atomic_write_json", "atomic_write_text", "check_out_folder", "csv_text", "json_ready",
+           "staged_folder"]
 
 
 def atomic_write_bytes(path: Path | str, data: bytes) -> None:
@@ -59,33 +66,107 @@ def _fsync_dir(folder: Path) -> None:
         os.close(dir_fd)
 
 
-def atomic_write_folder(folder: Path | str, files: Mapping[str, str]) -> None:
-    """Create the folder ``folder`` holding ``files`` (name -> UTF-8 text) all at once: they are
-    written (through :func:`atomic_write_bytes`) into a temporary folder beside it, which is then
-    renamed, so an error leaves nothing behind. The folder honours the umask.
+class FolderInUseError(FileExistsError):
+    """An output folder that already holds files (another run's) and may not be replaced."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C while a run folder was being made; the message says what was kept."""
+
+    @classmethod
+    def nothing_written(cls, folder: Path | str | None) -> Interrupted:
+        """Ctrl-C before anything of the run folder ``folder`` (None: no folder) was kept."""
+        if folder is None:
+            return cls("nothing written")
+        folder = Path(folder)
+        kept = f"{folder} is as it was" if folder.exists() else f"{folder} was not created"
+        return cls(f"nothing written: {kept}")
+
+
+def check_out_folder(folder: Path | str, force: bool = False) -> None:
+    """Raise unless ``folder`` can take a new run: it does not exist, is an empty folder, or
+    ``force`` is given (then :func:`staged_folder` replaces it whole).
 
     Raises:
-        FileExistsError: ``folder`` exists and is not an empty folder.
+        FolderInUseError: ``folder`` is a file, or a folder with files in it and no ``force``.
     """
     folder = Path(folder)
-    if folder.exists() and (not folder.is_dir() or any(folder.iterdir())):
-        raise FileExistsError(f"{folder} exists and is not an empty folder")
+    if not folder.exists():
+        return
+    if not folder.is_dir():
+        raise FolderInUseError(f"{folder} exists and is not a folder")
+    if force:
+        return
+    names = sorted(p.name for p in folder.iterdir())
+    if names:
+        shown = ", ".join(names[:4]) + (f" and {len(names) - 4} more" if len(names) > 4 else "")
+        raise FolderInUseError(
+            f"{folder} already holds files ({shown}); give --force to replace the folder, or "
+            "another --out")
+
+
+def _sibling(folder: Path, tag: str) -> Path:
+    return folder.with_name(f".{folder.name}.{tag}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+
+
+@contextmanager
+def staged_folder(folder: Path | str, force: bool = False) -> Iterator[Path]:
+    """The one way a command writes a run folder: whole or not at all.
+
+    Yields a new temporary folder beside ``folder`` to write every file into; when the block
+    ends without an error, the temporary folder is renamed to ``folder`` (an existing
+    ``folder``, allowed only with ``force``, is replaced whole, so no file of an earlier run
+    stays beside the new ones). On any error, Ctrl-C included, the temporary folder is
+    deleted and ``folder`` is left as it was; Ctrl-C is re-raised as :class:`Interrupted`,
+    whose message says so. Folders honour the umask.
+
+    Raises:
+        FolderInUseError: see :func:`check_out_folder` (checked before anything is written).
+        Interrupted: Ctrl-C inside the block.
+    """
+    folder = Path(folder)
+    check_out_folder(folder, force)
     folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = folder.with_name(f".{folder.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    tmp = _sibling(folder, "new")
     tmp.mkdir()  # mode 0o777 filtered by the umask, like any new folder
     try:
-        for name, text in files.items():
-            atomic_write_bytes(tmp / name, text.encode("utf-8"))
-        if folder.exists():
-            folder.rmdir()
-        os.replace(tmp, folder)
+        yield tmp
+        _replace_folder(tmp, folder)
+    except KeyboardInterrupt:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise Interrupted.nothing_written(folder) from None
     except BaseException:
-        for child in tmp.iterdir() if tmp.exists() else ():
-            child.unlink(missing_ok=True)
-        if tmp.exists():
-            tmp.rmdir()
+        shutil.rmtree(tmp, ignore_errors=True)
         raise
     _fsync_dir(folder.parent)
+
+
+def _replace_folder(tmp: Path, folder: Path) -> None:
+    """Rename ``tmp`` to ``folder``; an existing ``folder`` is moved aside first and deleted
+    after (put back if the rename fails)."""
+    if not folder.exists():
+        os.replace(tmp, folder)
+        return
+    old = _sibling(folder, "old")
+    os.replace(folder, old)
+    try:
+        os.replace(tmp, folder)
+    except BaseException:
+        os.replace(old, folder)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def atomic_write_folder(folder: Path | str, files: Mapping[str, str], force: bool = False) -> None:
+    """Create the folder ``folder`` holding ``files`` (name -> UTF-8 text) all at once, through
+    :func:`staged_folder` (an error leaves nothing behind).
+
+    Raises:
+        FolderInUseError: ``folder`` exists and is not an empty folder (and no ``force``).
+    """
+    with staged_folder(folder, force) as tmp:
+        for name, text in files.items():
+            atomic_write_bytes(tmp / name, text.encode("utf-8"))
 
 
 def atomic_write_text(path: Path | str, text: str) -> None:

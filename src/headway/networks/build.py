@@ -354,20 +354,22 @@ def coordinate_unit(xy: np.ndarray, option: str, known: tuple[str, str] | None,
 
 
 def write_scenario_dir(
-    result: ImportResult, out: Path, inline_limit: float = DEFAULT_INLINE_LIMIT
+    result: ImportResult, out: Path, inline_limit: float = DEFAULT_INLINE_LIMIT,
+    force: bool = False,
 ) -> list[str]:
     """Write ``out/scenario.toml`` and its CSV tables; return the file names written.
 
     Everything is written into a temporary folder beside ``out`` that is renamed to ``out`` at
-    the end, so an error leaves nothing behind. ``out`` must not exist or be an empty folder.
+    the end, so an error leaves nothing behind (:func:`headway.core.files.staged_folder`).
+    ``out`` must not exist or be an empty folder, unless ``force`` (then it is replaced whole).
     Files and the folder honour the umask.
 
     Raises:
-        ValueError: ``out`` exists and is not an empty folder.
+        ValueError: ``out`` holds files and no ``force``.
     """
     text, tables = scenario_files(result.scenario, inline_limit, result.header_comment())
     try:
-        atomic_write_folder(out, {**tables, "scenario.toml": text})
-    except FileExistsError:
-        raise ValueError(f"--out: {out} exists and is not an empty folder") from None
+        atomic_write_folder(out, {**tables, "scenario.toml": text}, force)
+    except FileExistsError as exc:
+        raise ValueError(f"--out: {exc}") from None
     return ["scenario.toml", *tables]

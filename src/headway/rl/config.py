@@ -9,6 +9,7 @@ from typing import Any, Literal
 
 from headway.core.params import make_params
 from headway.core.parse import resolve_scenario
+from headway.envs.agents import AGENT_FEATURES
 from headway.envs.config import EnvConfig
 from headway.envs.spaces import controlled_indices
 from headway.rl.presets import PPOHyperParams, TrainingPreset, preset
@@ -19,7 +20,7 @@ __all__ = ["POLICY_KINDS", "TrainConfig", "load_run_config", "shared_episodes"]
 #: controlled link) and ``shared`` (one small network applied to every link's agent).
 POLICY_KINDS: tuple[str, ...] = ("central", "shared")
 #: Keys of ``config.json`` derived from the others (written by the run, not read back).
-_DERIVED_KEYS = ("observation_size",)
+_DERIVED_KEYS = ("observation_size", "agent_features")
 #: Shared policy defaults: at least this many episodes per batch, and this many PPO steps per
 #: row between updates. On siouxfalls (76 agents) one episode x 64 steps reached 59% of the
 #: best constant headway's improvement in 300k decisions, 4 episodes x 32 steps 98%, in a
@@ -171,9 +172,15 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
-        """Inverse of :meth:`to_dict` (the keys a run derives, such as ``observation_size``,
-        are skipped; a config without ``policy`` is a central one; an older config's
+        """Inverse of :meth:`to_dict` (the keys a run derives, ``observation_size`` and a
+        shared run's ``agent_features``, are skipped, the latter once checked against this
+        version's :data:`headway.envs.agents.AGENT_FEATURES`; a config without ``policy`` is a central one; an older config's
         ``training.timesteps`` gives way to the run's ``timesteps``)."""
+        features = d.get("agent_features")
+        if features is not None and tuple(features) != AGENT_FEATURES:
+            raise ValueError("the run's agents observed other entries than this version's "
+                             f"(agent_features {features}, not {list(AGENT_FEATURES)}); "
+                             "start a new run")
         d = {k: v for k, v in d.items() if k not in _DERIVED_KEYS}
         d["env"] = EnvConfig.from_dict(d.get("env", {}))
         d["training"] = TrainingPreset.from_dict(

@@ -457,12 +457,13 @@ def check_run_dir(run_dir: Path, resume: bool) -> None:
         (run_dir / n).exists() for n in ("config.json", "model.zip", "checkpoints")
     ):
         raise FileExistsError(
-            f"{run_dir} already holds a training run; use --resume {run_dir} or another --out"
+            f"{run_dir} already holds a training run; use --resume {run_dir}, another --out, "
+            "or --force to start afresh"
         )
     if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
         raise FileExistsError(
             f"{run_dir} is not an empty folder and holds no training run; give a new or empty "
-            "--out folder"
+            "--out folder, or --force to replace it"
         )
 
 

@@ -4,17 +4,33 @@ inside the functions)."""
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable
 from types import TracebackType
 from typing import Any
 
-__all__ = ["PIPE_WIDTH", "StepProgress", "console"]
+__all__ = ["PIPE_WIDTH", "PROGRESS_WIDTH", "StepProgress", "console", "duration_text"]
 
 #: Columns of the console when the output is not a terminal (a pipe, a file, a CI log): rich
-#: would otherwise assume 80 and cut progress lines short with "…".
+#: would otherwise assume 80 and cut tables short with "…".
 PIPE_WIDTH = 160
+#: Columns a progress display needs at most, on a terminal and on a pipe: it fits an 80-column
+#: terminal (the bar, then its status on a line of its own).
+PROGRESS_WIDTH = 79
+#: On a pipe, a progress line at least this often while reports come [s] (besides every tenth).
+PIPE_EVERY_S = 60.0
+
+
+def duration_text(seconds: float, digits: int = 1) -> str:
+    """A duration for people: ``12.3 s`` under two minutes (``digits`` decimals), ``4.5 min``,
+    ``1.25 h``."""
+    if seconds < 120.0:
+        return f"{seconds:.{digits}f} s"
+    if seconds < 7200.0:
+        return f"{seconds / 60.0:.1f} min"
+    return f"{seconds / 3600.0:.2f} h"
 
 
 def console(stderr: bool = False) -> Any:
@@ -26,10 +42,14 @@ def console(stderr: bool = False) -> Any:
 
 
 class StepProgress:
-    """Progress of a job of known length on stderr, shown only when the job is expected to take
-    more than ``show_after_s`` seconds: a rich bar on a terminal; on a pipe (a log file, CI) one
-    whole line at every tenth of the job (none once the time left is under half a second)
-    and one at the end.
+    """The one progress display of headway's long commands (simulate, optimize, train,
+    reproduce, paradox, the GIF of a map): progress of a job of known length on stderr, shown
+    only when the job is expected to take more than ``show_after_s`` seconds (0: always): a
+    rich bar on a terminal; on a pipe (a log file, CI) one whole line at every tenth of the
+    job and at least every :data:`PIPE_EVERY_S` seconds (none once the time left is under half
+    a second) and one at the end. Either way it fits :data:`PROGRESS_WIDTH` columns: a
+    ``status`` (e.g. the last evaluation) goes on a line of its own below the bar, or on a pipe
+    after the progress line whenever it changed.
 
     Call it as ``progress(done, total)`` (e.g. the ``progress`` callback of
     :func:`headway.core.dynamics.rollout`); use it as a context manager so that the bar is
@@ -65,6 +85,18 @@ class StepProgress:
         self._task: Any = None
         self._shown = False
         self._next_tenth = 1
+        self._last_line_at = -math.inf
+        self._status = ""
+        self._status_printed = ""
+
+    @property
+    def status(self) -> str:
+        """A short text shown with the progress (one line, cut to :data:`PROGRESS_WIDTH`)."""
+        return self._status
+
+    @status.setter
+    def status(self, text_: str) -> None:
+        self._status = " ".join(str(text_).split())
 
     @property
     def shown(self) -> bool:
@@ -128,11 +160,21 @@ class StepProgress:
             TimeElapsedColumn,
             TimeRemainingColumn,
         )
+        from rich.text import Text
 
-        self._bar = Progress(
-            TextColumn(f"[bold]{self.label}[/bold]"), BarColumn(),
+        status = self
+
+        class _Bar(Progress):
+            def get_renderables(self) -> Any:
+                yield from super().get_renderables()
+                if status.status:
+                    yield Text("  " + status.status, no_wrap=True, overflow="ellipsis")
+
+        self._bar = _Bar(
+            TextColumn(f"[bold]{self.label}[/bold]"), BarColumn(bar_width=16),
             TextColumn(f"{{task.completed:,.0f}}/{{task.total:,.0f}} {self.unit}"),
             TimeElapsedColumn(), TimeRemainingColumn(), console=out, transient=False,
+            expand=False,
         )
         self._task = self._bar.add_task(self.label, total=total)
         self._bar.start()
@@ -140,22 +182,32 @@ class StepProgress:
     def _print_line(self, now: float, done: int, total: int) -> None:
         elapsed = now - self._t0
         if done >= total:
-            self._out.print(f"{self.label}: done, {total:,} {self.unit} in {elapsed:.1f} s",
-                            markup=False, highlight=False)
+            self._say(f"{self.label}: done, {total:,} {self.unit} in {duration_text(elapsed)}")
+            self._say_status()
             self._next_tenth = 11
             return
         tenth = 10 * done // max(total, 1)
-        if tenth < self._next_tenth:
+        if tenth < self._next_tenth and now - self._last_line_at < PIPE_EVERY_S:
             return
-        self._next_tenth = tenth + 1
         left = ""
         left_s = self._seconds_left(now, done, total)
         if left_s is not None:  # None at the first report: no rate yet
             if left_s < 0.5:  # as good as done (after a slow start): the last line says so
                 return
-            left = f", about {left_s:.0f} s left"
-        self._out.print(f"{self.label}: {100 * done // total:3d}% ({done:,} of {total:,} "
-                        f"{self.unit}), {elapsed:.1f} s{left}", markup=False, highlight=False)
+            left = f", about {duration_text(left_s, digits=0)} left"
+        self._next_tenth = max(self._next_tenth, tenth + 1)
+        self._last_line_at = now
+        self._say(f"{self.label}: {100 * done // max(total, 1):3d}% ({done:,} of {total:,} "
+                  f"{self.unit}), {duration_text(elapsed)}{left}")
+        self._say_status()
+
+    def _say(self, line: str) -> None:
+        self._out.print(line[:PROGRESS_WIDTH], markup=False, highlight=False, soft_wrap=True)
+
+    def _say_status(self) -> None:
+        if self._status and self._status != self._status_printed:
+            self._say(f"  {self._status}")
+            self._status_printed = self._status
 
     def close(self) -> None:
         """Stop the bar (its last state stays on the terminal) and the waiting note's timer."""
