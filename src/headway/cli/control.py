@@ -192,33 +192,29 @@ def _check_optimize_options(objective: str, budget: int, constant_budget: int, p
 
 def _optimize_with_progress(opt: ScheduleOptimizer, params: Params, budget: int,
                             constant_budget: int) -> OptimizeResult:
-    """Run the optimiser with two progress bars on stderr (best constant, CMA-ES)."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-    progress = Progress(
-        TextColumn("[bold]{task.description:<14}"), BarColumn(),
-        TextColumn("{task.completed:>6.0f}/{task.total:.0f} evals  best {task.fields[best]:.3f}"),
-        TimeElapsedColumn(), console=text.console(stderr=True), transient=False,
-    )
-    t_const = progress.add_task("best constant", total=constant_budget, best=float("nan"))
-    t_cma = progress.add_task("CMA-ES", total=budget, best=float("nan"), start=False)
+    """Run the optimiser with its two stages' progress on stderr (best constant, CMA-ES)."""
+    const = text.StepProgress("best constant", "evals", show_after_s=0.0)
+    cma = text.StepProgress("CMA-ES", "evals", show_after_s=0.0)  # its clock restarts below
     used = [0]
 
     def on_constant(rec: HistoryRecord) -> None:
         used[0] = rec.evaluations
-        progress.update(t_const, completed=rec.evaluations, best=rec.best_value)
+        const.status = f"best {rec.best_value:.3f}"
+        const(rec.evaluations, constant_budget)
 
     def on_cma(rec: HistoryRecord) -> None:
         if rec.stage == "start":
             # The search may stop before its budget (no improvement left): show what it used.
-            progress.update(t_const, completed=used[0], total=used[0])
-            progress.start_task(t_cma)
-        progress.update(t_cma, completed=rec.evaluations, best=rec.best_value)
+            const(used[0], used[0])
+            const.close()
+            cma.restart()
+        cma.status = f"best {rec.best_value:.3f}"
+        cma(min(rec.evaluations, budget), budget)
 
-    with progress:
+    with const, cma:
         result = opt.optimize(params, progress=on_cma, constant_progress=on_constant)
-        # CMA-ES may stop early too (no restart left): the bar ends at what it used.
-        progress.update(t_cma, total=result.evaluations, completed=result.evaluations)
+        # CMA-ES may stop early too (no restart left): the count ends at what it used.
+        cma(result.evaluations, result.evaluations)
     return result
 
 

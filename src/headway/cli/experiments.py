@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -11,6 +12,7 @@ import typer
 from headway.cli.errors import fail
 from headway.core.files import (
     FolderInUseError,
+    Interrupted,
     atomic_write_json,
     atomic_write_text,
     check_out_folder,
@@ -37,8 +39,6 @@ def paradox(
     """Search variants of braess-paper where the minimum AV headway raises TTT above uniform.
     The --out folder is written whole or not at all; one that already holds files is refused
     unless --force replaces it."""
-    from rich.progress import Progress
-
     from headway.experiments.paradox import SearchSpace, build_scenario, search
 
     if samples < 1:
@@ -50,9 +50,11 @@ def paradox(
     except FolderInUseError as exc:
         raise fail(f"--out: {exc}") from None
     space = SearchSpace(link_model="ctm" if link_model == "ctm" else "paper")
-    with Progress(transient=True, console=text.console()) as bar:
-        task = bar.add_task("simulating variants", total=samples)
-        result = search(samples, seed, space, progress=lambda i, n: bar.update(task, completed=i))
+    try:
+        with text.StepProgress("paradox", "variants") as bar:
+            result = search(samples, seed, space, progress=bar)
+    except KeyboardInterrupt:
+        raise Interrupted.nothing_written(out) from None
     base = load_scenario("braess-paper")
     best = result.best
     typer.echo(f"{samples} variants in {result.seconds:.1f} s ({result.invalid} invalid)")
@@ -101,11 +103,13 @@ def reproduce(
     ),
     backend: Annotated[str, typer.Option(help="local | ray")] = "local",
     address: Annotated[str | None, typer.Option(help="Ray cluster address.")] = None,
+    force: Annotated[bool, typer.Option(
+        "--force", help="Start afresh: delete the --out folder first (its runs too).")] = False,
 ) -> None:
-    """Reproduce the paper's results: Table 1, the mu and alpha sweeps, heat maps, report."""
+    """Reproduce the paper's results: Table 1, the mu and alpha sweeps, heat maps, report.
+    Finished runs are kept in DIR/runs (rerun the same command to resume, also after Ctrl-C);
+    a DIR that holds files of anything but a reproduction is refused unless --force."""
     import time
-
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
     from headway.core.kernel_cache import kernel_is_cached
     from headway.experiments.execute import execute
@@ -121,6 +125,7 @@ def reproduce(
         rep = Reproduction.create(budget, out)
     except ValueError as exc:
         raise fail(str(exc)) from None
+    _check_reproduction_folder(out, force)
     n_jobs = jobs or default_jobs()
     command = "headway reproduce " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else (
         f"headway reproduce --budget {budget}")
@@ -130,18 +135,21 @@ def reproduce(
                    "kernel (numba): a few minutes before the first runs finish, once, then "
                    "cached", err=True)
     t0 = time.perf_counter()
-    with Progress(
-        TextColumn("[bold]reproduce[/bold] {task.description}"), BarColumn(),
-        TextColumn("{task.completed}/{task.total} runs"), TimeRemainingColumn(),
-        console=text.console(),
-    ) as bar:
-        task = bar.add_task(f"({budget}, {n_jobs} jobs)", total=len(rep.specs))
+    with text.StepProgress(f"reproduce ({budget}, {n_jobs} jobs)", "runs",
+                           show_after_s=0.0) as bar:
 
         def on_progress(done: int, total: int, spec: object, elapsed: float) -> None:
-            bar.update(task, completed=done)
+            bar.status = f"last: {getattr(spec, 'run_id', '')}" if spec is not None else ""
+            bar(done, total)
 
-        results = run_all(rep.specs, execute, out, n_jobs, "ray" if backend == "ray" else "local",
-                          address, on_progress)
+        try:
+            results = run_all(rep.specs, execute, out, n_jobs,
+                              "ray" if backend == "ray" else "local", address, on_progress)
+        except KeyboardInterrupt:
+            kept = len({s.run_id for s in rep.specs if result_path(out, s).is_file()})
+            raise Interrupted(
+                f"{kept} of {len({s.run_id for s in rep.specs})} runs kept in {out / 'runs'}; "
+                "the same command resumes from them") from None
     summary = build_report(rep.budget, out, rep.specs, results, command,
                            time.perf_counter() - t0, runs_reused=reused)
     for name, e in summary["table1"].items():
@@ -151,6 +159,18 @@ def reproduce(
     pages = summary.get("viewer_pages", {})
     if pages:
         typer.echo(f"run viewer pages: {', '.join(str(out / p) for p in pages.values())}")
+
+
+def _check_reproduction_folder(out: Path, force: bool) -> None:
+    """``out`` must be new, empty or a reproduction's (``runs/`` or ``results.json``: resumed);
+    ``force`` deletes it first."""
+    try:
+        check_out_folder(out, force)
+    except FolderInUseError as exc:
+        if not ((out / "runs").is_dir() or (out / "results.json").is_file()):
+            raise fail(f"--out: {exc}") from None
+    if force and out.is_dir():
+        shutil.rmtree(out)
 
 
 #: click's UsageError (typer vendors click; BadParameter is its public subclass).

@@ -198,6 +198,25 @@ def _execute_train(spec: RunSpec, sc: Scenario, out_dir: Path) -> dict[str, Any]
         "ttt_veh_h": r.summary().ttt_veh_h, "density_sum": r.summary().density_sum,
         "train_steps_per_s": result.steps_per_s, "train_wall_s": result.wall_s,
         "timesteps": result.timesteps_done, "timesteps_target": cfg.timesteps,
-        "model_dir": str(run_dir), "policy": cfg.policy, **folder, **_trace(r),
+        "model_dir": str(run_dir), "policy": cfg.policy, **_selection(run_dir), **folder,
+        **_trace(r),
     }
+
+
+def _selection(run_dir: Path) -> dict[str, Any]:
+    """How the scored policy (``best_model.zip``) was chosen, from the run's ``eval.csv``:
+    ``selection_evaluations`` (deterministic episodes on the nominal scenario, the episode it is then
+    scored on) and ``selected_at_timesteps``, the steps trained when the best of them was
+    taken (0: the untrained policy)."""
+    import csv
+
+    path = run_dir / "eval.csv"
+    if not path.is_file():
+        return {}
+    with open(path, encoding="utf-8") as fh:
+        rows = [(int(r["timesteps"]), float(r["ttt_veh_h"])) for r in csv.DictReader(fh)]
+    if not rows:
+        return {}
+    best = min(range(len(rows)), key=lambda i: (rows[i][1], i))  # the first of equal ones
+    return {"selection_evaluations": len(rows), "selected_at_timesteps": rows[best][0]}
 

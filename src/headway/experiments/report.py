@@ -44,18 +44,24 @@ class _Style:
     (agrees / disagrees, shares of a bound) only at a budget that can support them."""
 
     def __init__(self, budget: Budget) -> None:
-        self.seeds = budget.seeds
         self.conclusive = budget.conclusive
 
-    def pm(self, mean: float, std: float, nd: int = 2) -> str:
-        """``mean ± std``, or the mean alone with one seed (no spread to show)."""
-        return _fmt(mean, nd) if self.seeds < 2 else f"{_fmt(mean, nd)} ± {_fmt(std, nd)}"
+    def pm(self, mean: float, std: float, n: int, nd: int = 2) -> str:
+        """``mean ± std (n)`` over the ``n`` seeds the results hold, or the mean alone with one
+        (no spread to show)."""
+        return _fmt(mean, nd) if n < 2 else f"{_fmt(mean, nd)} ± {_fmt(std, nd)} ({n})"
 
     def verdict(self, agrees: bool) -> str:
         """`` (agrees)`` / `` (disagrees)``, or nothing at an inconclusive budget."""
         if not self.conclusive:
             return ""
         return " (agrees)" if agrees else " (disagrees)"
+
+
+def _pair(values: Any) -> tuple[float, float]:
+    """A (mean, std) pair as stored in an entry."""
+    mean, std = values
+    return float(mean), float(std)
 
 
 def mean_std(values: list[float]) -> tuple[float, float]:
@@ -217,12 +223,7 @@ def _header(budget: Budget, res: _Results, command: str, wall_s: float,
               f"run's own wall time); this invocation took {wall_s / 60:.1f} min")
     timing += (f" and read {runs_reused} finished run(s) from an earlier one." if runs_reused
                else ".")
-    seeds = ("one seed per entry (no spread to show)" if style.seeds < 2
-             else f"{style.seeds} seeds per entry; mean ± std over seeds")
-    if budget.sweep_seeds and budget.sweep_seeds != budget.seeds:
-        seeds += f" ({budget.sweep_seeds} per sweep entry)"
-    if budget.network is not None:
-        seeds += f"; {budget.network.seeds} for the network row"
+    seeds = _seeds_sentence(budget, res)
     blocks += [
         Block("p", f"Command: `{command}`. Budget: **{budget.name}** ({budget.notes}). "
                    f"{timing} Machine: {platform.machine()} with {os.cpu_count()} cores, "
@@ -234,6 +235,68 @@ def _header(budget: Budget, res: _Results, command: str, wall_s: float,
                    "deterministically on the nominal scenario."),
     ]
     return blocks
+
+
+def _count(values: list[int]) -> str:
+    """``"3 seeds"``, ``"2–3 seeds"`` or ``"one seed"``: how many results each entry holds."""
+    lo, hi = min(values, default=0), max(values, default=0)
+    if hi <= 1:
+        return "one seed" if hi == 1 else "no seed"
+    return f"{lo} seeds" if lo == hi else f"{lo}–{hi} seeds"
+
+
+def _seeds_sentence(budget: Budget, res: _Results) -> str:
+    """The seeds behind each learned entry, counted in the results (not the budget's plan)."""
+    table = [len(res.get("train", n)) for n in TABLE_SCENARIOS]
+    sweep = [len(res.get("train", SWEEP_SCENARIO, mu=v)) for v in budget.mu_values] + [
+        len(res.get("train", SWEEP_SCENARIO, alpha=v)) for v in budget.alpha_values]
+    network = [len(res.get("train_shared", n)) for n in NETWORK_SCENARIOS
+               if res.get("train_shared", n)]
+    if max(table + sweep + network, default=0) < 2:
+        return "one seed per entry (no spread to show)"
+    text = f"{_count(table)} per Table 1 entry, {_count(sweep)} per sweep entry"
+    if network:
+        text += f", {_count(network)} per network-row entry"
+    return text + "; mean ± std (seeds) over them"
+
+
+def _losses(who: str, mean: float, e: dict[str, Any]) -> str:
+    """Where a learned policy's mean TTT is above a baseline's, in words, or that it is not."""
+    if not np.isfinite(mean):
+        return ""
+    refs = [(label, e[k]) for k, label in _BASELINE_LABELS if k in e and np.isfinite(e[k])]
+    worse = [f"{label} ({_fmt(v)} veh·h)" for label, v in refs if mean > v + 1e-9]
+    if not worse:
+        return f"{who} ({_fmt(mean)} veh·h) is at or below every baseline."
+    return f"{who} ({_fmt(mean)} veh·h) loses to: {', '.join(worse)}."
+
+
+#: The baselines a learned policy is compared with, and their names in the report.
+_BASELINE_LABELS = (("uniform", "uniform headway"), ("minimum", "minimum headway"),
+                    ("best_global", "best global headway"),
+                    ("best_constant", "best constant per link"), ("feedback", "feedback rule"),
+                    ("cmaes", "CMA-ES schedule"))
+
+
+def _selection_text(runs: list[dict[str, Any]]) -> str:
+    """The seeds of a learned entry and how each scored policy was chosen."""
+    if not runs:
+        return ""
+    seeds = sorted(int(r["spec"]["seed"]) for r in runs)
+    parts = [f"seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}"]
+    chosen = [r for r in runs if "selected_at_timesteps" in r]
+    if chosen:
+        n = _span([int(r["selection_evaluations"]) for r in chosen])
+        untrained = sorted(int(r["spec"]["seed"]) for r in chosen
+                           if int(r["selected_at_timesteps"]) == 0)
+        parts.append(f"each scored with its best checkpoint, the lowest TTT of {n} "
+                     "deterministic evaluations on the nominal episode, the same episode it is "
+                     "scored on (an optimistic score)")
+        if untrained:
+            parts.append(f"for seed{'s' if len(untrained) > 1 else ''} "
+                         f"{', '.join(map(str, untrained))} that is the untrained policy "
+                         "(0 steps)")
+    return "; ".join(parts)
 
 
 def _span(values: list[int]) -> str:
@@ -290,8 +353,9 @@ def _table1(res: _Results, summary: dict[str, Any], style: _Style) -> list[Block
         rows.append((
             name, _fmt(e["uniform"]), _fmt(e["minimum"]), _fmt(e["best_global"]),
             _fmt(e["best_constant"]), _fmt(e["feedback"]), _fmt(e["cmaes"]),
-            pm(e["learned_mean"], e["learned_std"]),
-            pm(*e["learned_vs_uniform_pct"]), _fmt(pu), pm(*e["learned_vs_minimum_pct"]),
+            pm(e["learned_mean"], e["learned_std"], len(e["learned"])),
+            pm(*_pair(e["learned_vs_uniform_pct"]), len(e["learned"])), _fmt(pu),
+            pm(*_pair(e["learned_vs_minimum_pct"]), len(e["learned"])),
             _fmt(pmin),
         ))
     blocks = [Block("h2", "Table 1: TTT under each controller"), Block("table", header=(
@@ -303,13 +367,17 @@ def _table1(res: _Results, summary: dict[str, Any], style: _Style) -> list[Block
         t1 = summary["table1"]
         blocks.append(Block("table", header=("network", "shared per-link policy",
                                              "vs uniform [%]", "central policy"), rows=tuple(
-            (n, pm(t1[n]["shared_mean"], t1[n]["shared_std"]),
+            (n, pm(t1[n]["shared_mean"], t1[n]["shared_std"], len(t1[n]["shared"])),
              _fmt(improvement_pct(t1[n]["shared_mean"], t1[n]["uniform"])),
-             pm(t1[n]["learned_mean"], t1[n]["learned_std"]))
+             pm(t1[n]["learned_mean"], t1[n]["learned_std"], len(t1[n]["learned"])))
             for n in shared)))
     for name in TABLE_SCENARIOS:
-        blocks.append(Block("p", f"**{name}.** " + _agreement_table1(
-            name, summary["table1"][name], style)))
+        e = summary["table1"][name]
+        blocks.append(Block("p", f"**{name}.** " + " ".join(filter(None, (
+            _agreement_table1(name, e, style),
+            _losses("The learned policy's mean TTT", e["learned_mean"], e),
+            _losses("The shared policy's mean TTT", e["shared_mean"], e) if e["shared"] else "",
+        )))))
     return blocks + _network_row(res, summary, style)
 
 
@@ -332,15 +400,13 @@ def _network_row(res: _Results, summary: dict[str, Any], style: _Style) -> list[
                      _fmt(e["best_constant"]), _fmt(e["feedback"]), shared,
                      _fmt(improvement_pct(e["shared_mean"], e["uniform"])),
                      _fmt(improvement_pct(e["shared_mean"], e["minimum"])), _fmt(share, 0)))
-        if not style.conclusive:
-            continue
-        others = {k: e[k] for k in ("uniform", "minimum", "best_global", "best_constant",
-                                    "feedback") if np.isfinite(e[k])}
-        beaten = [k.replace("_", " ") for k, v in others.items() if e["shared_mean"] < v]
-        notes.append(f"**{name}.** The shared policy ({len(e['shared'])} seed(s)) has a lower "
-                     f"mean TTT than {', '.join(beaten) if beaten else 'none of the baselines'} "
-                     f"and reaches {_fmt(share, 0)}% of the best constant headway's improvement "
+        runs = res.get("train_shared", name)
+        note = f"**{name}.** The shared policy: {_selection_text(runs)}. " + _losses(
+            "Its mean TTT", e["shared_mean"], e)
+        if style.conclusive and np.isfinite(share):
+            note += (f" It reaches {_fmt(share, 0)}% of the best constant headway's improvement "
                      "over uniform.")
+        notes.append(note)
     if not rows:
         return []
     return [Block("p", "**Network row**: the shared per-link policy of `headway train SCENARIO "
@@ -372,6 +438,25 @@ def _mu_finding(entries: list[dict[str, Any]], style: _Style) -> str:
     return text + "."
 
 
+def _sweep_losses(entries: list[dict[str, Any]], symbol: str) -> str:
+    """At how many of the sweep's values the learned policy's mean TTT is above each
+    baseline."""
+    means = [e["learned_mean"] for e in entries]
+    n = sum(np.isfinite(m) for m in means)
+    if not n:
+        return ""
+    parts = []
+    for k, label in _BASELINE_LABELS:
+        worse = sum(bool(np.isfinite(m) and np.isfinite(e.get(k, np.nan))
+                         and m > e[k] + 1e-9) for m, e in zip(means, entries, strict=True))
+        if worse:
+            where = f"every {symbol}" if worse == n else f"{worse} of the {n} {symbol} values"
+            parts.append(f"{label} at {where}")
+    if not parts:
+        return f"The learned policy's mean TTT is at or below every baseline at every {symbol}."
+    return "The learned policy's mean TTT is above that of: " + ", ".join(parts) + "."
+
+
 def _alpha_finding(entries: list[dict[str, Any]], style: _Style) -> str:
     text = "Paper: the savings grow with the autonomy share, with more variance at low α."
     if not style.conclusive:
@@ -379,7 +464,7 @@ def _alpha_finding(entries: list[dict[str, Any]], style: _Style) -> str:
     g = _trend([e["learned_vs_uniform_pct"][0] for e in entries])
     text += f" Ours: rank correlation of the improvement over uniform with α = {g:+.2f}" \
             f"{style.verdict(g > 0)}"
-    if style.seeds < 2:
+    if max(len(e["learned"]) for e in entries) < 2:
         return text + "."
     stds = [e["learned_std"] for e in entries]
     return text + (f"; std over seeds at the lowest α {_fmt(stds[0])} vs the highest "
@@ -404,18 +489,20 @@ def _sweeps(budget: Budget, res: _Results, summary: dict[str, Any], out_dir: Pat
             list(values), [e["learned_mean"] for e in entries], [e["learned_std"] for e in entries],
             {"uniform": [e["uniform"] for e in entries], "minimum": [e["minimum"] for e in entries]},
             path, xlabel, f"{SWEEP_SCENARIO}: {label}", logx=logx,
-            extra={"CMA-ES schedule": [e["cmaes"] for e in entries]}, seeds=style.seeds,
+            extra={"CMA-ES schedule": [e["cmaes"] for e in entries]},
+            seeds=[len(e["learned"]) for e in entries],
         )
         blocks.append(Block("img", label, path=str(path.relative_to(out_dir))))
         blocks.append(Block("table", header=(
             xlabel, "uniform", "minimum", "CMA-ES", "learned", "learned vs uniform [%]"),
             rows=tuple((f"{v:g}", _fmt(e["uniform"]), _fmt(e["minimum"]), _fmt(e["cmaes"]),
-                        style.pm(e["learned_mean"], e["learned_std"]),
-                        style.pm(*e["learned_vs_uniform_pct"])) for v, e in zip(
+                        style.pm(e["learned_mean"], e["learned_std"], len(e["learned"])),
+                        style.pm(*_pair(e["learned_vs_uniform_pct"]), len(e["learned"]))) for v, e in zip(
                             values, entries, strict=True))))
         finding = (_mu_finding(entries, style) if key == "mu_sweep"
                    else _alpha_finding(entries, style))
-        blocks.append(Block("p", finding))
+        blocks.append(Block("p", " ".join(filter(None, (
+            finding, _sweep_losses(entries, "μ" if key == "mu_sweep" else "α"))))))
     return blocks
 
 

@@ -161,32 +161,14 @@ def _make_callback(run: _Run) -> Any:
 
 
 class _ProgressBar:
-    """The rich progress line of a run (steps, rate, last evaluation)."""
+    """The progress of a run (steps; rate and last evaluation as its status), through the one
+    progress display, :class:`headway.viz.text.StepProgress`."""
 
     def __init__(self, run: _Run) -> None:
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
-
         self.run = run
-        self.bar = Progress(
-            TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-            TextColumn("{task.fields[rate]} steps/s"), TimeElapsedColumn(),
-            TimeRemainingColumn(), TextColumn("{task.fields[eval]}"),
-            refresh_per_second=4, console=text.console(),
-        )
-        self.bar.start()
         cfg = run.cfg
-        self.task = self.bar.add_task(
-            f"train {cfg.algo}/{cfg.hp}", total=cfg.timesteps,
-            completed=int(run.model.num_timesteps), rate="-", eval="",
-        )
-        self._t = time.perf_counter()
+        self.bar = text.StepProgress(f"train {cfg.algo}/{cfg.hp}", "steps", show_after_s=0.0)
+        self._t = -math.inf
 
     def update(self, force: bool = False) -> None:
         now = time.perf_counter()
@@ -196,17 +178,18 @@ class _ProgressBar:
         run = self.run
         steps = int(run.model.num_timesteps)
         rate = (steps - run.steps_at_start) / max(now - run.t0, 1e-9)
-        ev = ""
+        status = f"{rate:,.0f} steps/s"
         if run.eval_rows:
             u, m = (run.base[b]["ttt_veh_h"] for b in ("uniform", "minimum"))
-            ev = (f"TTT {run.eval_rows[-1][2]:.2f} veh·h (best {run.best_ttt:.2f}, "
-                  f"uniform {u:.2f}, min {m:.2f})")
+            status += (f"; TTT {run.eval_rows[-1][2]:.2f} veh·h (best {run.best_ttt:.2f}; "
+                       f"uniform {u:.2f}, minimum {m:.2f})")
+        self.bar.status = status
         # PPO trains whole rollouts: the count may pass the budget; show the steps done.
-        self.bar.update(self.task, completed=steps, rate=f"{rate:,.0f}", eval=ev)
+        self.bar(min(steps, run.cfg.timesteps), run.cfg.timesteps)
 
     def stop(self) -> None:
         self.update(force=True)
-        self.bar.stop()
+        self.bar.close()
 
 
 class _Run:

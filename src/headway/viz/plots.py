@@ -237,18 +237,22 @@ def plot_demand(params: Params, path: Path | str, title: str = "") -> None:
 def plot_sweep(
     x: Sequence[float], learned_mean: Sequence[float], learned_std: Sequence[float],
     baselines: dict[str, Sequence[float]], path: Path | str, xlabel: str, title: str,
-    logx: bool = False, extra: dict[str, Sequence[float]] | None = None, seeds: int = 2,
+    logx: bool = False, extra: dict[str, Sequence[float]] | None = None,
+    seeds: Sequence[int] = (),
 ) -> None:
-    """TTT [veh·h] against a swept parameter: learned policy mean ± std over ``seeds`` seeds
-    (no error bars with one seed), baselines dashed."""
+    """TTT [veh·h] against a swept parameter: learned policy mean ± std, baselines dashed.
+    ``seeds`` is the number of seeds behind each point, as the results hold them: the legend
+    states it (a range when the points differ); no error bars when every point has one."""
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.6))
     mean, std = np.asarray(learned_mean), np.asarray(learned_std)
-    if seeds < 2:
+    lo, hi = (min(seeds), max(seeds)) if len(seeds) else (1, 1)
+    if hi < 2:
         ax.plot(x, mean, marker="o", label="learned policy (one seed)")
     else:
+        count = f"{lo}" if lo == hi else f"{lo}–{hi}"
         ax.errorbar(x, mean, yerr=std, marker="o", capsize=3,
-                    label=f"learned policy (mean ± std over {seeds} seeds)")
+                    label=f"learned policy (mean ± std over {count} seeds)")
     for name, ys in baselines.items():
         ax.plot(x, ys, "--", marker=".", label=name)
     for name, ys in (extra or {}).items():

@@ -89,6 +89,10 @@ class StepProgress:
         self._status = ""
         self._status_printed = ""
 
+    def restart(self) -> None:
+        """Start the clock now (for a stage that waits for an earlier one)."""
+        self._t0 = self._clock()
+
     @property
     def status(self) -> str:
         """A short text shown with the progress (one line, cut to :data:`PROGRESS_WIDTH`)."""
@@ -182,6 +186,8 @@ class StepProgress:
     def _print_line(self, now: float, done: int, total: int) -> None:
         elapsed = now - self._t0
         if done >= total:
+            if self._next_tenth > 10:  # said already
+                return
             self._say(f"{self.label}: done, {total:,} {self.unit} in {duration_text(elapsed)}")
             self._say_status()
             self._next_tenth = 11
