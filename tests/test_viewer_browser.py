@@ -322,3 +322,19 @@ def test_wheel_zooms_about_the_pointer_and_double_click_resets(browser: Any, pag
     p.page.mouse.dblclick(*at)
     p.settle()
     np.testing.assert_allclose(np.array(p.eval(nodes)), before, atol=1e-6)
+
+
+def test_the_time_axis_unit_never_runs_into_a_tick_label(browser: Any, pages: dict) -> None:
+    """Issue 28: the last tick label was drawn into the unit ("time [min]120")."""
+    for name in ("uniform.html", "highway.html"):
+        for width in (640, 1280):
+            p = load(browser, pages[name])
+            p.page.set_viewport_size({"width": width, "height": 900})
+            p.page.evaluate("window.dispatchEvent(new Event('resize'))")
+            p.settle()
+            axis = p.eval("window.headwayViewer.timeAxis()")
+            assert axis["unit"]["text"] in ("time [min]", "time [h]")
+            assert len(axis["ticks"]) >= 2, axis
+            for tick in axis["ticks"]:
+                assert tick["right"] < axis["unit"]["left"], (name, width, tick, axis["unit"])
+            p.page.close()

@@ -14,6 +14,7 @@ from headway.control.evaluation import simulate_with_clipping
 from headway.core.builtins import builtin_descriptions, builtin_names, builtin_path
 from headway.core.dynamics import Rollout
 from headway.core.files import FolderInUseError, Interrupted, check_out_folder, staged_folder
+from headway.core.parse import unknown_scenario_reason
 from headway.core.scenario import Scenario
 from headway.core.series import run_series
 from headway.core.trips import GRIDLOCK_THRESHOLD_S, gridlock_report, trip_statistics
@@ -55,7 +56,7 @@ def show(name: Annotated[str, typer.Argument(help="A built-in scenario's name.")
     """Print a built-in scenario's TOML file (save it, edit it, simulate it:
     `headway scenarios show braess-paper > my.toml`)."""
     if name not in builtin_names():
-        raise fail(f"no built-in scenario {name!r} (built-ins: {', '.join(builtin_names())})")
+        raise fail(f"{name}: {unknown_scenario_reason(name)}")
     typer.echo(builtin_path(name).read_text(encoding="utf-8"), nl=False)
 
 

@@ -45,6 +45,12 @@ class Clipping:
         steps: steps simulated.
         applied_m: when every step asked for the same headways (a constant controller), the
             headways applied on the links of ``links_clipped`` [m]; else ``None``.
+        side: ``"below"`` (every clipped request was under ``av_headway_min_m``), ``"above"``
+            (over ``av_headway_max_m``) or ``"both"``.
+        saturating: the requests are a learned policy's raw actions mapped onto the range
+            (:attr:`headway.rl.policy.LearnedController.requested_m_`): a policy that sits
+            at a bound asks for a little beyond it (its action past -1 or 1), which SB3 and
+            the dynamics clip; reported as a ``note:``, not a warning.
     """
 
     controller: str
@@ -54,6 +60,8 @@ class Clipping:
     steps_clipped: int
     steps: int
     applied_m: tuple[float, ...] | None
+    side: str = "both"
+    saturating: bool = False
 
     @property
     def clipped(self) -> bool:
@@ -73,11 +81,21 @@ class Clipping:
         return f"{self.controller} (clipped{where})"
 
     def warning(self) -> str:
-        """One line for stderr (empty when nothing was clipped)."""
+        """One line for stderr (empty when nothing was clipped): ``warning: ...``, or for a
+        learned policy at a bound (:attr:`saturating`) ``note: ...``."""
         if not self.clipped:
             return ""
         where = (f"on {len(self.links_clipped)} of {self.controllable_links} controllable "
                  f"link(s) ({_ids(self.links_clipped)})")
+        if self.saturating:
+            bound = {"below": "its minimum AV headway (av_headway_min_m)",
+                     "above": "its maximum AV headway (av_headway_max_m)"}.get(
+                         self.side, "the bounds of the AV headway")
+            when = ("at every step" if self.steps_clipped == self.steps
+                    else f"during {self.steps_clipped} of {self.steps} steps")
+            return (f"note: {self.controller}: the policy sits at {bound} {where} {when}: its "
+                    f"action lies beyond [-1, 1] (by up to {self.max_clip_m:.3g} m in headway) "
+                    "and the bound is applied")
         if self.applied_m is not None:
             return (f"warning: {self.controller}: AV headway outside [av_headway_min_m, "
                     f"av_headway_max_m] {where}; clipped by up to {self.max_clip_m:.3g} m, "
@@ -122,6 +140,9 @@ class ClipMonitor:
         self._hi = net.link_av_headway_max_m[self._ctrl]
         self._ids = net.link_ids
         self._clipped = np.zeros(self._ctrl.size, dtype=bool)
+        self._below = False
+        self._above = False
+        self._saturating = False
         self._max_clip_m = 0.0
         self._steps_clipped = 0
         self._steps = 0
@@ -142,6 +163,7 @@ class ClipMonitor:
         headway = self.controller.headway_m(state, step)
         requested = getattr(self.controller, "requested_m_", None)
         req = np.asarray(headway if requested is None else requested, dtype=float)
+        self._saturating = requested is not None
         self._record(np.broadcast_to(req, headway.shape))
         return headway
 
@@ -152,6 +174,8 @@ class ClipMonitor:
         outside = clip > 0.0
         self._steps += steps
         if outside.any():
+            self._below |= bool((req < self._lo).any())
+            self._above |= bool((req > self._hi).any())
             self._clipped |= outside.any(axis=0)
             self._max_clip_m = max(self._max_clip_m, float(clip.max()))
             self._steps_clipped += steps
@@ -179,6 +203,8 @@ class ClipMonitor:
             links_clipped=tuple(self._ids[i] for i in self._ctrl[self._clipped]),
             max_clip_m=self._max_clip_m, steps_clipped=self._steps_clipped, steps=self._steps,
             applied_m=applied,
+            side="both" if self._below == self._above else ("below" if self._below else "above"),
+            saturating=self._saturating,
         )
 
 

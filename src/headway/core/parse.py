@@ -7,6 +7,7 @@ CLI can print one line and exit.
 
 from __future__ import annotations
 
+import difflib
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -295,6 +296,16 @@ def _parse_demand(
     return DemandSpec(ends["origin"], ends["destination"], share, t, r, paths)
 
 
+def unknown_scenario_reason(name: str) -> str:
+    """Why ``name`` names no scenario: no such file and no built-in, with the closest built-in
+    name (``did you mean 'braess-paper'?``) when one is close, and the list of built-ins."""
+    names = builtin_names()
+    close = difflib.get_close_matches(name, names, n=1, cutoff=0.6)
+    hint = f"did you mean {close[0]!r}? " if close else ""
+    return (f"no such file, and not a built-in scenario ({hint}built-ins: "
+            f"{', '.join(names)})")
+
+
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """Load a built-in scenario by name, or a TOML file by path (with its CSV tables, if it
     names any: ``docs/scenarios.md``, "External tables").
@@ -310,10 +321,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         path = Path(name_or_path)
         source = str(path)
         if not path.exists():
-            raise ScenarioError(
-                source, "file",
-                f"no such file, and not a built-in scenario (built-ins: {', '.join(builtin_names())})",
-            )
+            raise ScenarioError(source, "file", unknown_scenario_reason(text_name))
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:

@@ -441,12 +441,22 @@
       }
       const span = (this.t1 - this.t0) / unit;
       const stepT = niceStep(span / 6) * unit;
+      // The unit sits at the right end of the axis; a tick label that would touch it is left
+      // out (else the last one ran into it: "time [min]120").
+      const unitLabel = hours ? "time [h]" : "time [min]";
+      const unitLeft = this.w - p.r - ctx.measureText(unitLabel).width - 6;
       ctx.textAlign = "center"; ctx.textBaseline = "top";
+      const ticks = [];
       for (let t = Math.ceil(this.t0 / stepT) * stepT; t <= this.t1 + 1e-9; t += stepT) {
-        ctx.fillText(fmtShort(t / unit), this.x(t), this.h - p.b + 4);
+        const label = fmtShort(t / unit), xx = this.x(t), half = ctx.measureText(label).width / 2;
+        if (xx + half > unitLeft) continue;
+        ctx.fillText(label, xx, this.h - p.b + 4);
+        ticks.push({ text: label, left: xx - half, right: xx + half });
       }
       ctx.textAlign = "right";
-      ctx.fillText(hours ? "time [h]" : "time [min]", this.w - p.r, this.h - p.b + 4 + 0);
+      ctx.fillText(unitLabel, this.w - p.r, this.h - p.b + 4);
+      // What the time axis shows, in CSS pixels (for tests: window.headwayViewer.timeAxis()).
+      this.axis = { ticks, unit: { text: unitLabel, left: unitLeft + 6, right: this.w - p.r } };
       api.runs.forEach((run, i) => {
         const n = run.meta.network;
         for (const [key, max, dash] of [["ttt_veh_h", this.tttMax, []], ["queued_veh", this.qMax, [5, 4]]]) {
@@ -774,6 +784,7 @@
       slider.max = String(api.times.length - 1);
       api.maps = api.runs.map((run, i) => new MapView(run, $("hw-maps").children[i]));
       plot = new TotalsPlot($("hw-plot"));
+      api.timeAxis = () => plot.axis;
       for (const m of api.maps) m.resize();
       plot.resize();
       drawLegend();
