@@ -21,6 +21,7 @@ import math
 import signal
 import threading
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -253,9 +254,15 @@ class _Run:
 
                 n = env.action_space.shape[0]
                 kwargs["action_noise"] = NormalActionNoise(np.zeros(n), sigma * np.ones(n))
-        model = algo_class(self.cfg.algo)("MlpPolicy", env, seed=self.cfg.seed, verbose=0,
-                                          device="cpu", tensorboard_log=self.tensorboard_dir(),
-                                          **kwargs)
+        with warnings.catch_warnings():
+            # SB3's advice when the rollout is not a multiple of the minibatch: the last
+            # minibatch of each epoch is smaller. The presets' settings are chosen (and
+            # measured, docs/control.md) as they are; the advice is not a fault to show users.
+            warnings.filterwarnings("ignore", message="You have specified a mini-batch size",
+                                    category=UserWarning)
+            model = algo_class(self.cfg.algo)("MlpPolicy", env, seed=self.cfg.seed, verbose=0,
+                                              device="cpu",
+                                              tensorboard_log=self.tensorboard_dir(), **kwargs)
         start = getattr(self.cfg.training.params, "initial_action", None)
         if start is not None:
             import torch
