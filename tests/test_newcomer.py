@@ -131,8 +131,9 @@ def test_a_learned_policy_asking_outside_its_range_is_reported(tiny_run, tmp_pat
     assert res.exit_code == 0, res.output
     rows = _table(res.stdout)  # the policy asks for the same every step: a constant
     assert rows[f"{path} → 1 m"][0] == rows["minimum (baseline)"][0]
-    (warning,) = _warnings(res)
-    assert "5 of 5 controllable link" in warning and "clipped by up to 9 m" in warning
+    assert _warnings(res) == []  # a policy at its bound: a note (issue 28), not a warning
+    (note,) = [ln for ln in res.stderr.splitlines() if ln.startswith("note:")]
+    assert "5 of 5 controllable link" in note and "by up to 9 m" in note
 
 
 def test_a_schedule_clipped_at_some_steps_is_reported(tmp_path) -> None:
@@ -348,8 +349,8 @@ def test_optimize_progress_counts_what_the_search_used(tmp_path) -> None:
     assert res.exit_code == 0, res.output
     used = json.loads((tmp_path / "opt" / "optimize.json").read_text())["constant_evaluations"]
     assert used < 300
-    bar = next(ln for ln in res.stderr.splitlines() if ln.startswith("best constant"))
-    assert f"{used}/{used} evals" in bar
+    bar = next(ln for ln in res.stderr.splitlines() if ln.startswith("best constant: done"))
+    assert bar.startswith(f"best constant: done, {used} evals in")
     assert f"({used} best constant + 24 CMA-ES" in res.stdout
 
 
@@ -528,7 +529,7 @@ def test_progress_lines_stay_whole_when_piped(tiny_run, tmp_path) -> None:
                str(tmp_path / "o"))
     for out in (res.stderr, tiny_run[1].stdout, tiny_run[1].stderr):
         assert "…" not in out, out
-    assert any(ln.startswith("train ppo/fast") for ln in tiny_run[1].stdout.splitlines())
+    assert any(ln.startswith("train ppo/fast") for ln in tiny_run[1].stderr.splitlines())
 
 
 def test_train_refuses_a_folder_that_is_not_a_training_run(tmp_path) -> None:
