@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -82,6 +83,9 @@ class OptimizeResult:
         history: progress, one record per batch.
         interrupted: stopped early by Ctrl-C (the best so far is kept).
         initial: for ``cma-es`` started from a best-constant search, that search's result.
+        cma_diagnostics: how often ``cma`` warned that its evolution path left the range it
+            expects of a normal sample ("elements of z2[k] are larger than 55"): counted here,
+            not shown (docs/optimize.md, "Bounds").
         common_headway_m: for ``method="global"``
             (:class:`headway.control.best_global.GlobalHeadwayOptimizer`), the single headway
             searched over [m] (``decisions_m`` holds what each link applies: it clipped to the
@@ -103,6 +107,7 @@ class OptimizeResult:
     interrupted: bool = False
     initial: OptimizeResult | None = None
     common_headway_m: float = math.nan
+    cma_diagnostics: int = 0
 
     @property
     def constant_m(self) -> np.ndarray:
@@ -160,6 +165,7 @@ class _Search:
         self.best_z: np.ndarray | None = None
         self.best_metrics = (math.nan, math.nan)
         self.history: list[HistoryRecord] = []
+        self.cma_diagnostics = 0
 
     def decisions(self, z: np.ndarray) -> np.ndarray:
         """(N, n) -> (N, D, L) headways [m]."""
@@ -227,7 +233,16 @@ class _Search:
             density_sum=self.best_metrics[1], start_value=start_value,
             evaluations=self.evaluations, seconds=time.perf_counter() - t0, seed=seed,
             history=tuple(self.history), interrupted=interrupted, initial=initial,
+            cma_diagnostics=self.cma_diagnostics,
         )
+
+    def _pass_on(self, caught: list[warnings.WarningMessage]) -> None:
+        """Count cma's path diagnostics; any other warning is shown as it came."""
+        for w in caught:
+            if _is_path_diagnostic(w):
+                self.cma_diagnostics += 1
+            else:
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
 
     def cma(self, x0: np.ndarray, sigma0: float, budget: int, seed: int,
             popsize: int | None, max_restarts: int, diagonal: bool = False) -> None:
@@ -269,13 +284,24 @@ class _Search:
                     self.evaluate(X, "cma-es", es.sigma, restart)
                     break
                 values = self.evaluate(X, "cma-es", es.sigma, restart)
-                es.tell(list(X), values.tolist())
+                with warnings.catch_warnings(record=True) as caught:
+                    warnings.simplefilter("always")
+                    es.tell(list(X), values.tolist())
+                self._pass_on(caught)
             if self.evaluations >= stop_at:
                 break
             if all(r.batch_best == r.batch_median for r in self.history[-3:]):
                 break  # flat objective: the headway does not matter here
             lam *= 2
             mean = self.best_z.copy() if self.best_z is not None else mean
+
+
+def _is_path_diagnostic(w: warnings.WarningMessage) -> bool:
+    """cma's note that an element of its evolution path is beyond 7 (as a normal sample would
+    not be): it grows on the coordinates the search keeps pushing into a bound
+    (docs/optimize.md, "Bounds")."""
+    return issubclass(w.category, UserWarning) and "elements of z2[k] are larger than" in str(
+        w.message)
 
 
 def _check_common(opt: ConstantOptimizer | ScheduleOptimizer) -> None:
