@@ -9,7 +9,6 @@ from typing import Annotated
 
 import numpy as np
 import typer
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from headway.assignment.equilibrium import AssignmentResult, IterationRecord, user_equilibrium
 from headway.assignment.tntp import TntpNetwork, read_tntp_network, read_tntp_trips
@@ -54,29 +53,18 @@ def assign(
     if out is not None and not Path(out).parent.is_dir():
         raise fail(f"{out}: output directory does not exist")
 
-    console = text.console(stderr=True)
-    progress = Progress(
-        TextColumn("[bold]assign[/bold]"),
-        BarColumn(),
-        TextColumn("iter {task.fields[iteration]:>6}  gap {task.fields[gap]:.3e}"),
-        TimeElapsedColumn(),
-        console=console,
-        transient=False,
-    )
-    task = progress.add_task("assign", total=1.0, iteration=0, gap=float("nan"))
+    progress = text.StepProgress("assign", "% of the log gap")
     first_gap: list[float] = []
 
     def on_iteration(rec: IterationRecord) -> None:
-        # The bar shows progress in log(gap) from the first gap to the target.
+        # Progress in log(gap) from the first gap to the target, in percent.
         if not first_gap:
             first_gap.append(max(rec.relative_gap, gap * 10.0, 1e-300))
         done = 1.0
         if rec.relative_gap > gap > 0:
             done = math.log(first_gap[0] / rec.relative_gap) / math.log(first_gap[0] / gap)
-        progress.update(
-            task, completed=min(max(done, 0.0), 1.0), iteration=rec.iteration,
-            gap=rec.relative_gap,
-        )
+        progress.status = f"iteration {rec.iteration}, relative gap {rec.relative_gap:.3e}"
+        progress(int(100 * min(max(done, 0.0), 1.0)), 100)
 
     try:
         with progress:
