@@ -286,12 +286,16 @@ def _selection_text(runs: list[dict[str, Any]]) -> str:
     parts = [f"seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}"]
     chosen = [r for r in runs if "selected_at_timesteps" in r]
     if chosen:
-        n = _span([int(r["selection_evaluations"]) for r in chosen])
+        counts = [int(r["selection_evaluations"]) for r in chosen]
         untrained = sorted(int(r["spec"]["seed"]) for r in chosen
                            if int(r["selected_at_timesteps"]) == 0)
-        parts.append(f"each scored with its best checkpoint, the lowest TTT of {n} "
-                     "deterministic evaluations on the nominal episode, the same episode it is "
-                     "scored on (an optimistic score)")
+        if max(counts) == 1:
+            parts.append("each scored on the nominal episode after training (one evaluation, "
+                         "no selection)")
+        else:
+            parts.append(f"each scored with its best checkpoint, the lowest TTT of "
+                         f"{_span(counts)} deterministic evaluations on the nominal episode, "
+                         "the same episode it is scored on (an optimistic score)")
         if untrained:
             parts.append(f"for seed{'s' if len(untrained) > 1 else ''} "
                          f"{', '.join(map(str, untrained))} that is the untrained policy "
@@ -375,7 +379,9 @@ def _table1(res: _Results, summary: dict[str, Any], style: _Style) -> list[Block
         e = summary["table1"][name]
         blocks.append(Block("p", f"**{name}.** " + " ".join(filter(None, (
             _agreement_table1(name, e, style),
-            _losses("The learned policy's mean TTT", e["learned_mean"], e),
+            (f"The learned policy: {_selection_text(res.get('train', name))}."
+             if e["learned"] else ""),
+            _losses("Its mean TTT", e["learned_mean"], e),
             _losses("The shared policy's mean TTT", e["shared_mean"], e) if e["shared"] else "",
         )))))
     return blocks + _network_row(res, summary, style)
