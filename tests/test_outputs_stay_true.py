@@ -235,14 +235,50 @@ def test_train_progress_fits_an_80_column_terminal(tmp_path: Path) -> None:
         assert "…" not in ln and len(ln) <= 80, ln
 
 
-def test_optimize_prints_no_library_warning(tmp_path: Path) -> None:
-    """cma's internal `UserWarning: elements of z2[k] are larger than 55` reached the user."""
-    res = headway("optimize", "braess8-paper", "--budget", "512", "--popsize", "8",
-                  "--constant-budget", "3", "--sigma", "2", "--json", "--out", tmp_path / "o",
-                  timeout=900)
-    assert res.returncode == 0, res.stderr
-    assert "Warning" not in res.stderr and "warn(" not in res.stderr, res.stderr
-    assert json.loads(res.stdout)["evaluations"] == 512
+def test_optimize_counts_cma_path_diagnostics_instead_of_showing_them(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """cma's internal `UserWarning: elements of z2[k] are larger than 55` reached the user, two
+    lines each, dozens of times. cma is made to raise it at every generation here (in-process:
+    a subprocess cannot be patched); `headway optimize` shows none, counts them in
+    optimize.json, and still shows any other warning."""
+    import warnings
+
+    import cma
+    from typer.testing import CliRunner
+
+    from headway.cli.app import app
+
+    tell = cma.CMAEvolutionStrategy.tell
+    told = []
+
+    def noisy_tell(self: Any, *args: Any, **kwargs: Any) -> Any:
+        told.append(1)
+        warnings.warn("elements of z2[k] are larger than 55: [(k, idx, values)]=[(0, [3], "
+                      "[60.1])]", UserWarning, stacklevel=1)
+        return tell(self, *args, **kwargs)
+
+    monkeypatch.setattr(cma.CMAEvolutionStrategy, "tell", noisy_tell)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = CliRunner().invoke(app, ["optimize", "braess-paper", "--budget", "64",
+                                       "--popsize", "8", "--out", str(tmp_path / "o")])
+    assert res.exit_code == 0, res.output
+    assert not [w for w in caught if "z2" in str(w.message)]
+    assert "z2" not in res.stderr and "Warning" not in res.stderr, res.stderr
+    doc = json.loads((tmp_path / "o" / "optimize.json").read_text())
+    assert doc["cma_path_diagnostics"] == len(told) > 0  # one per generation told
+
+    def other_tell(self: Any, *args: Any, **kwargs: Any) -> Any:
+        warnings.warn("something else", RuntimeWarning, stacklevel=1)
+        return tell(self, *args, **kwargs)
+
+    monkeypatch.setattr(cma.CMAEvolutionStrategy, "tell", other_tell)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = CliRunner().invoke(app, ["optimize", "braess-paper", "--budget", "16",
+                                       "--popsize", "8", "--out", str(tmp_path / "p")])
+    assert res.exit_code == 0, res.output
+    assert any("something else" in str(w.message) for w in caught)
 
 
 # ------------------------------------------------------------------------- small defects
