@@ -140,6 +140,20 @@ def test_a_folder_of_an_earlier_run_is_refused_or_replaced_whole(tmp_path: Path)
     assert _siblings(out) == []
 
 
+def test_ctrl_c_during_optimize_keeps_the_best_schedule_and_says_so(tmp_path: Path) -> None:
+    out = tmp_path / "opt"
+    code, _, err = interrupt_when("CMA-ES:", "optimize", "braess8-paper", "--budget", "1000000",
+                                  "--popsize", "8", "--out", out, delay_s=1.0)
+    assert code == 130, err
+    assert re.fullmatch(rf"interrupted: kept the best schedule so far \(\d+ CMA-ES "
+                        rf"evaluations\) in {out}", err.strip().splitlines()[-1]), err
+    doc = json.loads((out / "optimize.json").read_text())
+    assert doc["interrupted"] is True and 0 < doc["evaluations"] < 1_000_000
+    assert {"schedule.csv", "optimize.json", "convergence.png"} <= {
+        p.name for p in out.iterdir()}
+    assert _siblings(out) == []
+
+
 def test_resume_of_an_interrupted_shared_run_from_the_command_line(tmp_path: Path) -> None:
     """The command an interrupted --policy shared run prints failed: unknown config keys:
     ['agent_features']. It is run here as printed, and interrupted in turn once it trains."""

@@ -25,6 +25,7 @@ from headway.control.evaluation import (
 from headway.control.optimize import OBJECTIVES, HistoryRecord, OptimizeResult, ScheduleOptimizer
 from headway.core.files import (
     FolderInUseError,
+    Interrupted,
     atomic_write_json,
     atomic_write_text,
     check_out_folder,
@@ -147,8 +148,11 @@ def optimize(
                             popsize=popsize, sigma0=sigma,
                             constant_budget=constant_budget, seed=seed)
     t0 = time.perf_counter()
-    best_global = GlobalHeadwayOptimizer(objective=opt.objective).optimize(params)
-    result = _optimize_with_progress(opt, params, budget, constant_budget)
+    try:
+        best_global = GlobalHeadwayOptimizer(objective=opt.objective).optimize(params)
+        result = _optimize_with_progress(opt, params, budget, constant_budget)
+    except KeyboardInterrupt:  # before the search had a best schedule to keep
+        raise Interrupted.nothing_written(out_dir) from None
     wall = time.perf_counter() - t0
 
     doc = optimize_report(result, sc, params, budget, best_global)
@@ -172,8 +176,12 @@ def optimize(
         raise fail(f"--out {out_dir}: {exc.strerror or exc}") from None
     if json_out:
         typer.echo(json.dumps(json_ready(doc)))
-        return
-    _print_optimize_summary(doc, result, params, sc.name, out_dir)
+    else:
+        _print_optimize_summary(doc, result, params, sc.name, out_dir)
+    if result.interrupted:
+        typer.echo(f"interrupted: kept the best schedule so far ({result.evaluations} CMA-ES "
+                   f"evaluations) in {out_dir}", err=True)
+        raise typer.Exit(130)
 
 
 def _check_optimize_options(objective: str, budget: int, constant_budget: int, popsize: int,
