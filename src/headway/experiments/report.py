@@ -28,15 +28,19 @@ from headway.experiments.budgets import (
     TABLE_SCENARIOS,
     Budget,
 )
+from headway.experiments.claims import (
+    fmt,
+    losses,
+    seeds_sentence,
+    selection_text,
+    span,
+    sweep_losses,
+)
 from headway.experiments.render import Block, render_html, render_markdown
 from headway.experiments.runner import RunSpec
 from headway.viz import maps, plots
 
 __all__ = ["build_report", "mean_std", "versions"]
-
-
-def _fmt(x: float, nd: int = 2) -> str:
-    return "n/a" if x is None or not np.isfinite(x) else f"{x:.{nd}f}"
 
 
 class _Style:
@@ -49,7 +53,7 @@ class _Style:
     def pm(self, mean: float, std: float, n: int, nd: int = 2) -> str:
         """``mean ± std (n)`` over the ``n`` seeds the results hold, or the mean alone with one
         (no spread to show)."""
-        return _fmt(mean, nd) if n < 2 else f"{_fmt(mean, nd)} ± {_fmt(std, nd)} ({n})"
+        return fmt(mean, nd) if n < 2 else f"{fmt(mean, nd)} ± {fmt(std, nd)} ({n})"
 
     def verdict(self, agrees: bool) -> str:
         """`` (agrees)`` / `` (disagrees)``, or nothing at an inconclusive budget."""
@@ -223,7 +227,12 @@ def _header(budget: Budget, res: _Results, command: str, wall_s: float,
               f"run's own wall time); this invocation took {wall_s / 60:.1f} min")
     timing += (f" and read {runs_reused} finished run(s) from an earlier one." if runs_reused
                else ".")
-    seeds = _seeds_sentence(budget, res)
+    seeds = seeds_sentence(
+        [len(res.get("train", n)) for n in TABLE_SCENARIOS],
+        [len(res.get("train", SWEEP_SCENARIO, mu=v)) for v in budget.mu_values]
+        + [len(res.get("train", SWEEP_SCENARIO, alpha=v)) for v in budget.alpha_values],
+        [len(res.get("train_shared", n)) for n in NETWORK_SCENARIOS
+         if res.get("train_shared", n)])
     blocks += [
         Block("p", f"Command: `{command}`. Budget: **{budget.name}** ({budget.notes}). "
                    f"{timing} Machine: {platform.machine()} with {os.cpu_count()} cores, "
@@ -237,78 +246,6 @@ def _header(budget: Budget, res: _Results, command: str, wall_s: float,
     return blocks
 
 
-def _count(values: list[int]) -> str:
-    """``"3 seeds"``, ``"2–3 seeds"`` or ``"one seed"``: how many results each entry holds."""
-    lo, hi = min(values, default=0), max(values, default=0)
-    if hi <= 1:
-        return "one seed" if hi == 1 else "no seed"
-    return f"{lo} seeds" if lo == hi else f"{lo}–{hi} seeds"
-
-
-def _seeds_sentence(budget: Budget, res: _Results) -> str:
-    """The seeds behind each learned entry, counted in the results (not the budget's plan)."""
-    table = [len(res.get("train", n)) for n in TABLE_SCENARIOS]
-    sweep = [len(res.get("train", SWEEP_SCENARIO, mu=v)) for v in budget.mu_values] + [
-        len(res.get("train", SWEEP_SCENARIO, alpha=v)) for v in budget.alpha_values]
-    network = [len(res.get("train_shared", n)) for n in NETWORK_SCENARIOS
-               if res.get("train_shared", n)]
-    if max(table + sweep + network, default=0) < 2:
-        return "one seed per entry (no spread to show)"
-    text = f"{_count(table)} per Table 1 entry, {_count(sweep)} per sweep entry"
-    if network:
-        text += f", {_count(network)} per network-row entry"
-    return text + "; mean ± std (seeds) over them"
-
-
-def _losses(who: str, mean: float, e: dict[str, Any]) -> str:
-    """Where a learned policy's mean TTT is above a baseline's, in words, or that it is not."""
-    if not np.isfinite(mean):
-        return ""
-    refs = [(label, e[k]) for k, label in _BASELINE_LABELS if k in e and np.isfinite(e[k])]
-    worse = [f"{label} ({_fmt(v)} veh·h)" for label, v in refs if mean > v + 1e-9]
-    if not worse:
-        return f"{who} ({_fmt(mean)} veh·h) is at or below every baseline."
-    return f"{who} ({_fmt(mean)} veh·h) loses to: {', '.join(worse)}."
-
-
-#: The baselines a learned policy is compared with, and their names in the report.
-_BASELINE_LABELS = (("uniform", "uniform headway"), ("minimum", "minimum headway"),
-                    ("best_global", "best global headway"),
-                    ("best_constant", "best constant per link"), ("feedback", "feedback rule"),
-                    ("cmaes", "CMA-ES schedule"))
-
-
-def _selection_text(runs: list[dict[str, Any]]) -> str:
-    """The seeds of a learned entry and how each scored policy was chosen."""
-    if not runs:
-        return ""
-    seeds = sorted(int(r["spec"]["seed"]) for r in runs)
-    parts = [f"seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}"]
-    chosen = [r for r in runs if "selected_at_timesteps" in r]
-    if chosen:
-        counts = [int(r["selection_evaluations"]) for r in chosen]
-        untrained = sorted(int(r["spec"]["seed"]) for r in chosen
-                           if int(r["selected_at_timesteps"]) == 0)
-        if max(counts) == 1:
-            parts.append("each scored on the nominal episode after training (one evaluation, "
-                         "no selection)")
-        else:
-            parts.append(f"each scored with its best checkpoint, the lowest TTT of "
-                         f"{_span(counts)} deterministic evaluations on the nominal episode, "
-                         "the same episode it is scored on (an optimistic score)")
-        if untrained:
-            parts.append(f"for seed{'s' if len(untrained) > 1 else ''} "
-                         f"{', '.join(map(str, untrained))} that is the untrained policy "
-                         "(0 steps)")
-    return "; ".join(parts)
-
-
-def _span(values: list[int]) -> str:
-    """``"512"`` or ``"512–1,024"``."""
-    lo, hi = min(values), max(values)
-    return f"{lo:,}" if lo == hi else f"{lo:,}–{hi:,}"
-
-
 def _budgets_used(budget: Budget, res: _Results) -> str:
     """The work each method did, as the runs recorded it: evaluations of every optimiser,
     decisions of every training run (PPO trains whole rollouts, so it may exceed the budget)."""
@@ -320,13 +257,13 @@ def _budgets_used(budget: Budget, res: _Results) -> str:
         done = [int(r["evaluations"]) for r in res.runs(kind) if "evaluations" in r]
         if not done:
             continue
-        text = f"{label} {_span(done)} evaluations"
+        text = f"{label} {span(done)} evaluations"
         if kind == "cmaes":
             start = [int(r["constant_evaluations"]) for r in res.runs(kind)
                      if "constant_evaluations" in r]
             if start:
-                text = (f"{label} {_span([d - c for d, c in zip(done, start, strict=True)])} "
-                        f"evaluations (+ {_span(start)} for its best-constant start)")
+                text = (f"{label} {span([d - c for d, c in zip(done, start, strict=True)])} "
+                        f"evaluations (+ {span(start)} for its best-constant start)")
         parts.append(text + (f" (budget {planned:,})" if planned is not None else ""))
     sentence = ("Optimisers (simulated episodes per run): " + "; ".join(parts) + ".") if parts \
         else ""
@@ -342,7 +279,7 @@ def _budgets_used(budget: Budget, res: _Results) -> str:
                    f"best constant search {budget.network.constant_budget:,} evaluations)")
     if trained:
         sentence += (f" Training: PPO, `--hp {budget.hp}`, budget {target}; "
-                     f"the runs trained {_span(trained)} (whole rollouts of n_steps × n_envs "
+                     f"the runs trained {span(trained)} (whole rollouts of n_steps × n_envs "
                      "decisions).")
     return sentence.strip()
 
@@ -355,12 +292,12 @@ def _table1(res: _Results, summary: dict[str, Any], style: _Style) -> list[Block
         summary["table1"][name] = e
         pu, pmin = PAPER_TABLE1.get(name, (float("nan"), float("nan")))
         rows.append((
-            name, _fmt(e["uniform"]), _fmt(e["minimum"]), _fmt(e["best_global"]),
-            _fmt(e["best_constant"]), _fmt(e["feedback"]), _fmt(e["cmaes"]),
+            name, fmt(e["uniform"]), fmt(e["minimum"]), fmt(e["best_global"]),
+            fmt(e["best_constant"]), fmt(e["feedback"]), fmt(e["cmaes"]),
             pm(e["learned_mean"], e["learned_std"], len(e["learned"])),
-            pm(*_pair(e["learned_vs_uniform_pct"]), len(e["learned"])), _fmt(pu),
+            pm(*_pair(e["learned_vs_uniform_pct"]), len(e["learned"])), fmt(pu),
             pm(*_pair(e["learned_vs_minimum_pct"]), len(e["learned"])),
-            _fmt(pmin),
+            fmt(pmin),
         ))
     blocks = [Block("h2", "Table 1: TTT under each controller"), Block("table", header=(
         "network", "uniform", "minimum", "best global", "best constant", "feedback",
@@ -372,17 +309,17 @@ def _table1(res: _Results, summary: dict[str, Any], style: _Style) -> list[Block
         blocks.append(Block("table", header=("network", "shared per-link policy",
                                              "vs uniform [%]", "central policy"), rows=tuple(
             (n, pm(t1[n]["shared_mean"], t1[n]["shared_std"], len(t1[n]["shared"])),
-             _fmt(improvement_pct(t1[n]["shared_mean"], t1[n]["uniform"])),
+             fmt(improvement_pct(t1[n]["shared_mean"], t1[n]["uniform"])),
              pm(t1[n]["learned_mean"], t1[n]["learned_std"], len(t1[n]["learned"])))
             for n in shared)))
     for name in TABLE_SCENARIOS:
         e = summary["table1"][name]
         blocks.append(Block("p", f"**{name}.** " + " ".join(filter(None, (
             _agreement_table1(name, e, style),
-            (f"The learned policy: {_selection_text(res.get('train', name))}."
+            (f"The learned policy: {selection_text(res.get('train', name))}."
              if e["learned"] else ""),
-            _losses("Its mean TTT", e["learned_mean"], e),
-            _losses("The shared policy's mean TTT", e["shared_mean"], e) if e["shared"] else "",
+            losses("Its mean TTT", e["learned_mean"], e),
+            losses("The shared policy's mean TTT", e["shared_mean"], e) if e["shared"] else "",
         )))))
     return blocks + _network_row(res, summary, style)
 
@@ -400,17 +337,17 @@ def _network_row(res: _Results, summary: dict[str, Any], style: _Style) -> list[
         gain = e["uniform"] - e["best_constant"]
         share = 100.0 * (e["uniform"] - e["shared_mean"]) / gain if gain > 0 else float("nan")
         e["shared_share_of_best_constant_pct"] = share
-        shared = (_fmt(e["shared_mean"]) if len(e["shared"]) < 2
-                  else f"{_fmt(e['shared_mean'])} ± {_fmt(e['shared_std'])}")
-        rows.append((name, _fmt(e["uniform"]), _fmt(e["minimum"]), _fmt(e["best_global"]),
-                     _fmt(e["best_constant"]), _fmt(e["feedback"]), shared,
-                     _fmt(improvement_pct(e["shared_mean"], e["uniform"])),
-                     _fmt(improvement_pct(e["shared_mean"], e["minimum"])), _fmt(share, 0)))
+        shared = (fmt(e["shared_mean"]) if len(e["shared"]) < 2
+                  else f"{fmt(e['shared_mean'])} ± {fmt(e['shared_std'])}")
+        rows.append((name, fmt(e["uniform"]), fmt(e["minimum"]), fmt(e["best_global"]),
+                     fmt(e["best_constant"]), fmt(e["feedback"]), shared,
+                     fmt(improvement_pct(e["shared_mean"], e["uniform"])),
+                     fmt(improvement_pct(e["shared_mean"], e["minimum"])), fmt(share, 0)))
         runs = res.get("train_shared", name)
-        note = f"**{name}.** The shared policy: {_selection_text(runs)}. " + _losses(
+        note = f"**{name}.** The shared policy: {selection_text(runs)}. " + losses(
             "Its mean TTT", e["shared_mean"], e)
         if style.conclusive and np.isfinite(share):
-            note += (f" It reaches {_fmt(share, 0)}% of the best constant headway's improvement "
+            note += (f" It reaches {fmt(share, 0)}% of the best constant headway's improvement "
                      "over uniform.")
         notes.append(note)
     if not rows:
@@ -436,31 +373,12 @@ def _mu_finding(entries: list[dict[str, Any]], style: _Style) -> str:
         text += (f" Ours: rank correlation of learned TTT with μ = {t:+.2f}"
                  f"{style.verdict(t < 0)}, of the improvement over uniform with μ = {g:+.2f}"
                  f"{style.verdict(g > 0)}.")
-    text += (f" Over this μ range the uniform-headway TTT spans {_fmt(lo)}–{_fmt(hi)} veh·h "
-             f"({_fmt(spread)}% of its lowest value)")
+    text += (f" Over this μ range the uniform-headway TTT spans {fmt(lo)}–{fmt(hi)} veh·h "
+             f"({fmt(spread)}% of its lowest value)")
     if spread < 1.0:
         return text + ", so on this network route choice moves TTT by under 1%, which limits " \
                       "what any headway policy can gain through it."
     return text + "."
-
-
-def _sweep_losses(entries: list[dict[str, Any]], symbol: str) -> str:
-    """At how many of the sweep's values the learned policy's mean TTT is above each
-    baseline."""
-    means = [e["learned_mean"] for e in entries]
-    n = sum(np.isfinite(m) for m in means)
-    if not n:
-        return ""
-    parts = []
-    for k, label in _BASELINE_LABELS:
-        worse = sum(bool(np.isfinite(m) and np.isfinite(e.get(k, np.nan))
-                         and m > e[k] + 1e-9) for m, e in zip(means, entries, strict=True))
-        if worse:
-            where = f"every {symbol}" if worse == n else f"{worse} of the {n} {symbol} values"
-            parts.append(f"{label} at {where}")
-    if not parts:
-        return f"The learned policy's mean TTT is at or below every baseline at every {symbol}."
-    return "The learned policy's mean TTT is above that of: " + ", ".join(parts) + "."
 
 
 def _alpha_finding(entries: list[dict[str, Any]], style: _Style) -> str:
@@ -473,8 +391,8 @@ def _alpha_finding(entries: list[dict[str, Any]], style: _Style) -> str:
     if max(len(e["learned"]) for e in entries) < 2:
         return text + "."
     stds = [e["learned_std"] for e in entries]
-    return text + (f"; std over seeds at the lowest α {_fmt(stds[0])} vs the highest "
-                   f"{_fmt(stds[-1])} veh·h.")
+    return text + (f"; std over seeds at the lowest α {fmt(stds[0])} vs the highest "
+                   f"{fmt(stds[-1])} veh·h.")
 
 
 def _sweeps(budget: Budget, res: _Results, summary: dict[str, Any], out_dir: Path,
@@ -501,14 +419,14 @@ def _sweeps(budget: Budget, res: _Results, summary: dict[str, Any], out_dir: Pat
         blocks.append(Block("img", label, path=str(path.relative_to(out_dir))))
         blocks.append(Block("table", header=(
             xlabel, "uniform", "minimum", "CMA-ES", "learned", "learned vs uniform [%]"),
-            rows=tuple((f"{v:g}", _fmt(e["uniform"]), _fmt(e["minimum"]), _fmt(e["cmaes"]),
+            rows=tuple((f"{v:g}", fmt(e["uniform"]), fmt(e["minimum"]), fmt(e["cmaes"]),
                         style.pm(e["learned_mean"], e["learned_std"], len(e["learned"])),
                         style.pm(*_pair(e["learned_vs_uniform_pct"]), len(e["learned"]))) for v, e in zip(
                             values, entries, strict=True))))
         finding = (_mu_finding(entries, style) if key == "mu_sweep"
                    else _alpha_finding(entries, style))
         blocks.append(Block("p", " ".join(filter(None, (
-            finding, _sweep_losses(entries, "μ" if key == "mu_sweep" else "α"))))))
+            finding, sweep_losses(entries, "μ" if key == "mu_sweep" else "α"))))))
     return blocks
 
 
@@ -631,8 +549,8 @@ def _braess_effect(summary: dict[str, Any]) -> list[Block]:
     pe = summary["table1"].get("braess-paradox")
     if pe:
         blocks.append(Block("p", (
-            f"On `braess-paradox` the minimum headway gives {_fmt(pe['minimum'])} veh·h against "
-            f"{_fmt(pe['uniform'])} with uniform headway: more AV capacity {_minimum_effect(pe)}. "
+            f"On `braess-paradox` the minimum headway gives {fmt(pe['minimum'])} veh·h against "
+            f"{fmt(pe['uniform'])} with uniform headway: more AV capacity {_minimum_effect(pe)}. "
             "The scenario was found by a systematic search (`headway paradox`); docs/paradox.md "
             "gives the mechanism and the result of the same search under the CTM link model "
             "(`headway paradox --samples 3000 --seed 0 --link-model ctm`).")))
