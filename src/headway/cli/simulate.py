@@ -150,18 +150,29 @@ def simulate(
     _echo_trips(trips.summary_fields(), gridlock.count)
     if out is None:
         return
+    written = _write_folder(out, force, sc, result, {"scenario": sc.name, "headway": label,
+                                                      **summary},
+                            record_every, links_format,
+                            f"simulated by: headway simulate {scenario} --headway {headway}",
+                            f"{sc.name}: AV headway {label}", plot, html,
+                            panel_times_s if map_png else None, gif_frames if gif else 0)
+    typer.echo(f"  wrote {', '.join(written)} to {out}")
+
+
+def _write_folder(out: Path, force: bool, sc: Scenario, result: Rollout,
+                  summary: dict[str, object], record_every: int, links_format: str,
+                  header_comment: str, title: str, plot: bool, html: bool,
+                  panel_times_s: tuple[float, ...] | None, gif_frames: int) -> list[str]:
+    """The run folder ``out``, whole or not at all (:func:`headway.core.files.staged_folder`):
+    the series, the heat maps, maps and viewer page asked for. Returns the names written."""
     with staged_folder(out, force) as tmp:
         links, network = run_series(result, record_every=record_every)
-        written = write_run_folder(tmp, sc, {"scenario": sc.name, "headway": label, **summary},
-                                   links, network, links_format, header_comment=(
-                                       f"simulated by: headway simulate {scenario} --headway "
-                                       f"{headway}"))
-        title = f"{sc.name}: AV headway {label}"
+        written = write_run_folder(tmp, sc, summary, links, network, links_format,
+                                   header_comment=header_comment)
         if plot:
             written += _write_heatmaps(result, tmp, title)
-        if map_png or gif:
-            written += _write_maps(sc, result, tmp, title,
-                                   panel_times_s if map_png else None, gif_frames if gif else 0)
+        if panel_times_s is not None or gif_frames:
+            written += _write_maps(sc, result, tmp, title, panel_times_s, gif_frames)
         if html:
             try:
                 run = dataclasses.replace(read_run_folder(tmp), path=out)
@@ -169,7 +180,7 @@ def simulate(
                 raise fail(str(exc)) from None
             write_viewer([run], tmp / "view.html")
             written.append("view.html")
-    typer.echo(f"  wrote {', '.join(written)} to {out}")
+    return written
 
 
 def _echo_totals(totals: dict[str, float]) -> None:
