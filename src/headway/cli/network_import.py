@@ -18,6 +18,7 @@ from typing import Annotated
 import typer
 
 from headway.cli.errors import command_group, fail
+from headway.core.files import FolderInUseError, check_out_folder
 from headway.core.write import DEFAULT_INLINE_LIMIT
 from headway.networks import ImportOptions, ImportResult, write_scenario_dir
 from headway.networks.autoscale import COMPLETED, with_auto_scale
@@ -28,7 +29,10 @@ import_app = command_group(
     "import", "Convert TNTP or GMNS network files into a scenario folder (docs/networks.md).")
 
 _OPTION_HELP = "Conversion option KEY=VALUE, repeatable; `headway import options` lists them."
-Out = Annotated[Path, typer.Option("--out", help="Folder to write (must not exist or be empty).")]
+Out = Annotated[Path, typer.Option(
+    "--out", help="Folder to write (must not exist or be empty, unless --force).")]
+Force = Annotated[bool, typer.Option(
+    "--force", help="Replace the --out folder if it already holds files.")]
 Settings = Annotated[list[str] | None, typer.Option("--option", "-o", help=_OPTION_HELP)]
 DemandScale = Annotated[
     str | None, typer.Option(
@@ -61,12 +65,16 @@ def _scale(text: str | None) -> float | None:
 
 
 def _import(convert: Callable[[ImportOptions], ImportResult], settings: list[str] | None,
-            out: Path, inline_limit: int, demand_scale: str | None = None,
+            out: Path, inline_limit: int, force: bool, demand_scale: str | None = None,
             completed: float = COMPLETED) -> None:
     """Options, conversion, writing, report; any input error becomes one ``error:`` line."""
     started = time.perf_counter()
     scale = _scale(demand_scale)
     try:
+        try:  # before the conversion, which may run rollouts
+            check_out_folder(out, force)
+        except FolderInUseError as exc:
+            raise fail(f"--out: {exc}") from None
         opts = ImportOptions().with_settings(settings or [])
         if scale is not None and not math.isnan(scale):
             opts = replace(opts, demand_scale=scale)
@@ -75,7 +83,7 @@ def _import(convert: Callable[[ImportOptions], ImportResult], settings: list[str
             result, _ = with_auto_scale(
                 lambda s: convert(replace(opts, demand_scale=s)), result, completed,
                 progress=lambda line: typer.echo(line, err=True))
-        written = write_scenario_dir(result, out, inline_limit)
+        written = write_scenario_dir(result, out, inline_limit, force)
     except ValueError as exc:  # ScenarioError, NetworkFileError and the TNTP reader's errors
         raise fail(str(exc)) from None
     for line in result.summary_lines():
@@ -95,11 +103,12 @@ def tntp(
     inline_limit: InlineLimit = DEFAULT_INLINE_LIMIT,
     demand_scale: DemandScale = None,
     completed: Completed = COMPLETED,
+    force: Force = False,
 ) -> None:
     """Import a TNTP network (TransportationNetworks collection) and its hourly trip table."""
     from headway.networks import tntp_to_scenario
 
-    _import(lambda o: tntp_to_scenario(net, trips, nodes, o), option, out, inline_limit,
+    _import(lambda o: tntp_to_scenario(net, trips, nodes, o), option, out, inline_limit, force,
             demand_scale, completed)
 
 
@@ -111,12 +120,13 @@ def gmns(
     inline_limit: InlineLimit = DEFAULT_INLINE_LIMIT,
     demand_scale: DemandScale = None,
     completed: Completed = COMPLETED,
+    force: Force = False,
 ) -> None:
     """Import a GMNS network (osm2gmns, Path4GMNS, DTALite) with its demand.csv."""
     from headway.networks import gmns_to_scenario
 
-    _import(lambda o: gmns_to_scenario(folder, o), option, out, inline_limit, demand_scale,
-            completed)
+    _import(lambda o: gmns_to_scenario(folder, o), option, out, inline_limit, force,
+            demand_scale, completed)
 
 
 @import_app.command("options")

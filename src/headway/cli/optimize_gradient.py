@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import math
-import sys
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -22,10 +22,19 @@ from headway.cli.errors import fail
 from headway.control.evaluation import baselines, improvement_pct
 from headway.control.gradient import GRADIENT_STARTS, GradientOptimizer, GradientState
 from headway.control.optimize import HistoryRecord, OptimizeResult
-from headway.core.files import atomic_write_json, atomic_write_text, json_ready
+from headway.core.files import (
+    FolderInUseError,
+    Interrupted,
+    atomic_write_json,
+    atomic_write_text,
+    check_out_folder,
+    json_ready,
+    staged_folder,
+)
 from headway.core.params import Params
 from headway.core.scenario import Scenario
 from headway.core.schedule import schedule_to_csv
+from headway.viz import text
 from headway.viz.plots import plot_convergence
 
 __all__ = ["STATE_FILE", "check_gradient_options", "run_gradient"]
@@ -51,67 +60,89 @@ def check_gradient_options(iterations: int, learning_rate: float, starts: str,
 
 def run_gradient(sc: Scenario, params: Params, out_dir: Path, iterations: int,
                  learning_rate: float, starts: tuple[str, ...], time_limit_s: float | None,
-                 constant_budget: int, seed: int, resume: bool, json_out: bool) -> None:
-    """Run the gradient optimiser with progress on stderr and write its files."""
+                 constant_budget: int, seed: int, resume: bool, json_out: bool,
+                 force: bool = False) -> None:
+    """Run the gradient optimiser with progress on stderr and write its files.
+
+    The folder rule of every command (docs/architecture.md): ``out_dir`` must be new or
+    empty (``force`` replaces it), except with ``resume``, where it must hold this command's
+    ``gradient_state.npz``. While the run goes on the folder holds only that state (what
+    ``--resume`` needs, saved atomically every 10 iterations); the other files appear together
+    at the end, the whole folder replaced in one rename.
+    """
     state_path = out_dir / STATE_FILE
-    saved = None
-    if resume:
-        if not state_path.is_file():
-            raise fail(f"--resume: {state_path} does not exist (run without --resume first)")
+    saved = _saved_state(state_path, starts) if resume else None
+    if not resume:
         try:
-            saved = GradientState.load(state_path)
-        except (OSError, ValueError, KeyError) as exc:
-            raise fail(f"--resume: {state_path} is not a gradient state ({exc})") from None
-        if saved.starts != starts:
-            raise fail(f"--resume: {state_path} was made with --starts "
-                       f"{','.join(saved.starts)}, not {','.join(starts)}")
+            check_out_folder(out_dir, force)
+        except FolderInUseError as exc:
+            raise fail(f"--out: {exc}") from None
     opt = GradientOptimizer(iterations=iterations, starts=starts, learning_rate=learning_rate,
                             constant_budget=constant_budget, time_limit_s=time_limit_s,
                             seed=seed)
     t0 = time.perf_counter()
-    done0 = saved.iteration if saved is not None else 0
-    last = [0.0]
+    bar = text.StepProgress("gradient", "iterations", show_after_s=0.0,
+                            waiting_note=None if saved is not None else
+                            f"compiling the twin, evaluating {len(starts)} starts "
+                            f"({', '.join(starts)})")
 
     def progress(rec: HistoryRecord) -> None:
-        now = time.perf_counter()
-        n = len(starts)
-        it = rec.evaluations // n
-        if now - last[0] < 2.0 and it < iterations:
-            return
-        last[0] = now
-        rate = (it - done0) / max(now - t0, 1e-9)
-        left = (iterations - it) / rate if rate > 0 else math.nan
-        print(f"gradient {it:>5d}/{iterations} iterations  best {rec.best_value:,.2f} veh·h  "
-              f"{now - t0:,.0f} s, about {left:,.0f} s left", file=sys.stderr, flush=True)
+        bar.status = f"best {rec.best_value:,.2f} veh·h"
+        bar(min(rec.evaluations // len(starts), iterations), iterations)
 
-    if saved is None:
-        print(f"gradient: compiling the twin and evaluating {len(starts)} starts "
-              f"({', '.join(starts)})", file=sys.stderr, flush=True)
+    def checkpoint(state: GradientState) -> None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        state.save(state_path)
+
     try:
-        result = opt.optimize(params, progress=progress, resume=saved,
-                              checkpoint=lambda s: s.save(state_path))
+        with bar:
+            result = opt.optimize(params, progress=progress, resume=saved, checkpoint=checkpoint)
     except ValueError as exc:
         raise fail(str(exc)) from None
+    except KeyboardInterrupt:  # while compiling or at the starts: no state to keep yet
+        raise Interrupted.nothing_written(out_dir if out_dir.exists() else None) from None
     doc = gradient_report(result, sc, params, iterations, learning_rate, starts)
     doc["wall_seconds"] = time.perf_counter() - t0
     files = ["schedule.csv", "optimize.json", "convergence.png", STATE_FILE]
-    atomic_write_text(out_dir / "schedule.csv", schedule_to_csv(result.schedule_m, params))
     if result.initial is not None:
-        atomic_write_text(out_dir / "best_constant.csv",
-                          schedule_to_csv(result.initial.schedule_m, params))
         files.insert(1, "best_constant.csv")
     doc["files"] = files
-    atomic_write_json(out_dir / "optimize.json", doc)
-    plot_convergence(result.curves(), out_dir / "convergence.png", "best TTT [veh·h]",
-                     {"uniform": doc["uniform_ttt_veh_h"], "minimum": doc["minimum_ttt_veh_h"]},
-                     title=f"{sc.name}: best open-loop schedule (gradient)")
-    if result.interrupted:
-        print(f"interrupted: kept the best schedule so far ({result.ttt_veh_h:,.2f} veh·h) in "
-              f"{out_dir}; go on with the same command and --resume", file=sys.stderr)
+    try:
+        with staged_folder(out_dir, force=True) as tmp:
+            shutil.copy2(state_path, tmp / STATE_FILE)
+            atomic_write_text(tmp / "schedule.csv", schedule_to_csv(result.schedule_m, params))
+            if result.initial is not None:
+                atomic_write_text(tmp / "best_constant.csv",
+                                  schedule_to_csv(result.initial.schedule_m, params))
+            atomic_write_json(tmp / "optimize.json", doc)
+            plot_convergence(result.curves(), tmp / "convergence.png", "best TTT [veh·h]",
+                             {"uniform": doc["uniform_ttt_veh_h"],
+                              "minimum": doc["minimum_ttt_veh_h"]},
+                             title=f"{sc.name}: best open-loop schedule (gradient)")
+    except OSError as exc:
+        raise fail(f"--out {out_dir}: {exc.strerror or exc}") from None
     if json_out:
         typer.echo(json.dumps(json_ready(doc)))
-        return
-    _print_summary(doc, sc.name, out_dir)
+    else:
+        _print_summary(doc, sc.name, out_dir)
+    if result.interrupted:
+        typer.echo(f"interrupted: kept the best schedule so far ({result.ttt_veh_h:,.2f} veh·h) "
+                   f"in {out_dir}; go on with the same command and --resume", err=True)
+        raise typer.Exit(130)
+
+
+def _saved_state(state_path: Path, starts: tuple[str, ...]) -> GradientState:
+    """The state ``--resume`` goes on from; one ``error:`` line if it is missing or other."""
+    if not state_path.is_file():
+        raise fail(f"--resume: {state_path} does not exist (run without --resume first)")
+    try:
+        saved = GradientState.load(state_path)
+    except (OSError, ValueError, KeyError) as exc:
+        raise fail(f"--resume: {state_path} is not a gradient state ({exc})") from None
+    if saved.starts != starts:
+        raise fail(f"--resume: {state_path} was made with --starts "
+                   f"{','.join(saved.starts)}, not {','.join(starts)}")
+    return saved
 
 
 def gradient_report(result: OptimizeResult, sc: Scenario, params: Params, iterations: int,

@@ -28,6 +28,14 @@ from headway.experiments.budgets import (
     TABLE_SCENARIOS,
     Budget,
 )
+from headway.experiments.claims import (
+    fmt,
+    losses,
+    seeds_sentence,
+    selection_text,
+    span,
+    sweep_losses,
+)
 from headway.experiments.render import Block, render_html, render_markdown
 from headway.experiments.runner import RunSpec
 from headway.viz import maps, plots
@@ -35,27 +43,29 @@ from headway.viz import maps, plots
 __all__ = ["build_report", "mean_std", "versions"]
 
 
-def _fmt(x: float, nd: int = 2) -> str:
-    return "n/a" if x is None or not np.isfinite(x) else f"{x:.{nd}f}"
-
-
 class _Style:
     """How the report words its numbers: a spread only with more than one seed, verdicts
     (agrees / disagrees, shares of a bound) only at a budget that can support them."""
 
     def __init__(self, budget: Budget) -> None:
-        self.seeds = budget.seeds
         self.conclusive = budget.conclusive
 
-    def pm(self, mean: float, std: float, nd: int = 2) -> str:
-        """``mean ± std``, or the mean alone with one seed (no spread to show)."""
-        return _fmt(mean, nd) if self.seeds < 2 else f"{_fmt(mean, nd)} ± {_fmt(std, nd)}"
+    def pm(self, mean: float, std: float, n: int, nd: int = 2) -> str:
+        """``mean ± std (n)`` over the ``n`` seeds the results hold, or the mean alone with one
+        (no spread to show)."""
+        return fmt(mean, nd) if n < 2 else f"{fmt(mean, nd)} ± {fmt(std, nd)} ({n})"
 
     def verdict(self, agrees: bool) -> str:
         """`` (agrees)`` / `` (disagrees)``, or nothing at an inconclusive budget."""
         if not self.conclusive:
             return ""
         return " (agrees)" if agrees else " (disagrees)"
+
+
+def _pair(values: Any) -> tuple[float, float]:
+    """A (mean, std) pair as stored in an entry."""
+    mean, std = values
+    return float(mean), float(std)
 
 
 def mean_std(values: list[float]) -> tuple[float, float]:
@@ -219,12 +229,12 @@ def _header(budget: Budget, res: _Results, command: str, wall_s: float,
               f"run's own wall time); this invocation took {wall_s / 60:.1f} min")
     timing += (f" and read {runs_reused} finished run(s) from an earlier one." if runs_reused
                else ".")
-    seeds = ("one seed per entry (no spread to show)" if style.seeds < 2
-             else f"{style.seeds} seeds per entry; mean ± std over seeds")
-    if budget.sweep_seeds and budget.sweep_seeds != budget.seeds:
-        seeds += f" ({budget.sweep_seeds} per sweep entry)"
-    if budget.network is not None:
-        seeds += f"; {budget.network.seeds} for the network row"
+    seeds = seeds_sentence(
+        [len(res.get("train", n)) for n in TABLE_SCENARIOS],
+        [len(res.get("train", SWEEP_SCENARIO, mu=v)) for v in budget.mu_values]
+        + [len(res.get("train", SWEEP_SCENARIO, alpha=v)) for v in budget.alpha_values],
+        [len(res.get("train_shared", n)) for n in NETWORK_SCENARIOS
+         if res.get("train_shared", n)])
     blocks += [
         Block("p", f"Command: `{command}`. Budget: **{budget.name}** ({budget.notes}). "
                    f"{timing} Machine: {platform.machine()} with {os.cpu_count()} cores, "
@@ -236,12 +246,6 @@ def _header(budget: Budget, res: _Results, command: str, wall_s: float,
                    "deterministically on the nominal scenario."),
     ]
     return blocks
-
-
-def _span(values: list[int]) -> str:
-    """``"512"`` or ``"512–1,024"``."""
-    lo, hi = min(values), max(values)
-    return f"{lo:,}" if lo == hi else f"{lo:,}–{hi:,}"
 
 
 def _budgets_used(budget: Budget, res: _Results) -> str:
@@ -256,13 +260,13 @@ def _budgets_used(budget: Budget, res: _Results) -> str:
         done = [int(r["evaluations"]) for r in res.runs(kind) if "evaluations" in r]
         if not done:
             continue
-        text = f"{label} {_span(done)} evaluations"
+        text = f"{label} {span(done)} evaluations"
         if kind == "cmaes":
             start = [int(r["constant_evaluations"]) for r in res.runs(kind)
                      if "constant_evaluations" in r]
             if start:
-                text = (f"{label} {_span([d - c for d, c in zip(done, start, strict=True)])} "
-                        f"evaluations (+ {_span(start)} for its best-constant start)")
+                text = (f"{label} {span([d - c for d, c in zip(done, start, strict=True)])} "
+                        f"evaluations (+ {span(start)} for its best-constant start)")
         parts.append(text + (f" (budget {planned:,})" if planned is not None else ""))
     sentence = ("Optimisers (simulated episodes per run): " + "; ".join(parts) + ".") if parts \
         else ""
@@ -278,7 +282,7 @@ def _budgets_used(budget: Budget, res: _Results) -> str:
                    f"best constant search {budget.network.constant_budget:,} evaluations)")
     if trained:
         sentence += (f" Training: PPO, `--hp {budget.hp}`, budget {target}; "
-                     f"the runs trained {_span(trained)} (whole rollouts of n_steps × n_envs "
+                     f"the runs trained {span(trained)} (whole rollouts of n_steps × n_envs "
                      "decisions).")
     return sentence.strip()
 
@@ -291,11 +295,12 @@ def _table1(res: _Results, summary: dict[str, Any], style: _Style) -> list[Block
         summary["table1"][name] = e
         pu, pmin = PAPER_TABLE1.get(name, (float("nan"), float("nan")))
         rows.append((
-            name, _fmt(e["uniform"]), _fmt(e["minimum"]), _fmt(e["best_global"]),
-            _fmt(e["best_constant"]), _fmt(e["feedback"]), _fmt(e["cmaes"]),
-            pm(e["learned_mean"], e["learned_std"]),
-            pm(*e["learned_vs_uniform_pct"]), _fmt(pu), pm(*e["learned_vs_minimum_pct"]),
-            _fmt(pmin),
+            name, fmt(e["uniform"]), fmt(e["minimum"]), fmt(e["best_global"]),
+            fmt(e["best_constant"]), fmt(e["feedback"]), fmt(e["cmaes"]),
+            pm(e["learned_mean"], e["learned_std"], len(e["learned"])),
+            pm(*_pair(e["learned_vs_uniform_pct"]), len(e["learned"])), fmt(pu),
+            pm(*_pair(e["learned_vs_minimum_pct"]), len(e["learned"])),
+            fmt(pmin),
         ))
     blocks = [Block("h2", "Table 1: TTT under each controller"), Block("table", header=(
         "network", "uniform", "minimum", "best global", "best constant", "feedback",
@@ -306,13 +311,19 @@ def _table1(res: _Results, summary: dict[str, Any], style: _Style) -> list[Block
         t1 = summary["table1"]
         blocks.append(Block("table", header=("network", "shared per-link policy",
                                              "vs uniform [%]", "central policy"), rows=tuple(
-            (n, pm(t1[n]["shared_mean"], t1[n]["shared_std"]),
-             _fmt(improvement_pct(t1[n]["shared_mean"], t1[n]["uniform"])),
-             pm(t1[n]["learned_mean"], t1[n]["learned_std"]))
+            (n, pm(t1[n]["shared_mean"], t1[n]["shared_std"], len(t1[n]["shared"])),
+             fmt(improvement_pct(t1[n]["shared_mean"], t1[n]["uniform"])),
+             pm(t1[n]["learned_mean"], t1[n]["learned_std"], len(t1[n]["learned"])))
             for n in shared)))
     for name in TABLE_SCENARIOS:
-        blocks.append(Block("p", f"**{name}.** " + _agreement_table1(
-            name, summary["table1"][name], style)))
+        e = summary["table1"][name]
+        blocks.append(Block("p", f"**{name}.** " + " ".join(filter(None, (
+            _agreement_table1(name, e, style),
+            (f"The learned policy: {selection_text(res.get('train', name))}."
+             if e["learned"] else ""),
+            losses("Its mean TTT", e["learned_mean"], e),
+            losses("The shared policy's mean TTT", e["shared_mean"], e) if e["shared"] else "",
+        )))))
     return blocks + _network_row(res, summary, style)
 
 
@@ -334,28 +345,27 @@ def _network_row(res: _Results, summary: dict[str, Any], style: _Style) -> list[
         room = e["minimum"] - e["bound"]
         way = 100.0 * (e["minimum"] - e["shared_mean"]) / room if room > 0 else float("nan")
         e["shared_way_to_bound_pct"] = way
-        shared = (_fmt(e["shared_mean"]) if len(e["shared"]) < 2
-                  else f"{_fmt(e['shared_mean'])} ± {_fmt(e['shared_std'])}")
-        rows.append((name, _fmt(e["uniform"]), _fmt(e["minimum"]), _fmt(e["best_global"]),
-                     _fmt(e["best_constant"]), _fmt(e["feedback"]), _fmt(e["gradient"]),
-                     _fmt(e["cmaes"]), shared,
-                     _fmt(improvement_pct(e["shared_mean"], e["minimum"])), _fmt(way, 0),
-                     _fmt(share, 0)))
+        shared = (fmt(e["shared_mean"]) if len(e["shared"]) < 2
+                  else f"{fmt(e['shared_mean'])} ± {fmt(e['shared_std'])}")
+        rows.append((name, fmt(e["uniform"]), fmt(e["minimum"]), fmt(e["best_global"]),
+                     fmt(e["best_constant"]), fmt(e["feedback"]), fmt(e["gradient"]),
+                     fmt(e["cmaes"]), shared,
+                     fmt(improvement_pct(e["shared_mean"], e["minimum"])), fmt(way, 0),
+                     fmt(share, 0)))
         if np.isfinite(e["bound"]):
             which = "gradient" if e["bound"] == e["gradient"] else "CMA-ES"
             notes.append(f"**{name} bound.** The best open-loop schedule found ({which}, "
-                         f"{_fmt(e['bound'])} veh·h) is {_fmt(improvement_pct(e['bound'], e['minimum']))}% "
-                         f"below the minimum headway; the shared policy goes {_fmt(way, 0)}% of "
-                         "the way from the minimum to it.")
-        if not style.conclusive:
-            continue
-        others = {k: e[k] for k in ("uniform", "minimum", "best_global", "best_constant",
-                                    "feedback") if np.isfinite(e[k])}
-        beaten = [k.replace("_", " ") for k, v in others.items() if e["shared_mean"] < v]
-        notes.append(f"**{name}.** The shared policy ({len(e['shared'])} seed(s)) has a lower "
-                     f"mean TTT than {', '.join(beaten) if beaten else 'none of the baselines'} "
-                     f"and reaches {_fmt(share, 0)}% of the best constant headway's improvement "
+                         f"{fmt(e['bound'])} veh·h) is "
+                         f"{fmt(improvement_pct(e['bound'], e['minimum']))}% below the minimum "
+                         f"headway; the shared policy goes {fmt(way, 0)}% of the way from the "
+                         "minimum to it.")
+        runs = res.get("train_shared", name)
+        note = f"**{name}.** The shared policy: {selection_text(runs)}. " + losses(
+            "Its mean TTT", e["shared_mean"], e)
+        if style.conclusive and np.isfinite(share):
+            note += (f" It reaches {fmt(share, 0)}% of the best constant headway's improvement "
                      "over uniform.")
+        notes.append(note)
     if not rows:
         return []
     return [Block("p", "**Network row**: the shared per-link policy of `headway train SCENARIO "
@@ -382,8 +392,8 @@ def _mu_finding(entries: list[dict[str, Any]], style: _Style) -> str:
         text += (f" Ours: rank correlation of learned TTT with μ = {t:+.2f}"
                  f"{style.verdict(t < 0)}, of the improvement over uniform with μ = {g:+.2f}"
                  f"{style.verdict(g > 0)}.")
-    text += (f" Over this μ range the uniform-headway TTT spans {_fmt(lo)}–{_fmt(hi)} veh·h "
-             f"({_fmt(spread)}% of its lowest value)")
+    text += (f" Over this μ range the uniform-headway TTT spans {fmt(lo)}–{fmt(hi)} veh·h "
+             f"({fmt(spread)}% of its lowest value)")
     if spread < 1.0:
         return text + ", so on this network route choice moves TTT by under 1%, which limits " \
                       "what any headway policy can gain through it."
@@ -397,11 +407,11 @@ def _alpha_finding(entries: list[dict[str, Any]], style: _Style) -> str:
     g = _trend([e["learned_vs_uniform_pct"][0] for e in entries])
     text += f" Ours: rank correlation of the improvement over uniform with α = {g:+.2f}" \
             f"{style.verdict(g > 0)}"
-    if style.seeds < 2:
+    if max(len(e["learned"]) for e in entries) < 2:
         return text + "."
     stds = [e["learned_std"] for e in entries]
-    return text + (f"; std over seeds at the lowest α {_fmt(stds[0])} vs the highest "
-                   f"{_fmt(stds[-1])} veh·h.")
+    return text + (f"; std over seeds at the lowest α {fmt(stds[0])} vs the highest "
+                   f"{fmt(stds[-1])} veh·h.")
 
 
 def _sweeps(budget: Budget, res: _Results, summary: dict[str, Any], out_dir: Path,
@@ -422,18 +432,20 @@ def _sweeps(budget: Budget, res: _Results, summary: dict[str, Any], out_dir: Pat
             list(values), [e["learned_mean"] for e in entries], [e["learned_std"] for e in entries],
             {"uniform": [e["uniform"] for e in entries], "minimum": [e["minimum"] for e in entries]},
             path, xlabel, f"{SWEEP_SCENARIO}: {label}", logx=logx,
-            extra={"CMA-ES schedule": [e["cmaes"] for e in entries]}, seeds=style.seeds,
+            extra={"CMA-ES schedule": [e["cmaes"] for e in entries]},
+            seeds=[len(e["learned"]) for e in entries],
         )
         blocks.append(Block("img", label, path=str(path.relative_to(out_dir))))
         blocks.append(Block("table", header=(
             xlabel, "uniform", "minimum", "CMA-ES", "learned", "learned vs uniform [%]"),
-            rows=tuple((f"{v:g}", _fmt(e["uniform"]), _fmt(e["minimum"]), _fmt(e["cmaes"]),
-                        style.pm(e["learned_mean"], e["learned_std"]),
-                        style.pm(*e["learned_vs_uniform_pct"])) for v, e in zip(
+            rows=tuple((f"{v:g}", fmt(e["uniform"]), fmt(e["minimum"]), fmt(e["cmaes"]),
+                        style.pm(e["learned_mean"], e["learned_std"], len(e["learned"])),
+                        style.pm(*_pair(e["learned_vs_uniform_pct"]), len(e["learned"]))) for v, e in zip(
                             values, entries, strict=True))))
         finding = (_mu_finding(entries, style) if key == "mu_sweep"
                    else _alpha_finding(entries, style))
-        blocks.append(Block("p", finding))
+        blocks.append(Block("p", " ".join(filter(None, (
+            finding, sweep_losses(entries, "μ" if key == "mu_sweep" else "α"))))))
     return blocks
 
 
@@ -556,8 +568,8 @@ def _braess_effect(summary: dict[str, Any]) -> list[Block]:
     pe = summary["table1"].get("braess-paradox")
     if pe:
         blocks.append(Block("p", (
-            f"On `braess-paradox` the minimum headway gives {_fmt(pe['minimum'])} veh·h against "
-            f"{_fmt(pe['uniform'])} with uniform headway: more AV capacity {_minimum_effect(pe)}. "
+            f"On `braess-paradox` the minimum headway gives {fmt(pe['minimum'])} veh·h against "
+            f"{fmt(pe['uniform'])} with uniform headway: more AV capacity {_minimum_effect(pe)}. "
             "The scenario was found by a systematic search (`headway paradox`); docs/paradox.md "
             "gives the mechanism and the result of the same search under the CTM link model "
             "(`headway paradox --samples 3000 --seed 0 --link-model ctm`).")))
