@@ -5,7 +5,8 @@ Run (each part on its own, or several):
 
     .venv/bin/python benchmarks/bench_gradient.py --backends            # JAX against PyTorch
     .venv/bin/python benchmarks/bench_gradient.py --cost                # value+grad / kernel
-    .venv/bin/python benchmarks/bench_gradient.py --optimize 150 --cma-budgets 3000,12000
+    .venv/bin/python benchmarks/bench_gradient.py --optimize 1800 --iterations 150 \\
+        --starts minimum,constant --cma-budgets 3000,12000
     .venv/bin/python benchmarks/bench_gradient.py --paper 300 --cma-budgets 6000
     .venv/bin/python benchmarks/bench_gradient.py --network /tmp/anaheim/scenario.toml \\
         --network-optimize 1800
@@ -14,9 +15,10 @@ Run (each part on its own, or several):
   (peak memory is per process): compile, forward, forward + gradient [s], peak RSS [MiB].
 - ``--cost``: one value + gradient of the JAX twin against one forward rollout of the compiled
   kernel (B = 1, ``record_cells=False``), alternated, median of ``--repeat``: the ratio.
-- ``--optimize S``: ``headway optimize --method gradient`` on ``--scenario`` for S seconds, and
-  CMA-ES (``ScheduleOptimizer``) at each of ``--cma-budgets``; TTT, gain over the minimum
-  headway, wall time, and the links where the gradient schedule departs from the minimum.
+- ``--optimize S``: the gradient optimiser on ``--scenario`` (``--iterations``, at most S
+  seconds), then CMA-ES (``ScheduleOptimizer``) at each of ``--cma-budgets``; TTT, gain over
+  the minimum headway, wall time, the gradient run's best at each CMA-ES run's wall time, and
+  the links where the gradient schedule departs from the minimum.
 - ``--paper N``: N gradient iterations against CMA-ES on braess-paper, braess8-paper and
   braess-paradox.
 - ``--network PATH``: an imported scenario (``headway import tntp ...``): the contract (TTT of
@@ -133,13 +135,24 @@ def cost(args: argparse.Namespace) -> None:
 
 def _gradient_run(p, seconds: float | None, iterations: int, starts: tuple[str, ...],
                   lr: float):
+    """The gradient optimiser's result, its wall time [s] and its trace: (seconds since the
+    start, best TTT so far [veh·h]) after every iteration (the compile and the starts
+    included in the seconds)."""
     from headway.control.gradient import GradientOptimizer
 
     opt = GradientOptimizer(iterations=iterations, starts=starts, learning_rate=lr,
                             time_limit_s=seconds)
+    trace: list[tuple[float, float]] = []
     t0 = time.perf_counter()
-    res = opt.optimize(p)
-    return res, time.perf_counter() - t0
+    res = opt.optimize(p, progress=lambda rec: trace.append(
+        (time.perf_counter() - t0, rec.best_value)))
+    return res, time.perf_counter() - t0, trace
+
+
+def _best_at(trace: list[tuple[float, float]], seconds: float) -> float:
+    """The best TTT [veh·h] the trace had reached ``seconds`` after its start (NaN before)."""
+    done = [v for t, v in trace if t <= seconds]
+    return min(done) if done else float("nan")
 
 
 def optimize(args: argparse.Namespace) -> None:
@@ -148,21 +161,28 @@ def optimize(args: argparse.Namespace) -> None:
     p = make_params(load_scenario(args.scenario))
     base = baselines(p)
     tm = base.minimum.ttt_veh_h
-    print(f"## {args.scenario}: gradient for {args.optimize:.0f} s against CMA-ES "
-          f"(minimum headway {tm:,.2f} veh·h, uniform {base.uniform.ttt_veh_h:,.2f})")
+    print(f"## {args.scenario}: gradient ({args.iterations} iterations, at most "
+          f"{args.optimize:.0f} s, starts {args.starts}, lr {args.lr}) against CMA-ES "
+          f"(minimum headway {tm:,.2f} veh·h, uniform {base.uniform.ttt_veh_h:,.2f})", flush=True)
     starts = tuple(args.starts.split(","))
-    res, wall = _gradient_run(p, args.optimize, 10**6, starts, args.lr)
+    res, wall, trace = _gradient_run(p, args.optimize, args.iterations, starts, args.lr)
     iters = sum(h.stage == "gradient" for h in res.history)
+    first = trace[0][0] if trace else float("nan")
     print(f"gradient   {res.ttt_veh_h:12,.2f} veh·h  {improvement_pct(res.ttt_veh_h, tm):6.2f}% "
-          f"below minimum  {iters} iterations x {len(starts)} starts, {wall:.0f} s "
-          f"(incl. best constant and compile)")
+          f"below minimum  {iters} iterations x {len(starts)} starts, {wall:.0f} s (the first "
+          f"iteration done at {first:.0f} s: compile and starts)", flush=True)
+    for t, v in trace[:: max(1, len(trace) // 8)]:
+        print(f"  at {t:6.0f} s: best {v:,.2f} veh·h")
     _departures(p, res)
     for b in [int(x) for x in args.cma_budgets.split(",") if x]:
         t0 = time.perf_counter()
         cm = ScheduleOptimizer(budget=b).optimize(p)
         w = time.perf_counter() - t0
+        at = _best_at(trace, w)
         print(f"CMA-ES {b:>6d} {cm.ttt_veh_h:12,.2f} veh·h  {improvement_pct(cm.ttt_veh_h, tm):6.2f}% "
-              f"below minimum  {w:.0f} s; gradient - CMA-ES = {res.ttt_veh_h - cm.ttt_veh_h:+.2f}")
+              f"below minimum  {w:.0f} s; the gradient run at {w:.0f} s: {at:,.2f} "
+              f"({at - cm.ttt_veh_h:+.2f}); at its end: {res.ttt_veh_h - cm.ttt_veh_h:+.2f}",
+              flush=True)
 
 
 def _departures(p, res) -> None:
@@ -190,7 +210,7 @@ def paper(args: argparse.Namespace) -> None:
     for name in ("braess-paper", "braess8-paper", "braess-paradox"):
         p = make_params(load_scenario(name))
         tm = baselines(p).minimum.ttt_veh_h
-        res, wall = _gradient_run(p, None, args.paper, tuple(args.starts.split(",")), args.lr)
+        res, wall, _ = _gradient_run(p, None, args.paper, tuple(args.starts.split(",")), args.lr)
         line = f"{name:15s} minimum {tm:9.3f}  gradient {res.ttt_veh_h:9.3f} ({wall:.0f} s)"
         for b in [int(x) for x in args.cma_budgets.split(",") if x]:
             t0 = time.perf_counter()
@@ -225,7 +245,8 @@ def network(args: argparse.Namespace) -> None:
               f"{_peak_mib():,.0f} MiB", flush=True)
     if args.network_optimize:
         tm = baselines(p).minimum.ttt_veh_h
-        res, wall = _gradient_run(p, args.network_optimize, 10**6, ("minimum",), args.lr)
+        res, wall, _ = _gradient_run(p, args.network_optimize, args.iterations, ("minimum",),
+                                     args.lr)
         iters = sum(h.stage == "gradient" for h in res.history)
         print(f"  gradient from the minimum for {args.network_optimize:.0f} s: "
               f"{res.ttt_veh_h:,.2f} veh·h against minimum {tm:,.2f} "
@@ -244,6 +265,9 @@ def main() -> None:
     ap.add_argument("--cma-budgets", default="", help="comma-separated CMA-ES budgets")
     ap.add_argument("--starts", default="minimum,uniform,constant")
     ap.add_argument("--lr", type=float, default=0.05)
+    ap.add_argument("--iterations", type=int, default=150,
+                    help="gradient iterations of --optimize and --network-optimize (the "
+                         "learning rate's cosine decay spans them)")
     ap.add_argument("--network", default="")
     ap.add_argument("--network-optimize", type=float, default=0.0, metavar="SECONDS")
     ap.add_argument("--repeat", type=int, default=3)

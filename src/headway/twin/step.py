@@ -36,6 +36,7 @@ class Ops(Protocol):
     def where(self, c: Array, a: Array, b: Array) -> Array: ...
     def exp(self, a: Array) -> Array: ...
     def log(self, a: Array) -> Array: ...
+    def take(self, values: Array, ids: Array) -> Array: ...
     def seg_sum(self, values: Array, ids: Array, n: int) -> Array: ...
     def seg_max(self, values: Array, ids: Array, n: int) -> Array: ...
     def seg_min(self, values: Array, ids: Array, n: int) -> Array: ...
@@ -122,7 +123,7 @@ def cells(o: Ops, t: Any, agg: Array, headway_link_m: Array, dt: float, is_ctm: 
     length = t.cell_length_m
     density = veh * (1.0 / length)
     alpha = o.where(occupied, agg[:, 0] * inv_veh, t.cell_default_av_share + 0.0 * veh)
-    hw = headway_link_m[:, t.cell_link]
+    hw = o.take(headway_link_m, t.cell_link)
     hh = t.cell_human_headway_m
     crit = t.cell_lanes / (hh + alpha * (hw - hh))  # eq. 1
     crit = _min(o, crit, t.cell_max_critical_vpm + 0.0 * crit)
@@ -151,7 +152,7 @@ def demand(o: Ops, t: Any, queue: Array, entry_share: Array, demand_row_vps: Arr
     """Step 3: the step's demand joins the origin queues in proportion to the entry shares.
     Returns (queues, vehicles entered (B,), entered per destination (B, R)) [veh]."""
     base = demand_row_vps[None, :] * (demand_scale[:, None] * dt)  # (B, W)
-    per_entry = base[:, t.entry_od]  # (B, E)
+    per_entry = o.take(base, t.entry_od)  # (B, E)
     arrive = per_entry[:, None, :] * t.class_share[:, t.entry_od][None] * entry_share
     both = arrive[:, 0] + arrive[:, 1]
     return (queue + arrive, both.sum(axis=-1), o.seg_sum(both, t.entry_dest, t.num_dests))
@@ -160,7 +161,7 @@ def demand(o: Ops, t: Any, queue: Array, entry_share: Array, demand_row_vps: Arr
 def fifo_diverge(o: Ops, t: Any, turn_flow: Array, receive: Array, num_legs: int) -> Array:
     """Step 5 at nodes where no outgoing link has two legs: ``a_i = min(1, min_j R_j / S_ij)``
     per leg, (B, Λ) (merge nodes' turns are left out: their legs get 1 here)."""
-    r = receive[:, t.turn_out_cell]
+    r = o.take(receive, t.turn_out_cell)
     pos = turn_flow > 0.0
     lim = o.where(pos, r / _safe(o, pos, turn_flow), o.ones_like(r))
     lim = o.where(t.turn_is_merge, o.ones_like(lim), lim)
@@ -173,33 +174,33 @@ def merge_nodes(o: Ops, t: Any, leg_send: Array, leg_prio: Array, turn_flow: Arr
     """Step 5 at merge nodes: the Tampère et al. (2011) node model
     (:func:`headway.core.node_model.node_model_lanes`), every merge node at once. Returns the
     acceptance (B, legs of merge nodes)."""
-    S = leg_send[:, t.merge_leg]
-    prio = leg_prio[:, t.merge_leg]
-    turn = turn_flow[:, t.merge_turn]
-    left = receive[:, t.merge_out_cell]
+    S = o.take(leg_send, t.merge_leg)
+    prio = o.take(leg_prio, t.merge_leg)
+    turn = o.take(turn_flow, t.merge_turn)
+    left = o.take(receive, t.merge_out_cell)
     n_legs, n_outs, n_nodes = S.shape[1], left.shape[1], t.num_merge_nodes
     demand_o = o.seg_sum(turn, t.merge_turn_out, n_outs)
     short = o.seg_max(o.where(demand_o > left, o.ones_like(left), 0.0 * left),
                       t.merge_out_node, n_nodes)
     s_pos = S > 0.0
     s_safe = _safe(o, s_pos, S)
-    s_t = S[:, t.merge_turn_leg]
-    cij = o.where(s_t > 0.0, prio[:, t.merge_turn_leg] * (turn / _safe(o, s_t > 0.0, s_t)),
+    s_t = o.take(S, t.merge_turn_leg)
+    cij = o.where(s_t > 0.0, o.take(prio, t.merge_turn_leg) * (turn / _safe(o, s_t > 0.0, s_t)),
                   0.0 * turn)
     active = o.where(s_pos, o.ones_like(S), 0.0 * S)
     accept = o.ones_like(S)
     for _ in range(passes):
-        den = o.seg_sum(active[:, t.merge_turn_leg] * cij, t.merge_turn_out, n_outs)
+        den = o.seg_sum(o.take(active, t.merge_turn_leg) * cij, t.merge_turn_out, n_outs)
         d_pos = den > 0.0
         factor = o.where(d_pos, left / _safe(o, d_pos, den), o.inf + 0.0 * den)
         hat = o.seg_min(factor, t.merge_out_node, n_nodes)  # (B, nodes)
-        hat_leg = hat[:, t.merge_leg_node]
+        hat_leg = o.take(hat, t.merge_leg_node)
         act = active > 0.0
         dc = act & (S <= hat_leg * prio)
         any_dc = o.seg_max(o.where(dc, o.ones_like(S), 0.0 * S), t.merge_leg_node, n_nodes)
-        hit = (turn > 0.0) & (factor[:, t.merge_turn_out] <= hat[:, t.merge_turn_node])
+        hit = (turn > 0.0) & (o.take(factor, t.merge_turn_out) <= o.take(hat, t.merge_turn_node))
         uses = o.seg_max(o.where(hit, o.ones_like(turn), 0.0 * turn), t.merge_turn_leg, n_legs)
-        fix = o.where(any_dc[:, t.merge_leg_node] > 0.0, dc, act & (uses > 0.0))
+        fix = o.where(o.take(any_dc, t.merge_leg_node) > 0.0, dc, act & (uses > 0.0))
         finite = hat_leg < o.inf
         hat_safe = _safe(o, finite, hat_leg)
         supply = _min(o, _max(o, hat_safe * prio / s_safe, 0.0 * S), o.ones_like(S))
@@ -208,8 +209,8 @@ def merge_nodes(o: Ops, t: Any, leg_send: Array, leg_prio: Array, turn_flow: Arr
         accept = o.where(fix, a, accept)
         active = o.where(fix, 0.0 * active, active)
         served = o.where(fix, a, 0.0 * a)
-        left = left - o.seg_sum(served[:, t.merge_turn_leg] * turn, t.merge_turn_out, n_outs)
-    return o.where(short[:, t.merge_leg_node] > 0.0, accept, o.ones_like(accept))
+        left = left - o.seg_sum(o.take(served, t.merge_turn_leg) * turn, t.merge_turn_out, n_outs)
+    return o.where(o.take(short, t.merge_leg_node) > 0.0, accept, o.ones_like(accept))
 
 
 def step(o: Ops, t: Any, carry: Carry, headway_m: Array, demand_row_vps: Array,
@@ -225,41 +226,42 @@ def step(o: Ops, t: Any, carry: Carry, headway_m: Array, demand_row_vps: Array,
     q, entered, _ = demand(o, t, q, carry.entry_share, demand_row_vps, demand_scale, dt)
     # Step 4: legs' sending, priority and ratio; vehicles bound for each turn.
     last = t.link_last_cell
-    ratio = send[:, last] * inv_veh[:, last]  # (B, L)
+    send_last = o.take(send, last)
+    ratio = send_last * o.take(inv_veh, last)  # (B, L)
     oleg_send = o.seg_sum(q[:, 0] + q[:, 1], t.entry_oleg, t.oleg_first_cell.shape[0])
-    leg_send = o.concat([send[:, last], oleg_send], -1)
+    leg_send = o.concat([send_last, oleg_send], -1)
     cap = t.cell_free_flow_speed_mps * crit
-    leg_prio = o.concat([cap[:, last], cap[:, t.oleg_first_cell]], -1)
+    leg_prio = o.concat([o.take(cap, last), o.take(cap, t.oleg_first_cell)], -1)
     leg_ratio = o.concat([ratio, o.ones_like(oleg_send)], -1)
-    src = x[:, :, t.te_src] * carry.split
+    src = o.take(x, t.te_src) * carry.split
     turn_veh = o.seg_sum(src[:, 0] + src[:, 1], t.te_turn, t.turn_leg.shape[0])
     is_oleg = t.turn_leg >= L
-    turn_flow = o.where(is_oleg, leg_send[:, t.turn_leg], turn_veh * leg_ratio[:, t.turn_leg])
+    turn_flow = o.where(is_oleg, o.take(leg_send, t.turn_leg),
+                        turn_veh * o.take(leg_ratio, t.turn_leg))
     # Step 5: node model.
     acc = fifo_diverge(o, t, turn_flow, receive, t.num_legs)
     if t.num_merge_nodes:
         acc_m = merge_nodes(o, t, leg_send, leg_prio, turn_flow, receive, t.max_legs_per_node)
         acc = o.set_at(acc, t.merge_leg, acc_m)
     # Step 6: vehicles move (eq. 2).
-    nxt = o.where(t.cell_next >= 0, t.cell_next, 0 * t.cell_next)
-    inner = _min(o, send, receive[:, nxt])  # (B, K): used where the cell has a next
+    inner = _min(o, send, o.take(receive, t.cell_next_index))  # (B, K): used where the cell has a next
     move = inner * inv_veh
     turning = ratio * acc[:, :L]
     slot_link = t.slot_link
     frac = o.where(t.slot_in_last_cell,
-                   o.where(t.slot_exits, ratio[:, slot_link], turning[:, slot_link]),
-                   move[:, t.slot_cell])  # (B, M)
+                   o.where(t.slot_exits, o.take(ratio, slot_link), o.take(turning, slot_link)),
+                   o.take(move, t.slot_cell))  # (B, M)
     out = x * frac[:, None, :]
     exit_out = o.where(t.slot_exits, out[:, 0] + out[:, 1], 0.0 * frac)
     exit_link = o.seg_sum(exit_out, slot_link, L)
     a_link = acc[:, :L]
-    link_sent = send[:, last] * a_link + exit_link * (1.0 - a_link)
+    link_sent = send_last * a_link + exit_link * (1.0 - a_link)
     cell_flow = o.where(t.cell_next >= 0, inner, 0.0 * inner)
     cell_flow = o.set_at(cell_flow, last, link_sent) * (1.0 / dt)
     xn = x - out
-    xn = o.add_at(xn, t.inner_dst, out[:, :, t.inner_src])
-    xn = o.add_at(xn, t.te_dst, out[:, :, t.te_src] * carry.split)
-    q_out = q * acc[:, None, L + t.entry_oleg]
+    xn = o.add_at(xn, t.inner_dst, o.take(out, t.inner_src))
+    xn = o.add_at(xn, t.te_dst, o.take(out, t.te_src) * carry.split)
+    q_out = q * o.take(acc, t.entry_leg)[:, None, :]
     q_left = q - q_out
     xn = o.add_at(xn, t.entry_slot, q_out)
     exited = exit_out.sum(axis=-1)
@@ -294,17 +296,17 @@ def route_update(o: Ops, t: Any, carry: Carry, link_latency_s: Array) -> Carry:
     update interval), then the split ratios and entry shares that follow. With
     ``t.same_route`` (both classes present, equal μ: their shares start equal and see the same
     path latencies, so they stay equal) one class is computed and serves both."""
-    path_lat = o.seg_sum(link_latency_s[:, t.path_link_link], t.path_link_path,
+    path_lat = o.seg_sum(o.take(link_latency_s, t.path_link_link), t.path_link_path,
                          t.path_od.shape[0])  # eq. 5, (B, P)
     n_cls = 1 if t.same_route else 2
     mu = t.mu_per_class[:n_cls] * t.update_interval_steps
     log_share = carry.log_share[:, :n_cls]
     xp = log_share - mu[None, :, None] * path_lat[:, None, :]
     peak = o.stop(o.seg_max(xp, t.path_od, t.num_ods))  # no derivative: it cancels
-    term = o.exp(xp - peak[:, :, t.path_od])
+    term = o.exp(xp - o.take(peak, t.path_od))
     total = o.seg_sum(term, t.path_od, t.num_ods)
-    lsn = xp - (peak + o.log(total))[:, :, t.path_od]
-    shn = o.where(lsn > _LOG_SHARE_ZERO, term * (1.0 / total)[:, :, t.path_od], 0.0 * term)
+    lsn = xp - o.take(peak + o.log(total), t.path_od)
+    shn = o.where(lsn > _LOG_SHARE_ZERO, term * o.take(1.0 / total, t.path_od), 0.0 * term)
     if t.same_route:
         ls, sh = o.concat([lsn, lsn], 1), o.concat([shn, shn], 1)
     else:
@@ -325,9 +327,9 @@ def route_weights(o: Ops, t: Any, share: Array) -> tuple[Array, Array]:
     eshare = o.seg_sum(share[:, :1] if t.same_route else share, t.path_entry, E)
     weight = t.split_weight_veh[:sh.shape[1], t.path_od][None] * _max(
         o, sh, _SHARE_FLOOR + 0.0 * sh)  # (B, classes, P)
-    w_te = o.seg_sum(weight[:, :, t.path_te_path], t.path_te_te, TE)
+    w_te = o.seg_sum(o.take(weight, t.path_te_path), t.path_te_te, TE)
     ld_sum = o.seg_sum(w_te, t.te_ld, t.num_ld)
-    ld_te = ld_sum[:, :, t.te_ld]
+    ld_te = o.take(ld_sum, t.te_ld)
     ok = t.te_split & (ld_te > 0.0)
     split = o.where(ok, w_te * (1.0 / _safe(o, ok, ld_te)), o.ones_like(w_te))
     if one:

@@ -64,6 +64,8 @@ class TwinTables:
     cell_link: np.ndarray
     cell_next: np.ndarray
     """(K,) the next cell in the same link, or -1 for a link's last cell."""
+    cell_next_index: np.ndarray
+    """(K,) ``cell_next`` with 0 for a link's last cell (an index to gather, then ignore)."""
     # links (L,)
     link_headway_min_m: np.ndarray
     link_headway_max_m: np.ndarray
@@ -93,6 +95,8 @@ class TwinTables:
     entry_dest: np.ndarray
     entry_slot: np.ndarray
     entry_oleg: np.ndarray
+    entry_leg: np.ndarray
+    """(E,) each entry's origin leg among all legs (after the L link legs)."""
     oleg_first_cell: np.ndarray
     # turns (T,)
     turn_leg: np.ndarray
@@ -209,6 +213,7 @@ def twin_tables(params: Params) -> TwinTables:
         cell_inv_link_length_per_m=1.0 / np.asarray(net.link_length_m)[cell_link],
         cell_link=cell_link.astype(i64),
         cell_next=cell_next.astype(i64),
+        cell_next_index=np.where(cell_next >= 0, cell_next, 0).astype(i64),
         link_headway_min_m=np.asarray(net.link_av_headway_min_m, dtype=float),
         link_headway_max_m=np.asarray(net.link_av_headway_max_m, dtype=float),
         link_human_headway_m=np.asarray(net.link_human_headway_m, dtype=float),
@@ -231,6 +236,7 @@ def twin_tables(params: Params) -> TwinTables:
         entry_dest=np.asarray(net.od_dest, dtype=i64)[net.entry_od],
         entry_slot=np.asarray(net.entry_slot, dtype=i64),
         entry_oleg=entry_oleg.astype(i64),
+        entry_leg=(net.num_links + entry_oleg).astype(i64),
         oleg_first_cell=first[net.oleg_link].astype(i64),
         turn_leg=turn_leg.astype(i64),
         turn_out_cell=turn_out_cell.astype(i64),

@@ -49,6 +49,10 @@ class _TorchOps:
         return a.detach()
 
     @staticmethod
+    def take(values: Any, ids: Any) -> Any:
+        return values[..., ids]
+
+    @staticmethod
     def seg_sum(values: Any, ids: Any, n: int) -> Any:
         out = torch.zeros(values.shape[:-1] + (n,), dtype=values.dtype)
         return out.index_add(-1, ids, values)
