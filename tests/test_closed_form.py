@@ -15,7 +15,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from headway.core.dynamics import initial_state, rollout, step
-from headway.core.equations import critical_density_vpm, fundamental_flow_vps, link_latency_s
+from headway.core.equations import (
+    critical_density_platoon_vpm,
+    critical_density_vpm,
+    fundamental_flow_vps,
+    link_latency_s,
+)
 from headway.core.params import make_params
 from headway.core.parse import parse_scenario
 from headway.core.series import link_vehicles
@@ -59,6 +64,53 @@ def test_critical_density_is_eq1(lanes, alpha, beta_a, beta_h) -> None:
     assert lo * (1 - 1e-12) <= nc <= hi * (1 + 1e-12)
     if alpha > 0.01:
         assert critical_density_vpm(lanes, alpha, beta_a * 1.1, beta_h) < nc
+
+
+@pytest.mark.parametrize(
+    ("lanes", "alpha", "beta_a", "beta_h", "expected"),
+    [
+        # braess-highway's bounds, half AVs: 1 / (0.25 * 18 + 0.75 * 45) = 1 / 38.25.
+        (1.0, 0.5, 18.0, 45.0, 1.0 / 38.25),
+        # 3 lanes, 80 % AVs at 25.5 m (0.6 s at 30 m/s plus 7.5 m) against 52.5 m:
+        # 3 / (0.64 * 25.5 + 0.36 * 52.5) = 3 / 35.22.
+        (3.0, 0.8, 25.5, 52.5, 3.0 / 35.22),
+        (2.0, 0.0, 18.0, 45.0, 2.0 / 45.0),
+        (2.0, 1.0, 18.0, 45.0, 2.0 / 18.0),
+    ],
+)
+def test_platoon_critical_density_hand_values(lanes, alpha, beta_a, beta_h, expected) -> None:
+    got = critical_density_platoon_vpm(lanes, alpha, beta_a, beta_h)
+    assert got == pytest.approx(expected, rel=1e-14)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    lanes=st.floats(0.5, 10.0), alpha=st.floats(0.0, 1.0), beta_a=st.floats(0.5, 20.0),
+    beta_h=st.floats(0.5, 20.0),
+)
+def test_platoon_critical_density_is_eq1_at_the_av_after_av_share(lanes, alpha, beta_a,
+                                                                  beta_h) -> None:
+    """The platoon variant is eq. 1 with the AV share replaced by the share alpha^2 of
+    vehicles that are AVs behind an AV; it lies between the all-human value and eq. 1."""
+    got = critical_density_platoon_vpm(lanes, alpha, beta_a, beta_h)
+    assert got == pytest.approx(critical_density_vpm(lanes, alpha * alpha, beta_a, beta_h),
+                                rel=1e-12)
+    lo, hi = sorted((lanes / beta_h, critical_density_vpm(lanes, alpha, beta_a, beta_h)))
+    assert lo * (1 - 1e-12) <= got <= hi * (1 + 1e-12)
+
+
+def test_platoon_critical_density_is_the_mean_spacing_of_a_random_queue() -> None:
+    """Derivation check: in a random order of vehicles (each an AV with probability alpha),
+    an AV behind an AV at spacing beta^a and every other vehicle at beta^h, the mean spacing
+    of a long queue tends to b / n_c of the variant (and not to eq. 1's)."""
+    rng = np.random.default_rng(7)
+    alpha, beta_a, beta_h, n = 0.6, 25.5, 52.5, 400_000
+    av = rng.random(n) < alpha
+    spacing = np.where(av[1:] & av[:-1], beta_a, beta_h)
+    mean = float(spacing.mean())
+    assert 1.0 / mean == pytest.approx(critical_density_platoon_vpm(1.0, alpha, beta_a, beta_h),
+                                       rel=2e-3)
+    assert 1.0 / mean < 0.9 * critical_density_vpm(1.0, alpha, beta_a, beta_h)
 
 
 def test_critical_density_and_capacity_in_the_dynamics(braess_paper) -> None:

@@ -1,6 +1,6 @@
-"""The paper's link equations, compiled: critical density (eq. 1), the triangular fundamental
-diagram (eq. 3) and the latency (eq. 4) [SI units: m, s, veh]. The kernel calls them per cell
-and lane; called from Python they run as ordinary functions."""
+"""The paper's link equations, compiled: critical density (eq. 1, and its platooning variant),
+the triangular fundamental diagram (eq. 3) and the latency (eq. 4) [SI units: m, s, veh]. The
+kernel calls them per cell and lane; called from Python they run as ordinary functions."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from numba import njit
 
 from headway.core.ops import maximum, minimum
 
-__all__ = ["critical_density_vpm", "fundamental_flow_vps", "latency_given_flow_s",
-           "link_latency_s"]
+__all__ = ["critical_density_platoon_vpm", "critical_density_vpm", "fundamental_flow_vps",
+           "latency_given_flow_s", "link_latency_s"]
 
 _TINY_FLOW_VPS = 1e-300  # guards d n / f at jam density, where f = 0
 
@@ -20,6 +20,19 @@ def critical_density_vpm(
 ) -> float:
     """Paper eq. 1: n_c = b / (alpha beta^a + (1 - alpha) beta^h) [veh/m] (unclamped)."""
     return lanes / (human_headway_m + av_fraction * (av_headway_m - human_headway_m))
+
+
+@njit(cache=True, error_model="numpy")
+def critical_density_platoon_vpm(
+    lanes: float, av_fraction: float, av_headway_m: float, human_headway_m: float
+) -> float:
+    """The platooning variant of eq. 1 (Lazar, Coogan and Pedarsani, CDC 2017): an AV keeps
+    its headway beta^a only behind another AV and the human headway beta^h behind a human, so
+    with vehicles in random order (an AV's leader is an AV with probability alpha)
+    n_c = b / (alpha^2 beta^a + (1 - alpha^2) beta^h) [veh/m] (unclamped). docs/capacity.md
+    compares it with eq. 1 in SUMO; it is not wired into the kernel."""
+    a2 = av_fraction * av_fraction
+    return lanes / (human_headway_m + a2 * (av_headway_m - human_headway_m))
 
 
 @njit(cache=True, error_model="numpy")
