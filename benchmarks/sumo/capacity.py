@@ -130,25 +130,21 @@ class Result:
     wall_s: float
 
 
-def _node_x(i: int) -> float:
-    return i * SEGMENT_M
-
-
-def build_network(folder: Path, lanes: int) -> tuple[Path, list[str], str]:
-    """Write and netconvert the road; return (net file, edge ids in order, light id)."""
-    n_nodes = UPSTREAM_SEGMENTS + DOWNSTREAM_SEGMENTS + 1
-    light = f"n{UPSTREAM_SEGMENTS}"
+def build_road(folder: Path, lanes: int, segments: int, segment_m: float = SEGMENT_M,
+               light_after: int | None = None, speed_mps: float = SPEED_MPS
+               ) -> tuple[Path, list[str]]:
+    """Write and netconvert a straight road of ``segments`` edges ``e0 ...`` of ``segment_m``
+    [m] and ``lanes`` lanes, with a traffic light at the end of edge ``light_after`` (its node
+    is ``n{light_after + 1}``) when given; return (net file, edge ids in order)."""
     nodes = ET.Element("nodes")
-    for i in range(n_nodes):
-        kind = "traffic_light" if i == UPSTREAM_SEGMENTS else "priority"
-        ET.SubElement(nodes, "node", id=f"n{i}", x=f"{_node_x(i):.1f}", y="0", type=kind)
+    for i in range(segments + 1):
+        kind = "traffic_light" if light_after is not None and i == light_after + 1 else "priority"
+        ET.SubElement(nodes, "node", id=f"n{i}", x=f"{i * segment_m:.1f}", y="0", type=kind)
     edges = ET.Element("edges")
-    ids = []
-    for i in range(n_nodes - 1):
-        eid = f"u{i}" if i < UPSTREAM_SEGMENTS else f"d{i - UPSTREAM_SEGMENTS}"
-        ids.append(eid)
+    ids = [f"e{i}" for i in range(segments)]
+    for i, eid in enumerate(ids):
         ET.SubElement(edges, "edge", id=eid, attrib={"from": f"n{i}", "to": f"n{i + 1}"},
-                      numLanes=str(lanes), speed=f"{SPEED_MPS}")
+                      numLanes=str(lanes), speed=f"{speed_mps}")
     nod, edg, net = folder / "road.nod.xml", folder / "road.edg.xml", folder / "road.net.xml"
     ET.ElementTree(nodes).write(nod)
     ET.ElementTree(edges).write(edg)
@@ -158,30 +154,41 @@ def build_network(folder: Path, lanes: int) -> tuple[Path, list[str], str]:
                     "--junctions.corner-detail", "0", "--offset.disable-normalization", "true",
                     "--no-warnings", "true"],
                    check=True, capture_output=True, text=True)
-    return net, ids, light
+    return net, ids
 
 
-def _vtypes(root: ET.Element, point: Point) -> None:
+def build_network(folder: Path, lanes: int) -> tuple[Path, list[str], str]:
+    """The capacity road: 3 km, a light, 3 km; return (net file, edge ids, light id)."""
+    net, ids = build_road(folder, lanes, UPSTREAM_SEGMENTS + DOWNSTREAM_SEGMENTS,
+                          light_after=UPSTREAM_SEGMENTS - 1)
+    return net, ids, f"n{UPSTREAM_SEGMENTS}"
+
+
+def add_vtypes(root: ET.Element, model: str, av_tau_s: float, alpha: float,
+               human_tau_s: float = HUMAN_TAU_S, sigma: float = 0.0) -> None:
+    """The vehicle types ``human`` (Krauss) and ``av`` (``model`` ACC or CACC, a CACC vehicle
+    switching to ACC at ``human_tau_s`` behind a non-CACC leader) and the random mix ``mix``
+    with AV share ``alpha``."""
     common = dict(length=f"{LENGTH_M}", minGap=f"{MIN_GAP_M}", speedFactor="1", speedDev="0",
                   maxSpeed=f"{SPEED_MPS}")
-    ET.SubElement(root, "vType", id="human", carFollowModel="Krauss", tau=f"{HUMAN_TAU_S}",
-                  sigma=f"{point.sigma}", color="0.6,0.6,0.6", **common)
-    av = dict(common, tau=f"{point.tau_s}", color="1,0,0")
-    if point.model == "cacc":
-        av["tauCACCToACC"] = f"{HUMAN_TAU_S}"
-    ET.SubElement(root, "vType", id="av", carFollowModel=point.model.upper(), **av)
+    ET.SubElement(root, "vType", id="human", carFollowModel="Krauss", tau=f"{human_tau_s}",
+                  sigma=f"{sigma}", color="0.6,0.6,0.6", **common)
+    av = dict(common, tau=f"{av_tau_s}", color="1,0,0")
+    if model == "cacc":
+        av["tauCACCToACC"] = f"{human_tau_s}"
+    ET.SubElement(root, "vType", id="av", carFollowModel=model.upper(), **av)
     dist = ET.SubElement(root, "vTypeDistribution", id="mix")
-    if point.alpha < 1.0:
-        ET.SubElement(dist, "vType", refId="human", probability=f"{1.0 - point.alpha}")
-    if point.alpha > 0.0:
-        ET.SubElement(dist, "vType", refId="av", probability=f"{point.alpha}")
+    if alpha < 1.0:
+        ET.SubElement(dist, "vType", refId="human", probability=f"{1.0 - alpha}")
+    if alpha > 0.0:
+        ET.SubElement(dist, "vType", refId="av", probability=f"{alpha}")
 
 
 def write_inputs(folder: Path, point: Point, edges: Sequence[str], light: str
                  ) -> tuple[Path, Path]:
     """Routes (types, the entering flow) and additionals (light program, loops, edgeData)."""
     routes = ET.Element("routes")
-    _vtypes(routes, point)
+    add_vtypes(routes, point.model, point.tau_s, point.alpha, sigma=point.sigma)
     ET.SubElement(routes, "route", id="r", edges=" ".join(edges))
     ET.SubElement(routes, "flow", id="f", type="mix", route="r", begin="0", end=f"{RED_S[point.lanes]}",
                   vehsPerHour=f"{ENTRY_VPH_PER_LANE * point.lanes}", departLane="free",
@@ -195,7 +202,8 @@ def write_inputs(folder: Path, point: Point, edges: Sequence[str], light: str
     pos = LOOP_DOWNSTREAM_M - loop_edge * SEGMENT_M
     for lane in range(point.lanes):
         ET.SubElement(add, "instantInductionLoop", id=f"loop_{lane}",
-                      lane=f"d{loop_edge}_{lane}", pos=f"{pos:.1f}", file="loops.xml")
+                      lane=f"e{UPSTREAM_SEGMENTS + loop_edge}_{lane}", pos=f"{pos:.1f}",
+                      file="loops.xml")
     ET.SubElement(add, "edgeData", id="sections", period=f"{EDGE_DATA_PERIOD_S}",
                   file="edges.xml", excludeEmpty="true")
     rou, addf = folder / "road.rou.xml", folder / "road.add.xml"
@@ -282,7 +290,8 @@ def run_point(point: Point, work: Path, keep_edges: bool = False
         raise RuntimeError(f"sumo failed for {point}:\n{res.stderr.strip()}")
     m = measure(work, point)
     samples = edge_samples(work / "edges.xml", point.lanes)
-    downstream = [(k, q) for e, _, k, q in samples if e.startswith("d") and e != "d0"]
+    downstream = [(k, q) for e, _, k, q in samples
+                  if int(e[1:]) > UPSTREAM_SEGMENTS]  # past the first edge after the light
     k_max, q_max = max(downstream, key=lambda kq: kq[1])
     m["detector_max_vph"] = q_max * point.lanes
     m["detector_density_vpkm"] = k_max * point.lanes
