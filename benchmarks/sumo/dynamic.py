@@ -14,9 +14,8 @@ and the minimum (18 m):
   the same demand as one flow per minute at the profile's mean rate in that minute, random
   mix; humans Krauss, AVs CACC. Vehicles are inserted anywhere free on the loading edge
   (``departPos="random_free"``) at the highest safe speed, so that the road, not SUMO's
-  insertion, limits what enters: inserted at the road's start, SUMO gets at most 5,616 veh/h
-  into the three lanes (624 vehicles in 400 s against 14,400 veh/h, uniform headway), below
-  the 7,200 veh/h the lanes carry; on the loading edge 7,182 (798 vehicles).
+  insertion, limits what enters: inserted at the road's start (``departPos="base"``), SUMO
+  gets fewer vehicles into the three lanes than they carry (``--insertion`` prints both).
   A space headway beta of the scenario is a spacing ``v tau + minGap + length`` in SUMO, so
   humans get tau = (45 - 7.5) / 30 = 1.25 s and AVs (45 - 7.5) / 30 = 1.25 s (uniform) or
   (18 - 7.5) / 30 = 0.35 s (minimum): in equilibrium every SUMO vehicle keeps the spacing
@@ -24,6 +23,7 @@ and the minimum (18 m):
   vehicles leaving link 0's last edge per minute (edgeData).
 
     python benchmarks/sumo/dynamic.py --out runs/sumo      # writes runs/sumo/dynamic.csv
+    python benchmarks/sumo/dynamic.py --insertion          # SUMO's insertion capacity
 """
 
 from __future__ import annotations
@@ -140,6 +140,33 @@ def sumo_series(headway_m: float, work: Path, human_m: float = 45.0) -> dict[str
     return {"time_s": times, "queue_veh": queue, "discharge_vph": left * 3600.0 / MINUTE_S}
 
 
+def insertion_vph(depart_pos: str, work: Path, seconds: float = 400.0,
+                  demand_vph: float = 14400.0) -> float:
+    """Vehicles per hour SUMO inserts into link 0's road (uniform headway mix) against
+    ``demand_vph`` when they depart at ``depart_pos`` of its first edge."""
+    link = corridor_data()["links"][0]
+    lanes, cells = int(link["lanes"]), int(link["cells"])
+    net, edges = capacity.build_road(work, lanes, cells, float(link["length_m"]) / cells)
+    routes = ET.Element("routes")
+    tau = spacing_to_tau_s(HEADWAYS_M["uniform"])
+    capacity.add_vtypes(routes, "cacc", tau, 0.5, human_tau_s=tau)
+    ET.SubElement(routes, "route", id="r", edges=" ".join(edges))
+    ET.SubElement(routes, "flow", id="f", type="mix", route="r", begin="0", end=f"{seconds}",
+                  vehsPerHour=f"{demand_vph}", departLane="free", departPos=depart_pos,
+                  departSpeed="max")
+    rou = work / "insertion.rou.xml"
+    ET.ElementTree(routes).write(rou)
+    cmd = [str(sumo_env.binary("sumo")), "-n", str(net), "-r", str(rou), "--step-length",
+           f"{STEP_S}", "--end", f"{seconds}", "--no-step-log", "true", "--no-warnings", "true",
+           "--tripinfo-output", "tripinfo.xml", "--tripinfo-output.write-unfinished", "true"]
+    res = subprocess.run(cmd, cwd=work, capture_output=True, text=True, check=False)
+    if res.returncode != 0:
+        raise RuntimeError(f"sumo failed:\n{res.stderr.strip()}")
+    inserted = sum(float(t.get("depart", "-1")) >= 0.0
+                   for t in ET.parse(work / "tripinfo.xml").getroot().iter("tripinfo"))
+    return 3600.0 * inserted / seconds
+
+
 def run(out: Path) -> list[dict[str, float | str]]:
     """Both headways in both simulators; write ``out/dynamic.csv`` (one row per minute)."""
     rows: list[dict[str, float | str]] = []
@@ -173,9 +200,17 @@ def main(argv: list[str] | None = None) -> int:
     """Command line."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("runs/sumo"))
+    ap.add_argument("--insertion", action="store_true",
+                    help="print SUMO's insertion capacity at the road's start and anywhere free")
     args = ap.parse_args(argv)
     try:
         sumo_env.ensure_venv()
+        if args.insertion:
+            for pos in ("base", "random_free"):
+                with tempfile.TemporaryDirectory(prefix="headway-sumo-ins-") as tmp:
+                    print(f"departPos={pos}: {insertion_vph(pos, Path(tmp)):,.0f} veh/h "
+                          "inserted against 14,400 veh/h into 3 lanes that carry 7,200")
+            return 0
         run(args.out)
     except RuntimeError as exc:
         print(f"error: {exc}", file=sys.stderr)
