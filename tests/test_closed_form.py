@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 
 from headway.core.dynamics import initial_state, rollout, step
 from headway.core.equations import (
+    critical_density_link_vpm,
     critical_density_platoon_vpm,
     critical_density_vpm,
     fundamental_flow_vps,
@@ -111,6 +112,41 @@ def test_platoon_critical_density_is_the_mean_spacing_of_a_random_queue() -> Non
     assert 1.0 / mean == pytest.approx(critical_density_platoon_vpm(1.0, alpha, beta_a, beta_h),
                                        rel=2e-3)
     assert 1.0 / mean < 0.9 * critical_density_vpm(1.0, alpha, beta_a, beta_h)
+
+
+def test_link_critical_density_selects_the_model() -> None:
+    """critical_density_link_vpm is eq. 1 for a "mixed" link (platoon = 0) and the platoon
+    variant for a "platoon" link (platoon = 1), to the last bit."""
+    for args in ((2.0, 0.3, 20.0, 50.0), (3.0, 0.75, 18.0, 45.0), (1.0, 1.0, 25.5, 52.5)):
+        assert critical_density_link_vpm(0.0, *args) == critical_density_vpm(*args)
+        assert critical_density_link_vpm(1.0, *args) == critical_density_platoon_vpm(*args)
+
+
+@pytest.mark.parametrize("model", ["paper", "ctm"])
+def test_platoon_capacity_model_in_the_dynamics(model) -> None:
+    """Two links in series with AV share 0.6 at an applied AV headway of 20 m (human 50 m,
+    2 lanes): the "platoon" link gets n_c = 2 / (0.36 * 20 + 0.64 * 50) = 2 / 39.2, the
+    "mixed" one downstream eq. 1's n_c = 2 / (0.6 * 20 + 0.4 * 50) = 1 / 16 (larger, so it
+    takes all the first sends); each at its critical density discharges at capacity v n_c;
+    without the field a link is "mixed", bit for bit."""
+    v, length, cells = 20.0, 2000.0, 1 if model == "paper" else 2
+    nc_mixed, nc_platoon = 2.0 / (0.6 * 20.0 + 0.4 * 50.0), 2.0 / (0.36 * 20.0 + 0.64 * 50.0)
+    links = [dict(length_m=length, lanes=2, jam_density_vpm=0.3, human_headway_m=50.0,
+                  initial_av=0.6 * nc * length, initial_human=0.4 * nc * length, cells=cells,
+                  capacity_model=cm)
+             for nc, cm in ((nc_platoon, "platoon"), (nc_mixed, "mixed"))]
+    data = _line_scenario(model, dt=1.0, links=links, rate=0.0)
+    p = make_params(parse_scenario(data, "<platoon>"))
+    _, out = step(initial_state(p, 1), np.full(2, 20.0), p)
+    crit = out.cell_critical_density_vpm[0]
+    np.testing.assert_allclose(crit[:cells], nc_platoon, rtol=1e-14)
+    np.testing.assert_allclose(crit[cells:], nc_mixed, rtol=1e-14)
+    np.testing.assert_allclose(out.cell_outflow_vps[0, [cells - 1, -1]],
+                               [v * nc_platoon, v * nc_mixed], rtol=1e-12)
+    del data["links"][1]["capacity_model"]
+    p_default = make_params(parse_scenario(data, "<platoon>"))
+    _, out_default = step(initial_state(p_default, 1), np.full(2, 20.0), p_default)
+    assert np.array_equal(out_default.cell_critical_density_vpm, out.cell_critical_density_vpm)
 
 
 def test_critical_density_and_capacity_in_the_dynamics(braess_paper) -> None:

@@ -177,6 +177,8 @@ OTHER_ERRORS = [
     ("no-demand", _set("demand", []), "demand", r"required"),
     ("controllable-type", _set("links.0.controllable", "yes"), "links[0].controllable",
      r"true or false"),
+    ("capacity-model", _set("links.1.capacity_model", "cacc"), "links[1].capacity_model",
+     r"'mixed' or 'platoon', got 'cacc'"),
 ]
 
 

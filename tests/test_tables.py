@@ -266,6 +266,21 @@ def test_scenario_to_toml_is_the_all_inline_form() -> None:
     assert scenario_files(sc, math.inf)[1] == {}
 
 
+@pytest.mark.parametrize("inline_limit", [0, math.inf])
+def test_platoon_capacity_model_round_trips_and_default_is_not_written(inline_limit) -> None:
+    """A link's ``capacity_model = "platoon"`` survives writing (inline and links.csv); files
+    of scenarios with the default keep their fields (no capacity_model written)."""
+    sc = load_scenario("braess-highway")
+    assert "capacity_model" not in "".join(
+        [scenario_files(sc, inline_limit)[0], *scenario_files(sc, inline_limit)[1].values()])
+    links = (replace(sc.links[0], capacity_model="platoon"), *sc.links[1:])
+    sc = sc.with_changes(links=links)
+    again, _ = _reload(sc, inline_limit)
+    assert again == sc
+    assert [lk.capacity_model for lk in again.links] == ["platoon"] + ["mixed"] * (
+        len(links) - 1)
+
+
 def test_through_false_is_written_and_read_inline() -> None:
     doc = minimal_scenario_dict()
     doc["nodes"][1]["through"] = False

@@ -8,8 +8,8 @@ from numba import njit
 
 from headway.core.ops import maximum, minimum
 
-__all__ = ["critical_density_platoon_vpm", "critical_density_vpm", "fundamental_flow_vps",
-           "latency_given_flow_s", "link_latency_s"]
+__all__ = ["critical_density_link_vpm", "critical_density_platoon_vpm", "critical_density_vpm",
+           "fundamental_flow_vps", "latency_given_flow_s", "link_latency_s"]
 
 _TINY_FLOW_VPS = 1e-300  # guards d n / f at jam density, where f = 0
 
@@ -30,9 +30,22 @@ def critical_density_platoon_vpm(
     its headway beta^a only behind another AV and the human headway beta^h behind a human, so
     with vehicles in random order (an AV's leader is an AV with probability alpha)
     n_c = b / (alpha^2 beta^a + (1 - alpha^2) beta^h) [veh/m] (unclamped). docs/capacity.md
-    compares it with eq. 1 in SUMO; it is not wired into the kernel."""
+    compares it with eq. 1 in SUMO; a link's ``capacity_model = "platoon"`` selects it."""
     a2 = av_fraction * av_fraction
     return lanes / (human_headway_m + a2 * (av_headway_m - human_headway_m))
+
+
+@njit(cache=True, error_model="numpy")
+def critical_density_link_vpm(
+    platoon: float, lanes: float, av_fraction: float, av_headway_m: float,
+    human_headway_m: float,
+) -> float:
+    """A link's critical density [veh/m] (unclamped) by its ``capacity_model``: paper eq. 1
+    (:func:`critical_density_vpm`) when ``platoon`` is 0 ("mixed", the default), the platooning
+    variant (:func:`critical_density_platoon_vpm`) when it is 1 ("platoon")."""
+    if platoon != 0.0:
+        return critical_density_platoon_vpm(lanes, av_fraction, av_headway_m, human_headway_m)
+    return critical_density_vpm(lanes, av_fraction, av_headway_m, human_headway_m)
 
 
 @njit(cache=True, error_model="numpy")

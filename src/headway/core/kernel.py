@@ -50,7 +50,11 @@ import numpy as np
 from numba import njit
 
 from headway.core import layout as lay
-from headway.core.equations import critical_density_vpm, fundamental_flow_vps, latency_given_flow_s
+from headway.core.equations import (
+    critical_density_link_vpm,
+    fundamental_flow_vps,
+    latency_given_flow_s,
+)
 from headway.core.node_model import node_model_lanes
 from headway.core.ops import (
     copy_lanes,
@@ -249,11 +253,12 @@ def simulate_kernel(
                 human_h = cell_f[lay.C_HH, k]
                 nc_max = cell_f[lay.C_NCMAX, k]
                 alpha0 = cell_f[lay.C_ALPHA0, k]
+                platoon = cell_f[lay.C_PLATOON, k]  # the link's capacity_model: 1 = "platoon"
                 max_lat = cell_f[lay.C_MAXLAT, k]
                 link = cell_link[k]
                 free_time = length / v
                 inv_length = 1.0 / length
-                # One loop computes eq. 1 and 3 as calls: critical_density_vpm and
+                # One loop computes eq. 1 and 3 as calls: critical_density_link_vpm and
                 # fundamental_flow_vps are compiled on their own, without the kernel's
                 # contraction of products and sums into fused operations, so that every state
                 # gets the same rounding as a call from Python.
@@ -263,8 +268,8 @@ def simulate_kernel(
                     iv = 1.0 / veh if occupied else 0.0
                     density = veh * inv_length
                     alpha = agg[0, k, j] * iv if occupied else alpha0
-                    crit = minimum(critical_density_vpm(lanes, alpha, hw[link, j], human_h),
-                                   nc_max)
+                    crit = minimum(critical_density_link_vpm(platoon, lanes, alpha, hw[link, j],
+                                                             human_h), nc_max)
                     flow = fundamental_flow_vps(density, crit, jam, v)
                     # On every step: a branch here would keep the loop from vectorising.
                     cell_o[lay.O_LAT, k, j] = latency_given_flow_s(veh, density, crit, flow,

@@ -9,8 +9,8 @@ __all__ = [
 ]
 
 # Rows of the packed per-cell parameter table.
-C_LEN, C_V, C_JAM, C_LANES, C_HH, C_NCMAX, C_MAXLAT, C_ALPHA0, C_INVLINK = range(9)
-C_ROWS = 9
+C_LEN, C_V, C_JAM, C_LANES, C_HH, C_NCMAX, C_MAXLAT, C_ALPHA0, C_INVLINK, C_PLATOON = range(10)
+C_ROWS = 10
 # Rows of the per-link table.
 L_HMIN, L_HMAX, L_HH, L_INVLEN = range(4)
 L_ROWS = 4

@@ -75,7 +75,8 @@ class Params:
     initial_log_share: np.ndarray
     """(2, P) initial log route shares (uniform over each OD's paths)."""
     cell_table: np.ndarray
-    """(9, K) the per-cell constants packed for the kernel (rows ``kernel.C_*``)."""
+    """(10, K) the per-cell constants packed for the kernel (rows ``layout.C_*``; C_PLATOON is
+    1.0 on cells of a ``capacity_model = "platoon"`` link)."""
     link_table: np.ndarray
     """(4, L) AV headway min, max, human headway [m], 1 / length [1/m]."""
     od_table: np.ndarray
@@ -177,10 +178,11 @@ def make_params(scenario: Scenario, network: Network | None = None) -> Params:
     length = net.cell_length_m
     jam = net.link_jam_density_vpm[cl]
     fft = length / v
+    platoon = np.array([lk.capacity_model == "platoon" for lk in scenario.links], dtype=float)
     cell_table = np.stack([
         length, v, jam, net.link_lanes[cl], net.link_human_headway_m[cl],
         jam * (1.0 - CRITICAL_DENSITY_MARGIN), fft * sim.max_latency_factor,
-        net.cell_default_av_share, 1.0 / net.link_length_m[cl],
+        net.cell_default_av_share, 1.0 / net.link_length_m[cl], platoon[cl],
     ])
     link_table = np.stack([
         net.link_av_headway_min_m, net.link_av_headway_max_m, net.link_human_headway_m,

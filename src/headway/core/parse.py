@@ -15,6 +15,7 @@ from headway.core.builtins import builtin_names, builtin_path
 from headway.core.fields import read_ident, read_int, read_number, read_table
 from headway.core.scenario import Scenario
 from headway.core.spec import (
+    CAPACITY_MODELS,
     DemandSpec,
     LinkSpec,
     NodeSpec,
@@ -44,6 +45,7 @@ LINK_FIELDS: frozenset[str] = frozenset(
         "cells",
         "initial_av",
         "initial_human",
+        "capacity_model",
     }
 )
 _TOP_FIELDS = frozenset(
@@ -223,6 +225,10 @@ def _parse_link(
     controllable = raw.get("controllable", True)
     if not isinstance(controllable, bool):
         raise ScenarioError(src, f"{where}.controllable", "must be true or false")
+    capacity_model = raw.get("capacity_model", "mixed")
+    if capacity_model not in CAPACITY_MODELS:
+        raise ScenarioError(src, f"{where}.capacity_model",
+                            f"must be 'mixed' or 'platoon', got {capacity_model!r}")
     return LinkSpec(
         id=lid,
         from_node=ends["from"],
@@ -246,6 +252,7 @@ def _parse_link(
         initial_human=read_number(
             src, f"{where}.initial_human", raw.get("initial_human", 0.0), nonneg=True
         ),
+        capacity_model=capacity_model,
     )
 
 

@@ -14,7 +14,9 @@ from dataclasses import dataclass
 from typing import Literal, Protocol
 
 __all__ = [
+    "CAPACITY_MODELS",
     "CRITICAL_DENSITY_MARGIN",
+    "CapacityModel",
     "DemandSpec",
     "LinkModel",
     "LinkSpec",
@@ -27,6 +29,10 @@ __all__ = [
 ]
 
 LinkModel = Literal["paper", "ctm"]
+#: A link's critical density: ``"mixed"`` paper eq. 1, ``"platoon"`` its platooning variant
+#: (an AV keeps its headway only behind an AV; docs/model.md, docs/capacity.md).
+CapacityModel = Literal["mixed", "platoon"]
+CAPACITY_MODELS: tuple[CapacityModel, ...] = ("mixed", "platoon")
 
 #: Margin below jam density at which the critical density is clamped [fraction of jam]: at
 #: n_c = jam the congested branch of eq. 3 has no slope (docs/model.md).
@@ -121,6 +127,9 @@ class LinkSpec:
         controllable: whether a controller may change this link's AV headway.
         cells: number of CTM cells (1 for the paper model).
         initial_av, initial_human: vehicles on the link at time 0 [veh].
+        capacity_model: the critical density: ``"mixed"`` (paper eq. 1, the default) or
+            ``"platoon"`` (``b / (alpha^2 beta^a + (1 - alpha^2) beta^h)``, an AV keeps
+            beta^a only behind an AV: cooperative AVs, docs/capacity.md).
     """
 
     id: str
@@ -137,10 +146,12 @@ class LinkSpec:
     cells: int = 1
     initial_av: float = 0.0
     initial_human: float = 0.0
+    capacity_model: CapacityModel = "mixed"
 
     @property
     def max_critical_density_vpm(self) -> float:
-        """Largest critical density the link can reach: all AVs at the minimum headway [veh/m]."""
+        """Largest critical density the link can reach: all AVs at the minimum headway [veh/m]
+        (under either capacity model: both are eq. 1's at alpha = 0 and alpha = 1)."""
         return self.lanes / min(self.av_headway_min_m, self.human_headway_m)
 
 

@@ -40,6 +40,7 @@ _COLUMNS: dict[str, dict[str, str]] = {
         "free_flow_speed_mps": _NUM, "jam_density_vpm": _NUM, "jam_density_vpm_per_lane": _NUM,
         "human_headway_m": _NUM, "av_headway_min_m": _NUM, "av_headway_max_m": _NUM,
         "controllable": _BOOL, "cells": _NUM, "initial_av": _NUM, "initial_human": _NUM,
+        "capacity_model": _ID,
     },
     "demand": {"origin": _ID, "destination": _ID, "av_share": _NUM, "rate_vps": _NUM,
                "profile": _ID},

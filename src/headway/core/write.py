@@ -76,7 +76,9 @@ def _link_lines(lk: LinkSpec) -> list[str]:
     return [
         "[[links]]", f"id = {_toml_value(lk.id)}", f"from = {_toml_value(lk.from_node)}",
         f"to = {_toml_value(lk.to_node)}",
-    ] + [f"{k} = {_toml_value(getattr(lk, k))}" for k in LINK_VALUE_FIELDS]
+    ] + [f"{k} = {_toml_value(getattr(lk, k))}" for k in LINK_VALUE_FIELDS] + (
+        [f"capacity_model = {_toml_value(lk.capacity_model)}"]
+        if lk.capacity_model != "mixed" else [])
 
 
 def _demand_lines(d: DemandSpec) -> list[str]:
@@ -165,9 +167,12 @@ def _tables(s: Scenario, inline_limit: float) -> tuple[dict[str, str], _Profiles
         tables["nodes.csv"] = _csv(
             ("id", "x", "y", "through"), ((n.id, n.x_m, n.y_m, n.through) for n in s.nodes))
     if len(s.links) > inline_limit:
+        # capacity_model only when a link leaves the default, so that other files keep theirs.
+        fields = LINK_VALUE_FIELDS + (
+            ("capacity_model",) if any(lk.capacity_model != "mixed" for lk in s.links) else ())
         tables["links.csv"] = _csv(
-            ("id", "from", "to", *LINK_VALUE_FIELDS),
-            ((lk.id, lk.from_node, lk.to_node, *(getattr(lk, k) for k in LINK_VALUE_FIELDS))
+            ("id", "from", "to", *fields),
+            ((lk.id, lk.from_node, lk.to_node, *(getattr(lk, k) for k in fields))
              for lk in s.links))
     demand_table = _demand_table(s.demand) if len(s.demand) > inline_limit else None
     if demand_table is not None:
