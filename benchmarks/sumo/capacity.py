@@ -2,8 +2,9 @@
 
 A straight road of ``lanes`` lanes at 30 m/s: 3 km upstream of a traffic light, 3 km
 downstream, cut into 250 m edges (one edgeData measurement section each). Vehicles enter at
-2,400 veh/h per lane while the light is red (``RED_S``: 300 s on one lane, 150 s on two); the queue they form is released at
-once and measured as it discharges:
+2,400 veh/h per lane while the light is red (``RED_S``: 300 s on one lane, 150 s on two, 200
+vehicles in all, i.e. 100 a lane on two lanes); the queue they form is released at once and
+measured as it discharges:
 
 - **queue-discharge flow** [veh/h]: instant induction loops 1 km past the stop line on every
   lane; the crossings of all vehicles (every one entered before the green and joined the
@@ -28,18 +29,21 @@ gap control: the same), which is the mapping used here.
 
     python benchmarks/sumo/capacity.py --out runs/sumo           # the whole grid, CSV
     python benchmarks/sumo/capacity.py --alpha 0.5 --tau 0.6 --model acc --lanes 1
+    python benchmarks/sumo/capacity.py --alpha 1 --tau 1.5 --model acc --lanes 1 --red 150
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import os
 import subprocess
 import sys
 import tempfile
 import time
 import xml.etree.ElementTree as ET
 from collections.abc import Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -53,7 +57,8 @@ HUMAN_TAU_S = 1.5
 SEGMENT_M = 250.0
 UPSTREAM_SEGMENTS = 12
 DOWNSTREAM_SEGMENTS = 12
-#: Red phase [s] by lane count: 300 s on one lane, 150 s on two (200 queued vehicles each).
+#: Red phase [s] by lane count: 300 s on one lane, 150 s on two (200 queued vehicles in all:
+#: 100 a lane on two lanes, which makes the start-up weigh more there, docs/capacity.md).
 RED_S = {1: 300.0, 2: 150.0}
 ENTRY_VPH_PER_LANE = 2400.0
 LOOP_DOWNSTREAM_M = 1000.0
@@ -68,6 +73,8 @@ ALPHAS = tuple(round(0.1 * i, 1) for i in range(11))
 #: and siouxfalls (0.4 to 1.33 times the human headway) as time gaps.
 TAUS = (0.6, 1.0, 1.5, 2.0)
 LANES = (1, 2)
+#: SUMO processes at a time (the machine's two cores; every run is independent and seeded).
+JOBS = min(2, os.cpu_count() or 1)
 
 
 def spacing_m(tau_s: float, speed_mps: float = SPEED_MPS) -> float:
@@ -128,6 +135,8 @@ class Result:
     eq1_sample_vph: float
     platoon_sample_vph: float
     wall_s: float
+    lane_changes: int = 0
+    """Lane changes after the green on the edges past the light (SUMO's lanechange output)."""
 
 
 def build_road(folder: Path, lanes: int, segments: int, segment_m: float = SEGMENT_M,
@@ -273,22 +282,27 @@ def measure(folder: Path, point: Point) -> dict[str, float]:
                 platoon_sample_vph=3600.0 * SPEED_MPS * point.lanes / pl_beta)
 
 
-def run_point(point: Point, work: Path, keep_edges: bool = False
+def run_point(point: Point, work: Path, keep_edges: bool = False,
+              network: tuple[Path, list[str], str] | None = None
               ) -> tuple[Result, list[tuple[str, float, float, float]]]:
-    """Build, run SUMO headless and measure one grid point (``work`` is a scratch folder)."""
+    """Build (unless ``network``, :func:`build_network`'s result for the point's lane count,
+    is given), run SUMO headless and measure one grid point (``work`` is a scratch folder)."""
     started = time.perf_counter()
     work.mkdir(parents=True, exist_ok=True)
-    net, edges, light = build_network(work, point.lanes)
+    net, edges, light = network if network is not None else build_network(work, point.lanes)
     rou, add = write_inputs(work, point, edges, light)
     cmd = [str(sumo_env.binary("sumo")), "-n", str(net), "-r", str(rou), "-a", str(add),
            "--step-length", f"{STEP_S}", "--end", f"{END_S}", "--seed", str(point.seed),
            "--no-step-log", "true",
            "--no-warnings", "true", "--collision.action", "warn",
-           "--time-to-teleport", "-1"]
+           "--time-to-teleport", "-1", "--lanechange-output", "lanechanges.xml"]
     res = subprocess.run(cmd, cwd=work, capture_output=True, text=True, check=False)
     if res.returncode != 0:
         raise RuntimeError(f"sumo failed for {point}:\n{res.stderr.strip()}")
     m = measure(work, point)
+    changes = sum(float(c.get("time", "0")) > RED_S[point.lanes]
+                  and int(c.get("from", "e0_0").split("_")[0][1:]) >= UPSTREAM_SEGMENTS
+                  for c in ET.parse(work / "lanechanges.xml").getroot().iter("change"))
     samples = edge_samples(work / "edges.xml", point.lanes)
     downstream = [(k, q) for e, _, k, q in samples
                   if int(e[1:]) > UPSTREAM_SEGMENTS]  # past the first edge after the light
@@ -299,7 +313,8 @@ def run_point(point: Point, work: Path, keep_edges: bool = False
                     sigma=point.sigma, seed=point.seed,
                     eq1_vph=eq1_capacity_vph(point.lanes, point.alpha, point.tau_s),
                     platoon_vph=platoon_capacity_vph(point.lanes, point.alpha, point.tau_s),
-                    wall_s=time.perf_counter() - started, **m)  # type: ignore[arg-type]
+                    wall_s=time.perf_counter() - started, lane_changes=changes,
+                    **m)  # type: ignore[arg-type]
     return result, samples if keep_edges else []
 
 
@@ -339,19 +354,31 @@ def append_csv(path: Path, row: Result) -> None:
                     for k, v in asdict(row).items()})
 
 
-def run_grid(points: Sequence[Point], out: Path, samples_for: Iterable[Point] = ()
-             ) -> list[Result]:
-    """Run every point, one SUMO process at a time, printing progress; write
-    ``out/capacity.csv`` and, for the points in ``samples_for``, ``out/fd_samples.csv``."""
+def run_grid(points: Sequence[Point], out: Path, samples_for: Iterable[Point] = (),
+             jobs: int = JOBS) -> list[Result]:
+    """Run every point, ``jobs`` SUMO processes at a time (one network per lane count, built
+    once), printing progress; write ``out/capacity.csv`` (rows in the order of ``points``)
+    and, for the points in ``samples_for``, ``out/fd_samples.csv``."""
     wanted = set(samples_for)
     results: list[Result] = []
     fd_rows: list[tuple[str, float, int, str, float, float, float, float]] = []
     started = time.perf_counter()
     table = out / "capacity.csv"
     table.unlink(missing_ok=True)
-    with tempfile.TemporaryDirectory(prefix="headway-sumo-") as tmp:
-        for i, p in enumerate(points):
-            r, samples = run_point(p, Path(tmp) / f"p{i}", keep_edges=p in wanted)
+    with tempfile.TemporaryDirectory(prefix="headway-sumo-") as tmp, \
+            ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        nets = {}
+        for b in sorted({p.lanes for p in points}):
+            (Path(tmp) / f"net{b}").mkdir()
+            nets[b] = build_network(Path(tmp) / f"net{b}", b)
+        futures = [pool.submit(run_point, p, Path(tmp) / f"p{i}", p in wanted, nets[p.lanes])
+                   for i, p in enumerate(points)]
+        for i, (p, fut) in enumerate(zip(points, futures, strict=True)):
+            try:
+                r, samples = fut.result()
+            except BaseException:
+                pool.shutdown(cancel_futures=True)
+                raise
             results.append(r)
             append_csv(table, r)
             fd_rows += [(p.model, p.tau_s, p.lanes, e, p.alpha, t, k, q)
@@ -380,7 +407,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--lanes", type=int, choices=LANES)
     ap.add_argument("--sigma", type=float, default=0.0, help="human Krauss sigma")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--jobs", type=int, default=JOBS, help="SUMO processes at a time")
+    ap.add_argument("--red", type=float,
+                    help="red phase [s] for one point (default RED_S: 300 on one lane, 150 on two)")
     args = ap.parse_args(argv)
+    if args.red is not None:
+        if args.alpha is None or args.red <= 0.0:
+            print("error: --red takes a positive time [s], for one point", file=sys.stderr)
+            return 2
+        RED_S[args.lanes] = args.red
     single = [args.alpha, args.tau, args.model, args.lanes]
     if any(v is not None for v in single) and not all(v is not None for v in single):
         print("error: give all of --alpha --tau --model --lanes for one point, or none",
@@ -398,7 +433,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             points = [Point(args.model, args.tau, args.alpha, args.lanes, args.sigma, args.seed)]
         else:
             points = grid() + extra_points()
-        results = run_grid(points, args.out, samples_for=fd_points())
+        results = run_grid(points, args.out, samples_for=fd_points(), jobs=args.jobs)
     except RuntimeError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

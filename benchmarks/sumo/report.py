@@ -62,7 +62,8 @@ def cause(row: dict[str, float | str], by_key: dict[tuple[str, float, float, int
     one_lane = by_key.get((str(row["model"]), _f(row, "tau_s"), _f(row, "alpha"), 1))
     model = MODEL_FOR[str(row["model"])]
     if _f(row, "lanes") == 2 and one_lane is not None and abs(error(one_lane, model)) <= TOLERANCE:
-        return ("lane changes (the same point on one lane is within "
+        return ("the shorter queue: 100 vehicles a lane against 200 on one lane, so the start-up "
+                "weighs more (the same point on one lane is within "
                 f"{100 * abs(error(one_lane, model)):.0f}%)")
     swing = (_f(row, "flow_30s_max_vph") - _f(row, "flow_30s_min_vph")) / _f(row, "discharge_vph")
     best = _f(row, "detector_max_vph")

@@ -1,9 +1,10 @@
 """The whole SUMO cross-check of eq. 1 from one command (docs/capacity.md).
 
 Creates the SUMO venv if needed (``sumo_env.py``), runs the capacity grid (``capacity.py``,
-one SUMO process at a time), the string-stability runs (``stability.py``), the dynamic check
-(``dynamic.py``), then the tables and figures
-(``report.py``: ``OUT/tables.md`` and ``docs/img/capacity-*.png``), and prints the wall time:
+``--jobs`` SUMO processes at a time, two by default) and, beside it in one more process, the
+string-stability runs (``stability.py``) and the dynamic check (``dynamic.py``); then the
+tables and figures (``report.py``: ``OUT/tables.md`` and ``docs/img/capacity-*.png``), and
+prints the wall time:
 
     PYTHONPATH=src nice -n 10 python benchmarks/sumo/run_all.py --out runs/sumo
     make -C benchmarks/sumo                                  # the same
@@ -18,6 +19,7 @@ import os
 import resource
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -28,20 +30,29 @@ import stability  # noqa: E402
 import sumo_env  # noqa: E402
 
 
+def _stability_and_dynamic(out: Path) -> None:
+    """The string-stability runs, then the dynamic check (both write to ``out``)."""
+    stability.run_all(out)
+    dynamic.run(out)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Command line."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("runs/sumo"))
     ap.add_argument("--img", type=Path, default=Path("docs/img"))
+    ap.add_argument("--jobs", type=int, default=capacity.JOBS,
+                    help="SUMO processes at a time in the capacity grid")
     args = ap.parse_args(argv)
     started = time.perf_counter()
     try:
         sumo_env.ensure_venv()
-        capacity.run_grid(capacity.grid() + capacity.extra_points(), args.out,
-                          samples_for=capacity.fd_points())
-        grid_s = time.perf_counter() - started
-        stability.run_all(args.out)
-        dynamic.run(args.out)
+        with ThreadPoolExecutor(max_workers=1) as side:
+            rest = side.submit(_stability_and_dynamic, args.out)
+            capacity.run_grid(capacity.grid() + capacity.extra_points(), args.out,
+                              samples_for=capacity.fd_points(), jobs=args.jobs)
+            grid_s = time.perf_counter() - started
+            rest.result()
     except RuntimeError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
