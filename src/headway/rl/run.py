@@ -21,6 +21,7 @@ import math
 import signal
 import threading
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -161,32 +162,14 @@ def _make_callback(run: _Run) -> Any:
 
 
 class _ProgressBar:
-    """The rich progress line of a run (steps, rate, last evaluation)."""
+    """The progress of a run (steps; rate and last evaluation as its status), through the one
+    progress display, :class:`headway.viz.text.StepProgress`."""
 
     def __init__(self, run: _Run) -> None:
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
-
         self.run = run
-        self.bar = Progress(
-            TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-            TextColumn("{task.fields[rate]} steps/s"), TimeElapsedColumn(),
-            TimeRemainingColumn(), TextColumn("{task.fields[eval]}"),
-            refresh_per_second=4, console=text.console(),
-        )
-        self.bar.start()
         cfg = run.cfg
-        self.task = self.bar.add_task(
-            f"train {cfg.algo}/{cfg.hp}", total=cfg.timesteps,
-            completed=int(run.model.num_timesteps), rate="-", eval="",
-        )
-        self._t = time.perf_counter()
+        self.bar = text.StepProgress(f"train {cfg.algo}/{cfg.hp}", "steps", show_after_s=0.0)
+        self._t = -math.inf
 
     def update(self, force: bool = False) -> None:
         now = time.perf_counter()
@@ -196,17 +179,18 @@ class _ProgressBar:
         run = self.run
         steps = int(run.model.num_timesteps)
         rate = (steps - run.steps_at_start) / max(now - run.t0, 1e-9)
-        ev = ""
+        status = f"{rate:,.0f} steps/s"
         if run.eval_rows:
             u, m = (run.base[b]["ttt_veh_h"] for b in ("uniform", "minimum"))
-            ev = (f"TTT {run.eval_rows[-1][2]:.2f} veh·h (best {run.best_ttt:.2f}, "
-                  f"uniform {u:.2f}, min {m:.2f})")
+            status += (f"; TTT {run.eval_rows[-1][2]:.2f} veh·h (best {run.best_ttt:.2f}; "
+                       f"uniform {u:.2f}, minimum {m:.2f})")
+        self.bar.status = status
         # PPO trains whole rollouts: the count may pass the budget; show the steps done.
-        self.bar.update(self.task, completed=steps, rate=f"{rate:,.0f}", eval=ev)
+        self.bar(min(steps, run.cfg.timesteps), run.cfg.timesteps)
 
     def stop(self) -> None:
         self.update(force=True)
-        self.bar.stop()
+        self.bar.close()
 
 
 class _Run:
@@ -270,9 +254,15 @@ class _Run:
 
                 n = env.action_space.shape[0]
                 kwargs["action_noise"] = NormalActionNoise(np.zeros(n), sigma * np.ones(n))
-        model = algo_class(self.cfg.algo)("MlpPolicy", env, seed=self.cfg.seed, verbose=0,
-                                          device="cpu", tensorboard_log=self.tensorboard_dir(),
-                                          **kwargs)
+        with warnings.catch_warnings():
+            # SB3's advice when the rollout is not a multiple of the minibatch: the last
+            # minibatch of each epoch is smaller. The presets' settings are chosen (and
+            # measured, docs/control.md) as they are; the advice is not a fault to show users.
+            warnings.filterwarnings("ignore", message="You have specified a mini-batch size",
+                                    category=UserWarning)
+            model = algo_class(self.cfg.algo)("MlpPolicy", env, seed=self.cfg.seed, verbose=0,
+                                              device="cpu",
+                                              tensorboard_log=self.tensorboard_dir(), **kwargs)
         start = getattr(self.cfg.training.params, "initial_action", None)
         if start is not None:
             import torch
@@ -457,12 +447,13 @@ def check_run_dir(run_dir: Path, resume: bool) -> None:
         (run_dir / n).exists() for n in ("config.json", "model.zip", "checkpoints")
     ):
         raise FileExistsError(
-            f"{run_dir} already holds a training run; use --resume {run_dir} or another --out"
+            f"{run_dir} already holds a training run; use --resume {run_dir}, another --out, "
+            "or --force to start afresh"
         )
     if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
         raise FileExistsError(
             f"{run_dir} is not an empty folder and holds no training run; give a new or empty "
-            "--out folder"
+            "--out folder, or --force to replace it"
         )
 
 
