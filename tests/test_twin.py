@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -130,6 +131,25 @@ def test_gradient_is_zero_on_links_nobody_controls(tmp_path: object) -> None:
     assert np.any(np.asarray(g)[0][:, ~fixed] != 0.0)
     kernel = headway.rollout(p, s, record_cells=False).ttt_veh_s[:, 0].sum() / 3600.0
     assert float(np.asarray(ttt)[0]) == pytest.approx(kernel, rel=1e-12)
+
+
+@pytest.mark.parametrize("backend", ["jax", "torch"])
+def test_platoon_capacity_model_matches_the_kernel(backend: str) -> None:
+    """A link with ``capacity_model = "platoon"`` (two-route's first link): the twin's critical
+    densities and TTT are the kernel's, and differ from the all-"mixed" scenario's."""
+    sc = headway.load_scenario("two-route")
+    links = (replace(sc.links[0], capacity_model="platoon"), *sc.links[1:])
+    p = headway.make_params(sc.with_changes(links=links))
+    sched = _schedules(p, seed=3)["random"]
+    r = headway.rollout(p, sched)
+    if backend == "jax":  # the JAX twin records the series
+        rec = make_twin(p, backend).records(sched)  # type: ignore[attr-defined]
+        assert _rel(rec["cell_critical_density_vpm"][:, 0],
+                    r.cell_critical_density_vpm[:, 0]) <= 1e-6
+    ttt = float(np.asarray(make_twin(p, backend).ttt_veh_h(sched))[0])  # type: ignore[attr-defined]
+    assert ttt == pytest.approx(r.ttt_veh_s[:, 0].sum() / 3600.0, rel=1e-6)
+    mixed = headway.rollout(_params("two-route"), sched)
+    assert not np.allclose(mixed.cell_critical_density_vpm, r.cell_critical_density_vpm)
 
 
 def test_torch_backend_gives_the_same_numbers() -> None:

@@ -124,7 +124,8 @@ def cells(o: Ops, t: Any, agg: Array, headway_link_m: Array, dt: float, is_ctm: 
     alpha = o.where(occupied, agg[:, 0] * inv_veh, t.cell_default_av_share + 0.0 * veh)
     hw = headway_link_m[:, t.cell_link]
     hh = t.cell_human_headway_m
-    crit = t.cell_lanes / (hh + alpha * (hw - hh))  # eq. 1
+    share = o.where(t.cell_platoon, alpha * alpha, alpha)  # capacity_model "platoon": α²
+    crit = t.cell_lanes / (hh + share * (hw - hh))  # eq. 1
     crit = _min(o, crit, t.cell_max_critical_vpm + 0.0 * crit)
     v, jam = t.cell_free_flow_speed_mps, t.cell_jam_density_vpm
     wave = v * crit / (jam - crit)

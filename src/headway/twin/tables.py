@@ -13,6 +13,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from headway.core import layout as lay
 from headway.core.params import Params
 from headway.core.spec import CRITICAL_DENSITY_MARGIN
 
@@ -61,6 +62,8 @@ class TwinTables:
     cell_default_av_share: np.ndarray
     cell_inv_link_length_per_m: np.ndarray
     """1 / length of the cell's link [1/m] (eq. 8's link density)."""
+    cell_platoon: np.ndarray
+    """(K,) bool: the cell's link has ``capacity_model = "platoon"`` (eq. 1 with α² for α)."""
     cell_link: np.ndarray
     cell_next: np.ndarray
     """(K,) the next cell in the same link, or -1 for a link's last cell."""
@@ -207,6 +210,7 @@ def twin_tables(params: Params) -> TwinTables:
         cell_max_latency_s=np.asarray(params.cell_max_latency_s, dtype=float),
         cell_default_av_share=np.asarray(net.cell_default_av_share, dtype=float),
         cell_inv_link_length_per_m=1.0 / np.asarray(net.link_length_m)[cell_link],
+        cell_platoon=np.asarray(params.cell_table[lay.C_PLATOON]) != 0.0,
         cell_link=cell_link.astype(i64),
         cell_next=cell_next.astype(i64),
         link_headway_min_m=np.asarray(net.link_av_headway_min_m, dtype=float),
