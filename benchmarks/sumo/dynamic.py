@@ -24,6 +24,7 @@ and the minimum (18 m):
 
     python benchmarks/sumo/dynamic.py --out runs/sumo      # writes runs/sumo/dynamic.csv
     python benchmarks/sumo/dynamic.py --insertion          # SUMO's insertion capacity
+    python benchmarks/sumo/dynamic.py --ctm-platoon        # the CTM with capacity_model "platoon"
 """
 
 from __future__ import annotations
@@ -68,9 +69,12 @@ def corridor_data() -> dict[str, Any]:
     return data
 
 
-def ctm_series(headway_m: float) -> dict[str, np.ndarray]:
-    """Per-step time [s], origin queue [veh] and the link's discharge [veh/h] in the CTM."""
-    params = make_params(parse_scenario(corridor_data(), f"<{SCENARIO} link {LINK}>"))
+def ctm_series(headway_m: float, capacity_model: str = "mixed") -> dict[str, np.ndarray]:
+    """Per-step time [s], origin queue [veh] and the link's discharge [veh/h] in the CTM, the
+    link with ``capacity_model`` ("mixed": eq. 1, as braess-highway; or "platoon")."""
+    data = corridor_data()
+    data["links"][0]["capacity_model"] = capacity_model
+    params = make_params(parse_scenario(data, f"<{SCENARIO} link {LINK}>"))
     res = rollout(params, np.full(params.network.num_links, headway_m))
     dt = float(params.dt_s)
     steps = res.vehicles_queued.shape[0]
@@ -167,6 +171,14 @@ def insertion_vph(depart_pos: str, work: Path, seconds: float = 400.0,
     return 3600.0 * inserted / seconds
 
 
+def ctm_minute(ctm: dict[str, np.ndarray], t: float) -> tuple[float, float]:
+    """The CTM's origin queue [veh] at minute mark ``t`` [s] and its mean discharge [veh/h]
+    over the minute before it (the sampling of SUMO's series)."""
+    window = (ctm["time_s"] > t - MINUTE_S) & (ctm["time_s"] <= t)
+    k = min(int(np.searchsorted(ctm["time_s"], t)), len(ctm["queue_veh"]) - 1)
+    return float(ctm["queue_veh"][k]), float(ctm["discharge_vph"][window].mean())
+
+
 def run(out: Path) -> list[dict[str, float | str]]:
     """Both headways in both simulators; write ``out/dynamic.csv`` (one row per minute)."""
     rows: list[dict[str, float | str]] = []
@@ -178,13 +190,11 @@ def run(out: Path) -> list[dict[str, float | str]]:
             work.mkdir()
             sim = sumo_series(h, work)
             for i, t in enumerate(sim["time_s"]):
-                window = (ctm["time_s"] > t - MINUTE_S) & (ctm["time_s"] <= t)
-                k = int(np.searchsorted(ctm["time_s"], t))
+                q, d = ctm_minute(ctm, float(t))
                 rows.append({"headway": name, "time_s": float(t),
                              "sumo_queue_veh": float(sim["queue_veh"][i]),
                              "sumo_discharge_vph": float(sim["discharge_vph"][i]),
-                             "ctm_queue_veh": float(ctm["queue_veh"][min(k, len(ctm["queue_veh"]) - 1)]),
-                             "ctm_discharge_vph": float(ctm["discharge_vph"][window].mean())})
+                             "ctm_queue_veh": q, "ctm_discharge_vph": d})
             print(f"dynamic {name} ({h:g} m): SUMO peak queue "
                   f"{sim['queue_veh'].max():,.0f} veh, CTM {ctm['queue_veh'].max():,.0f} veh; "
                   f"{time.perf_counter() - started:.0f} s", file=sys.stderr, flush=True)
@@ -202,7 +212,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("runs/sumo"))
     ap.add_argument("--insertion", action="store_true",
                     help="print SUMO's insertion capacity at the road's start and anywhere free")
+    ap.add_argument("--ctm-platoon", action="store_true",
+                    help="print the CTM's queue and discharge with the link's capacity_model "
+                         "'platoon' (no SUMO)")
     args = ap.parse_args(argv)
+    if args.ctm_platoon:
+        for name, h in HEADWAYS_M.items():  # per minute, as dynamic.csv and report.py
+            ctm = ctm_series(h, "platoon")
+            marks = np.arange(MINUTE_S, ctm["time_s"][-1] + 0.5 * MINUTE_S, MINUTE_S)
+            q, d = np.array([ctm_minute(ctm, float(t)) for t in marks]).T
+            print(f"CTM, capacity_model platoon, {name} ({h:g} m): peak queue {q.max():,.0f} veh, "
+                  f"queued time {q.sum() * MINUTE_S / 3600.0:,.1f} veh·h, discharge while "
+                  f"queued {d[q > 1.0].mean():,.0f} veh/h")
+        return 0
     try:
         sumo_env.ensure_venv()
         if args.insertion:
