@@ -20,9 +20,16 @@ from headway.control.evaluation import (
     Evaluation,
     baselines,
     evaluate_controllers,
+    evaluate_on_days,
     improvement_pct,
 )
 from headway.control.optimize import OBJECTIVES, HistoryRecord, OptimizeResult, ScheduleOptimizer
+from headway.core.days import (
+    DEFAULT_ORIGIN_SCALE,
+    DEFAULT_PEAK_SHIFT_S,
+    TEST_SEED_START,
+    DayVariation,
+)
 from headway.core.files import (
     FolderInUseError,
     Interrupted,
@@ -299,6 +306,11 @@ def _print_optimize_summary(doc: dict[str, Any], result: OptimizeResult, params:
 # ---------------------------------------------------------------------------- evaluate
 
 
+#: The defaults of ``evaluate --origin-scale`` and ``--peak-shift``: DayVariation's.
+_ORIGIN_SCALE_TEXT = ",".join(f"{x:g}" for x in DEFAULT_ORIGIN_SCALE)
+_PEAK_SHIFT_TEXT = ",".join(f"{x:g}" for x in DEFAULT_PEAK_SHIFT_S)
+
+
 def evaluation_table(rows: list[Evaluation]) -> str:
     """Plain-text table of :func:`headway.control.evaluation.evaluate_controllers` rows, each
     labelled by :attr:`Evaluation.label` (the applied headway when a request was clipped,
@@ -340,6 +352,23 @@ def evaluate(
     json_out: Annotated[
         bool, typer.Option("--json", help="Print a JSON list instead of the table.")
     ] = False,
+    days: Annotated[
+        int, typer.Option("--days", help="Evaluate on this many seeded days that differ "
+                                         "(demand per origin, peak shift; docs/control.md) "
+                                         "instead of the nominal day: mean ± std.")
+    ] = 0,
+    day_seed: Annotated[
+        int, typer.Option("--day-seed", help="Seed of the first day (day j: this + j); the "
+                                             "default is a training run's first test day.")
+    ] = TEST_SEED_START,
+    origin_scale: Annotated[
+        str, typer.Option("--origin-scale", help="LOW,HIGH of each origin's demand factor, "
+                                                 "or none.")
+    ] = _ORIGIN_SCALE_TEXT,
+    peak_shift: Annotated[
+        str, typer.Option("--peak-shift", help="LOW,HIGH of the peak shift [s] (write "
+                                               "--peak-shift=-900,900), or none.")
+    ] = _PEAK_SHIFT_TEXT,
 ) -> None:
     """Compare controllers on a scenario: TTT, density sum, vehicles left, % vs the baselines.
 
@@ -354,6 +383,11 @@ def evaluate(
     specs = list(controller) if controller else []
     if from_dir is not None:
         _check_from_dir(from_dir, sc.name)
+    if days:
+        variation = _day_variation(days, origin_scale, peak_shift)
+        _evaluate_days(sc, params, specs, from_dir, variation,
+                       list(range(day_seed, day_seed + days)), json_out)
+        return
     try:
         rows = evaluate_controllers(
             params, [controller_from_spec(s, params, from_dir) for s in specs],
@@ -372,6 +406,62 @@ def evaluate(
                "improvement = 100 (baseline - TTT) / baseline; the uniform and minimum "
                "baselines are always shown")
     typer.echo(evaluation_table(rows))
+
+
+def _day_variation(days: int, origin_scale: str, peak_shift: str) -> DayVariation:
+    """The ``--days`` options as a :class:`DayVariation` (``fail`` on bad values)."""
+    if days < 0:
+        raise fail(f"--days must be a positive number of days, got {days}")
+
+    def pair(name: str, text_value: str) -> tuple[float, float] | None:
+        if text_value.strip().lower() == "none":
+            return None
+        parts = text_value.split(",")
+        try:
+            lo, hi = (float(x) for x in parts)
+        except ValueError:
+            raise fail(f"{name} must be LOW,HIGH (two numbers) or none, got {text_value!r}"
+                       ) from None
+        return (lo, hi)
+
+    try:
+        return DayVariation(pair("--origin-scale", origin_scale),
+                            pair("--peak-shift", peak_shift))
+    except ValueError as exc:
+        raise fail(str(exc)) from None
+
+
+def _evaluate_days(sc: Scenario, params: Params, specs: list[str], from_dir: Path | None,
+                   variation: DayVariation, seeds: list[int], json_out: bool) -> None:
+    """``headway evaluate --days N``: every controller and the baselines on each seeded day;
+    the table of means ± standard deviations (or ``--json``: per-day values and the days)."""
+    try:
+        rows, drawn = evaluate_on_days(
+            params, [controller_from_spec(s, params, from_dir) for s in specs], variation, seeds)
+    except ImportError as exc:
+        raise fail(f"a learned controller needs stable-baselines3 (the rl extra): {exc}") from None
+    except (ValueError, TypeError) as exc:
+        raise fail(str(exc)) from None
+    for r in rows:
+        if r.clipping is not None:
+            typer.echo(r.clipping.warning(), err=True)
+    if json_out:
+        typer.echo(json.dumps({"scenario": sc.name, "seeds": seeds,
+                               "days": variation.to_dict(),
+                               "drawn": [d.as_dict() for d in drawn],
+                               "controllers": [r.as_json() for r in rows]}))
+        return
+    typer.echo(f"scenario {sc.name}: {len(seeds)} days (seeds {seeds[0]}..{seeds[-1]}; origin "
+               f"scale {variation.origin_scale}, peak shift {variation.peak_shift_s} s); "
+               "TTT mean ± std over the days; improvements per day, averaged")
+    width = max([len("controller")] + [len(r.label) for r in rows])
+    head = (f"{'controller':<{width}s}  {'TTT mean [veh·h]':>16s}  {'std':>9s}  "
+            f"{'vs uniform':>10s}  {'vs minimum':>10s}")
+    typer.echo(head + "\n" + "-" * len(head))
+    for r in rows:
+        typer.echo(f"{r.label:<{width}s}  {r.ttt_mean_veh_h:16.3f}  {r.ttt_std_veh_h:9.3f}  "
+                   f"{r.improvement_vs_uniform_pct.mean():9.2f}%  "
+                   f"{r.improvement_vs_minimum_pct.mean():9.2f}%")
 
 
 def _check_from_dir(folder: Path, scenario_name: str) -> None:

@@ -16,6 +16,7 @@ import numpy as np
 
 from headway.control.clipping import ClipMonitor, Clipping, constant_clipping
 from headway.control.controllers import Controller, MinimumController, UniformController
+from headway.core.days import Day, DayVariation
 from headway.core.dynamics import ProgressCallback, Rollout, Summary, initial_state, rollout
 from headway.core.files import json_ready
 from headway.core.params import Params, as_params
@@ -25,9 +26,11 @@ __all__ = [
     "BASELINES",
     "MAX_BATCH",
     "Baselines",
+    "DaysEvaluation",
     "Evaluation",
     "baselines",
     "evaluate_controllers",
+    "evaluate_on_days",
     "evaluate_schedules",
     "expand_decisions",
     "improvement_pct",
@@ -236,3 +239,73 @@ def _row(name: str, s: Summary, base: Baselines, clipping: Clipping | None,
         improvement_vs_minimum_pct=improvement_pct(s.ttt_veh_h, base.minimum.ttt_veh_h),
         baseline=baseline, clipping=clipping,
     )
+
+
+@dataclass(frozen=True)
+class DaysEvaluation:
+    """One controller on N days (:mod:`headway.core.days`): its totals per day and their mean
+    and spread. The improvements are per day (each day's own baselines), then averaged."""
+
+    controller: str
+    label: str
+    """The first day's row label (:attr:`Evaluation.label`)."""
+    baseline: bool
+    ttt_veh_h: np.ndarray
+    """(N,) TTT on each day [veh·h]."""
+    improvement_vs_uniform_pct: np.ndarray
+    improvement_vs_minimum_pct: np.ndarray
+    clipping: Clipping | None = None
+    """The first day's clipping report whose request was clipped, if any."""
+
+    @property
+    def ttt_mean_veh_h(self) -> float:
+        """Mean TTT over the days [veh·h]."""
+        return float(self.ttt_veh_h.mean())
+
+    @property
+    def ttt_std_veh_h(self) -> float:
+        """Sample standard deviation of the TTT over the days [veh·h] (0 for one day)."""
+        return float(self.ttt_veh_h.std(ddof=1)) if self.ttt_veh_h.size > 1 else 0.0
+
+    def as_json(self) -> dict[str, Any]:
+        """JSON-ready: per-day values, means and the standard deviation."""
+        return json_ready({
+            "controller": self.controller, "label": self.label, "baseline": self.baseline,
+            "ttt_veh_h": self.ttt_veh_h.tolist(), "ttt_veh_h_mean": self.ttt_mean_veh_h,
+            "ttt_veh_h_std": self.ttt_std_veh_h,
+            "improvement_vs_uniform_pct_mean": float(self.improvement_vs_uniform_pct.mean()),
+            "improvement_vs_minimum_pct_mean": float(self.improvement_vs_minimum_pct.mean()),
+            "clipped_links": list(self.clipping.links_clipped) if self.clipping else [],
+        })
+
+
+def evaluate_on_days(
+    params: Params, controllers: Sequence[Controller], variation: DayVariation,
+    seeds: Sequence[int],
+) -> tuple[list[DaysEvaluation], list[Day]]:
+    """:func:`evaluate_controllers` (with the baselines first) on each day of ``seeds``
+    (:meth:`headway.core.days.DayVariation.seeded` of the nominal ``params``). An open-loop
+    controller plays the same schedule every day; a closed-loop one sees each day's state.
+
+    Returns:
+        One row per controller (the two baselines first) and the days, in seed order.
+
+    Raises:
+        ValueError: no seeds.
+    """
+    if not seeds:
+        raise ValueError("evaluate_on_days needs at least one day seed")
+    days = variation.seeded(params, seeds)
+    per_day = [evaluate_controllers(p, controllers, with_baselines=True) for p, _ in days]
+    out = []
+    for j, first in enumerate(per_day[0]):
+        rows = [d[j] for d in per_day]
+        clipped = next((r.clipping for r in rows
+                        if r.clipping is not None and r.clipping.clipped), None)
+        out.append(DaysEvaluation(
+            controller=first.controller, label=first.label, baseline=first.baseline,
+            ttt_veh_h=np.array([r.ttt_veh_h for r in rows]),
+            improvement_vs_uniform_pct=np.array([r.improvement_vs_uniform_pct for r in rows]),
+            improvement_vs_minimum_pct=np.array([r.improvement_vs_minimum_pct for r in rows]),
+            clipping=clipped))
+    return out, [d for _, d in days]

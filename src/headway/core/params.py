@@ -31,7 +31,10 @@ from headway.core.network import Network, readonly_array
 from headway.core.scenario import Scenario
 from headway.core.spec import CRITICAL_DENSITY_MARGIN
 
-__all__ = ["SPLIT_WEIGHT_FLOOR_VEH", "Params", "as_params", "demand_table_vps", "make_params"]
+__all__ = [
+    "SPLIT_WEIGHT_FLOOR_VEH", "Params", "as_params", "demand_table_vps", "initial_vehicles_by_weight",
+    "make_params",
+]
 
 SPLIT_WEIGHT_FLOOR_VEH = 1e-9
 """δ in the split weights ω [veh] (module docstring)."""
@@ -85,6 +88,10 @@ class Params:
     index_offsets: np.ndarray
     sizes: np.ndarray
     """(4,) destinations; most legs, outgoing links and turns at one node."""
+    nominal: Params | None = None
+    """For a day's Params (:mod:`headway.core.days`), the nominal Params it was drawn from (its
+    observations are normalised and its rewards scaled by the nominal day); ``None`` for the
+    nominal Params that :func:`make_params` builds."""
 
     @property
     def horizon_s(self) -> float:
@@ -168,7 +175,7 @@ def make_params(scenario: Scenario, network: Network | None = None) -> Params:
     ratio = weight[1] / weight[0]
     same_weights = bool(has_class.all() and np.allclose(ratio, ratio[0], rtol=1e-12, atol=0))
 
-    initial = _initial_vehicles(net, weight, link_initial)
+    initial = initial_vehicles_by_weight(net, weight, link_initial)
     n_paths = np.diff(net.od_path_start)
     log_share = -np.log(n_paths.astype(float))[net.path_od]
 
@@ -227,7 +234,8 @@ def make_params(scenario: Scenario, network: Network | None = None) -> Params:
     )
 
 
-def _initial_vehicles(net: Network, weight: np.ndarray, link_initial: np.ndarray) -> np.ndarray:
+def initial_vehicles_by_weight(net: Network, weight: np.ndarray, link_initial: np.ndarray
+                               ) -> np.ndarray:
     """(2, M): each link's initial vehicles over its destinations by the static path weights
     (module docstring), evenly over its cells."""
     P = net.num_paths

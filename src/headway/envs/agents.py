@@ -50,6 +50,7 @@ from typing import Any
 
 import numpy as np
 
+from headway.core.days import Day
 from headway.core.dynamics import advance, initial_state, step
 from headway.core.network import Network, readonly_array
 from headway.core.params import Params
@@ -57,7 +58,13 @@ from headway.core.series import link_vehicles
 from headway.core.state import State
 from headway.envs.batch import HeadwayBatch
 from headway.envs.config import EnvConfig
-from headway.envs.spaces import action_to_headway, clip_action, controlled_indices, layout
+from headway.envs.spaces import (
+    action_to_headway,
+    clip_action,
+    controlled_indices,
+    demand_high,
+    layout,
+)
 
 __all__ = [
     "AGENT_FEATURES",
@@ -137,13 +144,18 @@ def _neighbours(net: Network, ctrl: np.ndarray) -> tuple[list[list[int]], list[l
     return up, down
 
 
-@functools.lru_cache(maxsize=64)
 def agent_layout(params: Params, config: EnvConfig) -> AgentLayout:
-    """The :class:`AgentLayout` of a scenario and options (cached: Params hashes by identity).
+    """The :class:`AgentLayout` of a scenario and options (cached: Params hashes by identity);
+    a day's Params (:mod:`headway.core.days`) has its nominal day's.
 
     Raises:
         ValueError: the scenario has no controllable link, or ``controlled_links`` is invalid.
     """
+    return _agent_layout(params.nominal if params.nominal is not None else params, config)
+
+
+@functools.lru_cache(maxsize=64)
+def _agent_layout(params: Params, config: EnvConfig) -> AgentLayout:
     net = params.network
     ctrl = controlled_indices(net, config)
     up, down = _neighbours(net, ctrl)
@@ -151,9 +163,8 @@ def agent_layout(params: Params, config: EnvConfig) -> AgentLayout:
     total = params.demand_vps.sum(axis=1) if params.demand_vps.size else np.zeros(
         params.horizon_steps + 1)
     peak = float(total.max()) if total.size else 0.0
-    demand_hi = max(1.0, config.demand_scale_range[1]) if config.demand_scale_range else 1.0
     high = np.ones(N_AGENT_FEATURES, dtype=np.float32)
-    high[-1] = demand_hi
+    high[-1] = demand_high(params, config)
     up_idx, up_mask = _padded(up)
     down_idx, down_mask = _padded(down)
     nb_idx, nb_mask = _padded(nbhd)
@@ -240,7 +251,9 @@ def observe_agents(state: State, params: Params, config: EnvConfig,
     T = params.horizon_steps
     t = np.minimum(state.step, T)
     obs[:, :, 14] = ((T - t) / T)[:, None]
-    obs[:, :, 15] = (lay.demand_total_vps[t] * state.demand_scale * lay.inv_peak_demand)[:, None]
+    # A day's demand is its own (:mod:`headway.core.days`), over the nominal peak.
+    total = lay.demand_total_vps[t] if params.nominal is None else params.demand_vps[t].sum(axis=1)
+    obs[:, :, 15] = (total * state.demand_scale * lay.inv_peak_demand)[:, None]
     np.clip(obs, 0.0, lay.obs_high.astype(float), out=obs)
     return obs.astype(np.float32)
 
@@ -305,22 +318,24 @@ class AgentBatch:
             self._local_scale = _uniform_local_cost_per_decision(self.params, self.config)
         return self._local_scale
 
-    def reset(self, members: np.ndarray | Sequence[int], rngs: Sequence[np.random.Generator]
+    def reset(self, members: np.ndarray | Sequence[int], rngs: Sequence[np.random.Generator],
+              days: Sequence[tuple[Params, Day] | None] | None = None,
               ) -> tuple[np.ndarray, list[dict[str, Any]]]:
-        """New episodes for ``members`` (generators as for :meth:`HeadwayBatch.reset`).
+        """New episodes for ``members`` (generators and days as for
+        :meth:`HeadwayBatch.reset`).
 
         Returns:
             (n, A, F) observations and one info dict per member episode.
         """
         idx = np.asarray(members, dtype=np.int64)
-        _, infos = self.core.reset(idx, rngs)
+        _, infos = self.core.reset(idx, rngs, days)
         assert self.core.state is not None
         self.held_m[idx] = layout(self.params, self.config).base_headway_m
         sub = self.core.state.take(idx)
         self.link_veh[idx] = link_vehicles(sub, self.params).sum(axis=1)
         if self.config.agent_reward == "local":
             _ = self.local_scale
-        return observe_agents(sub, self.params, self.config, self.held_m[idx]), infos
+        return self._observe(idx), infos
 
     def step(self, actions: np.ndarray
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
@@ -353,8 +368,22 @@ class AgentBatch:
         else:
             rewards = np.repeat(reward[:, None], self.n_agents, axis=1)
         self.link_veh = end_veh
-        obs = observe_agents(new, self.params, self.config, self.held_m)
+        obs = self._observe(np.arange(self.n_episodes))
         return obs, rewards, terminated, infos
+
+    def _observe(self, members: np.ndarray) -> np.ndarray:
+        """(len(members), A, F) the agents' observations, each episode with its day's demand
+        (:meth:`HeadwayBatch.day_groups`)."""
+        state = self.core.state
+        assert state is not None
+        sub, held = state.take(members), self.held_m[members]
+        groups = self.core.day_groups(members)
+        if len(groups) == 1:
+            return observe_agents(sub, groups[0][0], self.config, held)
+        obs = np.empty((len(members), self.n_agents, N_AGENT_FEATURES), dtype=np.float32)
+        for p, pos in groups:
+            obs[pos] = observe_agents(sub.take(pos), p, self.config, held[pos])
+        return obs
 
     def get_snapshot(self) -> dict[str, Any]:
         """Picklable copy of everything that evolves."""

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from headway.core.days import Day, day_params
 from headway.core.dynamics import advance, initial_state
 from headway.core.params import Params
 from headway.core.state import STATE_FIELDS, State, StepOutput
@@ -37,7 +38,8 @@ def reference_cost(params: Params, config: EnvConfig) -> float:
     uniform headway (``β^a = β^h`` on every link) on the nominal scenario [veh·s or veh/m]."""
     if config.reward_scale is not None:
         return config.reward_scale
-    return _uniform_cost_per_decision(params, config.reward)
+    nominal = params.nominal if params.nominal is not None else params
+    return _uniform_cost_per_decision(nominal, config.reward)
 
 
 @functools.lru_cache(maxsize=64)
@@ -80,11 +82,20 @@ def advance_interval(
         groups = [np.nonzero(n_steps == n)[0] for n in np.unique(n_steps)]
     if len(groups) == 1:
         return _advance_group(state, headway_m, params, int(n_steps[0]), reward)
-    B = state.batch_size
     parts = [
         (g, _advance_group(state.take(g), headway_m[g], params, int(n_steps[g[0]]), reward))
         for g in groups
     ]
+    return _merge(state, parts)
+
+
+_Advanced = tuple[State, np.ndarray, np.ndarray, np.ndarray, StepOutput]
+
+
+def _merge(state: State, parts: list[tuple[np.ndarray, _Advanced]]) -> _Advanced:
+    """The results of sub-batches (their member indices and :func:`advance_interval`'s
+    outputs) as one batch of ``state``'s size."""
+    B = state.batch_size
     new = {f: np.empty_like(getattr(state, f)) for f in STATE_FIELDS}
     cost, ttt, dsum = np.empty(B), np.empty(B), np.empty(B)
     last_fields: dict[str, np.ndarray] = {}
@@ -116,7 +127,9 @@ class HeadwayBatch:
     :class:`headway.envs.vec_env.HeadwayVecEnv` (B = n_envs).
 
     Holds the batched dynamics state and the per-episode accumulators; draws nothing itself
-    (reset takes the members' generators). Every dynamics step is one batched call.
+    (reset takes the members' generators). Every dynamics step is one batched call; with
+    ``config.days``, one call per group of members that share a day (each member's day is its
+    own :class:`Params`, :mod:`headway.core.days`).
 
     Args:
         params: the scenario's compiled parameters.
@@ -141,6 +154,10 @@ class HeadwayBatch:
         self.clipped_total = np.zeros(B, dtype=np.int64)
         self.vehicles_scale = np.ones(B)
         self.headway_m = np.repeat(lay.base_headway_m[None], B, axis=0)
+        self.days: list[Day | None] = [None] * B
+        """Each member's day (``None``: the nominal day)."""
+        self.member_params: list[Params] = [params] * B
+        """Each member's Params: its day's, or ``params``."""
 
     @property
     def reward_scale(self) -> float:
@@ -150,21 +167,26 @@ class HeadwayBatch:
         return self._scale
 
     def reset(
-        self, members: np.ndarray | Sequence[int], rngs: Sequence[np.random.Generator]
+        self, members: np.ndarray | Sequence[int], rngs: Sequence[np.random.Generator],
+        days: Sequence[tuple[Params, Day] | None] | None = None,
     ) -> tuple[np.ndarray, list[dict[str, Any]]]:
         """Start new episodes for ``members`` (other members are untouched).
 
         Args:
             members: indices into the batch.
             rngs: one generator per member; with randomisation on, each draws the demand scale
-                then the initial-vehicles scale (uniform in the configured ranges).
+                then the initial-vehicles scale (uniform in the configured ranges), then the
+                day (``config.days``: :meth:`headway.core.days.DayVariation.draw`).
+            days: if given, each member's day (its Params and :class:`Day`, from
+                :meth:`headway.core.days.DayVariation.seeded`; ``None`` the nominal day),
+                instead of drawing one (evaluation on stated days).
 
         Returns:
             (len(members), D) observations and one info dict per member.
         """
         idx = np.asarray(members, dtype=np.int64)
-        if len(rngs) != idx.size:
-            raise ValueError("one generator per reset member is needed")
+        if len(rngs) != idx.size or (days is not None and len(days) != idx.size):
+            raise ValueError("one generator (and, if given, one day) per reset member is needed")
         cfg = self.config
         dscale = np.ones(idx.size)
         vscale = np.ones(idx.size)
@@ -173,7 +195,18 @@ class HeadwayBatch:
                 dscale[j] = rng.uniform(*cfg.demand_scale_range)
             if cfg.vehicles_scale_range is not None:
                 vscale[j] = rng.uniform(*cfg.vehicles_scale_range)
+            i = int(idx[j])
+            if days is not None:
+                given = days[j]
+                self.member_params[i], self.days[i] = (self.params, None) if given is None \
+                    else given
+            elif cfg.days is not None:
+                self.member_params[i], self.days[i] = cfg.days.sample(self.params, rng)
         fresh = initial_state(self.params, idx.size, demand_scale=dscale, vehicles_scale=vscale)
+        if self.params.initial_vehicles.any():
+            for j, i in enumerate(idx.tolist()):  # a day splits them by its own weights
+                if self.member_params[i] is not self.params:
+                    fresh.vehicles[j] = self.member_params[i].initial_vehicles * vscale[j]
         _ = self.reward_scale
         if idx.size == self.batch_size and np.array_equal(idx, np.arange(self.batch_size)):
             self.state = fresh
@@ -187,7 +220,7 @@ class HeadwayBatch:
         self.clipped_total[idx] = 0
         self.vehicles_scale[idx] = vscale
         self.headway_m[idx] = layout(self.params, cfg).base_headway_m
-        obs = observe(self.state.take(idx), self.params, cfg)
+        obs = self.observe(idx)
         queued = np.zeros(idx.size)
         in_net = fresh.vehicles_in_network()
         infos = [self._info(int(i), float(queued[j]), float(in_net[j]), 0, 0.0)
@@ -216,9 +249,7 @@ class HeadwayBatch:
         if a.shape[0] != self.batch_size:
             raise ValueError(f"action batch has {a.shape[0]} rows; expected {self.batch_size}")
         head = action_to_headway(a, self.params, self.config)
-        state, cost, ttt, dsum, last = advance_interval(
-            self.state, head, self.params, self.config.reward
-        )
+        state, cost, ttt, dsum, last = self._advance(head)
         self.state = state
         self.ttt_veh_s += ttt
         self.density_sum += dsum
@@ -226,7 +257,7 @@ class HeadwayBatch:
         self.headway_m = last.headway_applied_m
         reward = -cost / self.reward_scale
         terminated = state.step >= self.params.horizon_steps
-        obs = observe(state, self.params, self.config)
+        obs = self.observe(np.arange(self.batch_size))
         infos = [
             self._info(
                 b, float(last.vehicles_queued[b]), float(last.vehicles_in_network[b]),
@@ -235,6 +266,47 @@ class HeadwayBatch:
             for b in range(self.batch_size)
         ]
         return obs, reward, terminated, infos
+
+    def day_groups(self, members: np.ndarray) -> list[tuple[Params, np.ndarray]]:
+        """``members`` grouped by day: (the day's Params, positions in ``members``) per group;
+        one group of ``self.params`` when no member has a day of its own."""
+        ps = [self.member_params[int(i)] for i in members]
+        if all(p is self.params for p in ps):
+            return [(self.params, np.arange(len(ps)))]
+        firsts: dict[int, int] = {}
+        for j, p in enumerate(ps):
+            firsts.setdefault(id(p), j)
+        return [(ps[j], np.array([k for k, p in enumerate(ps) if p is ps[j]], dtype=np.int64))
+                for j in firsts.values()]
+
+    def observe(self, members: np.ndarray) -> np.ndarray:
+        """(len(members), D) observations of ``members`` (each with its day's demand)."""
+        assert self.state is not None
+        sub = self.state.take(members)
+        groups = self.day_groups(members)
+        if len(groups) == 1:
+            return observe(sub, groups[0][0], self.config)
+        obs = np.empty((len(members), self.n_obs), dtype=np.float32)
+        for p, pos in groups:
+            obs[pos] = observe(sub.take(pos), p, self.config)
+        return obs
+
+    @property
+    def n_obs(self) -> int:
+        """D, the size of one observation."""
+        lay = layout(self.params, self.config)
+        return 2 * lay.n_links + 1 + lay.n_ods
+
+    def _advance(self, head: np.ndarray) -> tuple[State, np.ndarray, np.ndarray, np.ndarray,
+                                                  StepOutput]:
+        """:func:`advance_interval` of every member with its day's Params."""
+        assert self.state is not None
+        groups = self.day_groups(np.arange(self.batch_size))
+        if len(groups) == 1:
+            return advance_interval(self.state, head, groups[0][0], self.config.reward)
+        return _merge(self.state, [
+            (pos, advance_interval(self.state.take(pos), head[pos], p, self.config.reward))
+            for p, pos in groups])
 
     def _info(
         self, b: int, queued: float, in_net: float, clipped: int, interval_ttt_veh_h: float
@@ -252,6 +324,7 @@ class HeadwayBatch:
             "step": int(self.state.step[b]),
             "demand_scale": float(self.state.demand_scale[b]),
             "vehicles_scale": float(self.vehicles_scale[b]),
+            **({} if (day := self.days[b]) is None else day.as_dict()),
         }
 
     # Snapshots for exact checkpoint/resume.
@@ -267,6 +340,8 @@ class HeadwayBatch:
             "clipped_total": self.clipped_total.copy(),
             "vehicles_scale": self.vehicles_scale.copy(),
             "headway_m": self.headway_m.copy(),
+            "days": [None if d is None else (d.od_factor.copy(), d.shift_steps, d.shift_s)
+                     for d in self.days],
         }
 
     def set_snapshot(self, snap: dict[str, Any]) -> None:
@@ -275,6 +350,10 @@ class HeadwayBatch:
         self.state = None if st is None else State(**{k: v.copy() for k, v in st.items()})
         for k in ("ttt_veh_s", "density_sum", "clipped_total", "vehicles_scale", "headway_m"):
             setattr(self, k, snap[k].copy())
+        self.days = [None if d is None else Day(d[0].copy(), int(d[1]), float(d[2]))
+                     for d in snap.get("days", [None] * self.batch_size)]
+        self.member_params = [self.params if d is None else day_params(self.params, d)
+                              for d in self.days]
 
 
 def _splice(full: State, idx: np.ndarray, part: State) -> State:

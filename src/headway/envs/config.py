@@ -7,6 +7,7 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass, replace
 from typing import Any, Literal
 
+from headway.core.days import DayVariation, day_variation
 from headway.core.files import json_ready
 
 __all__ = ["AGENT_REWARDS", "AgentReward", "EnvConfig", "RewardKind", "env_config"]
@@ -48,6 +49,11 @@ class EnvConfig:
             (:mod:`headway.envs.agents`): ``"global"`` (default: every agent gets the reward
             above) or ``"local"`` (the vehicle-hours on the agent's link and its neighbours,
             scaled). The single-agent environments ignore it.
+        days: if set, every reset draws a day (:class:`headway.core.days.DayVariation`:
+            demand per origin, the peak shifted) with the episode's seeded generator, after
+            the two scales above; ``None`` (default) keeps the nominal day, bit for bit. A
+            mapping of its fields is accepted (``{"origin_scale": [0.8, 1.2],
+            "peak_shift_s": [-900, 900]}``; ``{}`` gives its documented defaults).
     """
 
     reward: RewardKind = "ttt"
@@ -56,8 +62,10 @@ class EnvConfig:
     vehicles_scale_range: tuple[float, float] | None = None
     reward_scale: float | None = None
     agent_reward: AgentReward = "global"
+    days: DayVariation | None = None
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "days", day_variation(self.days))
         if self.reward not in ("ttt", "density_sum"):
             raise ValueError(f"reward must be 'ttt' or 'density_sum', got {self.reward!r}")
         if self.agent_reward not in AGENT_REWARDS:
@@ -85,7 +93,7 @@ class EnvConfig:
 
     def nominal(self) -> EnvConfig:
         """The same config without randomisation (for evaluation on the nominal scenario)."""
-        return replace(self, demand_scale_range=None, vehicles_scale_range=None)
+        return replace(self, demand_scale_range=None, vehicles_scale_range=None, days=None)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (tuples become lists)."""

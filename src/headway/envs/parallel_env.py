@@ -19,7 +19,7 @@ from headway.core.parse import resolve_scenario
 from headway.core.scenario import Scenario
 from headway.envs.agents import AGENT_FEATURES, AgentBatch, agent_layout
 from headway.envs.config import AGENT_REWARDS, EnvConfig, env_config
-from headway.envs.spaces import observation_space, observe
+from headway.envs.spaces import observation_space
 
 __all__ = ["HeadwayParallelEnv"]
 
@@ -129,10 +129,9 @@ class HeadwayParallelEnv(ParallelEnv[str, np.ndarray, np.ndarray]):  # type: ign
 
     def state(self) -> np.ndarray:
         """The whole network's observation (single-agent layout), shape ``state_space.shape``."""
-        st = self.batch.core.state
-        if st is None:
+        if self.batch.core.state is None:
             raise RuntimeError("call reset() first")
-        return observe(st, self.params, self.config)[0]
+        return self.batch.core.observe(np.arange(1))[0]  # with the episode's day
 
     def render(self) -> None:
         """No rendering (use :mod:`headway.viz`)."""

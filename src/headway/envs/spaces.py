@@ -77,15 +77,29 @@ def controlled_indices(net: Network, config: EnvConfig) -> np.ndarray:
     return np.array(out, dtype=np.int64)
 
 
-@functools.lru_cache(maxsize=64)
+def demand_high(params: Params, config: EnvConfig) -> float:
+    """The upper bound of an observed demand over its nominal peak [-]: the largest demand
+    scale (at least 1) times, with ``config.days``, the largest day's ratio
+    (:meth:`headway.core.days.DayVariation.demand_bound`)."""
+    hi = max(1.0, config.demand_scale_range[1]) if config.demand_scale_range else 1.0
+    return hi * config.days.demand_bound(params) if config.days is not None else hi
+
+
 def layout(params: Params, config: EnvConfig) -> _Layout:
+    """The observation and action layout of a scenario and options; a day's Params
+    (:mod:`headway.core.days`) has its nominal day's (normalised by the nominal demand)."""
+    return _layout(params.nominal if params.nominal is not None else params, config)
+
+
+@functools.lru_cache(maxsize=64)
+def _layout(params: Params, config: EnvConfig) -> _Layout:
     # Params hashes by identity (eq=False), EnvConfig by value: one layout per pair.
     net = params.network
     L, W = net.num_links, net.num_ods
     ctrl = controlled_indices(net, config)
     peak = params.demand_vps.max(axis=0) if params.demand_vps.size else np.zeros(W)
-    demand_hi = max(1.0, config.demand_scale_range[1]) if config.demand_scale_range else 1.0
-    high = np.concatenate([np.ones(2 * L + 1), np.full(W, demand_hi)]).astype(np.float32)
+    high = np.concatenate([np.ones(2 * L + 1), np.full(W, demand_high(params, config))]
+                          ).astype(np.float32)
 
     ro = readonly_array
     return _Layout(

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Literal
 
+from headway.core.days import TEST_SEED_START
 from headway.core.params import make_params
 from headway.core.parse import resolve_scenario
 from headway.envs.agents import AGENT_FEATURES
@@ -14,7 +15,14 @@ from headway.envs.config import EnvConfig
 from headway.envs.spaces import controlled_indices
 from headway.rl.presets import PPOHyperParams, TrainingPreset, preset
 
-__all__ = ["POLICY_KINDS", "TrainConfig", "load_run_config", "shared_episodes"]
+__all__ = [
+    "DEFAULT_TEST_SEEDS",
+    "DEFAULT_VALIDATION_SEEDS",
+    "POLICY_KINDS",
+    "TrainConfig",
+    "load_run_config",
+    "shared_episodes",
+]
 
 #: Kinds of policy: ``central`` (one MLP over the whole network's observation, one action per
 #: controlled link) and ``shared`` (one small network applied to every link's agent).
@@ -33,6 +41,23 @@ SHARED_N_STEPS = 32
 #: from the minimum on the links where a longer headway costs most (docs/control.md,
 #: "Network-scale targets").
 SHARED_INITIAL_ACTION = -1.0
+#: Day seeds (:mod:`headway.core.days`) of a run with ``env.days``, when none are given: the
+#: validation episodes that choose ``best_model.zip`` and the held-out test episodes of
+#: ``evaluation.json``. Far from the training episodes' seeds (``seed + i``, i < the rows of
+#: the vector env), which :func:`headway.rl.run.train` checks.
+DEFAULT_VALIDATION_SEEDS: tuple[int, ...] = (1_000_000, 1_000_001, 1_000_002)
+DEFAULT_TEST_SEEDS: tuple[int, ...] = tuple(range(TEST_SEED_START, TEST_SEED_START + 10))
+
+
+def _seeds(name: str, value: Any) -> tuple[int, ...]:
+    if isinstance(value, str | bytes) or not hasattr(value, "__iter__"):
+        raise ValueError(f"{name} must be a list of day seeds, got {value!r}")
+    out = tuple(value)
+    if any(isinstance(v, bool) or not isinstance(v, int) or v < 0 for v in out):
+        raise ValueError(f"{name} must be non-negative integers, got {list(out)}")
+    if len(set(out)) != len(out):
+        raise ValueError(f"{name} has repeated seeds: {list(out)}")
+    return out
 
 
 def _agents(scenario: str, env: EnvConfig) -> int:
@@ -61,7 +86,7 @@ class TrainConfig:
         timesteps: total environment steps (decisions) [steps]; default (None) the preset's.
             The config holds one number: ``training.timesteps`` is set to it.
         seed: seed of the model, the environments (member i gets ``seed + i``) and the RNGs.
-        eval_freq: evaluate the deterministic policy on the nominal scenario every this many
+        eval_freq: evaluate the deterministic policy on the selection episodes every this many
             environment steps (at the next rollout boundary; 0 = only at the end).
         checkpoint_freq: write a checkpoint every this many steps (at a rollout boundary).
         tensorboard: write TensorBoard logs to ``DIR/tensorboard``.
@@ -75,6 +100,14 @@ class TrainConfig:
             ``hp``. When given (e.g. with ``n_envs`` changed, by :meth:`create`), it must be a
             setting of that algorithm and preset: a config never says one preset and holds
             another's values.
+        validation_seeds: day seeds (:meth:`headway.core.days.DayVariation.seeded` with
+            ``env.days``) of the validation episodes: ``best_model.zip`` is the policy of the
+            lowest mean TTT over them. Empty (the default without ``env.days``): the nominal
+            day, which is then also the episode the run reports.
+        test_seeds: day seeds of the held-out test episodes on which ``evaluation.json``
+            reports the final and the best policy (mean and spread); none of them may be a
+            validation seed. Both need ``env.days``; :meth:`create` gives a run with days
+            :data:`DEFAULT_VALIDATION_SEEDS` and :data:`DEFAULT_TEST_SEEDS`.
 
     Raises:
         ValueError: an unknown algorithm or preset, a ``training`` setting of another
@@ -93,8 +126,18 @@ class TrainConfig:
     env: EnvConfig = field(default_factory=EnvConfig)
     training: TrainingPreset = None  # type: ignore[assignment]  # None: resolved from algo, hp
     policy: str = "central"
+    validation_seeds: tuple[int, ...] = ()
+    test_seeds: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
+        for name in ("validation_seeds", "test_seeds"):
+            object.__setattr__(self, name, _seeds(name, getattr(self, name)))
+        if (self.validation_seeds or self.test_seeds) and self.env.days is None:
+            raise ValueError("validation_seeds and test_seeds name days of env.days; without "
+                             "env days every episode is the nominal day")
+        both = sorted(set(self.validation_seeds) & set(self.test_seeds))
+        if both:
+            raise ValueError(f"test_seeds must be held out: {both} are validation seeds too")
         if self.policy not in POLICY_KINDS:
             raise ValueError(f"unknown policy kind {self.policy!r} (choose central or shared)")
         if self.training is None:
@@ -153,6 +196,9 @@ class TrainConfig:
             if isinstance(p, PPOHyperParams) and p.batch_size > p.n_steps * rows:
                 # Fewer rows than the preset's: one minibatch per rollout at most.
                 tp = replace(tp, params=replace(p, batch_size=p.n_steps * rows))
+        if env.days is not None:
+            kwargs.setdefault("validation_seeds", DEFAULT_VALIDATION_SEEDS)
+            kwargs.setdefault("test_seeds", DEFAULT_TEST_SEEDS)
         if policy == "shared" and isinstance(tp.params, PPOHyperParams) and (
                 "eval_freq" not in kwargs):
             # Evaluate after every rollout, so best_model.zip is the best policy the run passed

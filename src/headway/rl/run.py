@@ -3,8 +3,11 @@
 
 A run folder holds ``config.json`` (the resolved configuration), the policies in the format of
 :mod:`headway.rl.policy` (``model.zip`` and ``best_model.zip`` with their normalisation files),
-``eval.csv`` (TTT of the deterministic policy on the nominal scenario vs environment steps),
-``evaluation.json`` (final figures vs the uniform and minimum-headway baselines) and
+``eval.csv`` (mean TTT of the deterministic policy on the selection episodes vs environment
+steps: the validation days of ``TrainConfig.validation_seeds``, else the nominal day; the
+best row's policy is ``best_model.zip``), ``evaluation.json`` (final figures on the nominal
+day vs the uniform and minimum-headway baselines, how the best policy was chosen, and, with
+``test_seeds``, the final and best policies and the baselines on the held-out test days) and
 ``checkpoints/`` (:mod:`headway.rl.checkpoints`). Every file is written atomically.
 
 Resume is exact for on-policy algorithms (PPO, A2C): checkpoints are taken at rollout
@@ -23,13 +26,14 @@ import threading
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from headway.control.evaluation import baselines, improvement_pct
+from headway.core.days import Day
 from headway.core.files import atomic_write_json, atomic_write_text, csv_text
 from headway.core.params import Params, make_params
 from headway.core.parse import resolve_scenario
@@ -39,7 +43,13 @@ from headway.envs.config import EnvConfig
 from headway.envs.spaces import observation_space
 from headway.rl.checkpoints import read_latest, restore_learner, snapshot_learner, write_checkpoint
 from headway.rl.config import TrainConfig
-from headway.rl.policy import LearnedPolicy, ObservationNormalizer, algo_class, save_policy
+from headway.rl.policy import (
+    LearnedPolicy,
+    ObservationNormalizer,
+    algo_class,
+    load_policy,
+    save_policy,
+)
 from headway.viz import text
 
 __all__ = ["EvalResult", "TrainResult", "check_run_dir", "evaluate_policy", "train"]
@@ -73,16 +83,17 @@ class EvalResult:
 
 def evaluate_policy(
     act: Callable[[np.ndarray], np.ndarray], params: Params, config: EnvConfig,
-    kind: str = "central",
+    kind: str = "central", day: tuple[Params, Day] | None = None,
 ) -> EvalResult:
-    """Run ``act`` for one episode of the nominal scenario (no randomisation) through the same
+    """Run ``act`` for one episode of the nominal scenario (no randomisation), or of ``day``
+    (a day of ``config.days``, :meth:`headway.core.days.DayVariation.seeded`), through the same
     batched code path as the environments: observations (1, D) -> actions (1, A) for a central
     policy, (A, F) agent observations -> (A, 1) actions for a shared one (the return is then
-    the mean over agents)."""
-    nominal = config.nominal()
+    the mean over agents). The observation bounds are the training environment's."""
+    fixed = replace(config, demand_scale_range=None, vehicles_scale_range=None)
     shared = kind == "shared"
-    batch = AgentBatch(params, nominal, 1) if shared else HeadwayBatch(params, nominal, 1)
-    obs, _ = batch.reset([0], [np.random.default_rng(0)])
+    batch = AgentBatch(params, fixed, 1) if shared else HeadwayBatch(params, fixed, 1)
+    obs, _ = batch.reset([0], [np.random.default_rng(0)], [day])
     total = 0.0
     heads = []
     while True:
@@ -206,6 +217,12 @@ class _Run:
         self.scenario = resolve_scenario(cfg.scenario)
         self.params = make_params(self.scenario)
         self.base = baselines(self.params).as_dict()
+        days = cfg.env.days
+        #: The selection episodes (validation days, or the nominal day) and the test days.
+        self.validation: list[tuple[Params, Day] | None] = (
+            list(days.seeded(self.params, cfg.validation_seeds))
+            if days is not None and cfg.validation_seeds else [None])
+        self.test = days.seeded(self.params, cfg.test_seeds) if days is not None else []
         self.model: Any = None
         self.venv: Any = None  # HeadwayVecEnv
         self.monitor: Any = None  # VecMonitor
@@ -236,6 +253,7 @@ class _Run:
             self.venv = AgentVecEnv(self.scenario, tp.n_envs, config=self.cfg.env)
         else:
             self.venv = HeadwayVecEnv(self.scenario, tp.n_envs, config=self.cfg.env)
+        _check_held_out(self.cfg, int(self.venv.num_envs))
         self.monitor = VecMonitor(self.venv)
         env: Any = self.monitor
         if tp.normalize_obs or tp.normalize_reward:
@@ -305,8 +323,12 @@ class _Run:
                              self.cfg.env, self.cfg.algo.upper(), self.dir, self.cfg.policy)
 
     def evaluate(self) -> EvalResult:
+        """The policy's mean over the selection episodes (``eval.csv``; the best so far is
+        ``best_model.zip``)."""
         t = time.perf_counter()
-        res = evaluate_policy(self.policy().act, self.params, self.cfg.env, self.cfg.policy)
+        act = self.policy().act
+        res = _mean_result([evaluate_policy(act, self.params, self.cfg.env, self.cfg.policy, d)
+                            for d in self.validation])
         steps = int(self.model.num_timesteps)
         self.eval_rows.append((
             steps, round(self.wall(), 3), res.ttt_veh_h, res.density_sum, res.episode_return,
@@ -409,7 +431,11 @@ class _Run:
         final = evaluate_policy(self.policy().act, self.params, cfg.env, cfg.policy)
         result = TrainResult(
             run_dir=self.dir, timesteps_done=steps_done, interrupted=interrupted, final=final,
-            best_ttt_veh_h=min(self.best_ttt, final.ttt_veh_h), baselines=self.base,
+            # The best selection score: on validation days, not comparable with the nominal
+            # day's final figure.
+            best_ttt_veh_h=self.best_ttt if cfg.validation_seeds and math.isfinite(
+                self.best_ttt) else min(self.best_ttt, final.ttt_veh_h),
+            baselines=self.base,
             steps_per_s=steps_per_s, wall_s=self.wall(),
         )
         atomic_write_json(self.dir / "evaluation.json", {
@@ -424,8 +450,61 @@ class _Run:
             "best_ttt_veh_h": result.best_ttt_veh_h, "baselines": self.base,
             "final_vs_uniform_pct": result.vs_baseline_pct(final.ttt_veh_h, "uniform"),
             "final_vs_minimum_pct": result.vs_baseline_pct(final.ttt_veh_h, "minimum"),
+            "selection": {
+                "episodes": "validation days" if cfg.validation_seeds else
+                "the nominal day (also the episode of final and best_ttt_veh_h)",
+                "seeds": list(cfg.validation_seeds)},
+            **_test_days(self, {"final": self.policy().act, "best": load_policy(
+                self.dir / "best_model.zip", device="cpu").act}),
         })
         return result
+
+
+def _mean_result(results: list[EvalResult]) -> EvalResult:
+    """The mean of episodes' results (the first one's headways)."""
+    if len(results) == 1:
+        return results[0]
+    return EvalResult(
+        ttt_veh_h=float(np.mean([r.ttt_veh_h for r in results])),
+        density_sum=float(np.mean([r.density_sum for r in results])),
+        episode_return=float(np.mean([r.episode_return for r in results])),
+        headway_m=results[0].headway_m)
+
+
+def _check_held_out(cfg: TrainConfig, rows: int) -> None:
+    """The validation and test days must not be days a training episode starts from: the
+    vector env's rows are seeded ``seed + i`` (i < rows), and a day seed is a generator seed."""
+    train_seeds = set(range(cfg.seed, cfg.seed + rows))
+    clash = sorted(train_seeds & set(cfg.validation_seeds + cfg.test_seeds))
+    if clash:
+        raise ValueError(f"day seeds {clash} are also training seeds (seed {cfg.seed} + row, "
+                         f"{rows} rows); choose validation_seeds and test_seeds outside "
+                         f"[{cfg.seed}, {cfg.seed + rows})")
+
+
+def _test_days(run: _Run, policies: dict[str, Callable[[np.ndarray], np.ndarray]]
+               ) -> dict[str, Any]:
+    """``evaluation.json``'s ``test``: each policy and the baselines on every held-out test
+    day (TTT [veh·h]), their mean and standard deviation, and the seeds."""
+    if not run.test:
+        return {}
+    cfg = run.cfg
+    out: dict[str, Any] = {"seeds": list(cfg.test_seeds), "days": [d.as_dict() for _, d in run.test]}
+    per: dict[str, list[float]] = {name: [] for name in (*policies, "uniform", "minimum")}
+    for day in run.test:
+        for name, act in policies.items():
+            per[name].append(evaluate_policy(act, run.params, cfg.env, cfg.policy, day).ttt_veh_h)
+        base = baselines(day[0]).as_dict()
+        per["uniform"].append(base["uniform"]["ttt_veh_h"])
+        per["minimum"].append(base["minimum"]["ttt_veh_h"])
+    for name, values in per.items():
+        v = np.array(values)
+        out[name] = {"ttt_veh_h": v.tolist(), "ttt_veh_h_mean": float(v.mean()),
+                     "ttt_veh_h_std": float(v.std(ddof=1)) if v.size > 1 else 0.0}
+    for name in policies:
+        out[name]["vs_minimum_pct_mean"] = float(np.mean([
+            improvement_pct(a, b) for a, b in zip(per[name], per["minimum"], strict=True)]))
+    return {"test": out}
 
 
 def check_run_dir(run_dir: Path, resume: bool) -> None:
