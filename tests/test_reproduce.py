@@ -276,6 +276,17 @@ def test_reproduce_smoke_end_to_end_and_resume(tmp_path: Path, capsys: pytest.Ca
         assert f'href="viewer/{sc}.html"' in html
     n_runs = len(list((out / "runs").glob("*.json")))
     assert n_runs == len(plan(BUDGETS["smoke"]))
+    # The network row's policy and the bounds' nominal schedules on held-out days.
+    days = BUDGETS["smoke"].network.test_days
+    for spec in plan(BUDGETS["smoke"]):
+        if spec.scenario in NETWORK_SCENARIOS and spec.kind in ("train_shared", "gradient",
+                                                                "cmaes"):
+            doc = json.loads((out / "runs" / f"{spec.run_id}.json").read_text())["test_days"]
+            assert doc["seeds"] == list(range(2_000_000, 2_000_000 + days)), spec.run_id
+            for name in ("uniform", "minimum", "controller"):
+                assert len(doc[name]["ttt_veh_h"]) == days
+                assert doc[name]["ttt_veh_h_mean"] == pytest.approx(
+                    np.mean(doc[name]["ttt_veh_h"]))
     # Rerunning resumes: nothing is recomputed, the table is identical.
     stamps = {p: p.stat().st_mtime_ns for p in (out / "runs").glob("*.json")}
     assert main(["reproduce", "--budget", "smoke", "--jobs", "2", "--out", str(out)]) == 0

@@ -18,6 +18,7 @@ from rich.console import Console
 from rich.table import Table
 
 from headway.cli.errors import fail, load_or_fail
+from headway.control.evaluation import improvement_pct
 from headway.core.files import check_out_folder
 from headway.envs.config import AGENT_REWARDS, env_config
 from headway.envs.spaces import controlled_indices
@@ -61,8 +62,9 @@ _HELP = {
     "--out": "Run directory \\[default: runs/SCENARIO-ALGO-HP-sSEED].",
     "--resume": "Continue the run in this directory from its last checkpoint (a larger "
                 "--timesteps trains longer).",
-    "--eval-freq": "Evaluate on the nominal scenario every N steps \\[default: 10000; shared "
-                   "PPO: one rollout; 0 = only at the end].",
+    "--eval-freq": "Evaluate on the selection episodes (the nominal day, or with --days the "
+                   "validation days) every N steps \\[default: 10000; shared PPO: one rollout; "
+                   "0 = only at the end].",
     "--checkpoint-freq": "Checkpoint every N steps \\[default: 50000].",
     "--reward": "ttt | density_sum; with --policy shared also global (the TTT reward shared "
                 "by all agents) | local (vehicle-hours on the link and its neighbours)  "
@@ -73,6 +75,9 @@ _HELP = {
                             "\\[default: off].",
     "--vehicles-scale-range": "LOW,HIGH: randomise the initial vehicles per episode (seeded) "
                               "\\[default: off].",
+    "--days": "Train on days that differ (demand per origin 0.8-1.2, peak shifted by up to "
+              "15 min; seeded), choose best_model.zip on 3 validation days and report 10 "
+              "held-out test days (docs/control.md) \\[default: the nominal day].",
 }
 
 
@@ -97,6 +102,7 @@ def train(
     controlled_links: Annotated[str | None, _opt("--controlled-links")] = None,
     demand_scale_range: Annotated[str | None, _opt("--demand-scale-range")] = None,
     vehicles_scale_range: Annotated[str | None, _opt("--vehicles-scale-range")] = None,
+    days: Annotated[bool, typer.Option("--days", help=_HELP["--days"])] = False,
     tensorboard: Annotated[bool, typer.Option(
         "--tensorboard/--no-tensorboard", help="Write TensorBoard logs.")] = False,
     progress: Annotated[bool, typer.Option(
@@ -119,7 +125,7 @@ def train(
         if resume is None and (policy or "central") != "shared":
             raise fail(f"--reward {reward} is a per-agent reward: use it with --policy shared")
         agent_reward, reward = reward, None
-    env_given = {
+    env_given: dict[str, Any] = {
         "agent_reward": agent_reward,
         "reward": reward,
         "controlled_links": (
@@ -128,6 +134,7 @@ def train(
         ),
         "demand_scale_range": _pair("--demand-scale-range", demand_scale_range),
         "vehicles_scale_range": _pair("--vehicles-scale-range", vehicles_scale_range),
+        "days": {} if days else None,
     }
     try:
         if resume is not None:
@@ -263,6 +270,15 @@ def _report(console: Console, result: object) -> None:
     for name, ttt in (("learned (last)", result.final.ttt_veh_h),
                       ("learned (best eval)", result.best_ttt_veh_h),
                       ("uniform headway", u), ("minimum headway", m)):
+        if name == "learned (best eval)" and result.test:
+            continue  # the mean of validation days, not comparable with the nominal day
         table.add_row(name, f"{ttt:.2f}", f"{result.vs_baseline_pct(ttt, 'uniform'):+.2f}%",
                       f"{result.vs_baseline_pct(ttt, 'minimum'):+.2f}%")
+    test = result.test
+    for name in ("final", "best", "uniform", "minimum") if test else ():
+        ttt = test[name]["ttt_veh_h_mean"]
+        table.add_row(f"{name}, {len(test['seeds'])} test days (mean ± std)",
+                      f"{ttt:.2f} ± {test[name]['ttt_veh_h_std']:.2f}",
+                      f"{improvement_pct(ttt, test['uniform']['ttt_veh_h_mean']):+.2f}%",
+                      f"{improvement_pct(ttt, test['minimum']['ttt_veh_h_mean']):+.2f}%")
     console.print(table)

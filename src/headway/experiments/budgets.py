@@ -46,6 +46,10 @@ class NetworkBudget:
             (:class:`headway.control.gradient.GradientOptimizer`, from the minimum and the best
             constant; 0: none), the bound the shared policy is measured against.
         cma_budget: evaluations of the CMA-ES schedule (0: none), the other bound.
+        test_days: held-out days that differ (:class:`headway.core.days.DayVariation`'s
+            defaults, seeds ``TEST_SEED_START + j``) on which the shared policy, the bounds'
+            nominal schedules (open-loop) and the baselines are also evaluated (0: none); the
+            run results hold them as ``test_days``.
     """
 
     seeds: int
@@ -55,13 +59,14 @@ class NetworkBudget:
     global_grid: tuple[int, int] | None = None
     gradient_iterations: int = 0
     cma_budget: int = 0
+    test_days: int = 0
 
     def __post_init__(self) -> None:
         for name in ("seeds", "timesteps", "constant_budget"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"NetworkBudget.{name} must be a positive integer, got {v!r}")
-        for name in ("gradient_iterations", "cma_budget"):
+        for name in ("gradient_iterations", "cma_budget", "test_days"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"NetworkBudget.{name} must be a non-negative integer, got "
@@ -137,7 +142,8 @@ BUDGETS: dict[str, Budget] = {
         # One PPO update: 4 steps x the shared default's 4 episodes x siouxfalls' 76 agents
         # (PPO always trains whole rollouts); a 3-point best-global grid.
         network=NetworkBudget(seeds=1, timesteps=4 * 4 * 76, constant_budget=4, n_steps=4,
-                              global_grid=(3, 0), gradient_iterations=2, cma_budget=8),
+                              global_grid=(3, 0), gradient_iterations=2, cma_budget=8,
+                              test_days=2),
         notes="pipeline check only: policies are barely trained", conclusive=False,
     ),
     "quick": Budget(
@@ -161,7 +167,7 @@ BUDGETS: dict[str, Budget] = {
         # The bounds: 60 gradient iterations from the minimum and the best constant, and CMA-ES
         # at 1,000 evaluations (docs/optimize.md, "Gradient").
         network=NetworkBudget(seeds=2, timesteps=300_000, constant_budget=300,
-                              gradient_iterations=60, cma_budget=1000),
+                              gradient_iterations=60, cma_budget=1000, test_days=10),
         notes=("minutes-scale: 100k decisions per Table 1 training run (200k on braess8-paper) "
                "and 30k per sweep run, where the paper trains 4M time steps (Training details)"),
     ),
@@ -171,7 +177,7 @@ BUDGETS: dict[str, Budget] = {
         hp="paper", mu_values=MU_VALUES, alpha_values=ALPHA_VALUES, cma_budget=6000,
         constant_budget=300, gif_frames=60, eval_freq=50_000,
         network=NetworkBudget(seeds=5, timesteps=300_000, constant_budget=300,
-                              gradient_iterations=300, cma_budget=3000),
+                              gradient_iterations=300, cma_budget=3000, test_days=10),
         notes=("the paper's step counts: 4M environment steps (Braess) and 10M (8-link) per "
                "training run with its PPO settings; hours per run at the --hp paper throughput of "
                "docs/benchmarks.md (benchmarks/bench_training.py), so meant for --jobs on a large "

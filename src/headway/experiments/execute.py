@@ -30,11 +30,18 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from headway.control.controllers import FEEDBACK_GAIN, FEEDBACK_THRESHOLD, FeedbackController
-from headway.control.evaluation import BASELINES, baselines, simulate
+from headway.control.controllers import (
+    FEEDBACK_GAIN,
+    FEEDBACK_THRESHOLD,
+    Controller,
+    FeedbackController,
+    ScheduleController,
+)
+from headway.control.evaluation import BASELINES, baselines, evaluate_on_days, simulate
+from headway.core.days import TEST_SEED_START, DayVariation
 from headway.core.dynamics import Rollout, rollout
 from headway.core.files import atomic_write_text
-from headway.core.params import make_params
+from headway.core.params import Params, make_params
 from headway.core.parse import load_scenario
 from headway.core.scenario import Scenario
 from headway.core.schedule import schedule_to_csv
@@ -133,6 +140,7 @@ def execute(spec: RunSpec, out_dir_text: str) -> dict[str, Any]:
         atomic_write_text(sched_path, schedule_to_csv(res.schedule_m, params))
         r = rollout(params, res.schedule_m)
         return {
+            **_on_test_days(spec, params, ScheduleController(res.schedule_m, spec.kind)),
             "ttt_veh_h": res.ttt_veh_h, "density_sum": res.density_sum,
             "evaluations": res.evaluations + (res.initial.evaluations if res.initial else 0),
             "constant_evaluations": res.initial.evaluations if res.initial else 0,
@@ -202,12 +210,31 @@ def _execute_train(spec: RunSpec, sc: Scenario, out_dir: Path) -> dict[str, Any]
     folder = {"run_folder": _write_viewer_run(out_dir, spec, sc, r, member="learned")} if (
         _shows_in_viewer(spec)) else {}
     return {
+        **_on_test_days(spec, params, policy.controller(params)),
         "ttt_veh_h": r.summary().ttt_veh_h, "density_sum": r.summary().density_sum,
         "train_steps_per_s": result.steps_per_s, "train_wall_s": result.wall_s,
         "timesteps": result.timesteps_done, "timesteps_target": cfg.timesteps,
         "model_dir": str(run_dir), "policy": cfg.policy, **_selection(run_dir), **folder,
         **_trace(r),
     }
+
+
+def _on_test_days(spec: RunSpec, params: Params, controller: Controller) -> dict[str, Any]:
+    """``test_days``: the controller and the baselines on the run's held-out days (the
+    ``test_days`` setting; :class:`DayVariation`'s defaults, seeds ``TEST_SEED_START + j``):
+    TTT per day [veh·h], mean and standard deviation; ``{}`` without the setting."""
+    n = int(spec.setting("test_days", 0) or 0)
+    if n <= 0:
+        return {}
+    variation = DayVariation()
+    seeds = list(range(TEST_SEED_START, TEST_SEED_START + n))
+    rows, drawn = evaluate_on_days(params, [controller], variation, seeds)
+    out: dict[str, Any] = {"seeds": seeds, "variation": variation.to_dict(),
+                           "drawn": [d.as_dict() for d in drawn]}
+    for name, row in zip((*BASELINES, "controller"), rows, strict=True):
+        out[name] = {"ttt_veh_h": row.ttt_veh_h.tolist(), "ttt_veh_h_mean": row.ttt_mean_veh_h,
+                     "ttt_veh_h_std": row.ttt_std_veh_h}
+    return {"test_days": out}
 
 
 def _selection(run_dir: Path) -> dict[str, Any]:

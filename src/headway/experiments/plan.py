@@ -66,6 +66,9 @@ def plan(budget: Budget) -> list[RunSpec]:
         shared = {"hp": "fast", "timesteps": net.timesteps}
         if net.n_steps is not None:
             shared["n_steps"] = net.n_steps
+        days: tuple[tuple[str, Any], ...] = (("test_days", net.test_days),) if net.test_days \
+            else ()
+        shared.update(dict(days))
         grid: tuple[tuple[str, Any], ...] = ()
         if net.global_grid is not None:  # validated by GlobalHeadwayOptimizer when it runs
             grid = (("grid_points", net.global_grid[0]), ("refinements", net.global_grid[1]))
@@ -78,9 +81,10 @@ def plan(budget: Budget) -> list[RunSpec]:
             if net.gradient_iterations:  # the bounds the shared policy is measured against
                 specs.append(RunSpec("gradient", sc, 0, settings=(
                     ("constant_budget", net.constant_budget),
-                    ("iterations", net.gradient_iterations))))
+                    ("iterations", net.gradient_iterations), *days)))
             if net.cma_budget:
-                specs.append(RunSpec("cmaes", sc, 0, settings=(("budget", net.cma_budget),)))
+                specs.append(RunSpec("cmaes", sc, 0, settings=(("budget", net.cma_budget),
+                                                               *days)))
     for sc in TABLE_SCENARIOS:
         entries(sc, table=True)
     for mu in budget.mu_values:

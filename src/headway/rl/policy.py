@@ -244,8 +244,8 @@ class LearnedPolicy:
 
 def load_policy(path: Path | str, which: Literal["best", "last"] = "best",
                 algorithm: str | None = None, device: str = "cpu") -> LearnedPolicy:
-    """Load a policy: a run folder (its ``best_model.zip`` or, with ``which="last"``,
-    ``model.zip``) or a model file (module doc for the format).
+    """Load a policy: a run folder (its ``best_model.zip``, :func:`run_model_file`, or, with
+    ``which="last"``, ``model.zip``) or a model file (module doc for the format).
 
     Raises:
         FileNotFoundError: no such model file.
@@ -253,7 +253,10 @@ def load_policy(path: Path | str, which: Literal["best", "last"] = "best",
             names the file).
     """
     p = Path(path)
-    model_path = p / ("best_model.zip" if which == "best" else "model.zip") if p.is_dir() else p
+    # A folder's best policy is run_model_file's: the one file `evaluate -c DIR` and
+    # `reproduce` both score.
+    model_path = (run_model_file(p) if which == "best" else p / "model.zip") if p.is_dir() \
+        else p
     if not model_path.is_file():
         raise FileNotFoundError(f"{model_path}: no such model file")
     saved_algo, env, kind, features = _read_config(model_path.parent)

@@ -26,7 +26,7 @@ import threading
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -126,6 +126,8 @@ class TrainResult:
     """Environment steps per second inside ``learn``, excluding evaluation and checkpoints (for
     a shared policy a step is one agent's decision)."""
     wall_s: float
+    test: dict[str, Any] = field(default_factory=dict)
+    """``evaluation.json``'s ``test`` (the held-out test days; empty without them)."""
 
     def vs_baseline_pct(self, ttt_veh_h: float, baseline: str) -> float:
         """Improvement of ``ttt_veh_h`` over baseline ``uniform`` or ``minimum`` [%]."""
@@ -438,6 +440,9 @@ class _Run:
             baselines=self.base,
             steps_per_s=steps_per_s, wall_s=self.wall(),
         )
+        test = _test_days(self, {"final": self.policy().act, "best": load_policy(
+            self.dir / "best_model.zip", device="cpu").act})
+        result = replace(result, test=test.get("test", {}))
         atomic_write_json(self.dir / "evaluation.json", {
             "scenario": cfg.scenario, "algo": cfg.algo, "hp": cfg.hp,
             "timesteps": steps_done, "timesteps_target": cfg.timesteps,
@@ -454,8 +459,7 @@ class _Run:
                 "episodes": "validation days" if cfg.validation_seeds else
                 "the nominal day (also the episode of final and best_ttt_veh_h)",
                 "seeds": list(cfg.validation_seeds)},
-            **_test_days(self, {"final": self.policy().act, "best": load_policy(
-                self.dir / "best_model.zip", device="cpu").act}),
+            **test,
         })
         return result
 
