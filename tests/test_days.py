@@ -21,6 +21,7 @@ from headway.core.params import make_params
 from headway.core.parse import load_scenario
 from headway.envs.batch import HeadwayBatch
 from headway.envs.config import EnvConfig
+from headway.envs.registration import ENV_IDS
 
 #: braess-paper's demand is a triangle over [0, 100] s of a 200 s horizon: shifts of ±30 s
 #: keep it inside.
@@ -314,3 +315,19 @@ def test_day_seeds_must_be_held_out(tmp_path: Path) -> None:
                                                         DEFAULT_TEST_SEEDS)
     assert TrainConfig.from_dict(json.loads(json.dumps(made.to_dict()))) == made
     assert TrainConfig.create("braess-paper").validation_seeds == ()
+
+
+def test_checkers_pass_with_days() -> None:
+    import warnings
+
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env as gym_check
+    from pettingzoo.test import parallel_api_test
+    from stable_baselines3.common.env_checker import check_env as sb3_check
+
+    env_id = next(k for k, v in ENV_IDS.items() if v == "braess-paper")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # seeded resets must agree: the same seed, the same day
+        gym_check(gym.make(env_id, days=BRAESS_DAYS).unwrapped)
+        sb3_check(gym.make(env_id, days=BRAESS_DAYS).unwrapped, warn=True)
+    parallel_api_test(headway.make_parallel_env("braess-paper", days=BRAESS_DAYS), num_cycles=5)

@@ -4,8 +4,8 @@ setting its own link's AV headway. The observation's size does not depend on the
 one policy (parameter sharing) serves every link of any network.
 
 Observation of the agent of link l (float32, :data:`AGENT_FEATURES`, F = 16 entries, all in
-[0, 1] except the demand entry, bounded by ``max(1, demand_scale_range[1])``). Every entry is a
-ratio of like quantities that means the same on every network and time step: densities are
+[0, 1] except the demand entry, bounded by :func:`headway.envs.spaces.demand_high`). Every
+entry is a ratio of like quantities that means the same on every network and time step: densities are
 measured against the link's critical density, not its jam density, and neighbours are summarised
 by means, maxima and shares, not counted (docs/control.md, "Per-link agents", for why: both
 made the siouxfalls policy fail on Anaheim). With ``n_l`` the link's density

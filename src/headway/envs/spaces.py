@@ -2,7 +2,8 @@
 config): what the environments, the learned controller and the experiments share.
 
 Observation (float32, shape ``(2 L + 1 + W,)``, all in ``[0, 1]`` except the demand entries,
-which reach ``max(1, demand_scale_range[1])``):
+which reach ``max(1, demand_scale_range[1])``, times the largest day's ratio with
+``days``: :func:`demand_high`):
 
 * ``N^a_l / (d_l n̄_l)`` for every link l: AV vehicles on the link over the link's jam storage
   (AV density over jam density, dimensionless), L entries;
