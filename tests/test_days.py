@@ -331,3 +331,22 @@ def test_checkers_pass_with_days() -> None:
         gym_check(gym.make(env_id, days=BRAESS_DAYS).unwrapped)
         sb3_check(gym.make(env_id, days=BRAESS_DAYS).unwrapped, warn=True)
     parallel_api_test(headway.make_parallel_env("braess-paper", days=BRAESS_DAYS), num_cycles=5)
+
+
+def test_snapshot_restores_the_members_days(braess) -> None:  # type: ignore[no-untyped-def]
+    # Exact resume: a checkpoint holds each member's day, and the restored batch goes on with
+    # the same days (the same observations and rewards as the run it was taken from).
+    cfg = EnvConfig(days=BRAESS_DAYS)
+    batch = HeadwayBatch(braess, cfg, 3)
+    batch.reset(np.arange(3), [np.random.default_rng(s) for s in (1, 2, 3)])
+    acts = np.random.default_rng(0).uniform(-1, 1, (4, 3, batch.n_actions))
+    batch.step(acts[0])
+    snap = batch.get_snapshot()
+    later = [batch.step(a)[:2] for a in acts[1:]]
+    fresh = HeadwayBatch(braess, cfg, 3)
+    fresh.set_snapshot(snap)
+    assert [d.shift_s for d in fresh.days] == [d.shift_s for d in batch.days]  # type: ignore[union-attr]
+    for (o1, r1), a in zip(later, acts[1:], strict=True):
+        o2, r2, *_ = fresh.step(a)
+        np.testing.assert_array_equal(o1, o2)
+        np.testing.assert_array_equal(r1, r2)
