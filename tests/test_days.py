@@ -222,6 +222,9 @@ def test_bad_days_in_the_envs_and_the_cli(braess) -> None:  # type: ignore[no-un
     res = runner.invoke(app, ["evaluate", "braess-paper", "--days", "2",
                               "--origin-scale", "1.2,0.8"])
     assert res.exit_code == 2 and "origin_scale must be finite with low <= high" in res.output
+    # train --days takes the defaults (±15 min): too long a shift for braess-paper's 200 s.
+    res = runner.invoke(app, ["train", "braess-paper", "--days", "--timesteps", "32"])
+    assert res.exit_code == 2 and "peak shift of -900 s moves the whole demand" in res.output
 
 
 def test_evaluate_on_days_cli_and_library_agree(braess) -> None:  # type: ignore[no-untyped-def]

@@ -246,6 +246,8 @@ def _new_config(
                                   if v is not None}
         # Check the env options against the scenario now (link ids etc.).
         controlled_indices(params.network, env_cfg)
+        if env_cfg.days is not None:  # every day of the variation fits the episode
+            env_cfg.days.demand_bound(params)
         cfg = TrainConfig.create(
             scenario, algo, hp, timesteps=timesteps, n_envs=n_envs, seed=seed or 0,
             tensorboard=tensorboard, env=env_cfg, policy=policy, **kwargs,
