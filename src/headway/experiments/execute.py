@@ -221,9 +221,9 @@ def _execute_train(spec: RunSpec, sc: Scenario, out_dir: Path) -> dict[str, Any]
 
 def _on_test_days(spec: RunSpec, params: Params, controller: Controller) -> dict[str, Any]:
     """``test_days``: the controller and the baselines on the run's held-out days (the
-    ``test_days`` setting; :class:`DayVariation`'s defaults, seeds ``TEST_SEED_START + j``):
+    ``days`` setting; :class:`DayVariation`'s defaults, seeds ``TEST_SEED_START + j``):
     TTT per day [veh·h], mean and standard deviation; ``{}`` without the setting."""
-    n = int(spec.setting("test_days", 0) or 0)
+    n = int(spec.setting("days", 0) or 0)
     if n <= 0:
         return {}
     variation = DayVariation()

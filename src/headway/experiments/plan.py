@@ -66,7 +66,7 @@ def plan(budget: Budget) -> list[RunSpec]:
         shared = {"hp": "fast", "timesteps": net.timesteps}
         if net.n_steps is not None:
             shared["n_steps"] = net.n_steps
-        days: tuple[tuple[str, Any], ...] = (("test_days", net.test_days),) if net.test_days \
+        days: tuple[tuple[str, Any], ...] = (("days", net.test_days),) if net.test_days \
             else ()
         shared.update(dict(days))
         grid: tuple[tuple[str, Any], ...] = ()
