@@ -15,6 +15,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import pickle
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 
 import numpy as np
@@ -261,13 +262,8 @@ def test_members_are_bit_identical_alone_or_batched(sc, seed, k) -> None:
     rng = np.random.default_rng(seed)
     state = initial_state(p, B, demand_scale=rng.uniform(0, 2, B),
                           vehicles_scale=rng.uniform(0, 1, B))
-    try:
-        batched = {}
-        for lanes in (None, 2, 3):
-            dyn.block_lanes_override = lanes
-            batched[lanes] = rollout(p, sched, state=state)
-    finally:
-        dyn.block_lanes_override = None
+    batched = {lanes: rollout(p, sched, state=state, lanes_per_block=lanes)
+               for lanes in (None, 2, 3)}
     for b in range(B):
         alone = rollout(p, sched[:, b:b + 1], state=state.take(slice(b, b + 1)))
         ref = _member(alone, 0)
@@ -307,11 +303,7 @@ def test_advance_over_several_lane_blocks_equals_member_steps(braess_paper) -> N
     rng = np.random.default_rng(3)
     h = rng.uniform(1.0, 10.0, size=(B, 5))
     s0 = initial_state(p, B, demand_scale=rng.uniform(0.5, 1.5, B))
-    try:
-        dyn.block_lanes_override = 16
-        adv, _, _ = advance(s0, h, p, 30)
-    finally:
-        dyn.block_lanes_override = None
+    adv, _, _ = advance(s0, h, p, 30, lanes_per_block=16)
     for b in (0, 15, 16, 36):
         s = s0.take(slice(b, b + 1))
         for _ in range(30):
@@ -359,7 +351,7 @@ def test_a_copied_returned_state_steps_from_its_own_values(braess_paper, duplica
 
 
 def test_one_state_results_do_not_depend_on_the_reused_workspace(braess_paper) -> None:
-    """At B = 1 the kernel cuts its work arrays from a workspace kept per Params and not cleared
+    """At B = 1 the kernel cuts its work arrays from a workspace kept per Params and thread, not cleared
     between calls (its ``zero`` blocks included): every block must be written before it is
     read. With the workspace poisoned (NaN, then huge numbers) before each call, a step chain
     and a rollout with per-cell series give the same numbers bit for bit."""
@@ -373,11 +365,11 @@ def test_one_state_results_do_not_depend_on_the_reused_workspace(braess_paper) -
         s = initial_state(p, 1)
         for h in hs:
             if poison is not None:
-                dyn._kernel_constants(p).workspace.fill(poison)
+                dyn._kernel_constants(p).workspace().fill(poison)
             s, out = step(s, h[None], p)
             got += [np.array(out.ttt_veh_s), np.array(out.cell_outflow_vps), np.array(s.share)]
         if poison is not None:
-            dyn._kernel_constants(p).workspace.fill(poison)
+            dyn._kernel_constants(p).workspace().fill(poison)
         r = rollout(p, hs[0], record_cells=True)
         return got + [np.array(r.ttt_veh_s), np.array(r.path_share), np.array(r.cell_latency_s)]
 
@@ -385,6 +377,55 @@ def test_one_state_results_do_not_depend_on_the_reused_workspace(braess_paper) -
     for poison in (np.nan, 1e300):
         for a, b in zip(clean, run(poison), strict=True):
             np.testing.assert_array_equal(a, b)
+
+
+def test_calls_from_several_threads_give_the_results_of_one(braess_paper) -> None:
+    """Each thread has its own one-state workspace (the kernel overwrites it): step chains
+    run at once from four threads on the same Params give each thread's own numbers, bit for
+    bit the same as the chain run alone."""
+    p = make_params(braess_paper)
+    net = p.network
+    rng = np.random.default_rng(5)
+    chains = [rng.uniform(net.link_av_headway_min_m, net.link_av_headway_max_m, (40, 5))
+              for _ in range(4)]
+
+    def run(hs: np.ndarray) -> list[bytes]:
+        s = initial_state(p, 1)
+        got = []
+        for h in hs:
+            s, out = step(s, h[None], p)
+            got += [s.vehicles.tobytes(), out.cell_latency_s.tobytes()]
+        return got
+
+    alone = [run(hs) for hs in chains]
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        together = list(pool.map(run, chains))
+    assert together == alone
+    workspaces = set()
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        workspaces |= set(pool.map(lambda _: dyn._kernel_constants(p).workspace().ctypes.data,
+                                   range(2)))
+    assert dyn._kernel_constants(p).workspace().ctypes.data not in workspaces
+
+
+def test_params_copy_and_pickle_after_a_call_without_the_workspace(braess_paper) -> None:
+    """The per-thread workspace kept on a Params does not travel with its copies: a pickled or
+    deep-copied Params makes its own and gives the same numbers."""
+    p = make_params(braess_paper)
+    h = p.network.link_human_headway_m
+    want, _ = step(initial_state(p, 1), h, p)
+    for q in (pickle.loads(pickle.dumps(p)), copy.deepcopy(p)):
+        got, _ = step(initial_state(q, 1), h, q)
+        assert_state_equal(got, want)
+        assert (dyn._kernel_constants(q).workspace().ctypes.data
+                != dyn._kernel_constants(p).workspace().ctypes.data)
+
+
+def test_lanes_per_block_must_be_a_positive_integer(braess_paper) -> None:
+    p = make_params(braess_paper)
+    for bad in (0, -3, 2.5, True):
+        with pytest.raises(ValueError, match="lanes_per_block must be a positive integer"):
+            rollout(p, p.network.link_human_headway_m, lanes_per_block=bad)
 
 
 # ------------------------------------------------------------------------------ semantics

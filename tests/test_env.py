@@ -435,3 +435,25 @@ def test_observe_is_batch_size_independent() -> None:
 def test_package_exports() -> None:
     assert headway.make_env is make_env
     assert headway.register_envs is register_envs
+
+
+def test_layouts_and_reward_scales_live_on_their_params() -> None:
+    """The layout and the uniform-headway reward scale are kept on the Params they describe
+    (one per options value), not in a global cache that would keep every Params alive."""
+    import gc
+    import weakref
+
+    from headway.envs.batch import reference_cost
+    from headway.envs.spaces import layout
+
+    p = make_params(load_scenario("braess-paper"))
+    cfg = EnvConfig()
+    lay = layout(p, cfg)
+    assert layout(p, EnvConfig()) is lay  # equal options: the same layout
+    assert layout(make_params(load_scenario("braess-paper")), cfg) is not lay
+    cost = reference_cost(p, cfg)
+    assert cost > 0 and reference_cost(p, cfg) == cost
+    gone = weakref.ref(p)
+    del p, lay
+    gc.collect()
+    assert gone() is None

@@ -1,5 +1,5 @@
 """``headway import tntp|gmns``: the conversion rules against the files' own numbers, the four
-TNTP networks of the shared data and a hand-written GMNS folder imported and loaded, and every
+TNTP networks of tests/data/tntp and a hand-written GMNS folder imported and loaded, and every
 kind of bad file giving one ``error:`` line, exit code 2 and nothing written."""
 
 from __future__ import annotations
@@ -26,9 +26,8 @@ from headway.networks import (
 )
 from headway.networks.siouxfalls import DEMAND_SCALE, siouxfalls_toml
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "tntp"
+DATA = Path(__file__).resolve().parent / "data" / "tntp"  # tests/data/tntp/SOURCE.md
 GMNS = Path(__file__).resolve().parent / "data" / "gmns_small"
-needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"TNTP data not found at {DATA}")
 MI, FT = 1609.344, 0.3048
 
 NETWORKS = {
@@ -74,7 +73,6 @@ def _import(folder: str, tmp_path: Path, *extra: str) -> tuple[Path, str]:
     return tmp_path / "out", out
 
 
-@needs_data
 @pytest.mark.parametrize("folder", list(NETWORKS))
 def test_tntp_networks_import_and_load(folder: str, tmp_path: Path) -> None:
     net_file, trips_file, _, _, n_nodes, n_links, n_od, n_zones = NETWORKS[folder]
@@ -106,7 +104,6 @@ def test_tntp_networks_import_and_load(folder: str, tmp_path: Path) -> None:
     assert written == sorted(["scenario.toml", *big])
 
 
-@needs_data
 def test_tntp_units_per_network() -> None:
     sf = tntp_to_scenario(DATA / "SiouxFalls/SiouxFalls_net.tntp",
                           DATA / "SiouxFalls/SiouxFalls_trips.tntp").scenario
@@ -137,7 +134,6 @@ def test_tntp_units_per_network() -> None:
     assert connector.length_m / connector.free_flow_speed_mps == pytest.approx(5.0)
 
 
-@needs_data
 def test_zone_rule_overrides_and_path_check(tmp_path: Path) -> None:
     chi = DATA / "Chicago-Sketch"
     r = tntp_to_scenario(chi / "ChicagoSketch_net.tntp", chi / "ChicagoSketch_trips.tntp",
@@ -146,7 +142,6 @@ def test_zone_rule_overrides_and_path_check(tmp_path: Path) -> None:
     assert len(r.scenario.demand) == 93_135  # every zone still reaches every other zone
 
 
-@needs_data
 def test_siouxfalls_import_simulates_end_to_end(tmp_path: Path) -> None:
     """Import -> write -> load (real path enumeration) -> simulate: vehicles are conserved and
     stay non-negative."""

@@ -36,7 +36,7 @@ from headway.rl.specs import controller_from_spec
 from headway.viz.viewer import read_run_folder
 
 REPO = Path(__file__).resolve().parents[1]
-TNTP = REPO.parent / "shared" / "data" / "tntp"
+TNTP = Path(__file__).resolve().parent / "data" / "tntp"  # tests/data/tntp/SOURCE.md
 
 
 def _run(*args: str) -> Result:
@@ -542,7 +542,6 @@ def test_train_refuses_a_folder_that_is_not_a_training_run(tmp_path) -> None:
     assert sorted(p.name for p in out.iterdir()) == before
 
 
-@pytest.mark.skipif(not TNTP.is_dir(), reason="the TNTP collection is not beside the repository")
 @pytest.mark.parametrize("network, reason", [
     ("SiouxFalls/SiouxFalls", "SiouxFalls README: units of 0.01 hours"),
     ("Anaheim/Anaheim", "the file's <ORIGINAL HEADER>"),

@@ -64,42 +64,6 @@ def test_log_lanes_within_one_ulp(log_lanes) -> None:
     assert out[x == 1.0][0] == 0.0
 
 
-def test_scatter_add_lanes_matches_numpy_and_drops_the_sink() -> None:
-    rng = np.random.default_rng(2)
-    values = rng.normal(size=(7, 6))
-    index = np.array([0, 2, 2, 4, 1, 4, 4])  # 4 = the sink of a 4-row output
-    out = np.zeros((4, 6))
-    ops.scatter_add_lanes(values, index, out, 5)
-    ref = np.zeros((5, 6))
-    np.add.at(ref, index, values)
-    np.testing.assert_allclose(out[:, :5], ref[:4, :5], rtol=1e-15)
-    np.testing.assert_array_equal(out[:, 5], 0.0)
-
-
-def test_gather_scatter_add_lanes() -> None:
-    values = np.arange(12.0).reshape(4, 3)
-    out = np.zeros((2, 3))
-    ops.gather_scatter_add_lanes(values, np.array([0, 3, 3, 1]), np.array([0, 0, 1, 1]), out, 3)
-    np.testing.assert_array_equal(out, [values[0] + values[3], values[3] + values[1]])
-
-
-@pytest.mark.parametrize("scale", [1.0, 1e3, 1e6])
-def test_segment_log_normalise_lanes(scale: float) -> None:
-    rng = np.random.default_rng(3)
-    starts = np.array([0, 1, 4, 6])
-    x = rng.normal(size=(6, 5)) * scale
-    out = np.empty_like(x)
-    ops.segment_log_normalise_lanes(x, starts, out, np.empty((4, 5)), 5)
-    for a, b in zip(starts[:-1], starts[1:], strict=True):
-        seg = x[a:b]
-        peak = seg.max(axis=0)
-        ref = seg - (peak + np.log(np.exp(seg - peak).sum(axis=0)))
-        np.testing.assert_allclose(out[a:b], ref, rtol=1e-14, atol=1e-14 * scale)
-        # Shares of a segment sum to 1 (a one-path OD gets log share exactly 0).
-        np.testing.assert_allclose(np.exp(out[a:b]).sum(axis=0), 1.0, rtol=1e-13)
-    np.testing.assert_array_equal(out[0], 0.0)
-
-
 def test_segment_sums_lanes_at_an_offset_are_the_same_sums() -> None:
     rng = np.random.default_rng(3)
     src = rng.random((9, 6))

@@ -34,7 +34,7 @@ from headway import load_scenario
 from headway.assignment.tntp import read_tntp_network, read_tntp_trips
 from headway.core.paths import PathTable, integer_costs, k_shortest_paths
 
-TNTP = Path(__file__).resolve().parents[2] / "shared" / "data" / "tntp"
+TNTP = Path(__file__).resolve().parent / "data" / "tntp"  # tests/data/tntp/SOURCE.md
 
 Paths = list[tuple[float, tuple[int, ...]]]
 

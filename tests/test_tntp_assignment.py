@@ -22,14 +22,11 @@ from headway.assignment.tntp import (
 )
 from headway.cli.app import app as headway_app
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "tntp"
+DATA = Path(__file__).resolve().parent / "data" / "tntp"  # tests/data/tntp/SOURCE.md
 BRAESS_NET = DATA / "Braess-Example" / "Braess_net.tntp"
 BRAESS_TRIPS = DATA / "Braess-Example" / "Braess_trips.tntp"
 SF = DATA / "SiouxFalls"
 ANAHEIM = DATA / "Anaheim"
-
-pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason=f"TNTP data not found at {DATA}")
-
 
 # --------------------------------------------------------------------------- reader
 

@@ -9,8 +9,10 @@ is in that module's docstring), with the states on the innermost axis (SIMD acro
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from typing import Any
 
 import numpy as np
 
@@ -98,11 +100,6 @@ def initial_state(
     )
 
 
-block_lanes_override: int | None = None
-"""If set, the widest lane block [states] instead of the automatic choice (for tests: results
-must not depend on it)."""
-
-
 @dataclass(slots=True, eq=False)
 class _KernelConstants:
     """The kernel's arguments that depend on the Params only, built once per Params."""
@@ -115,9 +112,26 @@ class _KernelConstants:
     sizes: tuple[int, ...]
     """(M, E, P, TE, K, L, olegs, T, W, R, max_in, max_out, max_t) for layout.work_size."""
     all_classes: bool
-    workspace: np.ndarray
-    """The kernel's flat workspace for one state (B = 1), reused between calls: the kernel
-    holds the GIL (it is not ``nogil``), so no two calls use it at once. Zeros at first."""
+    per_thread: threading.local
+    """``per_thread.workspace``: the kernel's flat workspace for one state (B = 1), which a
+    call overwrites; reused by the calls of one thread, one per thread (made on its first
+    call), so that calls from several threads never share one."""
+
+    def workspace(self) -> np.ndarray:
+        """This thread's workspace for one state (zeros when first made)."""
+        ws: np.ndarray | None = getattr(self.per_thread, "workspace", None)
+        if ws is None:
+            ws = self.per_thread.workspace = np.zeros(lay.work_size(1, *self.sizes))
+        return ws
+
+    def __getstate__(self) -> dict[str, object]:
+        """A copy or pickle (of the Params that keep these) holds no workspace."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "per_thread"}
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        for name, value in state.items():
+            object.__setattr__(self, name, value)
+        self.per_thread = threading.local()
 
 
 #: The outputs that a call does not return: empty, so that the kernel neither sums nor
@@ -151,7 +165,7 @@ def _kernel_constants(p: Params) -> _KernelConstants:
             ipar=np.concatenate([header, p.index_offsets, p.index_flat]).astype(np.int64),
             demand=np.ascontiguousarray(p.demand_vps, dtype=float),
             lanes=lay.block_lanes(*sizes), sizes=sizes, all_classes=bool(p.has_class.all()),
-            workspace=np.zeros(lay.work_size(1, *sizes)),
+            per_thread=threading.local(),
         )
         p.__dict__["_kernel_constants"] = cached  # a cache, not state: Params stays frozen
     return cached
@@ -258,13 +272,13 @@ _interval_totals = deferred(IntervalTotals, {
 def _run_kernel(
     state: State, headway: np.ndarray, params: Params, n_steps: int,
     record_steps: bool = False, record_cells: bool = False, totals: bool = False,
-    record_paths: bool = False,
+    record_paths: bool = False, lanes_per_block: int | None = None,
 ) -> _KernelRun:
     """Run ``n_steps`` steps. ``headway`` is (1 or n_steps, B or 1, L), C-contiguous.
     ``record_steps`` keeps every step's metrics and headways (else the last step's),
     ``record_cells`` every step's cell and link outputs, ``record_paths`` every step's path
     latencies and log shares; ``totals`` the sums over the steps (else the kernel does not
-    compute them)."""
+    compute them); ``lanes_per_block`` the widest lane block (default the Params' own)."""
     B = state.vehicles.shape[0]
     k = _kernel_constants(params)
     if not k.all_classes:
@@ -297,8 +311,8 @@ def _run_kernel(
     kn.simulate_kernel(  # type: ignore[call-arg]  # numba types a Dispatcher's call without arguments
         *_kernel_inputs(state), state.step,
         state.demand_scale, headway, n_steps, record_cells, _ONE_STATE if one else _LANE_BLOCKS,
-        block_lanes_override or k.lanes, k.fpar, k.ipar, k.demand,
-        k.workspace if one else _NO_WORKSPACE,
+        lanes_per_block or k.lanes, k.fpar, k.ipar, k.demand,
+        k.workspace() if one else _NO_WORKSPACE,
         x_new, q_new, ls_new, sh_new, stuck_new, run.totals, run.dest_totals, run.metrics,
         run.dest_metrics, run.headway_applied, run.cell_out, run.link_out, run.path_lat,
         run.ls_trace,
@@ -328,10 +342,13 @@ def step(state: State, headway_m: np.ndarray, params: Params) -> tuple[State, St
 
 
 def advance(
-    state: State, headway_m: np.ndarray, params: Params, n_steps: int
+    state: State, headway_m: np.ndarray, params: Params, n_steps: int, *,
+    lanes_per_block: int | None = None,
 ) -> tuple[State, IntervalTotals, StepOutput]:
     """``n_steps`` steps with the headway held (one control interval), in one kernel call:
     bit-identical to ``n_steps`` calls of :func:`step`, without their per-step Python costs.
+    ``lanes_per_block``: the widest lane block [states] the kernel runs at once (default: its
+    choice for the network; results do not depend on it, bit for bit).
 
     Returns:
         The state after the last step, the totals over the steps, and the last step's output.
@@ -339,7 +356,8 @@ def advance(
     if n_steps < 1:
         raise ValueError(f"n_steps must be >= 1, got {n_steps}")
     headway = _headway_batch(headway_m, state.batch_size, params.network.num_links)
-    run = _run_kernel(state, headway, params, int(n_steps), totals=True)
+    run = _run_kernel(state, headway, params, int(n_steps), totals=True,
+                      lanes_per_block=_lanes_per_block(lanes_per_block))
     return run.state, _interval_totals((run.totals, run.dest_totals)), run.output()
 
 
@@ -431,6 +449,8 @@ def rollout(
     progress: ProgressCallback | None = None,
     progress_every_steps: int | None = None,
     record_paths: bool | None = None,
+    *,
+    lanes_per_block: int | None = None,
 ) -> Rollout:
     """Simulate a whole horizon.
 
@@ -452,6 +472,8 @@ def rollout(
             An array schedule then runs as consecutive kernel calls of that many steps, as
             :func:`advance` does, which is bit-identical to the one call made without
             ``progress``.
+        lanes_per_block: the widest lane block [states] the kernel runs at once (default: its
+            choice for the network; results do not depend on it, bit for bit).
     """
     p = as_params(scenario_or_params)
     T, L = p.horizon_steps, p.network.num_links
@@ -465,29 +487,68 @@ def rollout(
             raise ValueError(f"headway schedule has batch size {sched.shape[1]}; state has {B}")
     if state is None:
         state = initial_state(p, B)
-    s0 = state
     chunk = T if progress is None else _progress_chunk(T, progress_every_steps)
-    runs = []
+    record = {"record_steps": True, "record_cells": record_cells, "record_paths": paths,
+              "lanes_per_block": _lanes_per_block(lanes_per_block)}
     if callable(headway_schedule):
-        # A feedback controller sees every state: one kernel call per step.
-        for k in range(T):
-            head = _headway_batch(headway_schedule(state, k), state.batch_size, L)
-            runs.append(_run_kernel(state, head, p, 1, True, record_cells, record_paths=paths))
-            state = _take_state(runs[-1])
-            if progress is not None and ((k + 1) % chunk == 0 or k + 1 == T):
-                progress(k + 1, T)
+        runs, final = _run_policy(state, headway_schedule, p, chunk, progress, record)
     else:
-        # A schedule constant in time (a number or one headway per link) goes to the kernel as
-        # one row that it holds for every step, not as a (T, B, L) copy clipped again each step.
-        held = np.ascontiguousarray(sched[:1]) if sched.strides[0] == 0 else None
-        for lo in range(0, T, chunk):
-            n = min(chunk, T - lo)
-            # A slice is a new view: the caller's array keeps its flags.
-            part = _read_only(held if held is not None else np.ascontiguousarray(sched[lo:lo + n]))
-            runs.append(_run_kernel(state, part, p, n, True, record_cells, record_paths=paths))
-            state = _take_state(runs[-1])
-            if progress is not None:
-                progress(lo + n, T)
+        runs, final = _run_schedule(state, sched, p, chunk, progress, record)
+    return _joined_rollout(p, runs, state, final, record_cells, paths)
+
+
+def _lanes_per_block(lanes: int | None) -> int | None:
+    """``lanes`` checked: None or a positive integer."""
+    if lanes is not None and (isinstance(lanes, bool) or not isinstance(lanes, int) or lanes < 1):
+        raise ValueError(f"lanes_per_block must be a positive integer, got {lanes!r}")
+    return lanes
+
+
+def _run_policy(
+    state: State, policy: HeadwayPolicy, p: Params, chunk: int,
+    progress: ProgressCallback | None, record: dict[str, Any],
+) -> tuple[list[_KernelRun], State]:
+    """A feedback controller's rollout: it sees every state, so one kernel call per step."""
+    T, L = p.horizon_steps, p.network.num_links
+    runs = []
+    for k in range(T):
+        head = _headway_batch(policy(state, k), state.batch_size, L)
+        runs.append(_run_kernel(state, head, p, 1, **record))
+        state = _take_state(runs[-1])
+        if progress is not None and ((k + 1) % chunk == 0 or k + 1 == T):
+            progress(k + 1, T)
+    return runs, state
+
+
+def _run_schedule(
+    state: State, sched: np.ndarray, p: Params, chunk: int,
+    progress: ProgressCallback | None, record: dict[str, Any],
+) -> tuple[list[_KernelRun], State]:
+    """A (T, B or 1, L) schedule's rollout, in kernel calls of ``chunk`` steps."""
+    T = p.horizon_steps
+    # A schedule constant in time (a number or one headway per link) goes to the kernel as
+    # one row that it holds for every step, not as a (T, B, L) copy clipped again each step.
+    held = np.ascontiguousarray(sched[:1]) if sched.strides[0] == 0 else None
+    runs = []
+    for lo in range(0, T, chunk):
+        n = min(chunk, T - lo)
+        # A slice is a new view: the caller's array keeps its flags.
+        part = _read_only(held if held is not None else np.ascontiguousarray(sched[lo:lo + n]))
+        runs.append(_run_kernel(state, part, p, n, **record))
+        state = _take_state(runs[-1])
+        if progress is not None:
+            progress(lo + n, T)
+    return runs, state
+
+
+def _joined_rollout(
+    p: Params, runs: list[_KernelRun], s0: State, final: State, record_cells: bool,
+    paths: bool,
+) -> Rollout:
+    """The :class:`Rollout` of the kernel calls ``runs`` from ``s0`` to ``final``, their series
+    joined along time."""
+    T = p.horizon_steps
+    B = s0.batch_size
 
     def series(field: str) -> np.ndarray:
         # Each chunk's array is dropped once joined, so a recorded run of a big network (path
@@ -532,7 +593,7 @@ def rollout(
         path_share=path_share,
         vehicles_initial=s0.total_vehicles(),
         initial_state=s0,
-        final_state=state,
+        final_state=final,
         **cells,
     )
 

@@ -4,8 +4,10 @@ blocks (docs/benchmarks.md)."""
 
 from __future__ import annotations
 
+from collections import namedtuple
+
 __all__ = [
-    "BLOCK_BYTES", "INDEX_NAMES", "LANES", "MIN_LANES", "block_lanes", "work_size",
+    "BLOCK_BYTES", "INDEX_NAMES", "LANES", "KernelIndex", "MIN_LANES", "block_lanes", "work_size",
 ]
 
 # Rows of the packed per-cell parameter table.
@@ -31,8 +33,10 @@ M_TTT, M_DSUM, M_IN, M_OUT, M_NET, M_QUEUE = range(6)
 # Rows of the per-step per-link output table: AV and human vehicles at the end, stuck time; with
 # one cell per link the stuck time alone (the vehicles are the cells' O_AV and O_HU rows).
 K_AV, K_HU, K_STUCK = range(3)
-# The packed index arrays (``Params.index_table``), in this order.
-INDEX_NAMES = (
+# The packed index arrays (``Params.index_flat``), in this order: the kernel reads them as the
+# fields of a KernelIndex, each named as the Network attribute it is built from (or, for the
+# few the Params add, in ``params._pack_indices``).
+KernelIndex = namedtuple("KernelIndex", [
     "cell_link", "cell_slot_start", "link_first_cell", "link_ld_start", "link_controllable",
     "ld_dest", "ld_exits", "ld_te_start", "te_turn", "te_src_slot", "te_dst_slot",
     "entry_od", "entry_slot", "entry_dest", "oleg_link", "oleg_entry_start",
@@ -41,15 +45,8 @@ INDEX_NAMES = (
     "turn_leg", "turn_in_local", "turn_out_local", "path_od", "path_entry", "path_link_start",
     "path_links", "path_split_te_start", "path_split_te", "split_ld", "te_unsplit",
     "od_path_start",
-)
-(
-    I_CELL_LINK, I_CELL_SLOT, I_LINK_CELL, I_LINK_LD, I_LINK_CTRL, I_LD_DEST, I_LD_EXITS,
-    I_LD_TE, I_TE_TURN, I_TE_SRC, I_TE_DST, I_ENTRY_OD, I_ENTRY_SLOT, I_ENTRY_DEST, I_OLEG_LINK,
-    I_OLEG_ENTRY, I_NODE_LEG, I_NODE_LEGS, I_NODE_OUT, I_NODE_OUT_CELL, I_NODE_TURN,
-    I_NODE_MERGES, I_TURN_LEG,
-    I_TURN_IN, I_TURN_OUT, I_PATH_OD, I_PATH_ENTRY, I_PATH_LINK, I_PATH_LINKS, I_PATH_SPLIT_TE,
-    I_PATH_SPLIT_TES, I_SPLIT_LD, I_TE_UNSPLIT, I_OD_PATH,
-) = range(len(INDEX_NAMES))
+])
+INDEX_NAMES: tuple[str, ...] = KernelIndex._fields
 N_INDEX = len(INDEX_NAMES)
 
 # States per lane block (SIMD width of the inner loops); blocks of large networks are
@@ -71,7 +68,7 @@ def block_lanes(M: int, E: int, P: int, TE: int, K: int, L: int, n_olegs: int, T
     return min(LANES, max(MIN_LANES, BLOCK_BYTES // (8 * rows)))
 
 
-#: The kernel's work arrays (blocks cut from its workspace), and the elements left after each
+#: The kernel's work arrays (blocks cut from its workspace, ``step_parts.work_arrays``), and the elements left after each
 #: (one cache line): blocks whose sizes are multiples of a large power of two would otherwise all
 #: start at the same offset modulo the page size, and their rows, read and written together,
 #: would compete for the same cache sets.

@@ -8,9 +8,109 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from headway.core import layout as lay
 from headway.core.ops import fill_lanes, maximum, minimum
 
-__all__ = ["node_model", "node_model_lanes"]
+__all__ = ["node_acceptance_lanes", "node_model", "node_model_lanes"]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def node_acceptance_lanes(ix, cell_f, L, wk, n):
+    """Step 5 of the kernel: the acceptance ``wk.leg_acc`` of every incoming leg at every node
+    (links, then origin legs from row L: all the origin entries that feed one first link, with
+    that link's capacity as priority, so entries into the same link share its acceptance),
+    from the legs' sending and ratios and the turns' sending of step 4 and the receiving flows
+    of step 2 (``ix``, ``wk``: the kernel's :class:`headway.core.step_parts.Index` and
+    ``Work``). At a node where no outgoing link has two legs the model reduces to the FIFO
+    diverge (:func:`fifo_diverge_lanes`); elsewhere :func:`node_model_lanes`."""
+    node_leg, node_out, node_turn = ix.node_leg_start, ix.node_out_start, ix.node_turn_start
+    for nd in range(node_leg.shape[0] - 1):
+        a, b = node_leg[nd], node_leg[nd + 1]
+        c0 = node_out[nd]
+        n_o = node_out[nd + 1] - c0
+        if a == b or n_o == 0:  # no outgoing link: every leg ends at a destination
+            continue
+        t0 = node_turn[nd]
+        n_t = node_turn[nd + 1] - t0
+        legs = ix.node_legs[a:b]
+        outs = ix.node_out_cell[c0:c0 + n_o]
+        if ix.node_merges[nd] == 0:
+            fifo_diverge_lanes(legs, outs, ix.turn_in_local, ix.turn_out_local, t0, n_t, L,
+                               wk.leg_send, wk.turn_send, wk.leg_ratio, wk.receive, wk.leg_acc,
+                               n)
+            continue
+        for leg in legs:  # sending (links) and priority (capacity) of the node's legs
+            k = (ix.link_first_cell[leg + 1] - 1 if leg < L
+                 else ix.link_first_cell[ix.oleg_link[leg - L]])
+            for j in range(n):  # an origin leg's sending: its queues, set in step 4
+                wk.leg_prio[leg, j] = cell_f[lay.C_V, k] * wk.cell_o[lay.O_NC, k, j]
+                wk.leg_send[leg, j] = wk.send[k, j] if leg < L else wk.leg_send[leg, j]
+        for t in range(t0, t0 + n_t):
+            leg = legs[ix.turn_in_local[t]]
+            if leg >= L:  # an origin leg: one turn, all of its queue
+                for j in range(n):
+                    wk.n_turn[t - t0, j] = wk.leg_send[leg, j]
+            else:
+                for j in range(n):
+                    wk.n_turn[t - t0, j] = wk.turn_send[t, j] * wk.leg_ratio[leg, j]
+        node_model_lanes(b - a, n_o, n_t, legs, outs, ix.turn_in_local, ix.turn_out_local, t0,
+                         wk.leg_send, wk.n_turn, wk.receive, wk.leg_prio, wk.leg_acc,
+                         wk.n_work, n)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def fifo_diverge_lanes(legs, outs, turn_in, turn_out, t0, n_turns, L, leg_send, turn_send,
+                       leg_ratio, receiving, accept, n):
+    """The node model where no outgoing link has two legs: the legs do not interact, and it
+    reduces to the FIFO diverge ``a_i = min(1, min_j R_j / S_ij)`` (``accept`` starts at 1).
+    A leg from row L on is an origin leg: one turn, all of its queue ``leg_send``; a link's
+    turn sends ``turn_send`` times its ratio S / N ``leg_ratio``."""
+    for t in range(t0, t0 + n_turns):
+        leg = legs[turn_in[t]]
+        r = outs[turn_out[t]]
+        if leg >= L:  # an origin leg: one turn, all of its queue
+            for j in range(n):
+                st = leg_send[leg, j]
+                lim = receiving[r, j] / st if st > 0.0 else 1.0
+                accept[leg, j] = minimum(accept[leg, j], lim)
+        else:
+            for j in range(n):
+                st = turn_send[t, j] * leg_ratio[leg, j]
+                lim = receiving[r, j] / st if st > 0.0 else 1.0
+                accept[leg, j] = minimum(accept[leg, j], lim)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _oriented_capacities(n_in, n_turns, legs, turn_in, t0, sending, priority, turn, active, cij,
+                         n):
+    """The legs that send (``active`` 1.0, else 0.0) and the oriented capacity ``C_ij = C_i
+    S_ij / S_i`` of every turn (``cij``)."""
+    for i in range(n_in):
+        leg = legs[i]
+        for j in range(n):
+            active[i, j] = 1.0 if sending[leg, j] > 0.0 else 0.0
+    for t in range(n_turns):
+        leg = legs[turn_in[t0 + t]]
+        for j in range(n):
+            # C_ij = C_i (S_ij / S_i), finite even for a denormal S_i (S_ij <= S_i).
+            s = sending[leg, j]
+            cij[t, j] = priority[leg, j] * (turn[t, j] / s) if s > 0.0 else 0.0
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _supply_suffices(n_out, n_turns, turn_out, t0, turn, left, den, n):
+    """Whether every outgoing link can take all that is sent to it in every lane (``den``:
+    scratch rows for the demand per outgoing link)."""
+    fill_lanes(den[:n_out], 0.0, n)
+    for t in range(n_turns):
+        o = turn_out[t0 + t]
+        for j in range(n):
+            den[o, j] += turn[t, j]
+    short = 0.0
+    for o in range(n_out):
+        for j in range(n):
+            short += 1.0 if den[o, j] > left[o, j] else 0.0
+    return short == 0.0
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -58,27 +158,10 @@ def node_model_lanes(
     # Shortcut: where every outgoing link can take all that is sent to it, the passes below
     # serve every leg fully (a leg is only held back by a link whose demand exceeds its
     # supply), so a = 1 is their exact result.
-    fill_lanes(den[:n_out], 0.0, n)
-    for t in range(n_turns):
-        o = turn_out[t0 + t]
-        for j in range(n):
-            den[o, j] += turn[t, j]
-    short = 0.0
-    for o in range(n_out):
-        for j in range(n):
-            short += 1.0 if den[o, j] > left[o, j] else 0.0
-    if short == 0.0:
+    if _supply_suffices(n_out, n_turns, turn_out, t0, turn, left, den, n):
         return
-    for i in range(n_in):
-        leg = legs[i]
-        for j in range(n):
-            active[i, j] = 1.0 if sending[leg, j] > 0.0 else 0.0
-    for t in range(n_turns):
-        leg = legs[turn_in[t0 + t]]
-        for j in range(n):
-            # C_ij = C_i (S_ij / S_i), finite even for a denormal S_i (S_ij <= S_i).
-            s = sending[leg, j]
-            cij[t, j] = priority[leg, j] * (turn[t, j] / s) if s > 0.0 else 0.0
+    _oriented_capacities(n_in, n_turns, legs, turn_in, t0, sending, priority, turn, active, cij,
+                         n)
     for _ in range(n_in):
         remaining = 0.0
         for i in range(n_in):

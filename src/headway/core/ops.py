@@ -1,12 +1,15 @@
-"""The index operations and vector maths of the dynamics kernel, in one place.
+"""The index operations and vector maths of the dynamics kernel.
 
 The compiled kernel in :mod:`headway.core.kernel` works on *lane blocks*: 2-D arrays of shape
 ``(rows, lanes)`` whose rows are network elements (cells, slots, paths) and whose columns are
-independent states of the batch. Every scatter-add, segment reduction and exponential of the
-kernel goes through the functions here, each an inner loop over the lanes that the compiler turns
-into SIMD instructions. Another backend (JAX's ``segment_sum``, CuPy) only has to re-implement
-this module. The functions are compiled with numba; called from Python they run as ordinary
-functions. ``n`` is the number of lanes in use (the last block of a batch may be partial).
+independent states of the batch. The operations on whole blocks that its phases share are here,
+each an inner loop over the lanes that the compiler turns into SIMD instructions: filling,
+copying, loading and storing blocks, row and segment sums, the exponential and logarithm of
+route choice (libm's do not vectorise), ``min`` and ``max`` written out, and the views without
+an owner (:func:`unowned`, :func:`carve`). The phases' own scatter-adds (turns into slots, exits
+into destinations) are loops in their modules. The functions are compiled with numba; called
+from Python they run as ordinary functions. ``n`` is the number of lanes in use (the last block
+of a batch may be partial).
 """
 
 from __future__ import annotations
@@ -112,30 +115,6 @@ def carve(flat: np.ndarray, start: int, shape: tuple[int, ...]) -> np.ndarray:
 
 
 @njit(cache=True, inline="always")
-def scatter_add_lanes(values: np.ndarray, index: np.ndarray, out: np.ndarray, n: int) -> None:
-    """``out[index[i], :n] += values[i, :n]`` for every row i; rows with ``index[i] >=
-    len(out)`` (the sink) are dropped. ``out`` is a scratch block owned by the caller."""
-    n_out = out.shape[0]
-    for i in range(values.shape[0]):
-        r = index[i]
-        if r < n_out:
-            for j in range(n):
-                out[r, j] += values[i, j]
-
-
-@njit(cache=True, inline="always")
-def gather_scatter_add_lanes(
-    values: np.ndarray, gather: np.ndarray, index: np.ndarray, out: np.ndarray, n: int
-) -> None:
-    """``out[index[i], :n] += values[gather[i], :n]`` for every i (e.g. cell latencies summed
-    into path latencies through the slots)."""
-    for i in range(gather.shape[0]):
-        g, r = gather[i], index[i]
-        for j in range(n):
-            out[r, j] += values[g, j]
-
-
-@njit(cache=True, inline="always")
 def exp_lanes(x: np.ndarray, out: np.ndarray, scratch: np.ndarray, n: int) -> None:
     """``out[:n] = exp(x[:n])`` for 1-D contiguous rows, vectorisable (libm's exp is not).
 
@@ -210,40 +189,6 @@ def log_lanes(x: np.ndarray, out: np.ndarray, scratch: np.ndarray, n: int) -> No
         r = 2.0 * z * r
         half_f2 = 0.5 * f * f
         out[j] = e * _LN2_HI - ((half_f2 - (s * (half_f2 + r) + e * _LN2_LO)) - f)
-
-
-@njit(cache=True, inline="always")
-def segment_log_normalise_lanes(
-    x: np.ndarray, starts: np.ndarray, out: np.ndarray, scratch: np.ndarray, n: int
-) -> None:
-    """``out = x - logsumexp(x over its segment)`` per lane, for contiguous row segments
-    ``[starts[w], starts[w + 1])``. Subtracting the segment maximum first keeps it finite.
-
-    ``scratch`` is a caller-owned (4, lanes) block.
-    """
-    peak, total, term, spare = scratch[0], scratch[1], scratch[2], scratch[3]
-    for w in range(starts.shape[0] - 1):
-        a, b = starts[w], starts[w + 1]
-        for j in range(n):
-            peak[j] = x[a, j]
-        for i in range(a + 1, b):
-            for j in range(n):
-                peak[j] = max(peak[j], x[i, j])
-        for j in range(n):
-            total[j] = 0.0
-        for i in range(a, b):
-            for j in range(n):
-                spare[j] = x[i, j] - peak[j]
-            exp_lanes(spare, term, out[i], n)  # out[i] is free until written below
-            for j in range(n):
-                total[j] += term[j]
-        # total is in [1, b - a]: the segment maximum contributes exactly 1.
-        log_lanes(total, term, spare, n)
-        for j in range(n):
-            peak[j] += term[j]
-        for i in range(a, b):
-            for j in range(n):
-                out[i, j] = x[i, j] - peak[j]
 
 
 @njit(cache=True, inline="always")

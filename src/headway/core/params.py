@@ -20,8 +20,9 @@ Choices the paper leaves open (docs/model.md), made here:
 
 from __future__ import annotations
 
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal, TypeVar, cast
 
 import numpy as np
 from numba import njit
@@ -32,6 +33,8 @@ from headway.core.scenario import Scenario
 from headway.core.spec import CRITICAL_DENSITY_MARGIN
 
 __all__ = ["SPLIT_WEIGHT_FLOOR_VEH", "Params", "as_params", "demand_table_vps", "make_params"]
+
+_T = TypeVar("_T")
 
 SPLIT_WEIGHT_FLOOR_VEH = 1e-9
 """δ in the split weights ω [veh] (module docstring)."""
@@ -75,16 +78,28 @@ class Params:
     initial_log_share: np.ndarray
     """(2, P) initial log route shares (uniform over each OD's paths)."""
     cell_table: np.ndarray
-    """(9, K) the per-cell constants packed for the kernel (rows ``kernel.C_*``)."""
+    """(9, K) the per-cell constants packed for the kernel (rows ``layout.C_*``)."""
     link_table: np.ndarray
     """(4, L) AV headway min, max, human headway [m], 1 / length [1/m]."""
     od_table: np.ndarray
     """(4, W) class shares (AV, human), split weights ω (AV, human)."""
     index_flat: np.ndarray
-    """The network's index arrays of ``kernel.INDEX_NAMES``, concatenated (int64)."""
+    """The network's index arrays of ``layout.INDEX_NAMES``, concatenated (int64); the kernel
+    reads them as the fields of ``step_parts.Index``."""
     index_offsets: np.ndarray
+    """(len(INDEX_NAMES) + 1,) where each index array starts in ``index_flat``."""
     sizes: np.ndarray
     """(4,) destinations; most legs, outgoing links and turns at one node."""
+
+    def cached(self, key: Hashable, make: Callable[[], _T]) -> _T:
+        """The value ``make()`` derived from these parameters, computed on the first call with
+        ``key`` and kept on them (a Params is constant, so it holds as long as they live):
+        caches live on the object they describe, not in a global cache keyed on its identity
+        that would keep it alive. Copies and pickles carry what is kept."""
+        store: dict[Hashable, Any] = self.__dict__.setdefault("_derived", {})
+        if key not in store:
+            store[key] = make()
+        return cast(_T, store[key])
 
     @property
     def horizon_s(self) -> float:
@@ -258,7 +273,7 @@ def _ld_index(net: Network, links: np.ndarray, dests: np.ndarray) -> np.ndarray:
 
 
 def _pack_indices(net: Network) -> tuple[np.ndarray, np.ndarray]:
-    """The index arrays of ``kernel.INDEX_NAMES`` as one flat int64 array and offsets (one
+    """The index arrays of ``layout.INDEX_NAMES`` as one flat int64 array and offsets (one
     kernel argument instead of thirty: numba checks every argument's type on each call)."""
     # Route choice sets the split ratios only at LD entries with two or more turn entries
     # (route_choice.route_weights); a turn entry that is its LD entry's only one keeps ratio 1.

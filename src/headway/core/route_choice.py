@@ -6,35 +6,26 @@ from __future__ import annotations
 
 from numba import njit
 
+from headway.core import layout as lay
 from headway.core import ops
-from headway.core.layout import (
-    I_LD_TE,
-    I_PATH_ENTRY,
-    I_PATH_OD,
-    I_PATH_SPLIT_TE,
-    I_PATH_SPLIT_TES,
-    I_SPLIT_LD,
-    I_TE_UNSPLIT,
-)
 from headway.core.ops import (
     carve,
     copy_lanes,
     fill_lanes,
-    index_array,
     maximum,
     row_sum_lanes,
     segment_sums_lanes,
 )
 
-__all__ = ["path_latency", "route_update", "route_weights", "same_classes"]
+__all__ = ["path_latency", "path_latency_row", "route_choice_step", "route_update",
+           "route_weights", "same_classes"]
 
 _LOG_SHARE_ZERO = -300.0
 _SHARE_FLOOR = 5.148200222412013e-131  # exp(-300): the smallest split weight of a path
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def route_weights(sh, has_class, same, same_weights, od_f, idx_flat, idx_off, split, eshare,
-                  row, init, n):
+def route_weights(sh, has_class, same, same_weights, od_f, ix, split, eshare, row, init, n):
     """From the route shares ``sh`` (2, P, lanes): ``eshare`` (2, E, .), the share of each
     origin entry in its OD's demand, and ``split`` (2, TE, .), the node split ratios. With
     ``same`` (both classes' shares equal), the AV entry shares serve the humans too; if also
@@ -48,19 +39,16 @@ def route_weights(sh, has_class, same, same_weights, od_f, idx_flat, idx_off, sp
     A share of 0 (below e^-300: see :func:`route_update`) carries no demand; as a split
     weight it counts as e^-300, which keeps every LD entry's weights positive normal numbers.
     """
-    path_od = index_array(idx_flat, idx_off, I_PATH_OD)
-    path_entry = index_array(idx_flat, idx_off, I_PATH_ENTRY)
-    path_te_start = index_array(idx_flat, idx_off, I_PATH_SPLIT_TE)
-    path_te = index_array(idx_flat, idx_off, I_PATH_SPLIT_TES)
-    split_ld = index_array(idx_flat, idx_off, I_SPLIT_LD)
-    ld_te = index_array(idx_flat, idx_off, I_LD_TE)
+    path_od, path_entry = ix.path_od, ix.path_entry
+    path_te_start, path_te = ix.path_split_te_start, ix.path_split_te
+    split_ld, ld_te = ix.split_ld, ix.ld_te_start
     P = path_od.shape[0]
     for c in range(2):
         if not has_class[c]:
             continue
         sp = split[c]
         if init:
-            for te in index_array(idx_flat, idx_off, I_TE_UNSPLIT):
+            for te in ix.te_unsplit:
                 sp[te, :n] = 1.0
         reuse = same and c == 1
         if reuse:
@@ -132,7 +120,7 @@ def route_update(lss_c, lsn_c, shs_c, shn_c, link_lat, path_link_start, path_lin
     1e-130 of the demand, and keeping it out keeps denormal numbers out of the state), in
     lanes where ``do_update``; the others keep ``lss`` and ``shs``.
 
-    One pass per OD computes the path latencies, x and the OD's maximum while its rows are in
+    One pass per OD computes the path latencies (:func:`path_latency_row`), x and the OD's maximum while its rows are in
     cache; the exponentials and logarithms then run as flat loops over whole (rows, lanes)
     blocks, also over lanes beyond ``n`` (which hold finite values of an earlier block): one
     long SIMD loop instead of many short ones."""
@@ -141,14 +129,7 @@ def route_update(lss_c, lsn_c, shs_c, shn_c, link_lat, path_link_start, path_lin
     for w in range(W):
         a, b = od_path[w], od_path[w + 1]
         for p in range(a, b):
-            k0, k1 = path_link_start[p], path_link_start[p + 1]
-            first = path_links[k0]
-            for j in range(C):
-                x[p, j] = link_lat[first, j]
-            for k in range(k0 + 1, k1):
-                li = path_links[k]
-                for j in range(C):
-                    x[p, j] += link_lat[li, j]
+            path_latency_row(link_lat, path_link_start, path_links, p, x[p], C)
             for j in range(C):
                 x[p, j] = lss_c[p, j] - m * x[p, j]
             if p == a:
@@ -183,13 +164,54 @@ def route_update(lss_c, lsn_c, shs_c, shn_c, link_lat, path_link_start, path_lin
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def path_latency(link_lat, path_link_start, path_links, path_lat, n):
-    """Paper eq. 5: path latency = sum of its links' latencies (each the sum of its cells')."""
-    for p in range(path_link_start.shape[0] - 1):
-        a, b = path_link_start[p], path_link_start[p + 1]
+def path_latency_row(link_lat, path_link_start, path_links, p, out, n):
+    """Paper eq. 5 for path ``p``: ``out[:n]`` = the sum of its links' latencies ``link_lat``
+    (rows, lanes) [s], in the order of its links (the one place where it is computed)."""
+    a, b = path_link_start[p], path_link_start[p + 1]
+    first = path_links[a]
+    for j in range(n):
+        out[j] = link_lat[first, j]
+    for k in range(a + 1, b):
+        li = path_links[k]
         for j in range(n):
-            path_lat[p, j] = link_lat[path_links[a], j]
-        for k in range(a + 1, b):
-            li = path_links[k]
-            for j in range(n):
-                path_lat[p, j] += link_lat[li, j]
+            out[j] += link_lat[li, j]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def path_latency(link_lat, path_link_start, path_links, path_lat, n):
+    """Paper eq. 5 for every path: ``path_lat`` (P, lanes) [s] (:func:`path_latency_row`)."""
+    for p in range(path_link_start.shape[0] - 1):
+        path_latency_row(link_lat, path_link_start, path_links, p, path_lat[p], n)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def route_choice_step(cst, ix, wk, lss, lsn, shs, shn, any_update, need_lat, paths, n):
+    """Step 7 of the kernel: the link latencies (the sums of their cells', eq. 4) where needed,
+    the path latencies ``wk.path_lat`` (eq. 5) where ``paths`` (recorded), and where any lane
+    updates (``any_update``), the log shares and shares of each present class into ``lsn``
+    and ``shn`` (eqs. 6-7, :func:`route_update`; lanes without an update keep theirs). The
+    link latencies are summed over all lanes of the block (see :func:`route_update`).
+    Returns whether both classes had the same inputs (their numbers then computed once)."""
+    if need_lat:
+        segment_sums_lanes(wk.cell_o[lay.O_LAT], ix.link_first_cell, wk.link_lat,
+                           wk.link_lat.shape[1])
+    if paths:
+        path_latency(wk.link_lat, ix.path_link_start, ix.path_links, wk.path_lat, n)
+    if any_update == 0:
+        return False
+    has_class, mu = cst.has_class, cst.mu
+    same = same_classes(lss, has_class, mu, n)
+    for c in range(2):
+        if not has_class[c]:
+            copy_lanes(lss[c], lsn[c], n)
+            copy_lanes(shs[c], shn[c], n)
+            continue
+        if same and c == 1:  # the same inputs: the same numbers
+            copy_lanes(lsn[0], lsn[1], n)
+            copy_lanes(shn[0], shn[1], n)
+            continue
+        route_update(lss[c], lsn[c], shs[c], shn[c], wk.link_lat, ix.path_link_start,
+                     ix.path_links, mu[c] * cst.update_every, ix.od_path_start, ix.path_od,
+                     wk.do_update, wk.log_tmp, wk.share, wk.od_sums[0], wk.od_sums[1],
+                     wk.od_sums[2], wk.flat_scratch, n)
+    return same

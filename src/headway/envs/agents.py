@@ -43,7 +43,6 @@ adapters over it.
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -137,13 +136,17 @@ def _neighbours(net: Network, ctrl: np.ndarray) -> tuple[list[list[int]], list[l
     return up, down
 
 
-@functools.lru_cache(maxsize=64)
 def agent_layout(params: Params, config: EnvConfig) -> AgentLayout:
-    """The :class:`AgentLayout` of a scenario and options (cached: Params hashes by identity).
+    """The :class:`AgentLayout` of a scenario and options, kept on the Params (one per
+    EnvConfig: :meth:`headway.core.params.Params.cached`).
 
     Raises:
         ValueError: the scenario has no controllable link, or ``controlled_links`` is invalid.
     """
+    return params.cached(("envs.agent_layout", config), lambda: _make_agent_layout(params, config))
+
+
+def _make_agent_layout(params: Params, config: EnvConfig) -> AgentLayout:
     net = params.network
     ctrl = controlled_indices(net, config)
     up, down = _neighbours(net, ctrl)
@@ -177,12 +180,11 @@ def link_critical_density_vpm(state: State, headway_m: np.ndarray, params: Param
     next dynamics step would use with ``headway_m`` (B, L) [m] held: one probe step of the
     dynamics from ``state`` (discarded; ``state`` is not changed), its cell critical densities
     averaged over each link's cells weighted by cell length."""
-    order, starts, weight = _link_cells(params.network)
+    order, starts, weight = params.cached("envs.link_cells", lambda: _link_cells(params.network))
     _, out = step(state, headway_m, params)
     return np.add.reduceat(out.cell_critical_density_vpm[:, order] * weight, starts, axis=1)
 
 
-@functools.lru_cache(maxsize=64)
 def _link_cells(network: Network) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Cells sorted by link, the start of each link's run, and each cell's length over its
     link's length (in that order)."""
@@ -253,10 +255,15 @@ def _local_cost(lay: AgentLayout, start_veh: np.ndarray, end_veh: np.ndarray,
     return np.where(lay.nbhd_mask, mid[:, lay.nbhd_idx], 0.0).sum(axis=2) * seconds[:, None]
 
 
-@functools.lru_cache(maxsize=64)
 def _uniform_local_cost_per_decision(params: Params, config: EnvConfig) -> float:
     """c_local: the mean over agents of the local cost per decision under the uniform headway
-    on the nominal scenario [veh·s]."""
+    on the nominal scenario [veh·s], kept on the Params (one per EnvConfig)."""
+    return params.cached(("envs.uniform_local_cost", config),
+                         lambda: _simulate_uniform_local_cost(params, config))
+
+
+def _simulate_uniform_local_cost(params: Params, config: EnvConfig) -> float:
+    """:func:`_uniform_local_cost_per_decision`, simulated."""
     lay = agent_layout(params, config)
     s = initial_state(params, 1)
     head = params.network.link_human_headway_m[None].astype(float)

@@ -17,7 +17,6 @@ decisions), so a uniform-headway episode returns ``-n_decisions`` and every rewa
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 from typing import Any
 
@@ -40,8 +39,15 @@ def reference_cost(params: Params, config: EnvConfig) -> float:
     return _uniform_cost_per_decision(params, config.reward)
 
 
-@functools.lru_cache(maxsize=64)
 def _uniform_cost_per_decision(params: Params, reward: RewardKind) -> float:
+    """The cost per decision of the uniform headway on the nominal scenario [veh·s or veh/m],
+    kept on the Params (one per reward kind)."""
+    return params.cached(("envs.uniform_cost", reward),
+                         lambda: _simulate_uniform_cost(params, reward))
+
+
+def _simulate_uniform_cost(params: Params, reward: RewardKind) -> float:
+    """:func:`_uniform_cost_per_decision`, simulated."""
     s = initial_state(params, 1)
     head = params.network.link_human_headway_m[None].astype(float)
     _, totals, _ = advance(s, head, params, params.horizon_steps)

@@ -19,7 +19,6 @@ values are clipped and counted in ``info["action_clipped"]``; NaN or inf raises 
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,9 +76,13 @@ def controlled_indices(net: Network, config: EnvConfig) -> np.ndarray:
     return np.array(out, dtype=np.int64)
 
 
-@functools.lru_cache(maxsize=64)
 def layout(params: Params, config: EnvConfig) -> _Layout:
-    # Params hashes by identity (eq=False), EnvConfig by value: one layout per pair.
+    """The observation and action layout of a scenario and options, kept on the Params (one per
+    EnvConfig, which compares by value: :meth:`headway.core.params.Params.cached`)."""
+    return params.cached(("envs.layout", config), lambda: _make_layout(params, config))
+
+
+def _make_layout(params: Params, config: EnvConfig) -> _Layout:
     net = params.network
     L, W = net.num_links, net.num_ods
     ctrl = controlled_indices(net, config)
