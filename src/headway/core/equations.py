@@ -67,62 +67,49 @@ def cell_flows_lanes(cell_f, cell_link, hw, agg, cell_o, inv_veh, send, receive,
     ``hw`` [m]: AV fraction, critical density (eq. 1) clamped below jam ``cell_o[O_NC]``,
     the fundamental diagram (eq. 3), the latency (eq. 4) ``cell_o[O_LAT]`` [s], ``inv_veh`` =
     1 / vehicles (0 if empty), and the sending and receiving flows [veh per step]: the paper's
-    link model ``min(f dt, N)`` and ``(n_jam - n)^+ d``, then with ``is_ctm`` the cell
-    transmission model's (:func:`_ctm_cell`)."""
+    link model ``min(f dt, N)`` and ``(n_jam - n)^+ d``; with ``is_ctm`` then the cell
+    transmission model's ``min(v n, C) dt`` (at most its vehicles) and ``min(C, w (n_jam -
+    n)^+) dt`` (at most the paper model's room), with capacity C = v n_c and wave speed w = C /
+    (n_jam - n_c). One loop body per cell, without calls that take the arrays: inside the
+    kernel each such call would count references to its arrays once per cell."""
     for k in range(cell_f.shape[1]):
-        _paper_cell(k, cell_f, cell_link[k], hw, agg, cell_o, inv_veh, send, receive, dt, n)
+        length = cell_f[lay.C_LEN, k]
+        v = cell_f[lay.C_V, k]
+        jam = cell_f[lay.C_JAM, k]
+        lanes = cell_f[lay.C_LANES, k]
+        human_h = cell_f[lay.C_HH, k]
+        nc_max = cell_f[lay.C_NCMAX, k]
+        alpha0 = cell_f[lay.C_ALPHA0, k]
+        max_lat = cell_f[lay.C_MAXLAT, k]
+        link = cell_link[k]
+        free_time = length / v
+        inv_length = 1.0 / length
+        # One loop computes eq. 1 and 3 as calls: critical_density_vpm and fundamental_flow_vps
+        # are compiled on their own, without the kernel's contraction of products and sums
+        # into fused operations, so that every state gets the same rounding as a call from
+        # Python.
+        for j in range(n):
+            veh = agg[0, k, j] + agg[1, k, j]
+            occupied = veh > _TINY_VEH
+            iv = 1.0 / veh if occupied else 0.0
+            density = veh * inv_length
+            alpha = agg[0, k, j] * iv if occupied else alpha0
+            crit = minimum(critical_density_vpm(lanes, alpha, hw[link, j], human_h), nc_max)
+            flow = fundamental_flow_vps(density, crit, jam, v)
+            # On every step: a branch here would keep the loop from vectorising.
+            cell_o[lay.O_LAT, k, j] = latency_given_flow_s(veh, density, crit, flow, free_time,
+                                                           max_lat)
+            cell_o[lay.O_NC, k, j] = crit
+            inv_veh[k, j] = iv
+            send[k, j] = minimum(flow * dt, veh)
+            receive[k, j] = maximum(jam - density, 0.0) * length
         if is_ctm:
-            _ctm_cell(k, cell_f, agg, cell_o, send, receive, dt, n)
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _paper_cell(k, cell_f, link, hw, agg, cell_o, inv_veh, send, receive, dt, n):
-    """Cell ``k`` of :func:`cell_flows_lanes` under the paper's link model."""
-    length = cell_f[lay.C_LEN, k]
-    v = cell_f[lay.C_V, k]
-    jam = cell_f[lay.C_JAM, k]
-    lanes = cell_f[lay.C_LANES, k]
-    human_h = cell_f[lay.C_HH, k]
-    nc_max = cell_f[lay.C_NCMAX, k]
-    alpha0 = cell_f[lay.C_ALPHA0, k]
-    max_lat = cell_f[lay.C_MAXLAT, k]
-    free_time = length / v
-    inv_length = 1.0 / length
-    # One loop computes eq. 1 and 3 as calls: critical_density_vpm and fundamental_flow_vps
-    # are compiled on their own, without the kernel's contraction of products and sums into
-    # fused operations, so that every state gets the same rounding as a call from Python.
-    for j in range(n):
-        veh = agg[0, k, j] + agg[1, k, j]
-        occupied = veh > _TINY_VEH
-        iv = 1.0 / veh if occupied else 0.0
-        density = veh * inv_length
-        alpha = agg[0, k, j] * iv if occupied else alpha0
-        crit = minimum(critical_density_vpm(lanes, alpha, hw[link, j], human_h), nc_max)
-        flow = fundamental_flow_vps(density, crit, jam, v)
-        # On every step: a branch here would keep the loop from vectorising.
-        cell_o[lay.O_LAT, k, j] = latency_given_flow_s(veh, density, crit, flow, free_time,
-                                                       max_lat)
-        cell_o[lay.O_NC, k, j] = crit
-        inv_veh[k, j] = iv
-        send[k, j] = minimum(flow * dt, veh)
-        receive[k, j] = maximum(jam - density, 0.0) * length
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _ctm_cell(k, cell_f, agg, cell_o, send, receive, dt, n):
-    """Cell ``k`` of :func:`cell_flows_lanes` under the cell transmission model: sending
-    ``min(v n, C) dt`` (at most its vehicles), receiving ``min(C, w (n_jam - n)^+) dt`` (at most
-    the paper model's room), with capacity C = v n_c and wave speed w = C / (n_jam - n_c)."""
-    length = cell_f[lay.C_LEN, k]
-    v = cell_f[lay.C_V, k]
-    jam = cell_f[lay.C_JAM, k]
-    inv_length = 1.0 / length
-    for j in range(n):
-        veh = agg[0, k, j] + agg[1, k, j]
-        density = veh * inv_length
-        crit = cell_o[lay.O_NC, k, j]
-        cap = v * crit
-        send[k, j] = minimum(minimum(v * density, cap) * dt, veh)
-        wave = cap / (jam - crit)
-        receive[k, j] = minimum(
-            minimum(cap, wave * maximum(jam - density, 0.0)) * dt, receive[k, j])
+            for j in range(n):
+                veh = agg[0, k, j] + agg[1, k, j]
+                density = veh * inv_length
+                crit = cell_o[lay.O_NC, k, j]
+                cap = v * crit
+                send[k, j] = minimum(minimum(v * density, cap) * dt, veh)
+                wave = cap / (jam - crit)
+                receive[k, j] = minimum(
+                    minimum(cap, wave * maximum(jam - density, 0.0)) * dt, receive[k, j])

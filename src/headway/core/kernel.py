@@ -142,7 +142,7 @@ def simulate_kernel(
     C = 1 if single else max(min(B, max_lanes), 1)
     xs, xn, lss, lsn, shs, shn, wk = work_arrays(unowned(work), cst, ix, x.shape[1], q.shape[1],
                                                  ls.shape[1], C, single, B % C != 0)
-    L, dt, has_class = cst.L, cst.dt, cst.has_class
+    L, dt, has_class, t_lane = cst.L, cst.dt, cst.has_class, wk.t_lane
     # With one class absent the hot loops run over the other class only (c1); the absent
     # class's rows keep their loaded values (zero: checked by the caller).
     both = has_class[0] and has_class[1]
@@ -158,11 +158,11 @@ def simulate_kernel(
         for i in range(n_steps):
             if i < headway.shape[0]:
                 clip_headways(headway[i], cst.link_f, ix.link_controllable, wk.hw, off, n)
-            any_update = route_choice_due(wk.t_lane, cst.update_every, wk.do_update, n)
+            any_update = route_choice_due(t_lane, cst.update_every, wk.do_update, n)
             last_step = i == n_steps - 1
             cell_flows_lanes(cst.cell_f, ix.cell_link, wk.hw, wk.agg, wk.cell_o, wk.inv_veh,
                              wk.send, wk.receive, dt, cst.is_ctm, n)
-            demand_into_queues(demand, wk.t_lane, cst.horizon, wk.scale_lane, wk.base,
+            demand_into_queues(demand, t_lane, cst.horizon, wk.scale_lane, wk.base,
                                ix.entry_od, ix.entry_dest, cst.od_f, wk.eshare, wk.qb,
                                wk.per_lane[lay.M_IN], wk.dest_step, both, c1, cst.W,
                                q.shape[1], n)
@@ -186,7 +186,7 @@ def simulate_kernel(
                 lss, lsn = lsn, lss
                 shs, shn = shn, shs
             for j in range(n):
-                wk.t_lane[j] += 1
+                t_lane[j] += 1
             if any_update > 0 and not last_step:
                 # ``same`` still holds: equal inputs gave equal new shares.
                 route_weights(shs, has_class, same, cst.same_weights, cst.od_f, ix, wk.split,
@@ -209,10 +209,11 @@ def load_block(inp, off, cst, ix, wk, xs, xn, lss, shs, both, c1, n):
         c0 = 1 - c1
         copy_lanes(xs[c0], xn[c0], n)
     load_lanes(inp.stuck, wk.stk, off, n)
+    t_lane, scale_lane, tstep, dscale, dt = wk.t_lane, wk.scale_lane, inp.tstep, inp.dscale, cst.dt
     for j in range(n):
         bj = off + np.uint64(j)
-        wk.t_lane[j] = inp.tstep[bj]
-        wk.scale_lane[j] = inp.dscale[bj] * cst.dt
+        t_lane[j] = tstep[bj]
+        scale_lane[j] = dscale[bj] * dt
     fill_lanes(wk.sum_lane, 0.0, n)
     fill_lanes(wk.dest_sum[0], 0.0, n)
     fill_lanes(wk.dest_sum[1], 0.0, n)

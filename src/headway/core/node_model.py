@@ -22,62 +22,82 @@ def node_acceptance_lanes(ix, cell_f, L, wk, n):
     from the legs' sending and ratios and the turns' sending of step 4 and the receiving flows
     of step 2 (``ix``, ``wk``: the kernel's :class:`headway.core.step_parts.Index` and
     ``Work``). At a node where no outgoing link has two legs the model reduces to the FIFO
-    diverge (:func:`fifo_diverge_lanes`); elsewhere :func:`node_model_lanes`."""
+    diverge (:func:`fifo_diverge_lanes`); elsewhere :func:`merge_nodes_lanes`. The nodes do
+    not interact (each writes its own legs' rows), so the two kinds run one after the
+    other."""
+    fifo_diverge_lanes(ix, L, wk.leg_send, wk.turn_send, wk.leg_ratio, wk.receive, wk.leg_acc, n)
+    merge_nodes_lanes(ix, cell_f, L, wk.cell_o, wk.send, wk.receive, wk.turn_send, wk.leg_send,
+                      wk.leg_prio, wk.leg_ratio, wk.leg_acc, wk.n_turn, wk.n_work, n)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def fifo_diverge_lanes(ix, L, leg_send, turn_send, leg_ratio, receiving, accept, n):
+    """The node model at every node where no outgoing link has two legs: the legs do not
+    interact, and it reduces to the FIFO diverge ``a_i = min(1, min_j R_j / S_ij)`` (``accept``
+    starts at 1). A leg from row L on is an origin leg: one turn, all of its queue
+    ``leg_send``; a link's turn sends ``turn_send`` times its ratio S / N ``leg_ratio``."""
     node_leg, node_out, node_turn = ix.node_leg_start, ix.node_out_start, ix.node_turn_start
+    node_legs, node_out_cell, node_merges = ix.node_legs, ix.node_out_cell, ix.node_merges
+    turn_in, turn_out = ix.turn_in_local, ix.turn_out_local
     for nd in range(node_leg.shape[0] - 1):
         a, b = node_leg[nd], node_leg[nd + 1]
         c0 = node_out[nd]
         n_o = node_out[nd + 1] - c0
-        if a == b or n_o == 0:  # no outgoing link: every leg ends at a destination
+        if a == b or n_o == 0 or node_merges[nd] != 0:  # no outgoing link, or a merge
             continue
-        t0 = node_turn[nd]
-        n_t = node_turn[nd + 1] - t0
-        legs = ix.node_legs[a:b]
-        outs = ix.node_out_cell[c0:c0 + n_o]
-        if ix.node_merges[nd] == 0:
-            fifo_diverge_lanes(legs, outs, ix.turn_in_local, ix.turn_out_local, t0, n_t, L,
-                               wk.leg_send, wk.turn_send, wk.leg_ratio, wk.receive, wk.leg_acc,
-                               n)
-            continue
-        for leg in legs:  # sending (links) and priority (capacity) of the node's legs
-            k = (ix.link_first_cell[leg + 1] - 1 if leg < L
-                 else ix.link_first_cell[ix.oleg_link[leg - L]])
-            for j in range(n):  # an origin leg's sending: its queues, set in step 4
-                wk.leg_prio[leg, j] = cell_f[lay.C_V, k] * wk.cell_o[lay.O_NC, k, j]
-                wk.leg_send[leg, j] = wk.send[k, j] if leg < L else wk.leg_send[leg, j]
-        for t in range(t0, t0 + n_t):
-            leg = legs[ix.turn_in_local[t]]
+        legs = node_legs[a:b]
+        outs = node_out_cell[c0:c0 + n_o]
+        for t in range(node_turn[nd], node_turn[nd + 1]):
+            leg = legs[turn_in[t]]
+            r = outs[turn_out[t]]
             if leg >= L:  # an origin leg: one turn, all of its queue
                 for j in range(n):
-                    wk.n_turn[t - t0, j] = wk.leg_send[leg, j]
+                    st = leg_send[leg, j]
+                    lim = receiving[r, j] / st if st > 0.0 else 1.0
+                    accept[leg, j] = minimum(accept[leg, j], lim)
             else:
                 for j in range(n):
-                    wk.n_turn[t - t0, j] = wk.turn_send[t, j] * wk.leg_ratio[leg, j]
-        node_model_lanes(b - a, n_o, n_t, legs, outs, ix.turn_in_local, ix.turn_out_local, t0,
-                         wk.leg_send, wk.n_turn, wk.receive, wk.leg_prio, wk.leg_acc,
-                         wk.n_work, n)
+                    st = turn_send[t, j] * leg_ratio[leg, j]
+                    lim = receiving[r, j] / st if st > 0.0 else 1.0
+                    accept[leg, j] = minimum(accept[leg, j], lim)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def fifo_diverge_lanes(legs, outs, turn_in, turn_out, t0, n_turns, L, leg_send, turn_send,
-                       leg_ratio, receiving, accept, n):
-    """The node model where no outgoing link has two legs: the legs do not interact, and it
-    reduces to the FIFO diverge ``a_i = min(1, min_j R_j / S_ij)`` (``accept`` starts at 1).
-    A leg from row L on is an origin leg: one turn, all of its queue ``leg_send``; a link's
-    turn sends ``turn_send`` times its ratio S / N ``leg_ratio``."""
-    for t in range(t0, t0 + n_turns):
-        leg = legs[turn_in[t]]
-        r = outs[turn_out[t]]
-        if leg >= L:  # an origin leg: one turn, all of its queue
-            for j in range(n):
-                st = leg_send[leg, j]
-                lim = receiving[r, j] / st if st > 0.0 else 1.0
-                accept[leg, j] = minimum(accept[leg, j], lim)
-        else:
-            for j in range(n):
-                st = turn_send[t, j] * leg_ratio[leg, j]
-                lim = receiving[r, j] / st if st > 0.0 else 1.0
-                accept[leg, j] = minimum(accept[leg, j], lim)
+def merge_nodes_lanes(ix, cell_f, L, cell_o, send, receive, turn_send, leg_send, leg_prio,
+                      leg_ratio, leg_acc, n_turn, n_work, n):
+    """The node model at every node where an outgoing link has two legs: the legs' sending
+    (a link's: its last cell's S; an origin leg's: its queues, set in step 4) and priority
+    (capacity v n_c of the leg's last cell, or of an origin leg's first link), the turns'
+    sending, then :func:`node_model_lanes`."""
+    node_leg, node_out, node_turn = ix.node_leg_start, ix.node_out_start, ix.node_turn_start
+    node_legs, node_out_cell, node_merges = ix.node_legs, ix.node_out_cell, ix.node_merges
+    turn_in, turn_out = ix.turn_in_local, ix.turn_out_local
+    link_cell, oleg_link = ix.link_first_cell, ix.oleg_link
+    for nd in range(node_leg.shape[0] - 1):
+        a, b = node_leg[nd], node_leg[nd + 1]
+        c0 = node_out[nd]
+        n_o = node_out[nd + 1] - c0
+        if a == b or n_o == 0 or node_merges[nd] == 0:  # no outgoing link, or a diverge
+            continue
+        t0 = node_turn[nd]
+        n_t = node_turn[nd + 1] - t0
+        legs = node_legs[a:b]
+        outs = node_out_cell[c0:c0 + n_o]
+        for leg in legs:  # sending (links) and priority (capacity) of the node's legs
+            k = link_cell[leg + 1] - 1 if leg < L else link_cell[oleg_link[leg - L]]
+            for j in range(n):  # an origin leg's sending: its queues, set in step 4
+                leg_prio[leg, j] = cell_f[lay.C_V, k] * cell_o[lay.O_NC, k, j]
+                leg_send[leg, j] = send[k, j] if leg < L else leg_send[leg, j]
+        for t in range(t0, t0 + n_t):
+            leg = legs[turn_in[t]]
+            if leg >= L:  # an origin leg: one turn, all of its queue
+                for j in range(n):
+                    n_turn[t - t0, j] = leg_send[leg, j]
+            else:
+                for j in range(n):
+                    n_turn[t - t0, j] = turn_send[t, j] * leg_ratio[leg, j]
+        node_model_lanes(b - a, n_o, n_t, legs, outs, turn_in, turn_out, t0, leg_send, n_turn,
+                         receive, leg_prio, leg_acc, n_work, n)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
