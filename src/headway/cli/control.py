@@ -23,7 +23,15 @@ from headway.control.evaluation import (
     improvement_pct,
 )
 from headway.control.optimize import OBJECTIVES, HistoryRecord, OptimizeResult, ScheduleOptimizer
-from headway.core.files import atomic_write_json, atomic_write_text, json_ready
+from headway.core.files import (
+    FolderInUseError,
+    Interrupted,
+    atomic_write_json,
+    atomic_write_text,
+    check_out_folder,
+    json_ready,
+    staged_folder,
+)
 from headway.core.params import Params
 from headway.core.scenario import Scenario
 from headway.core.schedule import schedule_to_csv
@@ -79,6 +87,8 @@ def optimize_report(result: OptimizeResult, scenario: Scenario, params: Params,
         "seed": result.seed,
         "budget": budget,
         "interrupted": result.interrupted,
+        "cma_path_diagnostics": result.cma_diagnostics + (
+            init.cma_diagnostics if init is not None else 0),
         "decisions": int(result.decisions_m.shape[0]),
         "control_interval_steps": params.control_interval_steps,
         "history": [[h.evaluations, h.best_value] for h in result.history],
@@ -95,8 +105,10 @@ def optimize_report(result: OptimizeResult, scenario: Scenario, params: Params,
 def optimize(
     scenario: Annotated[str, typer.Argument(help="Built-in scenario name or TOML path.")],
     budget: Annotated[
-        int, typer.Option("--budget", help="CMA-ES evaluations (simulated episodes).")
-    ] = 3000,
+        int | None,
+        typer.Option("--budget", help="CMA-ES evaluations (simulated episodes; default 3000), or "
+                     "with --method gradient Adam iterations (default 200)."),
+    ] = None,
     out: Annotated[
         Path | None,
         typer.Option("--out", help="Output folder (default runs/optimize/<scenario>)."),
@@ -115,50 +127,102 @@ def optimize(
     json_out: Annotated[
         bool, typer.Option("--json", help="Print optimize.json on stdout instead of a summary.")
     ] = False,
+    method: Annotated[
+        str, typer.Option("--method", help="cma-es (sampling) or gradient (projected Adam on the "
+                          "differentiable twin's exact gradients, docs/optimize.md).")
+    ] = "cma-es",
+    lr: Annotated[
+        float, typer.Option("--lr", help="Gradient: first Adam step, in box units.")
+    ] = 0.05,
+    starts: Annotated[
+        str, typer.Option("--starts", help="Gradient: comma-separated starts among minimum, "
+                          "uniform, constant.")
+    ] = "minimum,uniform,constant",
+    time_limit: Annotated[
+        float | None, typer.Option("--time-limit", help="Gradient: stop after this many seconds.")
+    ] = None,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Gradient: go on from DIR/gradient_state.npz.")
+    ] = False,
+    force: Annotated[
+        bool, typer.Option("--force", help="Replace the --out folder if it already holds files.")
+    ] = False,
 ) -> None:
-    """Best open-loop AV-headway schedule by CMA-ES (started at the best constant per link).
+    """Best open-loop AV-headway schedule by CMA-ES (started at the best constant per link) or
+    by exact gradients (--method gradient).
 
     Writes DIR/schedule.csv (for `headway simulate --headway`), DIR/best_constant.csv,
-    DIR/optimize.json and DIR/convergence.png.
+    DIR/optimize.json and DIR/convergence.png: whole or not at all; a DIR that already holds
+    files is refused unless --force replaces it.
     """
+    if method not in ("cma-es", "gradient"):
+        raise fail(f"--method must be cma-es or gradient, got {method!r}")
+    if method == "gradient":
+        from headway.cli.optimize_gradient import check_gradient_options, run_gradient
+
+        iterations = 200 if budget is None else budget
+        names = check_gradient_options(iterations, lr, starts, time_limit)
+        if objective != "ttt":
+            raise fail("--method gradient minimises TTT only (--objective ttt)")
+        if constant_budget < 3:
+            raise fail(f"--constant-budget must be at least 3, got {constant_budget}")
+        sc, params = load_or_fail(scenario)
+        if not params.network.link_controllable.any():
+            raise fail(f"{scenario}: the scenario has no controllable link")
+        out_dir = Path(out) if out is not None else Path("runs") / "optimize" / sc.name
+        run_gradient(sc, params, out_dir, iterations, lr, names, time_limit, constant_budget,
+                     seed, resume, json_out, force)
+        return
+    if resume:
+        raise fail("--resume goes with --method gradient")
+    budget = 3000 if budget is None else budget
     _check_optimize_options(objective, budget, constant_budget, popsize, sigma, seed)
     sc, params = load_or_fail(scenario)
     if not params.network.link_controllable.any():
         raise fail(f"{scenario}: the scenario has no controllable link")
     out_dir = Path(out) if out is not None else Path("runs") / "optimize" / sc.name
-    if out_dir.exists() and not out_dir.is_dir():
-        raise fail(f"--out {out_dir}: exists and is not a folder")
     try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise fail(f"--out {out_dir}: {exc.strerror or exc}") from None
+        check_out_folder(out_dir, force)
+    except FolderInUseError as exc:
+        raise fail(f"--out: {exc}") from None
     opt = ScheduleOptimizer(budget=budget, objective="ttt" if objective == "ttt" else "density_sum",
                             popsize=popsize, sigma0=sigma,
                             constant_budget=constant_budget, seed=seed)
     t0 = time.perf_counter()
-    best_global = GlobalHeadwayOptimizer(objective=opt.objective).optimize(params)
-    result = _optimize_with_progress(opt, params, budget, constant_budget)
+    try:
+        best_global = GlobalHeadwayOptimizer(objective=opt.objective).optimize(params)
+        result = _optimize_with_progress(opt, params, budget, constant_budget)
+    except KeyboardInterrupt:  # before the search had a best schedule to keep
+        raise Interrupted.nothing_written(out_dir) from None
     wall = time.perf_counter() - t0
 
     doc = optimize_report(result, sc, params, budget, best_global)
     doc["wall_seconds"] = wall
     doc["files"] = ["schedule.csv", "best_constant.csv", "best_global.csv", "optimize.json",
                     "convergence.png"]
-    atomic_write_text(out_dir / "schedule.csv", schedule_to_csv(result.schedule_m, params))
-    atomic_write_text(out_dir / "best_global.csv", schedule_to_csv(best_global.schedule_m, params))
-    if result.initial is not None:
-        atomic_write_text(out_dir / "best_constant.csv",
-                          schedule_to_csv(result.initial.schedule_m, params))
-    atomic_write_json(out_dir / "optimize.json", doc)
-    key = "ttt_veh_h" if result.objective == "ttt" else "density_sum"
-    refs = {"uniform": doc[f"uniform_{key}"], "minimum": doc[f"minimum_{key}"]}
-    unit = "TTT [veh·h]" if result.objective == "ttt" else "density sum [veh/m·steps]"
-    plot_convergence(result.curves(), out_dir / "convergence.png", f"best {unit}", refs,
-                     title=f"{sc.name}: best open-loop schedule (CMA-ES)")
+    try:
+        with staged_folder(out_dir, force) as tmp:
+            atomic_write_text(tmp / "schedule.csv", schedule_to_csv(result.schedule_m, params))
+            atomic_write_text(tmp / "best_global.csv", schedule_to_csv(best_global.schedule_m, params))
+            if result.initial is not None:
+                atomic_write_text(tmp / "best_constant.csv",
+                                  schedule_to_csv(result.initial.schedule_m, params))
+            atomic_write_json(tmp / "optimize.json", doc)
+            key = "ttt_veh_h" if result.objective == "ttt" else "density_sum"
+            refs = {"uniform": doc[f"uniform_{key}"], "minimum": doc[f"minimum_{key}"]}
+            unit = "TTT [veh·h]" if result.objective == "ttt" else "density sum [veh/m·steps]"
+            plot_convergence(result.curves(), tmp / "convergence.png", f"best {unit}", refs,
+                             title=f"{sc.name}: best open-loop schedule (CMA-ES)")
+    except OSError as exc:
+        raise fail(f"--out {out_dir}: {exc.strerror or exc}") from None
     if json_out:
         typer.echo(json.dumps(json_ready(doc)))
-        return
-    _print_optimize_summary(doc, result, params, sc.name, out_dir)
+    else:
+        _print_optimize_summary(doc, result, params, sc.name, out_dir)
+    if result.interrupted:
+        typer.echo(f"interrupted: kept the best schedule so far ({result.evaluations} CMA-ES "
+                   f"evaluations) in {out_dir}", err=True)
+        raise typer.Exit(130)
 
 
 def _check_optimize_options(objective: str, budget: int, constant_budget: int, popsize: int,
@@ -179,33 +243,29 @@ def _check_optimize_options(objective: str, budget: int, constant_budget: int, p
 
 def _optimize_with_progress(opt: ScheduleOptimizer, params: Params, budget: int,
                             constant_budget: int) -> OptimizeResult:
-    """Run the optimiser with two progress bars on stderr (best constant, CMA-ES)."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-    progress = Progress(
-        TextColumn("[bold]{task.description:<14}"), BarColumn(),
-        TextColumn("{task.completed:>6.0f}/{task.total:.0f} evals  best {task.fields[best]:.3f}"),
-        TimeElapsedColumn(), console=text.console(stderr=True), transient=False,
-    )
-    t_const = progress.add_task("best constant", total=constant_budget, best=float("nan"))
-    t_cma = progress.add_task("CMA-ES", total=budget, best=float("nan"), start=False)
+    """Run the optimiser with its two stages' progress on stderr (best constant, CMA-ES)."""
+    const = text.StepProgress("best constant", "evals", show_after_s=0.0)
+    cma = text.StepProgress("CMA-ES", "evals", show_after_s=0.0)  # its clock restarts below
     used = [0]
 
     def on_constant(rec: HistoryRecord) -> None:
         used[0] = rec.evaluations
-        progress.update(t_const, completed=rec.evaluations, best=rec.best_value)
+        const.status = f"best {rec.best_value:.3f}"
+        const(rec.evaluations, constant_budget)
 
     def on_cma(rec: HistoryRecord) -> None:
         if rec.stage == "start":
             # The search may stop before its budget (no improvement left): show what it used.
-            progress.update(t_const, completed=used[0], total=used[0])
-            progress.start_task(t_cma)
-        progress.update(t_cma, completed=rec.evaluations, best=rec.best_value)
+            const(used[0], used[0])
+            const.close()
+            cma.restart()
+        cma.status = f"best {rec.best_value:.3f}"
+        cma(min(rec.evaluations, budget), budget)
 
-    with progress:
+    with const, cma:
         result = opt.optimize(params, progress=on_cma, constant_progress=on_constant)
-        # CMA-ES may stop early too (no restart left): the bar ends at what it used.
-        progress.update(t_cma, total=result.evaluations, completed=result.evaluations)
+        # CMA-ES may stop early too (no restart left): the count ends at what it used.
+        cma(result.evaluations, result.evaluations)
     return result
 
 
