@@ -343,7 +343,10 @@ def test_cli_optimize_writes_files(app: typer.Typer, tmp_path: Path, braess: Par
                 "improvement_vs_uniform_pct", "improvement_vs_minimum_pct", "evaluations",
                 "seconds", "seed"):
         assert key in doc, key
-    assert doc["evaluations"] == 30 and doc["seed"] == 0
+    assert doc["search_evaluations"] == 30 and doc["seed"] == 0
+    # One meaning in every record: the whole run's evaluations and seconds (control/reports.py)
+    assert doc["evaluations"] == 30 + doc["constant_evaluations"]
+    assert doc["seconds"] == pytest.approx(doc["search_seconds"] + doc["constant_seconds"])
     assert doc["best_ttt_veh_h"] <= doc["uniform_ttt_veh_h"]
     assert doc["best_ttt_veh_h"] <= doc["minimum_ttt_veh_h"]
     assert doc["improvement_vs_uniform_pct"] == pytest.approx(

@@ -1,5 +1,5 @@
-"""The code agrees with its documentation: no function in ``core/`` over 100 lines (the kernel
-is a driver of named phases), and every function that docs/model.md's equation table names
+"""The code agrees with its documentation: no function in ``src/`` over 100 lines, compiled or
+not (the kernel is a driver of named phases), and every function that docs/model.md's equation table names
 exists and is reached from the kernel, so that the table cannot point at code the simulation
 does not run."""
 
@@ -11,7 +11,8 @@ import re
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-CORE = REPO / "src" / "headway" / "core"
+SRC = REPO / "src" / "headway"
+CORE = SRC / "core"
 MAX_FUNCTION_LINES = 100
 _REF = re.compile(r"`core/(\w+)\.py::(\w+)`")
 
@@ -24,9 +25,9 @@ def _functions(path: Path) -> list[tuple[str, int]]:
             and node.end_lineno is not None]
 
 
-def test_no_function_in_core_is_over_100_lines() -> None:
-    long = [f"{path.relative_to(CORE)}::{name} ({n} lines)"
-            for path in sorted(CORE.rglob("*.py")) for name, n in _functions(path)
+def test_no_function_in_src_is_over_100_lines() -> None:
+    long = [f"{path.relative_to(SRC)}::{name} ({n} lines)"
+            for path in sorted(SRC.rglob("*.py")) for name, n in _functions(path)
             if n > MAX_FUNCTION_LINES]
     assert not long, long
 

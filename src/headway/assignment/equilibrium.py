@@ -360,22 +360,14 @@ def user_equilibrium(
         pi, pred = prob.shortest(link_cost)
         tstt = float(x @ link_cost)
         sptt = float(demand @ pi)
-        record = IterationRecord(
-            iteration=iteration,
-            elapsed_s=time.perf_counter() - start,
-            relative_gap=relative_gap(tstt, sptt),
-            tstt=tstt,
-            num_paths=paths.num_paths,
-            step=step,
-        )
+        record = IterationRecord(iteration=iteration, elapsed_s=time.perf_counter() - start,
+                                 relative_gap=relative_gap(tstt, sptt), tstt=tstt,
+                                 num_paths=paths.num_paths, step=step)
         history.append(record)
         if progress is not None:
             progress(record)
-        if (
-            record.relative_gap <= gap
-            or iteration >= max_iterations
-            or record.elapsed_s >= max_seconds
-        ):
+        if (record.relative_gap <= gap or iteration >= max_iterations
+                or record.elapsed_s >= max_seconds):
             break
 
         has_new = _add_shortest_paths(prob, paths, link_cost, pi, pred)

@@ -14,15 +14,15 @@ from typing import Annotated, Any
 import numpy as np
 import typer
 
-from headway.cli.errors import fail, load_or_fail
+from headway.cli.errors import fail, load_or_fail, option_message
 from headway.control.best_global import GlobalHeadwayOptimizer
 from headway.control.evaluation import (
     Evaluation,
-    baselines,
     evaluate_controllers,
     improvement_pct,
 )
-from headway.control.optimize import OBJECTIVES, HistoryRecord, OptimizeResult, ScheduleOptimizer
+from headway.control.optimize import HistoryRecord, OptimizeResult, ScheduleOptimizer
+from headway.control.reports import optimize_report
 from headway.core.files import (
     FolderInUseError,
     Interrupted,
@@ -33,73 +33,15 @@ from headway.core.files import (
     staged_folder,
 )
 from headway.core.params import Params
-from headway.core.scenario import Scenario
 from headway.core.schedule import schedule_to_csv
 from headway.rl.specs import controller_from_spec
 from headway.viz import text
 from headway.viz.plots import plot_convergence
 
-__all__ = ["evaluate", "evaluation_table", "optimize", "optimize_report"]
+__all__ = ["evaluate", "evaluation_table", "optimize"]
 
 
 # ---------------------------------------------------------------------------- optimize
-
-
-def optimize_report(result: OptimizeResult, scenario: Scenario, params: Params,
-                    budget: int, best_global: OptimizeResult | None = None) -> dict[str, Any]:
-    """The ``optimize.json`` document: best, uniform, minimum, best-constant and (if given)
-    best-global TTT [veh·h], improvements [%], evaluations, wall time [s], seed, settings and
-    the convergence history."""
-    net = params.network
-    base = baselines(params)
-    ttt_u, ttt_m = base.uniform.ttt_veh_h, base.minimum.ttt_veh_h
-    init = result.initial
-    const_ev = init.evaluations if init is not None else 0
-    const_s = init.seconds if init is not None else 0.0
-    doc: dict[str, Any] = {
-        "scenario": scenario.name,
-        "objective": result.objective,
-        "method": "CMA-ES over one AV headway per controllable link per decision",
-        "best_ttt_veh_h": result.ttt_veh_h,
-        "best_density_sum": result.density_sum,
-        "uniform_ttt_veh_h": ttt_u,
-        "minimum_ttt_veh_h": ttt_m,
-        "uniform_density_sum": base.uniform.density_sum,
-        "minimum_density_sum": base.minimum.density_sum,
-        "best_constant_ttt_veh_h": init.ttt_veh_h if init is not None else None,
-        "best_constant_headway_m": (
-            dict(zip(net.link_ids, init.constant_m.tolist(), strict=True))
-            if init is not None else None
-        ),
-        "improvement_vs_uniform_pct": improvement_pct(result.ttt_veh_h, ttt_u),
-        "improvement_vs_minimum_pct": improvement_pct(result.ttt_veh_h, ttt_m),
-        "improvement_vs_best_constant_pct": (
-            improvement_pct(result.ttt_veh_h, init.ttt_veh_h) if init is not None else None
-        ),
-        "start_objective": result.start_value,
-        "best_objective": result.value,
-        "evaluations": result.evaluations,
-        "constant_evaluations": const_ev,
-        "total_evaluations": result.evaluations + const_ev,
-        "seconds": result.seconds + const_s,
-        "cma_seconds": result.seconds,
-        "evaluations_per_s": result.evaluations_per_s,
-        "seed": result.seed,
-        "budget": budget,
-        "interrupted": result.interrupted,
-        "cma_path_diagnostics": result.cma_diagnostics + (
-            init.cma_diagnostics if init is not None else 0),
-        "decisions": int(result.decisions_m.shape[0]),
-        "control_interval_steps": params.control_interval_steps,
-        "history": [[h.evaluations, h.best_value] for h in result.history],
-    }
-    if best_global is not None:
-        doc["best_global_ttt_veh_h"] = best_global.ttt_veh_h
-        doc["best_global_common_headway_m"] = best_global.common_headway_m
-        doc["best_global_headway_m"] = dict(zip(net.link_ids, best_global.constant_m.tolist(),
-                                                strict=True))
-        doc["best_global_evaluations"] = best_global.evaluations
-    return doc
 
 
 def optimize(
@@ -158,25 +100,20 @@ def optimize(
     if method not in ("cma-es", "gradient"):
         raise fail(f"--method must be cma-es or gradient, got {method!r}")
     if method == "gradient":
-        from headway.cli.optimize_gradient import check_gradient_options, run_gradient
+        from headway.cli.optimize_gradient import optimize_by_gradient
 
-        iterations = 200 if budget is None else budget
-        names = check_gradient_options(iterations, lr, starts, time_limit)
-        if objective != "ttt":
-            raise fail("--method gradient minimises TTT only (--objective ttt)")
-        if constant_budget < 3:
-            raise fail(f"--constant-budget must be at least 3, got {constant_budget}")
-        sc, params = load_or_fail(scenario)
-        if not params.network.link_controllable.any():
-            raise fail(f"{scenario}: the scenario has no controllable link")
-        out_dir = Path(out) if out is not None else Path("runs") / "optimize" / sc.name
-        run_gradient(sc, params, out_dir, iterations, lr, names, time_limit, constant_budget,
-                     seed, resume, json_out, force)
+        optimize_by_gradient(scenario, 200 if budget is None else budget, out, seed, objective,
+                             constant_budget, lr, starts, time_limit, resume, json_out, force)
         return
     if resume:
         raise fail("--resume goes with --method gradient")
     budget = 3000 if budget is None else budget
-    _check_optimize_options(objective, budget, constant_budget, popsize, sigma, seed)
+    try:
+        opt = ScheduleOptimizer(budget=budget, objective=objective,  # type: ignore[arg-type]
+                                popsize=popsize, sigma0=sigma, constant_budget=constant_budget,
+                                seed=seed)
+    except ValueError as exc:  # the optimiser checks its settings; name the option
+        raise fail(option_message(exc, _OPTIONS)) from None
     sc, params = load_or_fail(scenario)
     if not params.network.link_controllable.any():
         raise fail(f"{scenario}: the scenario has no controllable link")
@@ -185,9 +122,6 @@ def optimize(
         check_out_folder(out_dir, force)
     except FolderInUseError as exc:
         raise fail(f"--out: {exc}") from None
-    opt = ScheduleOptimizer(budget=budget, objective="ttt" if objective == "ttt" else "density_sum",
-                            popsize=popsize, sigma0=sigma,
-                            constant_budget=constant_budget, seed=seed)
     t0 = time.perf_counter()
     try:
         best_global = GlobalHeadwayOptimizer(objective=opt.objective).optimize(params)
@@ -196,49 +130,51 @@ def optimize(
         raise Interrupted.nothing_written(out_dir) from None
     wall = time.perf_counter() - t0
 
-    doc = optimize_report(result, sc, params, budget, best_global)
+    doc = optimize_report(result, sc.name, params, budget, best_global)
     doc["wall_seconds"] = wall
     doc["files"] = ["schedule.csv", "best_constant.csv", "best_global.csv", "optimize.json",
                     "convergence.png"]
     try:
-        with staged_folder(out_dir, force) as tmp:
-            atomic_write_text(tmp / "schedule.csv", schedule_to_csv(result.schedule_m, params))
-            atomic_write_text(tmp / "best_global.csv", schedule_to_csv(best_global.schedule_m, params))
-            if result.initial is not None:
-                atomic_write_text(tmp / "best_constant.csv",
-                                  schedule_to_csv(result.initial.schedule_m, params))
-            atomic_write_json(tmp / "optimize.json", doc)
-            key = "ttt_veh_h" if result.objective == "ttt" else "density_sum"
-            refs = {"uniform": doc[f"uniform_{key}"], "minimum": doc[f"minimum_{key}"]}
-            unit = "TTT [veh·h]" if result.objective == "ttt" else "density sum [veh/m·steps]"
-            plot_convergence(result.curves(), tmp / "convergence.png", f"best {unit}", refs,
-                             title=f"{sc.name}: best open-loop schedule (CMA-ES)")
+        _write_optimize_folder(out_dir, force, doc, result, best_global, params, sc.name)
     except OSError as exc:
         raise fail(f"--out {out_dir}: {exc.strerror or exc}") from None
+    _report(doc, result, params, sc.name, out_dir, json_out)
+
+
+def _report(doc: dict[str, Any], result: OptimizeResult, params: Params, name: str,
+            out_dir: Path, json_out: bool) -> None:
+    """``doc`` as JSON or a summary on stdout; after Ctrl-C, what was kept (exit 130)."""
     if json_out:
         typer.echo(json.dumps(json_ready(doc)))
     else:
-        _print_optimize_summary(doc, result, params, sc.name, out_dir)
+        _print_optimize_summary(doc, result, params, name, out_dir)
     if result.interrupted:
         typer.echo(f"interrupted: kept the best schedule so far ({result.evaluations} CMA-ES "
                    f"evaluations) in {out_dir}", err=True)
         raise typer.Exit(130)
 
 
-def _check_optimize_options(objective: str, budget: int, constant_budget: int, popsize: int,
-                            sigma: float, seed: int) -> None:
-    if objective not in OBJECTIVES:
-        raise fail(f"--objective must be one of {', '.join(OBJECTIVES)}, got {objective!r}")
-    if budget < 1:
-        raise fail(f"--budget must be a positive number of evaluations, got {budget}")
-    if constant_budget < 3:
-        raise fail(f"--constant-budget must be at least 3, got {constant_budget}")
-    if popsize < 2:
-        raise fail(f"--popsize must be at least 2, got {popsize}")
-    if not (math.isfinite(sigma) and 0 < sigma <= 2):
-        raise fail(f"--sigma must be in (0, 2], got {sigma}")
-    if seed < 0:
-        raise fail(f"--seed must be non-negative, got {seed}")
+#: The command's option for each setting of :class:`ScheduleOptimizer`.
+_OPTIONS = {"budget": "--budget", "objective": "--objective", "seed": "--seed",
+            "sigma0": "--sigma", "popsize": "--popsize", "constant_budget": "--constant-budget"}
+
+
+def _write_optimize_folder(out_dir: Path, force: bool, doc: dict[str, Any],
+                           result: OptimizeResult, best_global: OptimizeResult, params: Params,
+                           name: str) -> None:
+    """``out_dir``'s files (``doc["files"]``), whole or not at all (the run-folder rule)."""
+    with staged_folder(out_dir, force) as tmp:
+        atomic_write_text(tmp / "schedule.csv", schedule_to_csv(result.schedule_m, params))
+        atomic_write_text(tmp / "best_global.csv", schedule_to_csv(best_global.schedule_m, params))
+        if result.initial is not None:
+            atomic_write_text(tmp / "best_constant.csv",
+                              schedule_to_csv(result.initial.schedule_m, params))
+        atomic_write_json(tmp / "optimize.json", doc)
+        key = "ttt_veh_h" if result.objective == "ttt" else "density_sum"
+        refs = {"uniform": doc[f"uniform_{key}"], "minimum": doc[f"minimum_{key}"]}
+        unit = "TTT [veh·h]" if result.objective == "ttt" else "density sum [veh/m·steps]"
+        plot_convergence(result.curves(), tmp / "convergence.png", f"best {unit}", refs,
+                         title=f"{name}: best open-loop schedule (CMA-ES)")
 
 
 def _optimize_with_progress(opt: ScheduleOptimizer, params: Params, budget: int,
@@ -289,9 +225,9 @@ def _print_optimize_summary(doc: dict[str, Any], result: OptimizeResult, params:
                    f" {improvement_pct(ttt, doc['minimum_ttt_veh_h']):10.2f}%")
     also = (f"; best global: {doc['best_global_evaluations']} more"
             if "best_global_evaluations" in doc else "")
-    typer.echo(f"  evaluations {doc['total_evaluations']} ({doc['constant_evaluations']} best "
-               f"constant + {doc['evaluations']} CMA-ES{also}) in {doc['seconds']:.1f} s "
-               f"({doc['evaluations_per_s'] or float('nan'):.0f} CMA-ES evals/s), "
+    typer.echo(f"  evaluations {doc['evaluations']} ({doc['constant_evaluations']} best "
+               f"constant + {doc['search_evaluations']} CMA-ES{also}) in {doc['seconds']:.1f} s "
+               f"({doc['search_evaluations_per_s'] or float('nan'):.0f} CMA-ES evals/s), "
                f"seed {result.seed}" + (" [interrupted: best so far]" if result.interrupted else ""))
     typer.echo(f"  wrote {', '.join(doc['files'])} to {out_dir}")
 

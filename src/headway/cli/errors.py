@@ -21,7 +21,8 @@ from headway.core.parse import load_scenario
 from headway.core.scenario import Scenario
 from headway.core.spec import ScenarioError
 
-__all__ = ["CliError", "ErrorReportingGroup", "command_group", "fail", "load_or_fail"]
+__all__ = ["CliError", "ErrorReportingGroup", "command_group", "fail", "load_or_fail",
+           "option_message"]
 
 
 class CliError(typer.BadParameter):
@@ -34,6 +35,14 @@ class CliError(typer.BadParameter):
 def fail(message: str) -> CliError:
     """The error to raise for bad input: ``raise fail("--budget must be positive")``."""
     return CliError(message)
+
+
+def option_message(exc: ValueError, options: dict[str, str]) -> str:
+    """A library's ``ValueError`` about a setting (``"sigma0 must be ..."``) worded for the
+    command line: the setting's name replaced by its option (``"--sigma must be ..."``)."""
+    message = str(exc)
+    name, _, rest = message.partition(" ")
+    return f"{options[name]} {rest}" if name in options else message
 
 
 def load_or_fail(scenario: str) -> tuple[Scenario, Params]:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -10,17 +9,7 @@ from typing import Annotated
 import typer
 
 from headway.cli.errors import fail
-from headway.core.files import (
-    FolderInUseError,
-    Interrupted,
-    atomic_write_json,
-    atomic_write_text,
-    check_out_folder,
-    csv_text,
-    staged_folder,
-)
-from headway.core.parse import load_scenario
-from headway.core.write import scenario_to_toml
+from headway.core.files import FolderInUseError, Interrupted, check_out_folder
 from headway.viz import text
 
 __all__ = ["paradox", "reproduce"]
@@ -39,7 +28,7 @@ def paradox(
     """Search variants of braess-paper where the minimum AV headway raises TTT above uniform.
     The --out folder is written whole or not at all; one that already holds files is refused
     unless --force replaces it."""
-    from headway.experiments.paradox import SearchSpace, build_scenario, search
+    from headway.experiments.paradox import SearchSpace, search, write_search_folder
 
     if samples < 1:
         raise fail(f"--samples must be >= 1, got {samples}")
@@ -55,40 +44,13 @@ def paradox(
             result = search(samples, seed, space, progress=bar)
     except KeyboardInterrupt:
         raise Interrupted.nothing_written(out) from None
-    base = load_scenario("braess-paper")
     best = result.best
     typer.echo(f"{samples} variants in {result.seconds:.1f} s ({result.invalid} invalid)")
     typer.echo(f"largest TTT increase of minimum over uniform: "
                f"{result.simplified_from.increase_pct:+.2f}%")
     typer.echo(f"after simplification: {best.increase_pct:+.2f}% (uniform "
                f"{best.ttt_uniform_veh_h:.2f} veh·h, minimum {best.ttt_minimum_veh_h:.2f} veh·h)")
-    rows = [
-        [f"{c.increase_pct:.4f}", f"{c.ttt_uniform_veh_h:.4f}", f"{c.ttt_minimum_veh_h:.4f}",
-         " ".join(f"{x:g}" for x in c.variant.lanes),
-         " ".join(f"{x:g}" for x in c.variant.lengths_m), c.variant.demand_scale,
-         f"{c.variant.mu:.5g}", c.variant.initial_load]
-        for c in result.ranked
-    ]
-    with staged_folder(out, force) as tmp:
-        atomic_write_text(tmp / "candidates.csv", csv_text(
-            ["increase_pct", "ttt_uniform_veh_h", "ttt_minimum_veh_h", "lanes", "lengths_m",
-             "demand_scale", "mu", "initial_load"], rows))
-        atomic_write_json(tmp / "search.json", {
-            "samples": samples, "seed": seed, "link_model": link_model,
-            "seconds": result.seconds, "invalid": result.invalid,
-            "best_raw": result.simplified_from.as_dict(), "best": best.as_dict(),
-        })
-        if best.increase_pct > 0:
-            sc = build_scenario(base, best.variant, space, "braess-paradox")
-            sc = sc.with_changes(description=(
-                "Braess-like loss: the minimum AV headway raises TTT above uniform "
-                "(found by `headway paradox`)"))
-            note = (f"Found by: headway paradox --samples {samples} --seed {seed} "
-                    f"--link-model {link_model}\nTTT uniform {best.ttt_uniform_veh_h:.2f} veh·h, "
-                    f"minimum {best.ttt_minimum_veh_h:.2f} veh·h ({best.increase_pct:+.2f}%).\n"
-                    "See docs/paradox.md for the search and the mechanism.")
-            atomic_write_text(tmp / "braess-paradox.toml", scenario_to_toml(sc, note))
-    if best.increase_pct > 0:
+    if write_search_folder(out, result, link_model, force):
         typer.echo(f"wrote candidates.csv, search.json, braess-paradox.toml to {out}")
     else:
         typer.echo(f"no variant where minimum is worse; wrote candidates.csv, search.json to {out}")
@@ -115,7 +77,12 @@ def reproduce(
     from headway.experiments.execute import execute
     from headway.experiments.plan import Reproduction
     from headway.experiments.report import build_report
-    from headway.experiments.runner import default_jobs, result_path, run_all
+    from headway.experiments.runner import (
+        default_jobs,
+        prepare_reproduction_folder,
+        result_path,
+        run_all,
+    )
 
     if backend not in ("local", "ray"):
         raise fail(f"--backend must be local or ray, got {backend!r}")
@@ -125,7 +92,10 @@ def reproduce(
         rep = Reproduction.create(budget, out)
     except ValueError as exc:
         raise fail(str(exc)) from None
-    _check_reproduction_folder(out, force)
+    try:
+        prepare_reproduction_folder(out, force)
+    except FolderInUseError as exc:
+        raise fail(f"--out: {exc}") from None
     n_jobs = jobs or default_jobs()
     command = "headway reproduce " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else (
         f"headway reproduce --budget {budget}")
@@ -159,18 +129,6 @@ def reproduce(
     pages = summary.get("viewer_pages", {})
     if pages:
         typer.echo(f"run viewer pages: {', '.join(str(out / p) for p in pages.values())}")
-
-
-def _check_reproduction_folder(out: Path, force: bool) -> None:
-    """``out`` must be new, empty or a reproduction's (``runs/`` or ``results.json``: resumed);
-    ``force`` deletes it first."""
-    try:
-        check_out_folder(out, force)
-    except FolderInUseError as exc:
-        if not ((out / "runs").is_dir() or (out / "results.json").is_file()):
-            raise fail(f"--out: {exc}") from None
-    if force and out.is_dir():
-        shutil.rmtree(out)
 
 
 #: click's UsageError (typer vendors click; BadParameter is its public subclass).

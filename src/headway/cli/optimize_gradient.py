@@ -15,13 +15,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import typer
 
-from headway.cli.errors import fail
-from headway.control.evaluation import baselines, improvement_pct
+from headway.cli.errors import fail, load_or_fail
+from headway.control.evaluation import improvement_pct
 from headway.control.gradient import GRADIENT_STARTS, GradientOptimizer, GradientState
-from headway.control.optimize import HistoryRecord, OptimizeResult
+from headway.control.optimize import HistoryRecord
+from headway.control.reports import gradient_report
 from headway.core.files import (
     FolderInUseError,
     Interrupted,
@@ -37,9 +37,28 @@ from headway.core.schedule import schedule_to_csv
 from headway.viz import text
 from headway.viz.plots import plot_convergence
 
-__all__ = ["STATE_FILE", "check_gradient_options", "run_gradient"]
+__all__ = ["STATE_FILE", "check_gradient_options", "optimize_by_gradient", "run_gradient"]
 
 STATE_FILE = "gradient_state.npz"
+
+
+def optimize_by_gradient(scenario: str, iterations: int, out: Path | None, seed: int,
+                         objective: str, constant_budget: int, learning_rate: float, starts: str,
+                         time_limit_s: float | None, resume: bool, json_out: bool,
+                         force: bool) -> None:
+    """``headway optimize SCENARIO --method gradient`` with its options checked (one
+    ``error:`` line for a bad one), then :func:`run_gradient`."""
+    names = check_gradient_options(iterations, learning_rate, starts, time_limit_s)
+    if objective != "ttt":
+        raise fail("--method gradient minimises TTT only (--objective ttt)")
+    if constant_budget < 3:
+        raise fail(f"--constant-budget must be at least 3, got {constant_budget}")
+    sc, params = load_or_fail(scenario)
+    if not params.network.link_controllable.any():
+        raise fail(f"{scenario}: the scenario has no controllable link")
+    out_dir = Path(out) if out is not None else Path("runs") / "optimize" / sc.name
+    run_gradient(sc, params, out_dir, iterations, learning_rate, names, time_limit_s,
+                 constant_budget, seed, resume, json_out, force)
 
 
 def check_gradient_options(iterations: int, learning_rate: float, starts: str,
@@ -101,7 +120,7 @@ def run_gradient(sc: Scenario, params: Params, out_dir: Path, iterations: int,
         raise fail(str(exc)) from None
     except KeyboardInterrupt:  # while compiling or at the starts: no state to keep yet
         raise Interrupted.nothing_written(out_dir if out_dir.exists() else None) from None
-    doc = gradient_report(result, sc, params, iterations, learning_rate, starts)
+    doc = gradient_report(result, sc.name, params, iterations, learning_rate, starts)
     doc["wall_seconds"] = time.perf_counter() - t0
     files = ["schedule.csv", "optimize.json", "convergence.png", STATE_FILE]
     if result.initial is not None:
@@ -143,60 +162,6 @@ def _saved_state(state_path: Path, starts: tuple[str, ...]) -> GradientState:
         raise fail(f"--resume: {state_path} was made with --starts "
                    f"{','.join(saved.starts)}, not {','.join(starts)}")
     return saved
-
-
-def gradient_report(result: OptimizeResult, sc: Scenario, params: Params, iterations: int,
-                    learning_rate: float, starts: tuple[str, ...]) -> dict[str, Any]:
-    """The ``optimize.json`` document of a gradient run (TTT [veh·h], time [s])."""
-    base = baselines(params)
-    ttt_u, ttt_m = base.uniform.ttt_veh_h, base.minimum.ttt_veh_h
-    init = result.initial
-    departs = _departures(result, params)
-    return {
-        "scenario": sc.name,
-        "objective": "ttt",
-        "method": "gradient: projected Adam on the differentiable twin's exact gradients",
-        "best_ttt_veh_h": result.ttt_veh_h,
-        "best_density_sum": result.density_sum,
-        "uniform_ttt_veh_h": ttt_u,
-        "minimum_ttt_veh_h": ttt_m,
-        "best_constant_ttt_veh_h": init.ttt_veh_h if init is not None else None,
-        "improvement_vs_uniform_pct": improvement_pct(result.ttt_veh_h, ttt_u),
-        "improvement_vs_minimum_pct": improvement_pct(result.ttt_veh_h, ttt_m),
-        "start_objective": result.start_value,
-        "evaluations": result.evaluations,
-        "iterations": sum(h.stage == "gradient" for h in result.history),
-        "budget": iterations,
-        "learning_rate": learning_rate,
-        "starts": list(starts),
-        "seconds": result.seconds,
-        "seed": result.seed,
-        "interrupted": result.interrupted,
-        "decisions": int(result.decisions_m.shape[0]),
-        "control_interval_steps": params.control_interval_steps,
-        "departures_from_minimum": departs,
-        "history": [[h.evaluations, h.best_value] for h in result.history],
-    }
-
-
-def _departures(result: OptimizeResult, params: Params, top: int = 10) -> list[dict[str, Any]]:
-    """The links whose schedule departs most from their minimum headway: link id, mean
-    departure over the horizon [m], the decisions (start times [min]) where it is above 10%
-    of the link's range."""
-    net = params.network
-    lo = np.asarray(net.link_av_headway_min_m)
-    span = np.asarray(net.link_av_headway_max_m) - lo
-    ctrl = np.asarray(net.link_controllable, dtype=bool) & (span > 0)
-    above = np.where(ctrl, result.decisions_m - lo, 0.0)  # (D, L)
-    mean = above.mean(axis=0)
-    order = [int(i) for i in np.argsort(-mean) if mean[i] > 0][:top]
-    minutes = np.arange(result.decisions_m.shape[0]) * params.control_interval_steps * params.dt_s
-    out = []
-    for i in order:
-        when = minutes[above[:, i] > 0.1 * span[i]] / 60.0
-        out.append({"link": net.link_ids[i], "mean_above_minimum_m": float(mean[i]),
-                    "decision_starts_min": [float(x) for x in when]})
-    return out
 
 
 def _print_summary(doc: dict[str, Any], name: str, out_dir: Path) -> None:

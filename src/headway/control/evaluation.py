@@ -1,6 +1,7 @@
 """Simulating controllers and schedules, and comparing them with the paper's two baselines.
 
 One baselines function (:func:`baselines`: uniform and minimum headway in one batched rollout),
+one uniform-headway episode for the costs that scale rewards (:func:`uniform_episode`),
 one improvement formula (:func:`improvement_pct`), used by every command, the training run and
 the report. Units: TTT [veh·h], density sum [veh/m · steps] (paper eq. 8).
 """
@@ -8,7 +9,7 @@ the report. Units: TTT [veh·h], density sum [veh/m · steps] (paper eq. 8).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -16,10 +17,18 @@ import numpy as np
 
 from headway.control.clipping import ClipMonitor, Clipping, constant_clipping
 from headway.control.controllers import Controller, MinimumController, UniformController
-from headway.core.dynamics import ProgressCallback, Rollout, Summary, initial_state, rollout
+from headway.core.dynamics import (
+    ProgressCallback,
+    Rollout,
+    Summary,
+    advance,
+    initial_state,
+    rollout,
+)
 from headway.core.files import json_ready
 from headway.core.params import Params, as_params
 from headway.core.scenario import Scenario
+from headway.core.state import IntervalTotals, State
 
 __all__ = [
     "BASELINES",
@@ -33,6 +42,8 @@ __all__ = [
     "improvement_pct",
     "simulate",
     "simulate_with_clipping",
+    "uniform_episode",
+    "uniform_headway_m",
 ]
 
 #: Candidates per batched rollout at most (bounds memory on long horizons).
@@ -85,8 +96,32 @@ def baselines(scenario_or_params: Scenario | Params, record_cells: bool = False)
 
 def _baseline_rows(p: Params) -> np.ndarray:
     """(2, L) AV headways of the baselines, in :data:`BASELINES` order [m]."""
-    net = p.network
-    return np.stack([net.link_human_headway_m, net.link_av_headway_min_m])
+    return np.stack([uniform_headway_m(p), p.network.link_av_headway_min_m])
+
+
+def uniform_headway_m(p: Params) -> np.ndarray:
+    """(L,) the uniform baseline's AV headway [m]: the human headway on every link
+    (``β^a = β^h``), so AVs change no link's capacity (paper eq. 1)."""
+    return np.asarray(p.network.link_human_headway_m, dtype=float)
+
+
+def uniform_episode(p: Params, chunk_steps: int | None = None
+                    ) -> Iterator[tuple[State, State, int, IntervalTotals]]:
+    """One episode of the uniform headway on the nominal scenario (one state), in calls of
+    ``chunk_steps`` steps (None: the whole horizon in one call; the last chunk may be
+    shorter): yields ``(state at the chunk's start, state at its end, its steps, its
+    totals)``. The reward scales of the environments are costs of this episode
+    (``headway.envs.batch.reference_cost``, ``headway.envs.agents``)."""
+    state = initial_state(p, 1)
+    head = uniform_headway_m(p)[None]
+    T = p.horizon_steps
+    chunk = T if chunk_steps is None else chunk_steps
+    done = 0
+    while done < T:
+        n = min(chunk, T - done)
+        new, totals, _ = advance(state, head, p, n)
+        yield state, new, n, totals
+        state, done = new, done + n
 
 
 def simulate(controller: Controller, scenario_or_params: Scenario | Params,

@@ -77,8 +77,9 @@ class OptimizeResult:
         value: objective value of the best (TTT [veh·h] or density sum [veh/m · steps]).
         ttt_veh_h, density_sum: both metrics of the best.
         start_value: objective value of the starting point.
-        evaluations: simulations used (each one episode of the scenario).
-        seconds: wall time [s].
+        evaluations: simulations this stage used (each one episode of the scenario); with the
+            earlier stage's: :attr:`total_evaluations`.
+        seconds: wall time of this stage [s]; with the earlier stage's: :attr:`total_seconds`.
         seed: random seed.
         history: progress, one record per batch.
         interrupted: stopped early by Ctrl-C (the best so far is kept).
@@ -116,7 +117,18 @@ class OptimizeResult:
 
     @property
     def evaluations_per_s(self) -> float:
+        """This stage's evaluations per second of its wall time."""
         return self.evaluations / self.seconds if self.seconds > 0 else float("nan")
+
+    @property
+    def total_evaluations(self) -> int:
+        """Simulations of the whole search: this stage's and the best-constant start's."""
+        return self.evaluations + (self.initial.total_evaluations if self.initial else 0)
+
+    @property
+    def total_seconds(self) -> float:
+        """Wall time of the whole search [s]: this stage's and the best-constant start's."""
+        return self.seconds + (self.initial.total_seconds if self.initial else 0.0)
 
     def curves(self) -> list[tuple[str, np.ndarray, np.ndarray]]:
         """Convergence curves, one per stage (the best-constant search first when there was

@@ -49,7 +49,8 @@ from typing import Any
 
 import numpy as np
 
-from headway.core.dynamics import advance, initial_state, step
+from headway.control.evaluation import uniform_episode
+from headway.core.dynamics import step
 from headway.core.network import Network, readonly_array
 from headway.core.params import Params
 from headway.core.series import link_vehicles
@@ -265,17 +266,10 @@ def _uniform_local_cost_per_decision(params: Params, config: EnvConfig) -> float
 def _simulate_uniform_local_cost(params: Params, config: EnvConfig) -> float:
     """:func:`_uniform_local_cost_per_decision`, simulated."""
     lay = agent_layout(params, config)
-    s = initial_state(params, 1)
-    head = params.network.link_human_headway_m[None].astype(float)
-    ci, T = params.control_interval_steps, params.horizon_steps
-    v0 = link_vehicles(s, params).sum(axis=1)
     total = np.zeros((1, lay.n_agents))
-    for k in range(params.num_decisions):
-        n = min(ci, T - k * ci)
-        s, _, _ = advance(s, head, params, n)
-        v1 = link_vehicles(s, params).sum(axis=1)
-        total += _local_cost(lay, v0, v1, np.array([n * params.dt_s]))
-        v0 = v1
+    for start, end, n, _ in uniform_episode(params, params.control_interval_steps):
+        total += _local_cost(lay, link_vehicles(start, params).sum(axis=1),
+                             link_vehicles(end, params).sum(axis=1), np.array([n * params.dt_s]))
     c = float(total.mean()) / params.num_decisions
     return c if c > 0 else 1.0
 

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from headway.control.evaluation import uniform_episode
 from headway.core.dynamics import advance, initial_state
 from headway.core.params import Params
 from headway.core.state import STATE_FIELDS, State, StepOutput
@@ -48,9 +49,7 @@ def _uniform_cost_per_decision(params: Params, reward: RewardKind) -> float:
 
 def _simulate_uniform_cost(params: Params, reward: RewardKind) -> float:
     """:func:`_uniform_cost_per_decision`, simulated."""
-    s = initial_state(params, 1)
-    head = params.network.link_human_headway_m[None].astype(float)
-    _, totals, _ = advance(s, head, params, params.horizon_steps)
+    _, _, _, totals = next(uniform_episode(params))  # the whole horizon in one call
     total = float((totals.ttt_veh_s if reward == "ttt" else totals.density_sum_vpm)[0])
     c = total / params.num_decisions
     return c if c > 0 else 1.0

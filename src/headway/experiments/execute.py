@@ -115,6 +115,7 @@ def execute(spec: RunSpec, out_dir_text: str) -> dict[str, Any]:
     if spec.kind in ("best_constant", "cmaes", "gradient"):
         from headway.control.gradient import GradientOptimizer
         from headway.control.optimize import ConstantOptimizer, ScheduleOptimizer
+        from headway.control.reports import run_counts
 
         if spec.kind == "gradient":
             res = GradientOptimizer(
@@ -134,13 +135,12 @@ def execute(spec: RunSpec, out_dir_text: str) -> dict[str, Any]:
         r = rollout(params, res.schedule_m)
         return {
             "ttt_veh_h": res.ttt_veh_h, "density_sum": res.density_sum,
-            "evaluations": res.evaluations + (res.initial.evaluations if res.initial else 0),
-            "constant_evaluations": res.initial.evaluations if res.initial else 0,
-            "optimizer_seconds": res.seconds, "schedule_csv": str(sched_path),
+            **run_counts(res), "schedule_csv": str(sched_path),
             "resimulated_ttt_veh_h": r.summary().ttt_veh_h, **_trace(r),
         }
     if spec.kind == "best_global":
         from headway.control.best_global import GlobalHeadwayOptimizer
+        from headway.control.reports import run_counts
 
         d = GlobalHeadwayOptimizer()
         g = GlobalHeadwayOptimizer(int(spec.setting("grid_points", d.grid_points)),
@@ -148,8 +148,8 @@ def execute(spec: RunSpec, out_dir_text: str) -> dict[str, Any]:
                                    ).optimize(params)
         r = rollout(params, g.schedule_m)
         return {"ttt_veh_h": g.ttt_veh_h, "density_sum": g.density_sum,
-                "common_headway_m": g.common_headway_m, "evaluations": g.evaluations,
-                "optimizer_seconds": g.seconds, "resimulated_ttt_veh_h": r.summary().ttt_veh_h,
+                "common_headway_m": g.common_headway_m, **run_counts(g),
+                "resimulated_ttt_veh_h": r.summary().ttt_veh_h,
                 **_trace(r)}
     if spec.kind == "feedback":
         ctrl = FeedbackController(float(spec.setting("gain", FEEDBACK_GAIN)),

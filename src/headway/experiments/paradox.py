@@ -25,13 +25,16 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
 from headway.control.evaluation import baselines, improvement_pct
+from headway.core.files import atomic_write_json, atomic_write_text, csv_text, staged_folder
 from headway.core.parse import load_scenario
 from headway.core.scenario import Scenario
 from headway.core.spec import LinkModel, ScenarioError
+from headway.core.write import scenario_to_toml
 
 
 @dataclass(frozen=True)
@@ -227,3 +230,41 @@ def search(
         ranked=found[:top], best=simplified, simplified_from=best_raw, samples=samples,
         invalid=invalid, seconds=time.perf_counter() - t0, seed=seed, space=space,
     )
+
+
+def write_search_folder(out: Path, result: SearchResult, link_model: str, force: bool) -> bool:
+    """``headway paradox``'s files in ``out``, whole or not at all (the run-folder rule of
+    :func:`headway.core.files.staged_folder`): ``candidates.csv`` (the ranked candidates, TTT
+    [veh·h], lengths [m]), ``search.json`` and, when the best candidate's minimum headway
+    raises TTT, that variant as ``braess-paradox.toml``. Returns whether the scenario was
+    written."""
+    best = result.best
+    rows = [
+        [f"{c.increase_pct:.4f}", f"{c.ttt_uniform_veh_h:.4f}", f"{c.ttt_minimum_veh_h:.4f}",
+         " ".join(f"{x:g}" for x in c.variant.lanes),
+         " ".join(f"{x:g}" for x in c.variant.lengths_m), c.variant.demand_scale,
+         f"{c.variant.mu:.5g}", c.variant.initial_load]
+        for c in result.ranked
+    ]
+    with staged_folder(out, force) as tmp:
+        atomic_write_text(tmp / "candidates.csv", csv_text(
+            ["increase_pct", "ttt_uniform_veh_h", "ttt_minimum_veh_h", "lanes", "lengths_m",
+             "demand_scale", "mu", "initial_load"], rows))
+        atomic_write_json(tmp / "search.json", {
+            "samples": result.samples, "seed": result.seed, "link_model": link_model,
+            "seconds": result.seconds, "invalid": result.invalid,
+            "best_raw": result.simplified_from.as_dict(), "best": best.as_dict(),
+        })
+        if best.increase_pct <= 0:
+            return False
+        sc = build_scenario(load_scenario("braess-paper"), best.variant, result.space,
+                            "braess-paradox")
+        sc = sc.with_changes(description=(
+            "Braess-like loss: the minimum AV headway raises TTT above uniform "
+            "(found by `headway paradox`)"))
+        note = (f"Found by: headway paradox --samples {result.samples} --seed {result.seed} "
+                f"--link-model {link_model}\nTTT uniform {best.ttt_uniform_veh_h:.2f} veh·h, "
+                f"minimum {best.ttt_minimum_veh_h:.2f} veh·h ({best.increase_pct:+.2f}%).\n"
+                "See docs/paradox.md for the search and the mechanism.")
+        atomic_write_text(tmp / "braess-paradox.toml", scenario_to_toml(sc, note))
+    return True

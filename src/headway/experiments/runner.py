@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -17,7 +18,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, Literal
 
-from headway.core.files import atomic_write_json
+from headway.core.files import FolderInUseError, atomic_write_json, check_out_folder
 
 Backend = Literal["local", "ray"]
 
@@ -70,6 +71,23 @@ Executor = Callable[[RunSpec, str], dict[str, Any]]
 def default_jobs() -> int:
     """Worker processes: one per core."""
     return max(1, os.cpu_count() or 1)
+
+
+def prepare_reproduction_folder(out: Path, force: bool) -> None:
+    """The resume policy of ``headway reproduce``: ``out`` must be new, empty or a
+    reproduction's (``runs/`` or ``results.json``: its finished runs are reused); ``force``
+    deletes it first.
+
+    Raises:
+        FolderInUseError: ``out`` holds other files (and ``force`` is off).
+    """
+    try:
+        check_out_folder(out, force)
+    except FolderInUseError:
+        if not ((out / "runs").is_dir() or (out / "results.json").is_file()):
+            raise
+    if force and out.is_dir():
+        shutil.rmtree(out)
 
 
 def result_path(out_dir: Path, spec: RunSpec) -> Path:

@@ -353,33 +353,14 @@ def gmns_to_scenario(folder: str | Path, options: ImportOptions | None = None) -
     if dropped:
         adjustments.append(build.Adjustment(dropped, "links dropped: rail or not open to cars "
                                             "(link_type_name, allowed_uses)"))
-    ids = list(nodes.ids)
-    xy = nodes.xy
-    slot_index: list[int] = []
-    extra_xy: list[tuple[float, float]] = []
-    for _cid, reuse, x, y in centroids:
-        if reuse >= 0:
-            slot_index.append(reuse)
-        else:
-            slot_index.append(len(ids) + len(extra_xy))
-            extra_xy.append((x, y))
-    ids += [c[0] for c in centroids if c[1] < 0]
-    if extra_xy:
-        xy = np.vstack([xy, np.array(extra_xy)])
+    ids, xy, slot_index = _with_centroids(nodes, centroids)
     through = np.ones(len(ids), dtype=bool)
     zones = {z: (n if n >= 0 else slot_index[-1 - n]) for z, n in zone_node.items()}
     if not o.zone_nodes_through and nodes.members:
         through[list(zones.values())] = False
     through[slot_index] = False
     flows, merged, unknown = _demand(demand_table, zones, o)
-    if unknown:
-        adjustments.append(build.Adjustment(len(unknown), (
-            "demand rows dropped: a zone no node.csv zone_id or node_id has ("
-            + ", ".join(f"line {ln}: {z!r}" for ln, z in unknown[:3])
-            + (" ..." if len(unknown) > 3 else "") + "; -o unknown_zones=error refuses them)")))
-    if merged:
-        adjustments.append(build.Adjustment(merged, "demand rows added to an earlier row of the "
-                                            "same OD pair"))
+    adjustments += _demand_adjustments(unknown, merged)
     lf, sf = LENGTH_UNITS_M[length_unit], SPEED_UNITS_MPS[speed_unit]
     flow = FLOW_UNITS_VPS[o.flow_unit]
     length_m = length_file * lf
@@ -434,3 +415,37 @@ def gmns_to_scenario(folder: str | Path, options: ImportOptions | None = None) -
         link_placeholder=placeholder,
     )
     return build.build_scenario(raw, o)
+
+
+def _with_centroids(nodes: _Nodes, centroids: list[tuple[str, int, float, float]]
+                    ) -> tuple[list[str], np.ndarray, list[int]]:
+    """The node ids and coordinates with the zone centroids that are not a node added after
+    the nodes, and the node index of each centroid (``(id, reused node or -1, x, y)``)."""
+    ids = list(nodes.ids)
+    xy = nodes.xy
+    slot_index: list[int] = []
+    extra_xy: list[tuple[float, float]] = []
+    for _cid, reuse, x, y in centroids:
+        if reuse >= 0:
+            slot_index.append(reuse)
+        else:
+            slot_index.append(len(ids) + len(extra_xy))
+            extra_xy.append((x, y))
+    ids += [c[0] for c in centroids if c[1] < 0]
+    if extra_xy:
+        xy = np.vstack([xy, np.array(extra_xy)])
+    return ids, xy, slot_index
+
+
+def _demand_adjustments(unknown: list[tuple[int, str]], merged: int) -> list[build.Adjustment]:
+    """The notes on demand rows dropped (a zone no node has: ``(line, zone)``) or merged."""
+    out = []
+    if unknown:
+        out.append(build.Adjustment(len(unknown), (
+            "demand rows dropped: a zone no node.csv zone_id or node_id has ("
+            + ", ".join(f"line {ln}: {z!r}" for ln, z in unknown[:3])
+            + (" ..." if len(unknown) > 3 else "") + "; -o unknown_zones=error refuses them)")))
+    if merged:
+        out.append(build.Adjustment(merged, "demand rows added to an earlier row of the "
+                                    "same OD pair"))
+    return out

@@ -10,9 +10,11 @@ Everything here is SI: metres, seconds, vehicles. No JAX or torch is imported: t
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 
+from headway.core.network import Network
 from headway.core.params import Params
 from headway.core.spec import CRITICAL_DENSITY_MARGIN
 
@@ -136,6 +138,34 @@ class TwinTables:
 def twin_tables(params: Params) -> TwinTables:
     """The twin's constants for ``params`` (the kernel's, unpacked into named arrays)."""
     net = params.network
+    return TwinTables(
+        dt_s=float(params.dt_s),
+        horizon_steps=int(params.horizon_steps),
+        update_interval_steps=int(params.update_interval_steps),
+        is_ctm=params.link_model == "ctm",
+        num_legs=net.num_legs,
+        mu_per_class=np.asarray(params.mu_per_class, dtype=float),
+        has_class=np.asarray(params.has_class, dtype=bool),
+        same_route=bool(params.has_class.all() and params.mu_per_class[0] == params.mu_per_class[1]
+                        and np.array_equal(params.initial_log_share[0],
+                                           params.initial_log_share[1])),
+        same_split_weights=bool(params.same_split_weights),
+        demand_vps=np.asarray(params.demand_vps, dtype=float),
+        class_share=np.asarray(params.class_share_per_od, dtype=float),
+        split_weight_veh=np.asarray(params.split_weight_veh, dtype=float),
+        num_ods=net.num_ods,
+        num_dests=net.num_destinations,
+        initial_vehicles=np.asarray(params.initial_vehicles, dtype=float),
+        initial_log_share=np.asarray(params.initial_log_share, dtype=float),
+        **_cell_tables(params),
+        **_node_tables(net),
+        **_path_tables(net),
+    )
+
+
+def _cell_tables(params: Params) -> dict[str, Any]:
+    """The per-cell, per-link, per-slot and per-turn-entry fields of :class:`TwinTables`."""
+    net = params.network
     K = net.num_cells
     first = np.asarray(net.link_first_cell)
     last_cell = first[1:] - 1
@@ -153,51 +183,12 @@ def twin_tables(params: Params) -> TwinTables:
     te_ld = np.repeat(np.arange(te_per_ld.shape[0]), te_per_ld)
     # origin legs of the entries (entries are grouped by leg)
     entry_oleg = np.repeat(np.arange(net.oleg_link.shape[0]), np.diff(net.oleg_entry_start))
-    # turns: node, leg, outgoing cell
-    n_nodes = net.node_leg_start.shape[0] - 1
-    turn_node = np.repeat(np.arange(n_nodes), np.diff(net.node_turn_start))
-    turn_leg = net.node_legs[net.node_leg_start[turn_node] + net.turn_in_local]
-    turn_out_cell = net.node_out_cell[net.node_out_start[turn_node] + net.turn_out_local]
-    merges = np.asarray(net.node_merges, dtype=bool)
-    turn_is_merge = merges[turn_node]
-    merge_nodes = np.flatnonzero(merges)
-    node_local = np.full(n_nodes, -1)
-    node_local[merge_nodes] = np.arange(merge_nodes.shape[0])
-    leg_counts = np.diff(net.node_leg_start)[merge_nodes]
-    out_counts = np.diff(net.node_out_start)[merge_nodes]
-    merge_leg = np.concatenate([net.node_legs[net.node_leg_start[n]:net.node_leg_start[n + 1]]
-                                for n in merge_nodes] or [np.zeros(0, np.int64)])
-    merge_out_cell = np.concatenate(
-        [net.node_out_cell[net.node_out_start[n]:net.node_out_start[n + 1]]
-         for n in merge_nodes] or [np.zeros(0, np.int64)])
-    leg_base = np.concatenate([[0], np.cumsum(leg_counts)])
-    out_base = np.concatenate([[0], np.cumsum(out_counts)])
-    merge_turn = np.flatnonzero(turn_is_merge)
-    mt_node = node_local[turn_node[merge_turn]]
-    path_lengths = np.diff(net.path_link_start)
     # path -> split turn entries (the kernel's path_split_te: only LD entries with >= 2 TEs)
     te_split = np.repeat(te_per_ld >= 2, te_per_ld)
-    path_te_path = np.repeat(np.arange(net.num_paths), np.diff(net.path_te_start))
-    keep = te_split[net.path_te]
     v = np.asarray(net.link_free_flow_speed_mps)[cell_link]
     jam = np.asarray(net.link_jam_density_vpm)[cell_link]
     i64 = np.int64
-    return TwinTables(
-        dt_s=float(params.dt_s),
-        horizon_steps=int(params.horizon_steps),
-        update_interval_steps=int(params.update_interval_steps),
-        is_ctm=params.link_model == "ctm",
-        num_legs=net.num_legs,
-        max_legs_per_node=int(leg_counts.max(initial=1)),
-        mu_per_class=np.asarray(params.mu_per_class, dtype=float),
-        has_class=np.asarray(params.has_class, dtype=bool),
-        same_route=bool(params.has_class.all() and params.mu_per_class[0] == params.mu_per_class[1]
-                        and np.array_equal(params.initial_log_share[0],
-                                           params.initial_log_share[1])),
-        same_split_weights=bool(params.same_split_weights),
-        demand_vps=np.asarray(params.demand_vps, dtype=float),
-        class_share=np.asarray(params.class_share_per_od, dtype=float),
-        split_weight_veh=np.asarray(params.split_weight_veh, dtype=float),
+    return dict(
         cell_length_m=np.asarray(net.cell_length_m, dtype=float),
         cell_free_flow_speed_mps=v,
         cell_jam_density_vpm=jam,
@@ -232,6 +223,34 @@ def twin_tables(params: Params) -> TwinTables:
         entry_slot=np.asarray(net.entry_slot, dtype=i64),
         entry_oleg=entry_oleg.astype(i64),
         oleg_first_cell=first[net.oleg_link].astype(i64),
+    )
+
+
+def _node_tables(net: Network) -> dict[str, Any]:
+    """The per-turn and per-merge-node fields of :class:`TwinTables` (node model, step 5)."""
+    n_nodes = net.node_leg_start.shape[0] - 1
+    turn_node = np.repeat(np.arange(n_nodes), np.diff(net.node_turn_start))
+    turn_leg = net.node_legs[net.node_leg_start[turn_node] + net.turn_in_local]
+    turn_out_cell = net.node_out_cell[net.node_out_start[turn_node] + net.turn_out_local]
+    merges = np.asarray(net.node_merges, dtype=bool)
+    turn_is_merge = merges[turn_node]
+    merge_nodes = np.flatnonzero(merges)
+    node_local = np.full(n_nodes, -1)
+    node_local[merge_nodes] = np.arange(merge_nodes.shape[0])
+    leg_counts = np.diff(net.node_leg_start)[merge_nodes]
+    out_counts = np.diff(net.node_out_start)[merge_nodes]
+    merge_leg = np.concatenate([net.node_legs[net.node_leg_start[n]:net.node_leg_start[n + 1]]
+                                for n in merge_nodes] or [np.zeros(0, np.int64)])
+    merge_out_cell = np.concatenate(
+        [net.node_out_cell[net.node_out_start[n]:net.node_out_start[n + 1]]
+         for n in merge_nodes] or [np.zeros(0, np.int64)])
+    leg_base = np.concatenate([[0], np.cumsum(leg_counts)])
+    out_base = np.concatenate([[0], np.cumsum(out_counts)])
+    merge_turn = np.flatnonzero(turn_is_merge)
+    mt_node = node_local[turn_node[merge_turn]]
+    i64 = np.int64
+    return dict(
+        max_legs_per_node=int(leg_counts.max(initial=1)),
         turn_leg=turn_leg.astype(i64),
         turn_out_cell=turn_out_cell.astype(i64),
         turn_is_merge=turn_is_merge,
@@ -244,14 +263,22 @@ def twin_tables(params: Params) -> TwinTables:
         merge_turn_out=(out_base[mt_node] + net.turn_out_local[merge_turn]).astype(i64),
         merge_turn_node=mt_node.astype(i64),
         num_merge_nodes=int(merge_nodes.shape[0]),
+    )
+
+
+def _path_tables(net: Network) -> dict[str, Any]:
+    """The per-path fields of :class:`TwinTables` (route choice, step 7)."""
+    te_per_ld = np.diff(net.ld_te_start)
+    te_split = np.repeat(te_per_ld >= 2, te_per_ld)
+    path_lengths = np.diff(net.path_link_start)
+    path_te_path = np.repeat(np.arange(net.num_paths), np.diff(net.path_te_start))
+    keep = te_split[net.path_te]
+    i64 = np.int64
+    return dict(
         path_od=np.asarray(net.path_od, dtype=i64),
         path_entry=np.asarray(net.path_entry, dtype=i64),
         path_link_path=np.repeat(np.arange(net.num_paths), path_lengths).astype(i64),
         path_link_link=np.asarray(net.path_links, dtype=i64),
         path_te_path=path_te_path[keep].astype(i64),
         path_te_te=np.asarray(net.path_te)[keep].astype(i64),
-        num_ods=net.num_ods,
-        num_dests=net.num_destinations,
-        initial_vehicles=np.asarray(params.initial_vehicles, dtype=float),
-        initial_log_share=np.asarray(params.initial_log_share, dtype=float),
     )
