@@ -332,6 +332,23 @@ def test_evaluate_controllers_rows_and_json(braess: Params) -> None:
 # ------------------------------------------------------------------------- CLI
 
 
+@pytest.mark.parametrize(("option", "value", "message"), [
+    ("--sigma", "5", "--sigma must be in (0, 2], got 5.0"),
+    ("--popsize", "1", "--popsize must be an integer >= 2, got 1"),
+    ("--objective", "speed", "--objective must be one of ttt, density_sum, got 'speed'"),
+    ("--constant-budget", "2", "--constant-budget must be an integer >= 3, got 2"),
+])
+def test_cli_optimize_names_the_option_the_optimiser_refuses(
+        app: typer.Typer, tmp_path: Path, option: str, value: str, message: str) -> None:
+    """The optimiser checks its settings; the command reports its error with the option's
+    name, before it simulates or writes anything."""
+    out = tmp_path / "opt"
+    res = CliRunner().invoke(app, ["optimize", "braess-paper", option, value, "--out", str(out)])
+    assert res.exit_code == 2
+    assert message in res.output
+    assert not out.exists()
+
+
 def test_cli_optimize_writes_files(app: typer.Typer, tmp_path: Path, braess: Params) -> None:
     out = tmp_path / "opt"
     res = CliRunner().invoke(app, ["optimize", "braess-paper", "--budget", "30",
