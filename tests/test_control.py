@@ -332,6 +332,23 @@ def test_evaluate_controllers_rows_and_json(braess: Params) -> None:
 # ------------------------------------------------------------------------- CLI
 
 
+@pytest.mark.parametrize(("option", "value", "message"), [
+    ("--sigma", "5", "--sigma must be in (0, 2], got 5.0"),
+    ("--popsize", "1", "--popsize must be an integer >= 2, got 1"),
+    ("--objective", "speed", "--objective must be one of ttt, density_sum, got 'speed'"),
+    ("--constant-budget", "2", "--constant-budget must be an integer >= 3, got 2"),
+])
+def test_cli_optimize_names_the_option_the_optimiser_refuses(
+        app: typer.Typer, tmp_path: Path, option: str, value: str, message: str) -> None:
+    """The optimiser checks its settings; the command reports its error with the option's
+    name, before it simulates or writes anything."""
+    out = tmp_path / "opt"
+    res = CliRunner().invoke(app, ["optimize", "braess-paper", option, value, "--out", str(out)])
+    assert res.exit_code == 2
+    assert message in res.output
+    assert not out.exists()
+
+
 def test_cli_optimize_writes_files(app: typer.Typer, tmp_path: Path, braess: Params) -> None:
     out = tmp_path / "opt"
     res = CliRunner().invoke(app, ["optimize", "braess-paper", "--budget", "30",
@@ -343,7 +360,10 @@ def test_cli_optimize_writes_files(app: typer.Typer, tmp_path: Path, braess: Par
                 "improvement_vs_uniform_pct", "improvement_vs_minimum_pct", "evaluations",
                 "seconds", "seed"):
         assert key in doc, key
-    assert doc["evaluations"] == 30 and doc["seed"] == 0
+    assert doc["search_evaluations"] == 30 and doc["seed"] == 0
+    # One meaning in every record: the whole run's evaluations and seconds (control/reports.py)
+    assert doc["evaluations"] == 30 + doc["constant_evaluations"]
+    assert doc["seconds"] == pytest.approx(doc["search_seconds"] + doc["constant_seconds"])
     assert doc["best_ttt_veh_h"] <= doc["uniform_ttt_veh_h"]
     assert doc["best_ttt_veh_h"] <= doc["minimum_ttt_veh_h"]
     assert doc["improvement_vs_uniform_pct"] == pytest.approx(

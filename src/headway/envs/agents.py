@@ -43,15 +43,15 @@ adapters over it.
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from headway.control.evaluation import uniform_episode
 from headway.core.days import Day
-from headway.core.dynamics import advance, initial_state, step
+from headway.core.dynamics import step
 from headway.core.network import Network, readonly_array
 from headway.core.params import Params
 from headway.core.series import link_vehicles
@@ -145,17 +145,19 @@ def _neighbours(net: Network, ctrl: np.ndarray) -> tuple[list[list[int]], list[l
 
 
 def agent_layout(params: Params, config: EnvConfig) -> AgentLayout:
-    """The :class:`AgentLayout` of a scenario and options (cached: Params hashes by identity);
-    a day's Params (:mod:`headway.core.days`) has its nominal day's.
+    """The :class:`AgentLayout` of a scenario and options, kept on the Params (one per
+    EnvConfig: :meth:`headway.core.params.Params.cached`); a day's Params
+    (:mod:`headway.core.days`) has its nominal day's.
 
     Raises:
         ValueError: the scenario has no controllable link, or ``controlled_links`` is invalid.
     """
-    return _agent_layout(params.nominal if params.nominal is not None else params, config)
+    nominal = params.nominal if params.nominal is not None else params
+    return nominal.cached(("envs.agent_layout", config),
+                          lambda: _make_agent_layout(nominal, config))
 
 
-@functools.lru_cache(maxsize=64)
-def _agent_layout(params: Params, config: EnvConfig) -> AgentLayout:
+def _make_agent_layout(params: Params, config: EnvConfig) -> AgentLayout:
     net = params.network
     ctrl = controlled_indices(net, config)
     up, down = _neighbours(net, ctrl)
@@ -188,12 +190,11 @@ def link_critical_density_vpm(state: State, headway_m: np.ndarray, params: Param
     next dynamics step would use with ``headway_m`` (B, L) [m] held: one probe step of the
     dynamics from ``state`` (discarded; ``state`` is not changed), its cell critical densities
     averaged over each link's cells weighted by cell length."""
-    order, starts, weight = _link_cells(params.network)
+    order, starts, weight = params.cached("envs.link_cells", lambda: _link_cells(params.network))
     _, out = step(state, headway_m, params)
     return np.add.reduceat(out.cell_critical_density_vpm[:, order] * weight, starts, axis=1)
 
 
-@functools.lru_cache(maxsize=64)
 def _link_cells(network: Network) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Cells sorted by link, the start of each link's run, and each cell's length over its
     link's length (in that order)."""
@@ -266,22 +267,20 @@ def _local_cost(lay: AgentLayout, start_veh: np.ndarray, end_veh: np.ndarray,
     return np.where(lay.nbhd_mask, mid[:, lay.nbhd_idx], 0.0).sum(axis=2) * seconds[:, None]
 
 
-@functools.lru_cache(maxsize=64)
 def _uniform_local_cost_per_decision(params: Params, config: EnvConfig) -> float:
     """c_local: the mean over agents of the local cost per decision under the uniform headway
-    on the nominal scenario [veh·s]."""
+    on the nominal scenario [veh·s], kept on the Params (one per EnvConfig)."""
+    return params.cached(("envs.uniform_local_cost", config),
+                         lambda: _simulate_uniform_local_cost(params, config))
+
+
+def _simulate_uniform_local_cost(params: Params, config: EnvConfig) -> float:
+    """:func:`_uniform_local_cost_per_decision`, simulated."""
     lay = agent_layout(params, config)
-    s = initial_state(params, 1)
-    head = params.network.link_human_headway_m[None].astype(float)
-    ci, T = params.control_interval_steps, params.horizon_steps
-    v0 = link_vehicles(s, params).sum(axis=1)
     total = np.zeros((1, lay.n_agents))
-    for k in range(params.num_decisions):
-        n = min(ci, T - k * ci)
-        s, _, _ = advance(s, head, params, n)
-        v1 = link_vehicles(s, params).sum(axis=1)
-        total += _local_cost(lay, v0, v1, np.array([n * params.dt_s]))
-        v0 = v1
+    for start, end, n, _ in uniform_episode(params, params.control_interval_steps):
+        total += _local_cost(lay, link_vehicles(start, params).sum(axis=1),
+                             link_vehicles(end, params).sum(axis=1), np.array([n * params.dt_s]))
     c = float(total.mean()) / params.num_decisions
     return c if c > 0 else 1.0
 

@@ -17,12 +17,12 @@ decisions), so a uniform-headway episode returns ``-n_decisions`` and every rewa
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
+from headway.control.evaluation import uniform_episode
 from headway.core.days import Day, day_params
 from headway.core.dynamics import advance, initial_state
 from headway.core.params import Params
@@ -42,11 +42,16 @@ def reference_cost(params: Params, config: EnvConfig) -> float:
     return _uniform_cost_per_decision(nominal, config.reward)
 
 
-@functools.lru_cache(maxsize=64)
 def _uniform_cost_per_decision(params: Params, reward: RewardKind) -> float:
-    s = initial_state(params, 1)
-    head = params.network.link_human_headway_m[None].astype(float)
-    _, totals, _ = advance(s, head, params, params.horizon_steps)
+    """The cost per decision of the uniform headway on the nominal scenario [veh·s or veh/m],
+    kept on the Params (one per reward kind)."""
+    return params.cached(("envs.uniform_cost", reward),
+                         lambda: _simulate_uniform_cost(params, reward))
+
+
+def _simulate_uniform_cost(params: Params, reward: RewardKind) -> float:
+    """:func:`_uniform_cost_per_decision`, simulated."""
+    _, _, _, totals = next(uniform_episode(params))  # the whole horizon in one call
     total = float((totals.ttt_veh_s if reward == "ttt" else totals.density_sum_vpm)[0])
     c = total / params.num_decisions
     return c if c > 0 else 1.0

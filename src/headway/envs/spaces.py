@@ -20,7 +20,6 @@ values are clipped and counted in ``info["action_clipped"]``; NaN or inf raises 
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -87,14 +86,14 @@ def demand_high(params: Params, config: EnvConfig) -> float:
 
 
 def layout(params: Params, config: EnvConfig) -> _Layout:
-    """The observation and action layout of a scenario and options; a day's Params
-    (:mod:`headway.core.days`) has its nominal day's (normalised by the nominal demand)."""
-    return _layout(params.nominal if params.nominal is not None else params, config)
+    """The observation and action layout of a scenario and options, kept on the Params (one per
+    EnvConfig, which compares by value: :meth:`headway.core.params.Params.cached`); a day's
+    Params (:mod:`headway.core.days`) has its nominal day's (normalised by the nominal demand)."""
+    nominal = params.nominal if params.nominal is not None else params
+    return nominal.cached(("envs.layout", config), lambda: _make_layout(nominal, config))
 
 
-@functools.lru_cache(maxsize=64)
-def _layout(params: Params, config: EnvConfig) -> _Layout:
-    # Params hashes by identity (eq=False), EnvConfig by value: one layout per pair.
+def _make_layout(params: Params, config: EnvConfig) -> _Layout:
     net = params.network
     L, W = net.num_links, net.num_ods
     ctrl = controlled_indices(net, config)
