@@ -92,7 +92,12 @@ def _equation_table() -> list[str]:
     """The rows of docs/model.md's equation table (after its header and separator)."""
     text = (REPO / "docs" / "model.md").read_text(encoding="utf-8")
     section = text.split("\n## Equations\n", 1)[1].split("\n## ", 1)[0]
-    rows = [ln for ln in section.splitlines() if ln.startswith("|")]
+    rows: list[str] = []
+    for ln in section.splitlines():  # the section's first table: its rows up to a non-row line
+        if ln.startswith("|"):
+            rows.append(ln)
+        elif rows:
+            break
     return rows[2:]
 
 

@@ -194,8 +194,10 @@ def test_reproduce_shows_progress_on_a_pipe_and_ctrl_c_says_what_it_kept(
     assert kept >= 1
     assert re.fullmatch(rf"interrupted: {kept} of \d+ runs kept in {out / 'runs'}; the same "
                         "command resumes from them", lines[-1]), lines[-1]
-    progress = [ln for ln in lines if ln.startswith(("reproduce", "  last:", "interrupted"))]
-    assert len(progress) >= 3 and all(len(ln) <= 80 for ln in progress), progress
+    # the progress lines fit 80 columns; the closing "interrupted" line names a folder, as long
+    # as its path, and is checked above
+    progress = [ln for ln in lines if ln.startswith(("reproduce", "  last:"))]
+    assert len(progress) >= 2 and all(len(ln) <= 80 for ln in progress), progress
 
 
 def _pty_run(args: list[str], columns: int = 80, timeout: float = 600) -> str:

@@ -179,9 +179,11 @@ def train(
         raise typer.Exit(130) from None
     _report(console, result)
     if result.interrupted:
+        # soft_wrap: the command stays on one line, to be copied whole (a long path would
+        # otherwise be broken at the console's width)
         console.print(
             f"[yellow]interrupted[/] at {result.timesteps_done:,} steps; checkpoint saved. "
-            f"Continue with: headway train --resume {run_dir}"
+            f"Continue with: headway train --resume {run_dir}", soft_wrap=True
         )
         raise typer.Exit(130)
 
