@@ -15,6 +15,7 @@ import numpy as np
 import typer
 
 from headway.cli.errors import fail, load_or_fail, option_message
+from headway.cli.optimize_gradient import echo_ttt_rows, optimize_by_gradient
 from headway.control.best_global import GlobalHeadwayOptimizer
 from headway.control.evaluation import (
     Evaluation,
@@ -108,8 +109,6 @@ def optimize(
     if method not in ("cma-es", "gradient"):
         raise fail(f"--method must be cma-es or gradient, got {method!r}")
     if method == "gradient":
-        from headway.cli.optimize_gradient import optimize_by_gradient
-
         optimize_by_gradient(scenario, 200 if budget is None else budget, out, seed, objective,
                              constant_budget, lr, starts, time_limit, resume, json_out, force)
         return
@@ -225,12 +224,7 @@ def _print_optimize_summary(doc: dict[str, Any], result: OptimizeResult, params:
     if result.initial is not None:
         rows.append(("best constant", result.initial.ttt_veh_h))
     rows.append(("CMA-ES schedule", result.ttt_veh_h))
-    width = max(len(label) for label, _ in rows)
-    typer.echo(f"  {'':{width}s} {'TTT [veh·h]':>12s} {'vs uniform':>11s} {'vs minimum':>11s}")
-    for label, ttt in rows:
-        typer.echo(f"  {label:{width}s} {ttt:12.3f} "
-                   f"{improvement_pct(ttt, doc['uniform_ttt_veh_h']):10.2f}%"
-                   f" {improvement_pct(ttt, doc['minimum_ttt_veh_h']):10.2f}%")
+    echo_ttt_rows(rows, doc["uniform_ttt_veh_h"], doc["minimum_ttt_veh_h"])
     also = (f"; best global: {doc['best_global_evaluations']} more"
             if "best_global_evaluations" in doc else "")
     typer.echo(f"  evaluations {doc['evaluations']} ({doc['constant_evaluations']} best "

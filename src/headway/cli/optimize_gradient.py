@@ -164,6 +164,17 @@ def _saved_state(state_path: Path, starts: tuple[str, ...]) -> GradientState:
     return saved
 
 
+def echo_ttt_rows(rows: list[tuple[str, float]], uniform_veh_h: float,
+                  minimum_veh_h: float) -> None:
+    """The summary table of ``headway optimize`` (either method): each row's TTT [veh·h] and
+    its improvement over the uniform and the minimum headway [%]."""
+    width = max(len(label) for label, _ in rows)
+    typer.echo(f"  {'':{width}s} {'TTT [veh·h]':>12s} {'vs uniform':>11s} {'vs minimum':>11s}")
+    for label, ttt in rows:
+        typer.echo(f"  {label:{width}s} {ttt:12.3f} {improvement_pct(ttt, uniform_veh_h):10.2f}%"
+                   f" {improvement_pct(ttt, minimum_veh_h):10.2f}%")
+
+
 def _print_summary(doc: dict[str, Any], name: str, out_dir: Path) -> None:
     rows = [("uniform", doc["uniform_ttt_veh_h"]), ("minimum", doc["minimum_ttt_veh_h"])]
     if doc["best_constant_ttt_veh_h"] is not None:
@@ -171,12 +182,7 @@ def _print_summary(doc: dict[str, Any], name: str, out_dir: Path) -> None:
     rows.append(("gradient schedule", doc["best_ttt_veh_h"]))
     typer.echo(f"scenario {name}: {doc['decisions']} decisions, {doc['iterations']} gradient "
                f"iterations from {', '.join(doc['starts'])} in {doc['seconds']:.1f} s")
-    width = max(len(label) for label, _ in rows)
-    typer.echo(f"  {'':{width}s} {'TTT [veh·h]':>12s} {'vs uniform':>11s} {'vs minimum':>11s}")
-    for label, ttt in rows:
-        typer.echo(f"  {label:{width}s} {ttt:12.3f} "
-                   f"{improvement_pct(ttt, doc['uniform_ttt_veh_h']):10.2f}%"
-                   f" {improvement_pct(ttt, doc['minimum_ttt_veh_h']):10.2f}%")
+    echo_ttt_rows(rows, doc["uniform_ttt_veh_h"], doc["minimum_ttt_veh_h"])
     for d in doc["departures_from_minimum"][:5]:
         typer.echo(f"  link {d['link']}: {d['mean_above_minimum_m']:.2f} m above its minimum "
                    f"on average")

@@ -132,15 +132,12 @@ class _Segments:
                 self._ordered(win_parts, values, jnp.int64))
 
 
-_BARRIER = True
-
-
 def _spread(values: Any, ids: np.ndarray) -> Any:
     """``values[..., ids]``. Where the result is much longer than ``values``, the values are
     materialised first: XLA would otherwise fuse their computation into the gather and
     repeat it for every output element (measured: 50 operations for each of a path's links,
     on every link of every path, the slowest operation of the backward pass)."""
-    if _BARRIER and ids.shape[0] > 2 * values.shape[-1]:
+    if ids.shape[0] > 2 * values.shape[-1]:
         values = jax.lax.optimization_barrier(values)  # type: ignore[no-untyped-call]
     return values[..., ids]
 
@@ -294,10 +291,8 @@ class JaxTwin:
     :func:`headway.twin.make_twin`). Methods take per-step headways (B, T, L) [m] as numpy
     or JAX arrays; results are JAX arrays."""
 
-    def __init__(self, tables: TwinTables, block_steps: int | None = None,
-                 unroll: int = 1) -> None:
+    def __init__(self, tables: TwinTables, block_steps: int | None = None) -> None:
         self.tables = tables
-        self.unroll = int(unroll)
         arrays = tables.arrays()
         self._arrays = {k: jnp.asarray(v) for k, v in arrays.items()}
         self._ops = _JaxOps()
@@ -362,7 +357,7 @@ class JaxTwin:
                 h, k, v = one
                 c2, rec = self._one_step(t, c, h, k, v if pad else None, demand_scale)
                 return c2, jnp.where(v, rec.ttt_veh_s, 0.0) if pad else rec.ttt_veh_s
-            c_out, ttt = jax.lax.scan(body, carry, inp, unroll=self.unroll)
+            c_out, ttt = jax.lax.scan(body, carry, inp)
             return c_out, ttt.sum(axis=0)
 
         _, per_block = jax.lax.scan(block, self._initial(t, B), xs)
