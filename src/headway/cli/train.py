@@ -179,8 +179,7 @@ def train(
         raise typer.Exit(130) from None
     _report(console, result)
     if result.interrupted:
-        # soft_wrap: the command stays on one line, to be copied whole (a long path would
-        # otherwise be broken at the console's width)
+        # soft_wrap: the command stays on one line, to be copied whole, however long its path
         console.print(
             f"[yellow]interrupted[/] at {result.timesteps_done:,} steps; checkpoint saved. "
             f"Continue with: headway train --resume {run_dir}", soft_wrap=True
