@@ -82,11 +82,12 @@ def test_docstrings_describe_the_code_not_how_it_was_written() -> None:
 # ------------------------------------------------------------------------------ configs
 
 
-@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("algo", [a for a in ALGOS if a != "twin"])
 @pytest.mark.parametrize("hp", PRESETS)
 def test_train_config_resolves_the_preset_it_names(algo: str, hp: str) -> None:
     """``TrainConfig(scenario, algo=..., hp=...)`` holds that preset's settings (it used to keep
-    the fast PPO preset whatever ``hp`` said, and to raise for any other algorithm)."""
+    the fast PPO preset whatever ``hp`` said, and to raise for any other algorithm). The twin
+    policy gradient has one preset and scenario-dependent steps (tests/test_twin_learning.py)."""
     cfg = TrainConfig("braess-paper", algo=algo, hp=hp)
     assert cfg.training == preset(algo, hp)
     assert (cfg.training.algo, cfg.training.name) == (algo, hp)

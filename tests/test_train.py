@@ -89,9 +89,16 @@ def test_paper_preset_is_the_papers_ppo() -> None:
 def test_every_preset_resolves_and_roundtrips(algo: str, name: str) -> None:
     """Each algorithm x preset: the config holds that preset (settings, environments,
     normalisation, default steps), config.json says so, and reading it back gives the same
-    config."""
+    config. The twin policy gradient has only ``fast``, and its steps depend on the scenario
+    (tests/test_twin_learning.py)."""
+    if algo == "twin" and name != "fast":
+        with pytest.raises(ValueError, match="only the 'fast' preset"):
+            TrainConfig.create("braess-paper", algo, name)
+        return
     cfg = TrainConfig.create("braess-paper", algo, name)
     tp = preset(algo, name)
+    if algo == "twin":
+        tp = replace(tp, timesteps=cfg.timesteps)
     assert cfg.training == tp and (cfg.algo, cfg.hp) == (algo, name)
     assert cfg.timesteps == tp.timesteps
     doc = json.loads(json.dumps(cfg.to_dict()))

@@ -49,7 +49,8 @@ def _default_out(scenario: str, algo: str, hp: str, seed: int, policy: str) -> P
 #: Help of each option of ``headway train`` (defaults in brackets: the options default to None,
 #: meaning "the preset's" or "the run's" value).
 _HELP = {
-    "--algo": "ppo | sac | td3 | a2c  \\[default: ppo]",
+    "--algo": "ppo | sac | td3 | a2c | twin (the policy trained by the exact gradient of TTT "
+              "through the differentiable twin, docs/control.md)  \\[default: ppo]",
     "--timesteps": "Total environment steps (decisions) \\[default: the preset's: fast 300000 "
                    "for PPO, paper 4000000].",
     "--n-envs": "Batched environments (episodes) \\[default: preset's, fast 32; shared: "
@@ -247,6 +248,12 @@ def _new_config(
                                   if v is not None}
         # Check the env options against the scenario now (link ids etc.).
         controlled_indices(params.network, env_cfg)
+        if algo == "twin" and (env_cfg.reward != "ttt" or env_cfg.agent_reward != "global"):
+            raise fail("--algo twin minimises the total travel time itself (its gradient "
+                       "through the twin); it takes no --reward")
+        if algo == "twin" and (env_cfg.demand_scale_range or env_cfg.vehicles_scale_range):
+            raise fail("--algo twin trains on the nominal day; --demand-scale-range and "
+                       "--vehicles-scale-range randomise training episodes it does not play")
         if env_cfg.days is not None:  # every day of the variation fits the episode
             env_cfg.days.demand_bound(params)
         cfg = TrainConfig.create(

@@ -144,7 +144,7 @@ class GradientOptimizer:
                  progress: ProgressCallback | None = None,
                  resume: GradientState | None = None,
                  checkpoint: Callable[[GradientState], None] | None = None,
-                 checkpoint_every: int = 10) -> OptimizeResult:
+                 checkpoint_every: int = 10, twin: Any | None = None) -> OptimizeResult:
         """Run; return the best schedule (``result.schedule_m`` (T, L) [m]) with the kernel's
         TTT of it. Ctrl-C stops after the current iteration's bookkeeping with the best so far
         (``result.interrupted``).
@@ -154,6 +154,8 @@ class GradientOptimizer:
             resume: a state saved by an earlier run of the same settings: go on from it.
             checkpoint: called with the state every ``checkpoint_every`` iterations and at
                 the end (e.g. :meth:`GradientState.save`).
+            twin: the scenario's twin (:func:`headway.twin.make_twin`), if the caller has
+                one already (its compiled functions are reused); default a new one.
         """
         from headway.twin import make_twin  # imported here: JAX only when this runs
 
@@ -162,7 +164,7 @@ class GradientOptimizer:
         if box.n == 0:
             raise ValueError("the scenario has no controllable link with a headway range")
         t0 = time.perf_counter()
-        twin = make_twin(p)
+        twin = twin if twin is not None else make_twin(p)
         state = resume if resume is not None else self._start(p, box, twin)
         if state.starts != self.starts:
             raise ValueError(f"the saved run has starts {state.starts}, not {self.starts}")

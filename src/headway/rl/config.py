@@ -22,6 +22,7 @@ __all__ = [
     "TrainConfig",
     "load_run_config",
     "shared_episodes",
+    "twin_steps_per_iteration",
 ]
 
 #: Kinds of policy: ``central`` (one MLP over the whole network's observation, one action per
@@ -64,6 +65,15 @@ def _agents(scenario: str, env: EnvConfig) -> int:
     """Controlled links of ``scenario``: the rows one episode gives a shared policy."""
     params = make_params(resolve_scenario(scenario))
     return int(controlled_indices(params.network, env).size)
+
+
+def twin_steps_per_iteration(scenario: str, env: EnvConfig, policy: str) -> int:
+    """Environment steps one gradient step of the twin policy gradient counts: one nominal
+    episode, its decisions x the controlled links for a shared policy (SB3's count of agent
+    decisions), its decisions for a central one."""
+    params = make_params(resolve_scenario(scenario))
+    agents = int(controlled_indices(params.network, env).size) if policy == "shared" else 1
+    return int(params.num_decisions) * agents
 
 
 def shared_episodes(scenario: str, env: EnvConfig, rows: int, agents: int | None = None) -> int:
@@ -147,6 +157,9 @@ class TrainConfig:
                 f"training holds the {self.training.algo}/{self.training.name} preset's "
                 f"settings but the config says algo={self.algo!r}, hp={self.hp!r}"
             )
+        if self.timesteps is None and self.algo == "twin":
+            per = twin_steps_per_iteration(self.scenario, self.env, self.policy)
+            object.__setattr__(self, "timesteps", self.training.params.iterations * per)
         if self.timesteps is None:
             object.__setattr__(self, "timesteps", self.training.timesteps)
         for name in ("timesteps", "torch_threads"):
@@ -179,6 +192,19 @@ class TrainConfig:
         a shared PPO run's ``eval_freq`` defaults to one rollout (rows x steps per row)."""
         tp = preset(algo, hp)
         env = kwargs.get("env", EnvConfig())
+        if algo == "twin":
+            if n_envs not in (None, 1):
+                raise ValueError("the twin policy gradient takes one nominal episode per "
+                                 f"gradient step (n_envs 1), not {n_envs}")
+            per_step = twin_steps_per_iteration(scenario, env, policy)
+            kwargs.setdefault("eval_freq", per_step)  # every step: best_model.zip is the best
+            if timesteps is None:
+                timesteps = tp.params.iterations * per_step  # type: ignore[union-attr]
+            if env.days is not None:
+                kwargs.setdefault("validation_seeds", DEFAULT_VALIDATION_SEEDS)
+                kwargs.setdefault("test_seeds", DEFAULT_TEST_SEEDS)
+            return cls(scenario=str(scenario), algo=algo, hp=hp, timesteps=int(timesteps),
+                       training=replace(tp, timesteps=int(timesteps)), policy=policy, **kwargs)
         # Rows one episode gives: its agents for a shared policy (the scenario is compiled once).
         agents = _agents(scenario, env) if policy == "shared" else 1
         if policy == "shared" and n_envs is None:

@@ -72,10 +72,11 @@ _NOT_FOR_ACTING = {"learning_rate": 0.0, "lr_schedule": 0.0}
 
 
 def algo_class(algo: str) -> Any:
-    """The SB3 class of ``algo`` (``"ppo"``, ``"PPO"``, ...). Imports SB3."""
+    """The SB3 class of ``algo`` (``"ppo"``, ``"PPO"``, ...; ``"twin"``'s policies are PPO
+    policies, :mod:`headway.rl.twin_learning`). Imports SB3."""
     import stable_baselines3 as sb3
 
-    cls = getattr(sb3, algo.upper(), None)
+    cls = getattr(sb3, "PPO" if algo.lower() == "twin" else algo.upper(), None)
     if cls is None:
         raise ValueError(f"{algo!r} is not a Stable-Baselines3 algorithm")
     return cls

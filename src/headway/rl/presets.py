@@ -8,6 +8,10 @@ Presets:
 * ``fast`` (default): settings chosen for wall-clock time to a good policy on these
   environments (many batched environments, observation and reward normalisation, larger
   batches); ``docs/control.md`` records how they were measured.
+
+``twin`` is not an SB3 algorithm: the policy (an SB3 PPO policy, so that it is saved, loaded
+and evaluated like any other) is trained by the exact gradient of TTT through the
+differentiable twin (:mod:`headway.rl.twin_learning`); it has only the ``fast`` preset.
 """
 
 from __future__ import annotations
@@ -28,12 +32,13 @@ __all__ = [
     "SACHyperParams",
     "TD3HyperParams",
     "TrainingPreset",
+    "TwinHyperParams",
     "preset",
 ]
 
-Algo = Literal["ppo", "sac", "td3", "a2c"]
+Algo = Literal["ppo", "sac", "td3", "a2c", "twin"]
 Preset = Literal["paper", "fast"]
-ALGOS: tuple[str, ...] = ("ppo", "sac", "td3", "a2c")
+ALGOS: tuple[str, ...] = ("ppo", "sac", "td3", "a2c", "twin")
 PRESETS: tuple[str, ...] = ("paper", "fast")
 
 
@@ -116,7 +121,8 @@ class _SB3Arguments:
 
 #: Fields that are not SB3 arguments of the same name.
 _NOT_SB3 = frozenset({"lr_schedule", "net_arch", "log_std_init", "action_noise_sigma",
-                      "initial_action"})
+                      "initial_action", "iterations", "schedule_iterations", "imitation_steps",
+                      "imitation_learning_rate"})
 
 
 @dataclass(frozen=True)
@@ -224,9 +230,53 @@ class TD3HyperParams(_OffPolicyArguments):
     net_arch: tuple[int, ...] = (400, 300)
 
 
-AlgoHyperParams = PPOHyperParams | A2CHyperParams | SACHyperParams | TD3HyperParams
+@dataclass(frozen=True)
+class TwinHyperParams(PPOHyperParams):
+    """The twin policy gradient (:mod:`headway.rl.twin_learning`): a warm start (the open-loop
+    gradient schedule, and the policy fitted to it), then Adam on the policy network with the
+    exact gradient of TTT through the differentiable twin, one nominal episode per step. The
+    policy is an SB3 PPO policy (the fields of :class:`PPOHyperParams` build it; of them only
+    ``learning_rate``, ``lr_schedule``, ``net_arch`` and ``initial_action`` matter).
+
+    ``iterations`` is the default length of a run in gradient steps: a run's ``timesteps`` is
+    then ``iterations`` x decisions x agents (a shared policy; x 1 agent for a central one).
+    """
+
+    POSITIVE: ClassVar[tuple[str, ...]] = ("learning_rate", "iterations",
+                                           "imitation_learning_rate")
+
+    learning_rate: float = 1e-3
+    lr_schedule: Literal["constant", "linear"] = "linear"
+    n_steps: int = 2  # the PPO container's (SB3 wants a minibatch of at least 2); unused
+    batch_size: int = 2
+    n_epochs: int = 1
+    iterations: int = 100
+    """Policy-gradient steps of a run with the default ``timesteps`` [steps]."""
+    schedule_iterations: int = 60
+    """Warm start: iterations of the open-loop gradient optimiser from the minimum headway
+    (:class:`headway.control.gradient.GradientOptimizer`) whose schedule the policy is first
+    fitted to; 0 = no warm start (the policy starts at ``initial_action``)."""
+    imitation_steps: int = 6000
+    """Warm start: full-batch Adam steps of the policy's mean action towards the schedule's
+    actions, on the observations of the schedule's own episode [steps]."""
+    imitation_learning_rate: float = 1e-3
+    """Warm start: Adam step size of the fit [-]."""
+    initial_action: float | None = -1.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in ("schedule_iterations", "imitation_steps"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"TwinHyperParams.{name} must be a non-negative integer, "
+                                 f"got {v!r}")
+
+
+AlgoHyperParams = (PPOHyperParams | A2CHyperParams | SACHyperParams | TD3HyperParams
+                   | TwinHyperParams)
 _HP_CLASSES: dict[str, type] = {
     "ppo": PPOHyperParams, "a2c": A2CHyperParams, "sac": SACHyperParams, "td3": TD3HyperParams,
+    "twin": TwinHyperParams,
 }
 
 
@@ -289,6 +339,13 @@ def preset(algo: str = "ppo", name: str = "fast") -> TrainingPreset:
         raise ValueError(f"unknown algorithm {algo!r} (choose from {', '.join(ALGOS)})")
     if name not in PRESETS:
         raise ValueError(f"unknown hyper-parameter preset {name!r} (choose paper or fast)")
+    if algo == "twin":
+        if name != "fast":
+            raise ValueError("the twin policy gradient has only the 'fast' preset (the paper "
+                             "trains with PPO)")
+        # 1 episode, no normalisation (the agents' entries are ratios in [0, 1]); timesteps is
+        # set per scenario by TrainConfig.create (TwinHyperParams.iterations).
+        return TrainingPreset("twin", "fast", 1, False, False, 1, TwinHyperParams())
     if name == "paper":
         params: AlgoHyperParams
         if algo == "ppo":

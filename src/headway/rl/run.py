@@ -37,12 +37,11 @@ from headway.core.days import Day
 from headway.core.files import atomic_write_json, atomic_write_text, csv_text
 from headway.core.params import Params, make_params
 from headway.core.parse import resolve_scenario
-from headway.envs.agents import AGENT_FEATURES, N_AGENT_FEATURES, AgentBatch
-from headway.envs.batch import HeadwayBatch
-from headway.envs.config import EnvConfig
+from headway.envs.agents import AGENT_FEATURES, N_AGENT_FEATURES
 from headway.envs.spaces import observation_space
 from headway.rl.checkpoints import read_latest, restore_learner, snapshot_learner, write_checkpoint
 from headway.rl.config import TrainConfig
+from headway.rl.episodes import EvalResult, evaluate_policy, mean_result
 from headway.rl.policy import (
     LearnedPolicy,
     ObservationNormalizer,
@@ -56,60 +55,6 @@ __all__ = ["EvalResult", "TrainResult", "check_run_dir", "evaluate_policy", "tra
 
 _EVAL_HEADER = ("timesteps", "wall_s", "ttt_veh_h", "density_sum", "episode_return",
                 "vs_uniform_pct", "vs_minimum_pct")
-
-
-@dataclass(frozen=True)
-class EvalResult:
-    """One deterministic episode on the nominal scenario.
-
-    Attributes:
-        ttt_veh_h: total travel time incl. origin queues [veh·h].
-        density_sum: paper eq. 8, sum over steps and links of density [veh/m].
-        episode_return: sum of the (scaled) rewards [-].
-        headway_m: (n_decisions, L) AV headway applied per decision [m].
-    """
-
-    ttt_veh_h: float
-    density_sum: float
-    episode_return: float
-    headway_m: np.ndarray
-
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "ttt_veh_h": self.ttt_veh_h, "density_sum": self.density_sum,
-            "episode_return": self.episode_return, "headway_m": self.headway_m.tolist(),
-        }
-
-
-def evaluate_policy(
-    act: Callable[[np.ndarray], np.ndarray], params: Params, config: EnvConfig,
-    kind: str = "central", day: tuple[Params, Day] | None = None,
-) -> EvalResult:
-    """Run ``act`` for one episode of the nominal scenario (no randomisation), or of ``day``
-    (a day of ``config.days``, :meth:`headway.core.days.DayVariation.seeded`), through the same
-    batched code path as the environments: observations (1, D) -> actions (1, A) for a central
-    policy, (A, F) agent observations -> (A, 1) actions for a shared one (the return is then
-    the mean over agents). The observation bounds are the training environment's."""
-    fixed = replace(config, demand_scale_range=None, vehicles_scale_range=None)
-    shared = kind == "shared"
-    batch = AgentBatch(params, fixed, 1) if shared else HeadwayBatch(params, fixed, 1)
-    obs, _ = batch.reset([0], [np.random.default_rng(0)], [day])
-    total = 0.0
-    heads = []
-    while True:
-        if shared:
-            action = act(obs[0]).reshape(1, -1)
-        else:
-            action = act(obs)
-        obs, reward, terminated, infos = batch.step(action)
-        total += float(np.mean(reward[0]))
-        heads.append(infos[0]["headway_m"])
-        if terminated[0]:
-            break
-    return EvalResult(
-        ttt_veh_h=infos[0]["ttt_veh_h"], density_sum=infos[0]["density_sum"],
-        episode_return=total, headway_m=np.array(heads),
-    )
 
 
 @dataclass(frozen=True)
@@ -240,6 +185,9 @@ class _Run:
         self.ckpt_s = 0.0
         self.steps_at_start = 0
         self.bar: _ProgressBar | None = None
+        #: The twin policy gradient's warm start, once done (:mod:`headway.rl.twin_learning`;
+        #: in ``evaluation.json`` and the checkpoints, so a resumed run does not repeat it).
+        self.twin_warm_start: dict[str, Any] = {}
 
     # ---------------------------------------------------------------- build
 
@@ -324,13 +272,15 @@ class _Run:
         return LearnedPolicy(self.model, ObservationNormalizer.from_vec_normalize(self.vecnorm),
                              self.cfg.env, self.cfg.algo.upper(), self.dir, self.cfg.policy)
 
-    def evaluate(self) -> EvalResult:
+    def evaluate(self, played: EvalResult | None = None) -> EvalResult:
         """The policy's mean over the selection episodes (``eval.csv``; the best so far is
-        ``best_model.zip``)."""
+        ``best_model.zip``); ``played``: the current policy's nominal episode, already played
+        (the twin policy gradient's), when the nominal day is the selection episode."""
         t = time.perf_counter()
         act = self.policy().act
-        res = _mean_result([evaluate_policy(act, self.params, self.cfg.env, self.cfg.policy, d)
-                            for d in self.validation])
+        res = played if played is not None else mean_result([
+            evaluate_policy(act, self.params, self.cfg.env, self.cfg.policy, d)
+            for d in self.validation])
         steps = int(self.model.num_timesteps)
         self.eval_rows.append((
             steps, round(self.wall(), 3), res.ttt_veh_h, res.density_sum, res.episode_return,
@@ -372,7 +322,8 @@ class _Run:
     def take_snapshot(self) -> dict[str, Any]:
         snap = snapshot_learner(self.model, self.venv, self.monitor, self.vecnorm)
         snap.update({"eval_rows": list(self.eval_rows), "best_ttt": self.best_ttt,
-                     "last_eval": self.last_eval, "wall_s": self.wall()})
+                     "last_eval": self.last_eval, "wall_s": self.wall(),
+                     "twin_warm_start": dict(self.twin_warm_start)})
         return snap
 
     def restore_snapshot(self, snap: dict[str, Any]) -> None:
@@ -380,6 +331,7 @@ class _Run:
         self.eval_rows = list(snap["eval_rows"])
         self.best_ttt = snap["best_ttt"]
         self.last_eval = snap["last_eval"]
+        self.twin_warm_start = dict(snap.get("twin_warm_start", {}))
 
     def write_checkpoint(self, snap: dict[str, Any]) -> None:
         t = time.perf_counter()
@@ -399,7 +351,11 @@ class _Run:
             self.bar = _ProgressBar(self)
         t_learn = time.perf_counter()
         try:
-            if remaining > 0:
+            if remaining > 0 and self.cfg.algo == "twin":
+                from headway.rl.twin_learning import learn_by_twin
+
+                learn_by_twin(self)
+            elif remaining > 0:
                 model.learn(
                     remaining, callback=_make_callback(self), reset_num_timesteps=not resume,
                     tb_log_name=f"{self.cfg.algo}", progress_bar=False,
@@ -459,20 +415,10 @@ class _Run:
                 "episodes": "validation days" if cfg.validation_seeds else
                 "the nominal day (also the episode of final and best_ttt_veh_h)",
                 "seeds": list(cfg.validation_seeds)},
+            **({"twin_warm_start": self.twin_warm_start} if self.twin_warm_start else {}),
             **test,
         })
         return result
-
-
-def _mean_result(results: list[EvalResult]) -> EvalResult:
-    """The mean of episodes' results (the first one's headways)."""
-    if len(results) == 1:
-        return results[0]
-    return EvalResult(
-        ttt_veh_h=float(np.mean([r.ttt_veh_h for r in results])),
-        density_sum=float(np.mean([r.density_sum for r in results])),
-        episode_return=float(np.mean([r.episode_return for r in results])),
-        headway_m=results[0].headway_m)
 
 
 def _check_held_out(cfg: TrainConfig, rows: int) -> None:
