@@ -145,6 +145,7 @@ def warm_start(run: Any, twin: Any) -> bool:
     import torch
 
     from headway.control.gradient import GradientOptimizer
+
     hp = run.cfg.training.params
     p, cfg = run.params, run.cfg
     n_iter = int(getattr(hp, "schedule_iterations", 0))
@@ -182,16 +183,17 @@ def warm_start(run: Any, twin: Any) -> bool:
     obs_in = learned.normalizer(obs) if learned.normalizer else obs
     y = torch.as_tensor(target, dtype=torch.float32)
     policy.set_training_mode(True)
-    loss = torch.zeros(())
     for _ in range(int(getattr(hp, "imitation_steps", 0))):
         fit.zero_grad()
         loss = ((_mean_actions(policy, obs_in).reshape(y.shape) - y) ** 2).mean()
         loss.backward()
         fit.step()
     policy.set_training_mode(False)
+    with torch.no_grad():  # the fit's final error, in squared action units
+        mse = float(((_mean_actions(policy, obs_in).reshape(y.shape) - y) ** 2).mean())
     run.twin_warm_start = {
         "schedule_iterations": n_iter, "schedule_ttt_veh_h": found.ttt_veh_h,
-        "schedule_seconds": found.seconds, "imitation_mse": float(loss.detach()),
+        "schedule_seconds": found.seconds, "imitation_mse": mse,
         "imitation_target_variance": float(y.var()),
     }
     return True
