@@ -196,6 +196,8 @@ class TrainConfig:
             if n_envs not in (None, 1):
                 raise ValueError("the twin policy gradient takes one nominal episode per "
                                  f"gradient step (n_envs 1), not {n_envs}")
+            if lr_schedule is not None:
+                tp = replace(tp, params=replace(tp.params, lr_schedule=lr_schedule))
             per_step = twin_steps_per_iteration(scenario, env, policy)
             kwargs.setdefault("eval_freq", per_step)  # every step: best_model.zip is the best
             if timesteps is None:
