@@ -52,7 +52,7 @@ _HELP = {
     "--algo": "ppo | sac | td3 | a2c | twin (the policy trained by the exact gradient of TTT "
               "through the differentiable twin, docs/control.md)  \\[default: ppo]",
     "--timesteps": "Total environment steps (decisions) \\[default: the preset's: fast 300000 "
-                   "for PPO, paper 4000000].",
+                   "for PPO, paper 4000000; twin: 100 gradient steps x decisions x agents].",
     "--n-envs": "Batched environments (episodes) \\[default: preset's, fast 32; shared: "
                 "max(4, ceil(32 / agents))].",
     "--policy": "central (one MLP over the network) | shared (one network for every link's "

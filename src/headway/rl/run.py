@@ -1,5 +1,7 @@
 """Training a headway policy with Stable-Baselines3 (paper section "Training details"):
-:func:`train`.
+:func:`train`. ``algo="twin"`` trains the same kind of policy by the exact gradient of TTT
+through the differentiable twin instead (:mod:`headway.rl.twin_learning`), in the same run
+folder, checkpoints and resume.
 
 A run folder holds ``config.json`` (the resolved configuration), the policies in the format of
 :mod:`headway.rl.policy` (``model.zip`` and ``best_model.zip`` with their normalisation files),
