@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from headway.core.days import TEST_SEED_START
-from headway.core.params import make_params
+from headway.core.params import Params, make_params
 from headway.core.parse import resolve_scenario
 from headway.envs.agents import AGENT_FEATURES
 from headway.envs.config import EnvConfig
@@ -67,11 +67,12 @@ def _agents(scenario: str, env: EnvConfig) -> int:
     return int(controlled_indices(params.network, env).size)
 
 
-def twin_steps_per_iteration(scenario: str, env: EnvConfig, policy: str) -> int:
+def twin_steps_per_iteration(scenario: str | Params, env: EnvConfig, policy: str) -> int:
     """Environment steps one gradient step of the twin policy gradient counts: one nominal
     episode, its decisions x the controlled links for a shared policy (SB3's count of agent
-    decisions), its decisions for a central one."""
-    params = make_params(resolve_scenario(scenario))
+    decisions), its decisions for a central one. ``scenario``: a name or TOML path (compiled
+    here) or the compiled parameters."""
+    params = scenario if isinstance(scenario, Params) else make_params(resolve_scenario(scenario))
     agents = int(controlled_indices(params.network, env).size) if policy == "shared" else 1
     return int(params.num_decisions) * agents
 

@@ -207,7 +207,7 @@ def learn_by_twin(run: Any) -> None:
     from headway.twin import make_twin
 
     cfg, model = run.cfg, run.model
-    per_step = twin_steps_per_iteration(cfg.scenario, cfg.env, cfg.policy)
+    per_step = twin_steps_per_iteration(run.params, cfg.env, cfg.policy)  # no recompile
     twin = make_twin(run.params)
     if not run.twin_warm_start and not warm_start(run, twin):
         return
