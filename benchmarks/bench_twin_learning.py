@@ -2,11 +2,14 @@
 run (docs/control.md, "The twin policy gradient"; issue 24's targets):
 
 - ``train``: for every variant and training seed, one run of ``headway train SCENARIO --policy
-  shared --algo twin`` through the Python API (``default``: the preset; ``cold``: no warm start,
-  150 policy-gradient steps at a constant learning rate of 3e-3), its wall time, the warm start's figures
-  (its schedule's TTT, the fit, and the imitated policy's TTT: the run's first evaluation), the nominal-day TTT of ``best_model.zip`` and of the
-  last model, and where it lies between the minimum headway and ``--bound`` (the best open-loop
-  schedule known, benchmarks/bench_gradient.py: 100% = the bound);
+  shared --algo twin`` through the Python API (``default``: the preset, with its open-loop
+  base; ``network``: without the base, the network alone; ``cold``: no warm start and no base,
+  150 policy-gradient steps at a constant learning rate of 3e-3), its wall time, the warm
+  start's figures (its schedule's TTT, the fit, and the run's first evaluation: the imitated
+  network, or with the base the schedule itself), the nominal-day TTT of ``best_model.zip``
+  (and, with a base, of its network alone, as on any other network) and of the last model, and
+  where it lies between the minimum headway and ``--bound`` (the best open-loop schedule known,
+  benchmarks/bench_gradient.py: 100% = the bound);
 - ``days``: each run's ``best_model.zip`` on the held-out test days (the default test seeds of a
   training run, 2 000 000 + i), with the minimum headway and the run's own warm-start schedule
   played open-loop on the same days;
@@ -38,8 +41,9 @@ import numpy as np
 #: Variants: overrides of the twin preset's TwinHyperParams (and the number of steps).
 VARIANTS: dict[str, dict[str, Any]] = {
     "default": {},
+    "network": {"open_loop_base": False},
     "cold": {"schedule_iterations": 0, "learning_rate": 3e-3, "lr_schedule": "constant",
-             "iterations": 150},
+             "iterations": 150, "open_loop_base": False},
 }
 
 
@@ -70,9 +74,11 @@ def _one(scenario: str, variant: str, seed: int, workdir: str, n_days: int,
     torch.set_num_threads(1)
     from headway.control.evaluation import evaluate_controllers, evaluate_on_days
     from headway.core.days import DayVariation
+    from headway.core.dynamics import rollout
     from headway.core.params import make_params
     from headway.core.parse import load_scenario
     from headway.rl.config import DEFAULT_TEST_SEEDS
+    from headway.rl.policy import load_policy
     from headway.rl.run import train
     from headway.rl.specs import controller_from_spec
 
@@ -91,6 +97,10 @@ def _one(scenario: str, variant: str, seed: int, workdir: str, n_days: int,
         "warm_start": json.loads((run_dir / "evaluation.json").read_text()).get(
             "twin_warm_start", {}), "run_dir": str(run_dir)}
     params = make_params(load_scenario(scenario))
+    best = load_policy(run_dir)
+    if best.base is not None:  # the network alone, as it acts on every other network
+        alone = rollout(params, replace(best, base=None).controller(params))
+        out["network_alone_ttt_veh_h"] = alone.summary().ttt_veh_h
     if n_days:
         seeds = DEFAULT_TEST_SEEDS[:n_days]
         specs = {"policy": str(run_dir)}
@@ -133,8 +143,10 @@ def _report(results: list[dict[str, Any]], bound: float) -> None:
             w = r["warm_start"]
             ws = (f"; warm start: schedule {w['schedule_ttt_veh_h']:,.2f} in "
                   f"{w['schedule_seconds']:.0f} s, fit MSE {w['imitation_mse']:.4f} of variance "
-                  f"{w['imitation_target_variance']:.4f}, imitated policy "
+                  f"{w['imitation_target_variance']:.4f}, first evaluation "
                   f"{r['first_ttt_veh_h']:,.2f}") if w else ""
+            if "network_alone_ttt_veh_h" in r:
+                ws += f"; best_model's network alone {r['network_alone_ttt_veh_h']:,.2f}"
             print(f"  seed {r['seed']}: best {r['best_ttt_veh_h']:,.2f} "
                   f"({_share(r['best_ttt_veh_h'], m, bound):.0f}%), last "
                   f"{r['last_ttt_veh_h']:,.2f}, {r['wall_s']:.0f} s{ws}")

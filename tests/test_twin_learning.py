@@ -23,9 +23,10 @@ pytest.importorskip("jax")
 from headway.core.params import Params, make_params  # noqa: E402
 from headway.core.parse import load_scenario  # noqa: E402
 from headway.rl.config import TrainConfig, load_run_config, twin_steps_per_iteration  # noqa: E402
-from headway.rl.policy import load_policy  # noqa: E402
+from headway.rl.policy import OpenLoopBase, load_policy  # noqa: E402
 from headway.rl.presets import TwinHyperParams, preset  # noqa: E402
 from headway.rl.run import train as train_run  # noqa: E402
+from headway.rl.twin_learning import BaseLearner  # noqa: E402
 
 SCENARIO = "braess-paradox"
 
@@ -101,6 +102,68 @@ def test_the_warm_start_fits_the_open_loop_schedule(tmp_path: Path) -> None:
     assert warm["imitation_mse"] < 0.5 * warm["imitation_target_variance"]
     first = float(_rows(run)[0]["ttt_veh_h"])
     assert first < 0.9 * res.baselines["minimum"]["ttt_veh_h"]
+    # The open-loop base holds what the fit left out: the first policy plays the schedule.
+    assert warm["open_loop_base"] is True
+    assert first == pytest.approx(warm["schedule_ttt_veh_h"], rel=1e-6)
+
+
+def test_without_the_base_the_fitted_network_alone_plays(tmp_path: Path) -> None:
+    cfg = _cfg(1, schedule_iterations=20, lr=1e-3)
+    cfg = replace(cfg, training=replace(cfg.training, params=replace(
+        cfg.training.params, open_loop_base=False)))
+    train_run(cfg, tmp_path / "run", progress=False)
+    run = tmp_path / "run"
+    warm = json.loads((run / "evaluation.json").read_text())["twin_warm_start"]
+    assert warm["open_loop_base"] is False
+    assert not list(run.glob("*open_loop_base.json"))
+    # The fit is not exact, so the network alone does not play the schedule's TTT.
+    first = float(_rows(run)[0]["ttt_veh_h"])
+    assert first != pytest.approx(warm["schedule_ttt_veh_h"], rel=1e-6)
+
+
+def test_the_base_is_in_the_policy_file_and_acts_on_its_own_network_only(
+        tmp_path: Path) -> None:
+    """best_model.zip's base plays the best row's TTT again through the controller; act()
+    without a network is refused; on another network the base is off and the network alone
+    acts."""
+    res = train_run(_cfg(2, schedule_iterations=5, lr=1e-3), tmp_path / "run", progress=False)
+    run = tmp_path / "run"
+    assert (run / "best_open_loop_base.json").is_file() and (run / "open_loop_base.json").is_file()
+    best = load_policy(run)
+    assert best.base is not None and best.base_on is None
+    with pytest.raises(ValueError, match="for_network"):
+        best.act(np.zeros((len(best.base.agent_ids), 16), dtype=np.float32))
+    from headway.core.dynamics import rollout
+
+    params = _params()
+    again = rollout(params, best.controller(params)).summary().ttt_veh_h
+    assert again == pytest.approx(res.best_ttt_veh_h, rel=1e-9)
+    other = make_params(load_scenario("braess-highway"))
+    off = best.for_network(other)
+    assert off.base_on is False
+    obs = np.random.default_rng(0).random((7, 16)).astype(np.float32)
+    np.testing.assert_array_equal(off.act(obs), replace(best, base=None).act(obs))
+
+
+def test_open_loop_base_offsets_and_file_format() -> None:
+    base = OpenLoopBase(("a", "b"), np.array([1.0, 0.5]), np.array([[0.1, 0.2], [0.3, 0.4]]),
+                        "0" * 64)
+    obs = np.zeros((4, 16), dtype=np.float32)
+    obs[:, 14] = [0.98, 0.98, 0.52, 0.52]  # time_left_fraction: decision 0, then 1
+    np.testing.assert_array_equal(base.offsets(obs), [0.1, 0.2, 0.3, 0.4])
+    again = OpenLoopBase.from_json(json.loads(json.dumps(base.to_json())))
+    np.testing.assert_array_equal(again.action, base.action)
+    assert again.agent_ids == base.agent_ids and again.network_sha256 == base.network_sha256
+    with pytest.raises(ValueError, match=r"\(B x 2, F\)"):
+        base.offsets(obs[:3])
+    with pytest.raises(ValueError, match="A = 2 agents"):
+        OpenLoopBase(("a", "b"), np.array([1.0]), np.zeros((1, 3)), "0" * 64)
+
+
+def test_base_adam_first_step_moves_each_offset_by_the_rate_against_its_gradient() -> None:
+    learner = BaseLearner(("a", "b", "c"), np.array([1.0]), np.zeros((1, 3)), "0" * 64)
+    learner.step(np.array([[2.0, -0.5, 0.0]]), 0.1)
+    np.testing.assert_allclose(learner.action, [[-0.1, 0.1, 0.0]], rtol=1e-6)
 
 
 def test_interrupted_and_resumed_twin_run_is_the_uninterrupted_one(tmp_path: Path) -> None:
@@ -114,6 +177,9 @@ def test_interrupted_and_resumed_twin_run_is_the_uninterrupted_one(tmp_path: Pat
     a, b = _weights(tmp_path / "full"), _weights(tmp_path / "part")
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    base_a, base_b = (json.loads((tmp_path / r / "open_loop_base.json").read_text())
+                      for r in ("full", "part"))
+    assert base_a == base_b
     assert [r["ttt_veh_h"] for r in _rows(tmp_path / "full")] == \
         [r["ttt_veh_h"] for r in _rows(tmp_path / "part")]
 

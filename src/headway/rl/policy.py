@@ -13,7 +13,13 @@ The format (what ``headway train`` writes into a run folder, docs/control.md):
   shared policy ``agent_features`` the names of those entries (an older shared run without
   them, or with others, observed other entries and is refused), and its
   ``env`` the environment options (only ``controlled_links`` and ``demand_scale_range``
-  change the observation or the action).
+  change the observation or the action);
+- ``open_loop_base.json`` / ``best_open_loop_base.json``, only for a shared policy trained with
+  an open-loop base (``headway train --algo twin``, docs/control.md "The open-loop base"): an
+  offset per agent and decision [action units], added to the network's mean action before the
+  clip on the network it was trained on (the same agents and the same links, horizon and
+  decisions: :func:`network_digest`), and left out on any other network, where the network
+  alone acts.
 
 A shared policy does not depend on the network's size: its controller runs on any scenario
 (transfer). There it controls the saved ``controlled_links`` if they are all controllable links
@@ -58,8 +64,10 @@ __all__ = [
     "LearnedController",
     "LearnedPolicy",
     "ObservationNormalizer",
+    "OpenLoopBase",
     "algo_class",
     "load_policy",
+    "network_digest",
     "run_model_file",
     "save_policy",
 ]
@@ -116,6 +124,88 @@ class ObservationNormalizer:
                    float(vec_normalize.epsilon), float(vec_normalize.clip_obs))
 
 
+#: Column of the agents' observation that tells an open-loop base which decision it is at.
+_TIME_LEFT = AGENT_FEATURES.index("time_left_fraction")
+
+
+@dataclass(frozen=True, eq=False)
+class OpenLoopBase:
+    """The open-loop part of a shared policy on the network it was trained on
+    (docs/control.md, "The open-loop base"): ``action[k, a]`` is added to the network's mean
+    action of agent ``a`` at decision ``k`` before the clip to [-1, 1] [action units: the range
+    [-1, 1] spans the link's headway bounds]. The decision of a row of observations is the one
+    whose ``time_left_fraction`` (the agents' observation entry) is nearest the row's, so the
+    base needs nothing beyond the observations the network sees, in agent order.
+
+    Attributes:
+        agent_ids: (A,) the agents it was trained for (:attr:`AgentLayout.agent_ids`).
+        time_left_fraction: (D,) each decision's ``(T - t) / T`` [-].
+        action: (D, A) the offsets [action units].
+        network_sha256: :func:`network_digest` of the network it was trained on.
+    """
+
+    agent_ids: tuple[str, ...]
+    time_left_fraction: np.ndarray
+    action: np.ndarray
+    network_sha256: str
+
+    def __post_init__(self) -> None:
+        tl = np.asarray(self.time_left_fraction, dtype=float)
+        a = np.asarray(self.action, dtype=float)
+        if tl.ndim != 1 or a.shape != (tl.size, len(self.agent_ids)) or tl.size == 0:
+            raise ValueError(f"an open-loop base needs (D,) times and (D, A) actions with A = "
+                             f"{len(self.agent_ids)} agents; got {tl.shape} and {a.shape}")
+        if not (np.all(np.isfinite(tl)) and np.all(np.isfinite(a))):
+            raise ValueError("an open-loop base must hold finite numbers")
+        object.__setattr__(self, "agent_ids", tuple(str(i) for i in self.agent_ids))
+        object.__setattr__(self, "time_left_fraction", tl)
+        object.__setattr__(self, "action", a)
+
+    def offsets(self, obs: np.ndarray) -> np.ndarray:
+        """(B x A,) the offsets of (B x A, F) agent observations (raw, before normalisation),
+        rows in agent order within each of the B episodes [action units]."""
+        o = np.asarray(obs)
+        A = len(self.agent_ids)
+        if o.ndim != 2 or o.shape[0] % A:
+            raise ValueError(f"the open-loop base of {A} agents got observations of shape "
+                             f"{o.shape}; expected (B x {A}, F)")
+        k = np.abs(o[:, _TIME_LEFT, None] - self.time_left_fraction[None]).argmin(axis=1)
+        return self.action[k, np.arange(o.shape[0]) % A]
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``open_loop_base.json`` object."""
+        return {"units": "action (the range [-1, 1] spans each link's headway bounds), added "
+                         "to the policy's mean action before the clip",
+                "agent_ids": list(self.agent_ids),
+                "time_left_fraction": self.time_left_fraction.tolist(),
+                "action": self.action.tolist(), "network_sha256": self.network_sha256}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> OpenLoopBase:
+        return cls(tuple(d["agent_ids"]), np.asarray(d["time_left_fraction"], dtype=float),
+                   np.asarray(d["action"], dtype=float), str(d["network_sha256"]))
+
+
+def network_digest(params: Params) -> str:
+    """SHA-256 of what an open-loop base is tied to: the links (ids, ends, length, lanes,
+    speed, jam density, headways and their bounds), the time step, horizon and decision
+    interval. Demand and route-choice settings are left out: a base applies on days that
+    differ, as a schedule does."""
+    import hashlib
+
+    net = params.network
+    h = hashlib.sha256()
+    for text in (net.link_ids, net.node_ids):
+        h.update("\x1f".join(text).encode("utf-8") + b"\x1e")
+    for arr in (net.link_from, net.link_to, net.link_length_m, net.link_lanes,
+                net.link_free_flow_speed_mps, net.link_jam_density_vpm, net.link_human_headway_m,
+                net.link_av_headway_min_m, net.link_av_headway_max_m, net.link_controllable,
+                np.array([params.dt_s, params.horizon_steps, params.control_interval_steps],
+                         dtype=float)):
+        h.update(np.ascontiguousarray(arr, dtype=float).tobytes())
+    return h.hexdigest()
+
+
 def _prefix(model_path: Path) -> str:
     """``model.zip`` -> ``""``, ``best_model.zip`` -> ``"best_"``, ``x.zip`` -> ``"x_"``."""
     stem = model_path.stem
@@ -127,10 +217,21 @@ def normalization_path(model_path: Path) -> Path:
     return model_path.with_name(f"{_prefix(model_path)}normalization.json")
 
 
-def save_policy(model_path: Path, model: Any, vec_normalize: Any | None) -> None:
-    """Write ``model_path`` (an SB3 model) and its normalisation file, atomically."""
+def base_path(model_path: Path) -> Path:
+    """Where the open-loop base of ``model_path`` is written (format in the module doc)."""
+    return model_path.with_name(f"{_prefix(model_path)}open_loop_base.json")
+
+
+def save_policy(model_path: Path, model: Any, vec_normalize: Any | None,
+                base: OpenLoopBase | None = None) -> None:
+    """Write ``model_path`` (an SB3 model), its normalisation file and its open-loop base (if
+    any; an older base file of that name is removed), atomically."""
     norm = ObservationNormalizer.from_vec_normalize(vec_normalize)
     atomic_write_json(normalization_path(model_path), None if norm is None else norm.to_json())
+    if base is not None:
+        atomic_write_json(base_path(model_path), base.to_json())
+    else:
+        base_path(model_path).unlink(missing_ok=True)
     import io
 
     buf = io.BytesIO()
@@ -155,6 +256,16 @@ def _read_normalizer(model_path: Path) -> ObservationNormalizer | None:
         raise ValueError(f"{legacy}: cannot read the VecNormalize statistics of this older run "
                          f"folder ({type(exc).__name__}: {exc})") from None
     return ObservationNormalizer.from_vec_normalize(vn)
+
+
+def _read_base(model_path: Path) -> OpenLoopBase | None:
+    path = base_path(model_path)
+    if not path.is_file():
+        return None
+    try:
+        return OpenLoopBase.from_json(json.loads(path.read_text(encoding="utf-8")))
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{path}: not an open-loop base file ({exc})") from None
 
 
 def _read_config(folder: Path) -> tuple[str | None, EnvConfig, str, tuple[str, ...] | None]:
@@ -190,7 +301,8 @@ class LearnedPolicy:
 
     ``act(obs)`` maps (B, D) observations (as :func:`headway.envs.spaces.observe` makes them) to
     (B, A) actions in [-1, 1]; ``controller(params)`` gives a feedback controller for
-    :func:`headway.core.dynamics.rollout`.
+    :func:`headway.core.dynamics.rollout`. A policy with an open-loop base acts only once told
+    its network, :meth:`for_network` (the controller does that).
     """
 
     model: Any
@@ -204,18 +316,45 @@ class LearnedPolicy:
     agent_features: tuple[str, ...] | None = AGENT_FEATURES
     """A shared policy's observation entries (``config.json``'s ``agent_features``; None: not
     recorded, an older version's)."""
+    base: OpenLoopBase | None = None
+    """The open-loop base (``open_loop_base.json``), None without one."""
+    base_on: bool | None = None
+    """Whether the base applies on the network :meth:`for_network` was given (None: not told)."""
+
+    def for_network(self, params: Params) -> LearnedPolicy:
+        """This policy on ``params``' network: its open-loop base on if the agents there are
+        the ones it was trained for, else off (the network alone acts)."""
+        if self.base is None:
+            return self
+        if self.kind != "shared":
+            raise ValueError(f"{self.path}: an open-loop base belongs to a shared policy")
+        from headway.envs.agents import agent_layout
+
+        ids = agent_layout(params, _transfer_config(self.env_config, params)).agent_ids
+        same = tuple(ids) == self.base.agent_ids and \
+            network_digest(params) == self.base.network_sha256
+        return replace(self, base_on=same)
 
     def act(self, obs: np.ndarray, deterministic: bool = True,
             clip: bool = True) -> np.ndarray:
-        """(B, D) observations -> (B, A) actions (the policy's mean action by default).
+        """(B, D) observations -> (B, A) actions (the policy's mean action by default, plus
+        the open-loop base where it is on).
 
         Args:
             clip: clip to the action space [-1, 1], as SB3's ``predict`` does; False gives the
                 action the policy computed (a Gaussian policy's mean may lie outside).
         """
-        o = np.asarray(obs, dtype=np.float32)
-        if self.normalizer is not None:
-            o = self.normalizer(o)
+        raw = np.asarray(obs, dtype=np.float32)
+        o = raw if self.normalizer is None else self.normalizer(raw)
+        if self.base is not None:
+            if self.base_on is None:
+                raise ValueError(
+                    f"{self.path}: this policy carries an open-loop base for the network it "
+                    "was trained on; call policy.for_network(params) before act()")
+            if self.base_on:
+                action = self._unclipped(o, deterministic).reshape(o.shape[0], -1)
+                action = action + self.base.offsets(raw)[:, None]
+                return np.clip(action, -1.0, 1.0) if clip else action
         if clip:
             action, _ = self.model.predict(o, deterministic=deterministic)
         else:
@@ -272,7 +411,7 @@ def load_policy(path: Path | str, which: Literal["best", "last"] = "best",
             errors.append(f"{name}: {type(exc).__name__}")
             continue
         return LearnedPolicy(model, _read_normalizer(model_path), env, name, model_path, kind,
-                             features)
+                             features, _read_base(model_path))
     raise ValueError(f"{model_path}: no SB3 loader could read it ({'; '.join(errors)})")
 
 
@@ -351,7 +490,7 @@ class LearnedController(BaseController):
     def reset(self, params: Params, batch_size: int = 1) -> None:
         super().reset(params, batch_size)
         self.requested_m_: np.ndarray | None = None
-        policy = self.load()
+        policy = self.policy_ = self.load().for_network(params)
         model = policy.model
         n_obs = int(np.prod(model.observation_space.shape))
         n_act = int(np.prod(model.action_space.shape))

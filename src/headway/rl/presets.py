@@ -122,7 +122,8 @@ class _SB3Arguments:
 #: Fields that are not SB3 arguments of the same name.
 _NOT_SB3 = frozenset({"lr_schedule", "net_arch", "log_std_init", "action_noise_sigma",
                       "initial_action", "iterations", "schedule_iterations", "imitation_steps",
-                      "imitation_learning_rate"})
+                      "imitation_learning_rate", "open_loop_base",
+                      "base_learning_rate"})
 
 
 @dataclass(frozen=True)
@@ -243,7 +244,7 @@ class TwinHyperParams(PPOHyperParams):
     """
 
     POSITIVE: ClassVar[tuple[str, ...]] = ("learning_rate", "iterations",
-                                           "imitation_learning_rate")
+                                           "imitation_learning_rate", "base_learning_rate")
 
     learning_rate: float = 1e-3
     lr_schedule: Literal["constant", "linear"] = "linear"
@@ -261,6 +262,13 @@ class TwinHyperParams(PPOHyperParams):
     actions, on the observations of the schedule's own episode [steps]."""
     imitation_learning_rate: float = 1e-3
     """Warm start: Adam step size of the fit [-]."""
+    open_loop_base: bool = True
+    """A shared policy gets an open-loop base (docs/control.md, "The open-loop base"): an
+    offset per agent and decision, started at what the fit left out of the schedule and
+    trained by the same gradient, used on the training network only."""
+    base_learning_rate: float = 0.1
+    """Adam step size of the open-loop base [action units; 0.1 is the open-loop gradient
+    optimiser's 0.05 of a link's range], decaying as ``lr_schedule`` says."""
     initial_action: float | None = -1.0
 
     def __post_init__(self) -> None:
@@ -270,6 +278,9 @@ class TwinHyperParams(PPOHyperParams):
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"TwinHyperParams.{name} must be a non-negative integer, "
                                  f"got {v!r}")
+        if not isinstance(self.open_loop_base, bool):
+            raise ValueError(f"TwinHyperParams.open_loop_base must be true or false, got "
+                             f"{self.open_loop_base!r}")
 
 
 AlgoHyperParams = (PPOHyperParams | A2CHyperParams | SACHyperParams | TD3HyperParams

@@ -22,6 +22,7 @@ light); :func:`train` calls ``torch.set_num_threads`` (1 by default).
 
 from __future__ import annotations
 
+import copy
 import math
 import signal
 import threading
@@ -47,6 +48,7 @@ from headway.rl.episodes import EvalResult, evaluate_policy, mean_result
 from headway.rl.policy import (
     LearnedPolicy,
     ObservationNormalizer,
+    OpenLoopBase,
     algo_class,
     load_policy,
     save_policy,
@@ -190,6 +192,9 @@ class _Run:
         #: The twin policy gradient's warm start, once done (:mod:`headway.rl.twin_learning`;
         #: in ``evaluation.json`` and the checkpoints, so a resumed run does not repeat it).
         self.twin_warm_start: dict[str, Any] = {}
+        #: The twin policy gradient's open-loop base and its Adam state
+        #: (:class:`headway.rl.twin_learning.BaseLearner`), None without one.
+        self.twin_base: Any | None = None
 
     # ---------------------------------------------------------------- build
 
@@ -269,10 +274,16 @@ class _Run:
     def wall(self) -> float:
         return self.elapsed_before + time.perf_counter() - self.t0
 
+    def open_loop_base(self) -> OpenLoopBase | None:
+        """The policy's open-loop base as it is now (a twin run's, :mod:`headway.rl.policy`)."""
+        return None if self.twin_base is None else self.twin_base.base()
+
     def policy(self) -> LearnedPolicy:
-        """The model as it is now, with the current normalisation statistics."""
+        """The model as it is now, with the current normalisation statistics and open-loop
+        base, on the run's network."""
         return LearnedPolicy(self.model, ObservationNormalizer.from_vec_normalize(self.vecnorm),
-                             self.cfg.env, self.cfg.algo.upper(), self.dir, self.cfg.policy)
+                             self.cfg.env, self.cfg.algo.upper(), self.dir, self.cfg.policy,
+                             base=self.open_loop_base()).for_network(self.params)
 
     def evaluate(self, played: EvalResult | None = None) -> EvalResult:
         """The policy's mean over the selection episodes (``eval.csv``; the best so far is
@@ -292,7 +303,8 @@ class _Run:
         atomic_write_text(self.dir / "eval.csv", csv_text(_EVAL_HEADER, self.eval_rows))
         if res.ttt_veh_h < self.best_ttt:
             self.best_ttt = res.ttt_veh_h
-            save_policy(self.dir / "best_model.zip", self.model, self.vecnorm)
+            save_policy(self.dir / "best_model.zip", self.model, self.vecnorm,
+                        self.open_loop_base())
         if self.cfg.tensorboard:
             self.model.logger.record("eval/ttt_veh_h", res.ttt_veh_h)
         self.last_eval = steps
@@ -325,7 +337,8 @@ class _Run:
         snap = snapshot_learner(self.model, self.venv, self.monitor, self.vecnorm)
         snap.update({"eval_rows": list(self.eval_rows), "best_ttt": self.best_ttt,
                      "last_eval": self.last_eval, "wall_s": self.wall(),
-                     "twin_warm_start": dict(self.twin_warm_start)})
+                     "twin_warm_start": dict(self.twin_warm_start),
+                     "twin_base": copy.deepcopy(self.twin_base)})
         return snap
 
     def restore_snapshot(self, snap: dict[str, Any]) -> None:
@@ -334,6 +347,7 @@ class _Run:
         self.best_ttt = snap["best_ttt"]
         self.last_eval = snap["last_eval"]
         self.twin_warm_start = dict(snap.get("twin_warm_start", {}))
+        self.twin_base = copy.deepcopy(snap.get("twin_base"))
 
     def write_checkpoint(self, snap: dict[str, Any]) -> None:
         t = time.perf_counter()
@@ -385,9 +399,9 @@ class _Run:
         session_steps = steps_done - self.steps_at_start
         busy = learn_s - self.eval_s - self.ckpt_s
         steps_per_s = session_steps / busy if busy > 0 and session_steps > 0 else float("nan")
-        save_policy(self.dir / "model.zip", model, self.vecnorm)
+        save_policy(self.dir / "model.zip", model, self.vecnorm, self.open_loop_base())
         if not (self.dir / "best_model.zip").exists():
-            save_policy(self.dir / "best_model.zip", model, self.vecnorm)
+            save_policy(self.dir / "best_model.zip", model, self.vecnorm, self.open_loop_base())
         final = evaluate_policy(self.policy().act, self.params, cfg.env, cfg.policy)
         result = TrainResult(
             run_dir=self.dir, timesteps_done=steps_done, interrupted=interrupted, final=final,
@@ -399,7 +413,7 @@ class _Run:
             steps_per_s=steps_per_s, wall_s=self.wall(),
         )
         test = _test_days(self, {"final": self.policy().act, "best": load_policy(
-            self.dir / "best_model.zip", device="cpu").act})
+            self.dir / "best_model.zip", device="cpu").for_network(self.params).act})
         result = replace(result, test=test.get("test", {}))
         atomic_write_json(self.dir / "evaluation.json", {
             "scenario": cfg.scenario, "algo": cfg.algo, "hp": cfg.hp,

@@ -12,6 +12,14 @@ a policy that plays about the bound's schedule, not from the minimum headway: th
 optimiser finds where and when headways pay, which one nominal episode per step of the policy
 gradient alone finds slowly (docs/control.md, "The twin policy gradient").
 
+A shared policy then gets an open-loop base (``TwinHyperParams.open_loop_base``,
+:class:`headway.rl.policy.OpenLoopBase`): an offset per agent and decision, started at what the
+fit left out (the schedule's action minus the fitted network's, along the schedule's episode),
+so the first policy plays the schedule itself. The base is trained by the same gradient (each
+offset's gradient is ∂TTT/∂action of its agent and decision, exactly: the open-loop
+optimiser's), and acts only on the training network; elsewhere the network alone acts
+(docs/control.md, "The open-loop base").
+
 One gradient step:
 
 1. play the deterministic policy for one nominal episode through the same batched code path
@@ -21,8 +29,9 @@ One gradient step:
    controlled link [veh·h/m] (its TTT is the compiled kernel's to rounding: the contract of
    docs/model.md, checked here at every step);
 3. the policy's loss is Σ_k ∂TTT/∂β_k · β(π_θ(O_k)) with the observations held fixed, whose
-   gradient in θ is the chain rule of TTT through the actions; Adam takes one step. A clipped
-   action passes no gradient that would push it further outside [-1, 1].
+   gradient in θ is the chain rule of TTT through the actions; Adam takes one step (and one on
+   the open-loop base, if any). A clipped action passes no gradient that would push it further
+   outside [-1, 1].
 
 Holding the observations fixed leaves out how a changed headway changes later observations
 (the full closed-loop gradient would also differentiate the observation function through the
@@ -53,7 +62,7 @@ from headway.envs.spaces import headway_to_action, layout
 from headway.rl.episodes import EvalResult, evaluate_policy
 from headway.viz import text
 
-__all__ = ["TwinStep", "learn_by_twin", "twin_step", "warm_start"]
+__all__ = ["BaseLearner", "TwinStep", "learn_by_twin", "twin_step", "warm_start"]
 
 # ``run`` below is the training session, :class:`headway.rl.run._Run` (typed Any: this module is
 # imported by it).
@@ -77,6 +86,47 @@ class TwinStep:
     episode: EvalResult
     twin_ttt_veh_h: float
     grad_norm_veh_h: float
+
+
+@dataclass
+class BaseLearner:
+    """An open-loop base being trained: its offsets and their Adam state (Kingma & Ba's
+    defaults, β1 0.9, β2 0.999, ε 1e-8). Mutable; a run's snapshots keep a deep copy, so a
+    resumed run goes on from the same Adam state.
+
+    Attributes:
+        agent_ids: (A,) the agents, in order.
+        time_left_fraction: (D,) each decision's ``(T - t) / T`` [-].
+        action: (D, A) offsets [action units].
+        network_sha256: :func:`headway.rl.policy.network_digest` of the training network.
+    """
+
+    agent_ids: tuple[str, ...]
+    time_left_fraction: np.ndarray
+    action: np.ndarray
+    network_sha256: str
+    first_moment: np.ndarray | None = None
+    second_moment: np.ndarray | None = None
+    steps: int = 0
+
+    def base(self) -> Any:
+        """The offsets as a policy's :class:`headway.rl.policy.OpenLoopBase` (a copy)."""
+        from headway.rl.policy import OpenLoopBase
+
+        return OpenLoopBase(self.agent_ids, self.time_left_fraction.copy(), self.action.copy(),
+                            self.network_sha256)
+
+    def step(self, grad: np.ndarray, learning_rate: float) -> None:
+        """One Adam step down ``grad`` (D, A) [veh·h per action unit]."""
+        g = np.asarray(grad, dtype=float)
+        if self.first_moment is None or self.second_moment is None:
+            self.first_moment, self.second_moment = np.zeros_like(g), np.zeros_like(g)
+        self.steps += 1
+        self.first_moment = 0.9 * self.first_moment + 0.1 * g
+        self.second_moment = 0.999 * self.second_moment + 0.001 * g * g
+        m_hat = self.first_moment / (1.0 - 0.9 ** self.steps)
+        v_hat = self.second_moment / (1.0 - 0.999 ** self.steps)
+        self.action = self.action - learning_rate * m_hat / (np.sqrt(v_hat) + 1e-8)
 
 
 def _mean_actions(policy: Any, obs: np.ndarray) -> Any:
@@ -120,6 +170,8 @@ def twin_step(run: Any, twin: Any,
     mean = _mean_actions(policy, learned.normalizer(obs) if learned.normalizer else obs)
     mean = mean.reshape(g_act.shape)
     a = mean.detach().numpy()
+    if run.twin_base is not None:  # the action played is the network's plus the base's
+        a = a + learned.base.offsets(np.stack(seen).reshape(-1, obs.shape[-1])).reshape(a.shape)
     # A clipped action holds its bound: no gradient that pushes it further out.
     live = (np.abs(a) < 1.0) | ((a >= 1.0) & (g_act > 0)) | ((a <= -1.0) & (g_act < 0))
     g_act = np.where(live, g_act, 0.0)
@@ -127,7 +179,8 @@ def twin_step(run: Any, twin: Any,
         before_step(episode)
     hp = cfg.training.params
     frac = min(int(run.model.num_timesteps) / max(cfg.timesteps, 1), 1.0)
-    rate = hp.learning_rate * (1.0 - frac if hp.lr_schedule == "linear" else 1.0)
+    decay = 1.0 - frac if hp.lr_schedule == "linear" else 1.0
+    rate = hp.learning_rate * decay
     for group in policy.optimizer.param_groups:
         group["lr"] = rate
     policy.set_training_mode(True)
@@ -136,6 +189,8 @@ def twin_step(run: Any, twin: Any,
     loss.backward()
     policy.optimizer.step()
     policy.set_training_mode(False)
+    if run.twin_base is not None:
+        run.twin_base.step(g_act, hp.base_learning_rate * decay)
     return TwinStep(episode, twin_ttt, float(np.abs(g_act).sum()))
 
 
@@ -190,11 +245,22 @@ def warm_start(run: Any, twin: Any) -> bool:
         fit.step()
     policy.set_training_mode(False)
     with torch.no_grad():  # the fit's final error, in squared action units
-        mse = float(((_mean_actions(policy, obs_in).reshape(y.shape) - y) ** 2).mean())
+        fitted = _mean_actions(policy, obs_in).reshape(y.shape)
+        mse = float(((fitted - y) ** 2).mean())
+    with_base = bool(getattr(hp, "open_loop_base", False)) and cfg.policy == "shared"
+    if with_base:  # what the fit left out: the first policy plays the schedule itself
+        from headway.envs.agents import AGENT_FEATURES, agent_layout
+        from headway.rl.policy import network_digest
+
+        column = AGENT_FEATURES.index("time_left_fraction")
+        run.twin_base = BaseLearner(
+            agent_layout(p, cfg.env).agent_ids,
+            np.array([float(o[0, column]) for o in seen]),
+            np.asarray(target, dtype=float) - fitted.numpy().astype(float), network_digest(p))
     run.twin_warm_start = {
         "schedule_iterations": n_iter, "schedule_ttt_veh_h": found.ttt_veh_h,
         "schedule_seconds": found.seconds, "imitation_mse": mse,
-        "imitation_target_variance": float(y.var()),
+        "imitation_target_variance": float(y.var()), "open_loop_base": with_base,
     }
     return True
 
