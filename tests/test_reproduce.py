@@ -125,6 +125,50 @@ def test_train_runs_apply_the_budgets_environment_count_and_lr_schedule(tmp_path
     assert cfg["hp"] == "fast"  # the fast preset's schedule is linear: the setting overrides it
 
 
+def test_a_twin_run_trains_the_twin_policy_gradient_and_scores_its_best_model(
+        tmp_path: Path) -> None:
+    """A ``train_twin`` run (the network row's twin policy) is ``headway train --policy shared
+    --algo twin`` with the run's TwinHyperParams settings; its TTT is its best_model.zip's (open-
+    loop base included)."""
+    pytest.importorskip("jax")
+    spec = RunSpec("train_twin", "braess-paradox", 0, settings=(
+        ("imitation_steps", 20), ("iterations", 3), ("schedule_iterations", 3)))
+    out = execute(spec, str(tmp_path))
+    run = Path(out["model_dir"])
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["algo"] == "twin" and cfg["policy"] == "shared"
+    assert cfg["training"]["params"]["schedule_iterations"] == 3
+    assert out["timesteps"] == out["timesteps_target"] == cfg["timesteps"]
+    assert (run / "best_open_loop_base.json").is_file()
+    rows = (run / "eval.csv").read_text().splitlines()[1:]
+    assert out["ttt_veh_h"] == pytest.approx(min(float(r.split(",")[2]) for r in rows),
+                                             rel=1e-9)
+    assert out["selection_evaluations"] == len(rows) == 4  # one per step, and the final one
+    assert "test_days" not in out  # no days setting
+
+
+def test_the_network_row_reports_the_twin_policy(tmp_path: Path) -> None:
+    from test_newcomer import _fake_results
+
+    from headway.experiments.report import build_report
+
+    specs, results = _fake_results("quick")
+    twin = [r for r in results.values() if r["spec"]["kind"] == "train_twin"]
+    assert len(twin) == BUDGETS["quick"].network.twin_seeds * len(NETWORK_SCENARIOS)
+    for r in twin:
+        r["ttt_veh_h"] = 97.5 + 0.5 * int(r["spec"]["seed"])  # 97.5 and 98.0
+    summary = build_report(BUDGETS["quick"], tmp_path, specs, results, "test", 3.0)
+    md = (tmp_path / "report.md").read_text()
+    assert "| shared policy (twin) | twin: % of the way to the bound |" in md
+    for name in NETWORK_SCENARIOS:
+        e = summary["network"][name]
+        assert e["twin"] == [97.5, 98.0] and e["twin_mean"] == pytest.approx(97.75)
+        room = e["minimum"] - e["bound"]
+        assert e["twin_way_to_bound_pct"] == pytest.approx(
+            100 * (e["minimum"] - 97.75) / room)
+        assert f"**{name}, twin policy gradient.** The shared policy" in md
+
+
 def test_train_runs_apply_the_budgets_ppo_arguments(tmp_path: Path) -> None:
     """PPO arguments in a run's settings (Budget.ppo, NetworkBudget.n_steps) replace the
     preset's in the trained model's config; the others keep the preset's."""
@@ -153,6 +197,9 @@ def test_plan_sweeps_and_network_row_follow_the_budget() -> None:
         shared = [s for s in mine if s.kind == "train_shared"]
         assert len(shared) == b.network.seeds
         assert {s.setting("timesteps") for s in shared} == {b.network.timesteps}
+        twin = [s for s in mine if s.kind == "train_twin"]
+        assert sorted(s.seed for s in twin) == list(range(b.network.twin_seeds)) and twin
+        assert {s.setting("days") for s in twin} == {b.network.test_days}
         assert {"baselines", "best_global", "feedback", "best_constant"} <= {s.kind for s in mine}
         assert "train" not in {s.kind for s in mine}
         # the open-loop bounds the shared policy is measured against

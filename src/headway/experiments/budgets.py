@@ -50,6 +50,10 @@ class NetworkBudget:
             defaults, seeds ``TEST_SEED_START + j``) on which the shared policy, the bounds'
             nominal schedules (open-loop) and the baselines are also evaluated (0: none); the
             run results hold them as ``test_days``.
+        twin_seeds: training seeds of the twin policy gradient's shared policy (``headway
+            train SCENARIO --policy shared --algo twin``, its defaults; 0: none).
+        twin_settings: TwinHyperParams fields that replace the twin preset's (the smoke
+            budget shortens the run), as ``(name, value)`` pairs.
     """
 
     seeds: int
@@ -60,13 +64,15 @@ class NetworkBudget:
     gradient_iterations: int = 0
     cma_budget: int = 0
     test_days: int = 0
+    twin_seeds: int = 0
+    twin_settings: tuple[tuple[str, Any], ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("seeds", "timesteps", "constant_budget"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"NetworkBudget.{name} must be a positive integer, got {v!r}")
-        for name in ("gradient_iterations", "cma_budget", "test_days"):
+        for name in ("gradient_iterations", "cma_budget", "test_days", "twin_seeds"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"NetworkBudget.{name} must be a non-negative integer, got "
@@ -167,7 +173,8 @@ BUDGETS: dict[str, Budget] = {
         # The bounds: 60 gradient iterations from the minimum and the best constant, and CMA-ES
         # at 1,000 evaluations (docs/optimize.md, "Gradient").
         network=NetworkBudget(seeds=2, timesteps=300_000, constant_budget=300,
-                              gradient_iterations=60, cma_budget=1000, test_days=10),
+                              gradient_iterations=60, cma_budget=1000, test_days=10,
+                              twin_seeds=2),
         notes=("minutes-scale: 100k decisions per Table 1 training run (200k on braess8-paper) "
                "and 30k per sweep run, where the paper trains 4M time steps (Training details)"),
     ),
@@ -177,7 +184,8 @@ BUDGETS: dict[str, Budget] = {
         hp="paper", mu_values=MU_VALUES, alpha_values=ALPHA_VALUES, cma_budget=6000,
         constant_budget=300, gif_frames=60, eval_freq=50_000,
         network=NetworkBudget(seeds=5, timesteps=300_000, constant_budget=300,
-                              gradient_iterations=300, cma_budget=3000, test_days=10),
+                              gradient_iterations=300, cma_budget=3000, test_days=10,
+                              twin_seeds=5),
         notes=("the paper's step counts: 4M environment steps (Braess) and 10M (8-link) per "
                "training run with its PPO settings; hours per run at the --hp paper throughput of "
                "docs/benchmarks.md (benchmarks/bench_training.py), so meant for --jobs on a large "

@@ -18,7 +18,11 @@ with :func:`execute`, then writes the report from the per-run JSON files
 - ``train``: a PPO policy (:func:`headway.rl.run.train`), evaluated deterministically on the
   nominal scenario; one run per seed; settings that name a
   :class:`headway.rl.presets.PPOHyperParams` field replace the preset's value;
-- ``train_shared``: the same with one policy shared by every link's agent (``--policy shared``).
+- ``train_shared``: the same with one policy shared by every link's agent (``--policy shared``);
+- ``train_twin``: a shared policy trained by the twin policy gradient (``--algo twin``,
+  :mod:`headway.rl.twin_learning`), settings that name a
+  :class:`headway.rl.presets.TwinHyperParams` field replacing the preset's (``iterations`` sets
+  the run's length).
 
 Scenario variants (mu, alpha) are written as TOML files under ``DIR/scenarios`` so that every
 run, and every reader of the results, can load exactly what was simulated.
@@ -165,7 +169,7 @@ def execute(spec: RunSpec, out_dir_text: str) -> dict[str, Any]:
         r = simulate(ctrl, params)
         return {"ttt_veh_h": r.summary().ttt_veh_h, "density_sum": r.summary().density_sum,
                 "gain": ctrl.gain, "threshold": ctrl.threshold, **_trace(r)}
-    if spec.kind in ("train", "train_shared"):
+    if spec.kind in ("train", "train_shared", "train_twin"):
         return _execute_train(spec, sc, out_dir)
     raise ValueError(f"unknown run kind {spec.kind!r}")
 
@@ -184,25 +188,29 @@ def _execute_train(spec: RunSpec, sc: Scenario, out_dir: Path) -> dict[str, Any]
     run_dir = out_dir / "models" / spec.run_id
     if run_dir.exists():
         shutil.rmtree(run_dir)  # an unfinished earlier attempt: its result file was not written
-    budget_ts = int(spec.setting("timesteps"))
-    shared = spec.kind == "train_shared"
-    # A budget's eval_freq, else none (0) for a central run; a shared run without one keeps the
-    # shared default of `headway train` (an evaluation per rollout), whose best policy is used.
-    ev = spec.setting("eval_freq")
-    eval_kw = {} if ev is None and shared else {"eval_freq": int(ev or 0)}
-    cfg = TrainConfig.create(
-        str(scenario_ref), "ppo", str(spec.setting("hp")), timesteps=budget_ts,
-        seed=spec.seed, **eval_kw, checkpoint_freq=max(budget_ts, 1),
-        **({"n_envs": int(spec.setting("n_envs"))}
-           if spec.setting("n_envs") and spec.kind == "train" else {}),
-        lr_schedule=spec.setting("lr_schedule"),
-        policy="shared" if shared else "central",
-    )
-    ppo = {f.name: spec.setting(f.name) for f in fields(PPOHyperParams)
-           if spec.setting(f.name) is not None}
-    if ppo:  # the budget's PPO arguments (Budget.ppo) replace the preset's
-        cfg = replace(cfg, training=replace(cfg.training,
-                                            params=replace(cfg.training.params, **ppo)))
+    if spec.kind == "train_twin":
+        cfg = _twin_config(spec, scenario_ref)
+    else:
+        budget_ts = int(spec.setting("timesteps"))
+        shared = spec.kind == "train_shared"
+        # A budget's eval_freq, else none (0) for a central run; a shared run without one keeps
+        # the shared default of `headway train` (an evaluation per rollout), whose best policy
+        # is used.
+        ev = spec.setting("eval_freq")
+        eval_kw = {} if ev is None and shared else {"eval_freq": int(ev or 0)}
+        cfg = TrainConfig.create(
+            str(scenario_ref), "ppo", str(spec.setting("hp")), timesteps=budget_ts,
+            seed=spec.seed, **eval_kw, checkpoint_freq=max(budget_ts, 1),
+            **({"n_envs": int(spec.setting("n_envs"))}
+               if spec.setting("n_envs") and spec.kind == "train" else {}),
+            lr_schedule=spec.setting("lr_schedule"),
+            policy="shared" if shared else "central",
+        )
+        ppo = {f.name: spec.setting(f.name) for f in fields(PPOHyperParams)
+               if spec.setting(f.name) is not None}
+        if ppo:  # the budget's PPO arguments (Budget.ppo) replace the preset's
+            cfg = replace(cfg, training=replace(cfg.training,
+                                                params=replace(cfg.training.params, **ppo)))
     result = train(cfg, run_dir, progress=False)
     params = make_params(sc)
     policy = load_policy(run_dir, "best")
@@ -217,6 +225,24 @@ def _execute_train(spec: RunSpec, sc: Scenario, out_dir: Path) -> dict[str, Any]
         "model_dir": str(run_dir), "policy": cfg.policy, **_selection(run_dir), **folder,
         **_trace(r),
     }
+
+
+def _twin_config(spec: RunSpec, scenario_ref: Path) -> Any:
+    """The :class:`headway.rl.config.TrainConfig` of a ``train_twin`` run: ``headway train
+    SCENARIO --policy shared --algo twin`` with the spec's TwinHyperParams settings."""
+    from dataclasses import fields, replace
+
+    from headway.rl.config import TrainConfig, twin_steps_per_iteration
+    from headway.rl.presets import TwinHyperParams
+
+    cfg = TrainConfig.create(str(scenario_ref), "twin", "fast", policy="shared", seed=spec.seed)
+    hp = {f.name: spec.setting(f.name) for f in fields(TwinHyperParams)
+          if spec.setting(f.name) is not None}
+    params = replace(cfg.training.params, **hp)
+    assert isinstance(params, TwinHyperParams)
+    steps = params.iterations * twin_steps_per_iteration(str(scenario_ref), cfg.env, "shared")
+    return replace(cfg, timesteps=steps, checkpoint_freq=steps,
+                   training=replace(cfg.training, params=params, timesteps=steps))
 
 
 def _on_test_days(spec: RunSpec, params: Params, controller: Controller) -> dict[str, Any]:

@@ -77,6 +77,10 @@ def plan(budget: Budget) -> list[RunSpec]:
             for seed in range(net.seeds):
                 specs.append(RunSpec("train_shared", sc, seed,
                                      settings=tuple(sorted(shared.items()))))
+            # The twin policy gradient's, `headway train SCENARIO --policy shared --algo twin`.
+            for seed in range(net.twin_seeds):
+                specs.append(RunSpec("train_twin", sc, seed,
+                                     settings=tuple(sorted((*net.twin_settings, *days)))))
             baselines(sc, None, None, True, net.constant_budget, grid)
             if net.gradient_iterations:  # the bounds the shared policy is measured against
                 specs.append(RunSpec("gradient", sc, 0, settings=(

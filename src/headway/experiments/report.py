@@ -118,6 +118,7 @@ class _Results:
         grad = self.get("gradient", scenario, mu, alpha)
         learned = [r["ttt_veh_h"] for r in self.get("train", scenario, mu, alpha)]
         shared = [r["ttt_veh_h"] for r in self.get("train_shared", scenario, mu, alpha)]
+        twin = [r["ttt_veh_h"] for r in self.get("train_twin", scenario, mu, alpha)]
         one = {kind: (runs[0]["ttt_veh_h"] if runs else float("nan")) for kind, runs in (
             (k, self.get(k, scenario, mu, alpha)) for k in ("best_global", "feedback"))}
         e: dict[str, Any] = {
@@ -128,10 +129,12 @@ class _Results:
             "gradient": grad[0]["ttt_veh_h"] if grad else float("nan"),
             "learned": learned,
             "shared": shared,
+            "twin": twin,
             **one,
         }
         e["learned_mean"], e["learned_std"] = mean_std(learned)
         e["shared_mean"], e["shared_std"] = mean_std(shared)
+        e["twin_mean"], e["twin_std"] = mean_std(twin)
         for ref in ("uniform", "minimum"):
             imps = [improvement_pct(x, e[ref]) for x in learned]
             e[f"learned_vs_{ref}_pct"] = mean_std(imps)
@@ -345,13 +348,17 @@ def _network_row(res: _Results, summary: dict[str, Any], style: _Style) -> list[
         room = e["minimum"] - e["bound"]
         way = 100.0 * (e["minimum"] - e["shared_mean"]) / room if room > 0 else float("nan")
         e["shared_way_to_bound_pct"] = way
-        shared = (fmt(e["shared_mean"]) if len(e["shared"]) < 2
-                  else f"{fmt(e['shared_mean'])} ± {fmt(e['shared_std'])}")
+        twin_way = 100.0 * (e["minimum"] - e["twin_mean"]) / room if room > 0 else float("nan")
+        e["twin_way_to_bound_pct"] = twin_way
+        shared, twin = ((fmt(e[f"{k}_mean"]) if len(e[k]) < 2
+                         else f"{fmt(e[f'{k}_mean'])} ± {fmt(e[f'{k}_std'])}")
+                        for k in ("shared", "twin"))
         rows.append((name, fmt(e["uniform"]), fmt(e["minimum"]), fmt(e["best_global"]),
                      fmt(e["best_constant"]), fmt(e["feedback"]), fmt(e["gradient"]),
                      fmt(e["cmaes"]), shared,
                      fmt(improvement_pct(e["shared_mean"], e["minimum"])), fmt(way, 0),
-                     fmt(share, 0)))
+                     fmt(share, 0),
+                     twin, fmt(twin_way, 0)))
         if np.isfinite(e["bound"]):
             which = "gradient" if e["bound"] == e["gradient"] else "CMA-ES"
             notes.append(f"**{name} bound.** The best open-loop schedule found ({which}, "
@@ -366,18 +373,34 @@ def _network_row(res: _Results, summary: dict[str, Any], style: _Style) -> list[
             note += (f" It reaches {fmt(share, 0)}% of the best constant headway's improvement "
                      "over uniform.")
         notes.append(note)
+        twin_runs = res.get("train_twin", name)
+        if twin_runs:
+            notes.append(
+                f"**{name}, twin policy gradient.** The shared policy of `headway train {name} "
+                f"--policy shared --algo twin`: {selection_text(twin_runs)}. "
+                + losses("Its mean TTT", e["twin_mean"], e)
+                + (f" It goes {fmt(twin_way, 0)}% of the way from the minimum to the bound."
+                   if np.isfinite(twin_way) else "")
+                + " On its own network it adds an open-loop base (an offset per link and "
+                  "decision, trained by the same exact gradient) to the network's action, so "
+                  "on the nominal day it is as good as an open-loop schedule, not better; on "
+                  "another network the network alone acts (docs/control.md, \"The open-loop "
+                  "base\").")
     if not rows:
         return []
     return [Block("p", "**Network row**: the shared per-link policy of `headway train SCENARIO "
-                       "--policy shared` on a real network, against the baselines and two "
+                       "--policy shared` (PPO) and of `... --algo twin` (the twin policy "
+                       "gradient) on a real network, against the baselines and two "
                        "open-loop bounds, the gradient schedule (`headway optimize --method "
                        "gradient`) and the CMA-ES schedule (TTT [veh·h]; no central policy at "
                        "this scale)."),
             Block("table", header=("network", "uniform", "minimum", "best global",
                                    "best constant", "feedback", "gradient schedule",
-                                   "CMA-ES schedule", "shared policy",
-                                   "shared vs minimum [%]", "% of the way to the bound",
-                                   "% of best-constant improvement"), rows=tuple(rows)),
+                                   "CMA-ES schedule", "shared policy (PPO)",
+                                   "PPO vs minimum [%]", "PPO: % of the way to the bound",
+                                   "PPO: % of best-constant improvement",
+                                   "shared policy (twin)", "twin: % of the way to the bound"),
+                  rows=tuple(rows)),
             *(Block("p", n) for n in notes)]
 
 
