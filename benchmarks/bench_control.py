@@ -1,5 +1,6 @@
 """Network-scale control: training throughput of the shared and central policies, and a table of
-``headway evaluate`` results (docs/control.md, "Per-link agents"; docs/benchmarks.md).
+``headway evaluate`` results (docs/control-agents.md, "Per-link agents";
+docs/benchmarks-training.md).
 
 Sections:
 

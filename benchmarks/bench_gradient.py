@@ -1,5 +1,5 @@
-"""The differentiable twin and the gradient optimiser, measured in one run (docs/benchmarks.md,
-"The differentiable twin"; docs/optimize.md, "Gradient").
+"""The differentiable twin and the gradient optimiser, measured in one run
+(docs/benchmarks-training.md, "The differentiable twin"; docs/optimize.md, "Gradient").
 
 Run (each part on its own, or several):
 

@@ -13,7 +13,7 @@ Sections (each prints a table; ``--json`` saves every figure):
    :class:`headway.envs.gym_env.HeadwayEnv` and the batched :class:`headway.envs.vec_env.HeadwayVecEnv`.
 2. ``throughput``: environment steps per second inside SB3's ``learn`` (evaluation and
    checkpoints excluded) for the ``paper`` and ``fast`` presets, beside the 430 steps/s the
-   authors' environment runs PPO at on this machine (docs/benchmarks.md).
+   authors' environment runs PPO at on this machine (docs/benchmarks-training.md).
 3. ``policy``: the default ``headway train SCENARIO`` (PPO, ``fast``, default timesteps) per
    seed: final and best TTT against the uniform and minimum-headway baselines and the CMA-ES
    open-loop schedule (``headway.control.optimize.ScheduleOptimizer``),

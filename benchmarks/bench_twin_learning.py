@@ -1,5 +1,5 @@
 """The twin policy gradient (``headway train --algo twin``) against its targets, measured in one
-run (docs/control.md, "The twin policy gradient"; issue 24's targets):
+run (docs/control-twin.md, "The twin policy gradient"; issue 24's targets):
 
 - ``train``: for every variant and training seed, one run of ``headway train SCENARIO --policy
   shared --algo twin`` through the Python API (``default``: the preset, with its open-loop

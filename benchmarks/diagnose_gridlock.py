@@ -1,5 +1,6 @@
 """Where and why headway's run of a converted UXsim scenario locks up (the agreement analysis of
-``benchmarks/bench_networks.py``, docs/benchmarks.md "Real networks").
+``benchmarks/bench_networks.py``, docs/benchmarks-networks.md "Real networks"; the lock-up it
+found: CHANGELOG.md, "The sink outside the FIFO of the turns").
 
     python benchmarks/diagnose_gridlock.py chicago-sketch                  # the benchmark's base
     python benchmarks/diagnose_gridlock.py chicago-sketch --demand uxsim-platoons

@@ -1,5 +1,5 @@
 """Which links gain from a longer AV headway? One link at a time, from the minimum headway
-everywhere (docs/control.md, "Network-scale targets", "Why the minimum is hard to beat").
+everywhere (docs/control-network.md, "Network-scale targets", "Why the minimum is hard to beat").
 
 For every controllable link l, the TTT of the schedule "minimum headway on every link, link l
 at ``--fraction`` of its range [β_min, β_max]" held for the whole horizon, and held only for the

@@ -1,4 +1,4 @@
-"""Tune the feedback rule's gain once (docs/control.md, "Feedback baseline").
+"""Tune the feedback rule's gain once (docs/control-agents.md, "Feedback baseline").
 
 Grid over the gain K and the activation threshold r0 of
 :class:`headway.control.controllers.FeedbackController` on the paper networks; for each pair,

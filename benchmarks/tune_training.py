@@ -1,5 +1,5 @@
-"""Tune training settings (docs/control.md, "The quick budget" and "Shared policy at network
-scale").
+"""Tune training settings (docs/control-network.md, "The quick budget" and "Why 4
+episodes × 32 steps per row").
 
 One PPO run per (variant, scenario, seed), and the deterministic policy's TTT [veh·h] on the
 nominal scenario beside references: uniform, minimum, and either the CMA-ES schedule

@@ -118,7 +118,10 @@ def test_every_pre_core_figure_says_when_it_was_measured() -> None:
     assert not unmarked, "\n".join(unmarked)
 
 
-@pytest.mark.parametrize("doc", ["control.md", "optimize.md", "benchmarks.md"])
+@pytest.mark.parametrize("doc", ["control.md", "control-training.md", "control-agents.md",
+                                 "control-network.md", "control-twin.md", "optimize.md",
+                                 "benchmarks.md", "benchmarks-networks.md",
+                                 "benchmarks-training.md"])
 def test_digit_for_digit_claims_name_their_commit(doc: str) -> None:
     """A doc that says its table is a run's "digit for digit" says which run: the section
     names the commit it was measured at."""

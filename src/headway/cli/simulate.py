@@ -129,7 +129,7 @@ def simulate(
     try:
         with StepProgress("simulate", "steps", waiting_note=COMPILING_NOTE) as progress:
             # No per-path series: nothing below reads them, and on a large network they are
-            # most of a recorded run's memory (docs/benchmarks.md).
+            # most of a recorded run's memory (docs/benchmarks-networks.md).
             result, clipping = simulate_with_clipping(controller, params, progress=progress,
                                                       record_paths=False)
     except KeyboardInterrupt:

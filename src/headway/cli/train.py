@@ -50,7 +50,7 @@ def _default_out(scenario: str, algo: str, hp: str, seed: int, policy: str) -> P
 #: meaning "the preset's" or "the run's" value).
 _HELP = {
     "--algo": "ppo | sac | td3 | a2c | twin (the policy trained by the exact gradient of TTT "
-              "through the differentiable twin, docs/control.md)  \\[default: ppo]",
+              "through the differentiable twin, docs/control-twin.md)  \\[default: ppo]",
     "--timesteps": "Total environment steps (decisions) \\[default: the preset's: fast 300000 "
                    "for PPO, paper 4000000; twin: 100 gradient steps x decisions x agents].",
     "--n-envs": "Batched environments (episodes) \\[default: preset's, fast 32; shared: "

@@ -254,7 +254,7 @@ class ScheduleController(BaseController):
 
 
 #: Default gain K and activation threshold r0 of :class:`FeedbackController`, tuned once on the
-#: paper networks (``benchmarks/tune_feedback.py``; docs/control.md records the result).
+#: paper networks (``benchmarks/tune_feedback.py``; docs/control-agents.md records the result).
 FEEDBACK_GAIN = 0.5
 FEEDBACK_THRESHOLD = 0.5
 

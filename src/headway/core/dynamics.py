@@ -185,7 +185,7 @@ def _read_only(headway: np.ndarray) -> np.ndarray:
     (a view or a copy), never the caller's own. Numba compiles a kernel variant per argument
     type, and read-only is part of the type: a held schedule (a broadcast, read-only) and a
     user's array would otherwise each cost a compilation of about a minute on a cold cache
-    (docs/benchmarks.md)."""
+    (CHANGELOG.md, "One compiled kernel per batch kind")."""
     headway.flags.writeable = False
     return headway
 

@@ -45,8 +45,8 @@ One step, in order (paper equations in brackets; where each phase is):
 
 Most loops over a block's lanes write one row each, also where one loop could compute two:
 at B = 1024 the fused loops that wrote two or three rows took up to twice as long. The cell
-loop of step 2 is the exception: split, it was slower (docs/benchmarks.md, "loops that write
-one row").
+loop of step 2 is the exception: split, it was slower (CHANGELOG.md, "Kernel: loops
+over lanes write one row each").
 
 A class absent from the scenario (no demand and no initial vehicles) is skipped: its log
 shares are not updated (they route no one) and its vehicles and queues (zero) are not touched.
@@ -241,7 +241,7 @@ def record_step(out, i, last_step, record_cells, rec_paths, cell_f, ix, wk, lss,
     rec = i if record_cells else 0
     if record_cells or last_step:
         # The vehicles and densities only where stored, written straight into the outputs:
-        # no copy through a work array (docs/benchmarks.md).
+        # no copy through a work array (CHANGELOG.md, "No reference counting").
         cells_rec, links_rec, agg = out.cell_out[rec], out.link_out[rec], wk.agg
         store_lanes(agg[0], cells_rec[lay.O_AV], off, n)
         store_lanes(agg[1], cells_rec[lay.O_HU], off, n)

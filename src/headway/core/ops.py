@@ -63,11 +63,11 @@ def unowned(array: np.ndarray) -> np.ndarray:
     stays alive.
 
     Every view, slice and array argument of an inlined function is otherwise reference
-    counted: an atomic increment and decrement, through a call, on each. In the one-state
-    kernel those were about half of a step's time (docs/benchmarks.md); on an array without
-    an owner they stop at a null check. Only for arrays that outlive the call (arguments, and
-    views of them): an unowned array must not be returned or stored beyond it, and this is
-    for compiled code only (returned to Python, nothing would keep its memory alive)."""
+    counted: an atomic increment and decrement, through a call, on each. In the one-state kernel
+    those were about half of a step's time (CHANGELOG.md, "No reference counting"); on an
+    array without an owner they stop at a null check. Only for arrays that outlive the call
+    (arguments, and views of them): an unowned array must not be returned or stored beyond it,
+    and this is for compiled code only (returned to Python, nothing would keep its memory alive)."""
     return _without_owner(array)  # type: ignore[call-arg]  # typingctx is numba's
 
 
@@ -109,8 +109,8 @@ def carve(flat: np.ndarray, start: int, shape: tuple[int, ...]) -> np.ndarray:
     without the slice's bounds checks and the reshape's call into numba's C helper, and
     without an owner (as :func:`unowned`: for compiled code only, while ``flat`` stays alive).
     The kernel cuts its 37 work arrays and its constant tables this way on every call: through
-    reshape they cost about 1 us per call at B = 1 (docs/benchmarks.md). The caller keeps the
-    blocks inside ``flat``."""
+    reshape they cost about 1 us per call at B = 1 (CHANGELOG.md, "Per-call savings"). The
+    caller keeps the blocks inside ``flat``."""
     return _carved_block(flat, start, shape)  # type: ignore[call-arg]  # typingctx is numba's
 
 

@@ -162,10 +162,10 @@ def deferred(
     whose fields are made by ``makers[name](src)`` when first read, then kept.
 
     Making every field of a :class:`StepOutput` (18 views of the kernel's arrays) cost about
-    4 µs per call, a quarter of a ``step`` at B = 1 (docs/benchmarks.md), and most callers read
-    a few. The object is an instance of a subclass of ``record``: fields, assignment,
-    ``dataclasses.replace`` and ``repr`` work as on ``record``, and a pickle or copy is a plain
-    ``record`` with every field made.
+    4 µs per call, a quarter of a ``step`` at B = 1 (CHANGELOG.md, "Outputs made when read"),
+    and most callers read a few. The object is an instance of a subclass of ``record``: fields,
+    assignment, ``dataclasses.replace`` and ``repr`` work as on ``record``, and a pickle or copy
+    is a plain ``record`` with every field made.
     """
     names = tuple(f.name for f in fields(cast(Any, record)))
     if set(names) != set(makers):

@@ -1,4 +1,4 @@
-"""Per-link agents of AV-headway control (docs/control.md, "Per-link agents"): one agent per
+"""Per-link agents of AV-headway control (docs/control-agents.md, "Per-link agents"): one agent per
 controlled link, each observing a fixed-size summary of its own link and its neighbours and
 setting its own link's AV headway. The observation's size does not depend on the network, so
 one policy (parameter sharing) serves every link of any network.
@@ -7,7 +7,7 @@ Observation of the agent of link l (float32, :data:`AGENT_FEATURES`, F = 16 entr
 [0, 1] except the demand entry, bounded by :func:`headway.envs.spaces.demand_high`). Every
 entry is a ratio of like quantities that means the same on every network and time step: densities are
 measured against the link's critical density, not its jam density, and neighbours are summarised
-by means, maxima and shares, not counted (docs/control.md, "Per-link agents", for why: both
+by means, maxima and shares, not counted (docs/control-agents.md, "Per-link agents", for why: both
 made the siouxfalls policy fail on Anaheim). With ``n_l`` the link's density
 ``(N^a_l + N^h_l) / d_l`` [veh/m], ``n_c,l`` its critical density (paper eq. 1, clamped below
 jam) that the next dynamics step would use with the headway held [veh/m], and

@@ -1,7 +1,7 @@
 """The PettingZoo ``ParallelEnv`` of per-link AV-headway control: one agent per controlled link
-(observation, action and rewards in :mod:`headway.envs.agents`; docs/control.md). A thin adapter
-over :class:`headway.envs.agents.AgentBatch` with one episode: all agents act in one batched
-call. Imports PettingZoo (the ``rl`` extra); make it with :func:`headway.make_parallel_env`.
+(observation, action and rewards in :mod:`headway.envs.agents`; docs/control-agents.md). A thin
+adapter over :class:`headway.envs.agents.AgentBatch` with one episode: all agents act in one
+batched call. Imports PettingZoo (the ``rl`` extra); make it with :func:`headway.make_parallel_env`.
 """
 
 from __future__ import annotations

@@ -156,14 +156,14 @@ BUDGETS: dict[str, Budget] = {
         # policies on all three Table 1 networks than the fast preset's 32 environments with a
         # linearly decaying rate (tuned for 300k decisions). At 30k decisions braess8-paper
         # stops at 17% of the CMA-ES improvement; 100k reach 88% there and >= 99% on the other
-        # two (benchmarks/tune_training.py, docs/control.md "The quick budget"), so Table 1
+        # two (benchmarks/tune_training.py, docs/control-network.md "The quick budget"), so Table 1
         # trains longer and keeps the best of an evaluation every 2000 decisions; the sweeps
         # stay at 30k, 3 seeds. The network row trains the shared default of `headway train
         # siouxfalls --policy shared` unchanged (300k decisions; it starts at the minimum
         # headway and keeps the best of an evaluation per rollout): at 200k, with the learning
         # rate decaying over 200k, both seeds kept their untrained first evaluation.
         # The best-constant search gets the `-c best-constant` default (300 evaluations, about
-        # 40 s): with 30 it never leaves the common grid on 76 links (docs/control.md).
+        # 40 s): with 30 it never leaves the common grid on 76 links (docs/control-network.md).
         # The bounds: 60 gradient iterations from the minimum and the best constant, and CMA-ES
         # at 1,000 evaluations (docs/optimize.md, "Gradient").
         network=NetworkBudget(seeds=2, timesteps=300_000, constant_budget=300,
@@ -180,8 +180,8 @@ BUDGETS: dict[str, Budget] = {
                               gradient_iterations=300, cma_budget=3000, test_days=10),
         notes=("the paper's step counts: 4M environment steps (Braess) and 10M (8-link) per "
                "training run with its PPO settings; hours per run at the --hp paper throughput of "
-               "docs/benchmarks.md (benchmarks/bench_training.py), so meant for --jobs on a large "
-               "machine or --backend ray"),
+               "docs/benchmarks-training.md (benchmarks/bench_training.py), so meant for --jobs "
+               "on a large machine or --backend ray"),
     ),
 }
 

@@ -33,13 +33,13 @@ _DERIVED_KEYS = ("observation_size", "agent_features")
 #: Shared policy defaults: at least this many episodes per batch, and this many PPO steps per
 #: row between updates. On siouxfalls (76 agents) one episode x 64 steps reached 59% of the
 #: best constant headway's improvement in 300k decisions, 4 episodes x 32 steps 98%, in a
-#: seventh of the wall time (docs/control.md, "Network-scale targets").
+#: seventh of the wall time (docs/control-network.md, "Network-scale targets").
 SHARED_MIN_EPISODES = 4
 SHARED_N_STEPS = 32
 #: Shared policy default: the initial mean action, -1 = the minimum headway on every link
 #: (within 0.02% of the best-global baseline on siouxfalls, 2.4% above the best constant per
 #: link); PPO learns where to deviate from it. From the middle of the range (SB3's 0), the siouxfalls policy ended far
-#: from the minimum on the links where a longer headway costs most (docs/control.md,
+#: from the minimum on the links where a longer headway costs most (docs/control-network.md,
 #: "Network-scale targets").
 SHARED_INITIAL_ACTION = -1.0
 #: Day seeds (:mod:`headway.core.days`) of a run with ``env.days``, when none are given: the

@@ -15,7 +15,7 @@ The format (what ``headway train`` writes into a run folder, docs/control.md):
   ``env`` the environment options (only ``controlled_links`` and ``demand_scale_range``
   change the observation or the action);
 - ``open_loop_base.json`` / ``best_open_loop_base.json``, only for a shared policy trained with
-  an open-loop base (``headway train --algo twin``, docs/control.md "The open-loop base"): an
+  an open-loop base (``headway train --algo twin``, docs/control-twin.md "The open-loop base"): an
   offset per agent and decision [action units], added to the network's mean action before the
   clip on the network it was trained on (the same agents and the same links, horizon and
   decisions: :func:`network_digest`), and left out on any other network, where the network
@@ -131,7 +131,7 @@ _TIME_LEFT = AGENT_FEATURES.index("time_left_fraction")
 @dataclass(frozen=True, eq=False)
 class OpenLoopBase:
     """The open-loop part of a shared policy on the network it was trained on
-    (docs/control.md, "The open-loop base"): ``action[k, a]`` is added to the network's mean
+    (docs/control-twin.md, "The open-loop base"): ``action[k, a]`` is added to the network's mean
     action of agent ``a`` at decision ``k`` before the clip to [-1, 1] [action units: the range
     [-1, 1] spans the link's headway bounds]. The decision of a row of observations is the one
     whose ``time_left_fraction`` (the agents' observation entry) is nearest the row's, so the

@@ -7,7 +7,7 @@ Presets:
   which the paper did not use, ``paper`` means SB3's defaults.
 * ``fast`` (default): settings chosen for wall-clock time to a good policy on these
   environments (many batched environments, observation and reward normalisation, larger
-  batches); ``docs/control.md`` records how they were measured.
+  batches); ``docs/control-training.md`` records how they were measured.
 
 ``twin`` is not an SB3 algorithm: the policy (an SB3 PPO policy, so that it is saved, loaded
 and evaluated like any other) is trained by the exact gradient of TTT through the
@@ -150,7 +150,7 @@ class _OnPolicyArguments(_SB3Arguments):
     """Initial mean of the Gaussian policy's action [-1, 1 = the headway bounds]: the bias of the
     policy's last layer, whose weights SB3 initialises near 0 (None: SB3's 0, the middle of the
     headway range). The shared policy's fast default is -1, the minimum headway
-    (docs/control.md, "Network-scale targets")."""
+    (docs/control-network.md, "Network-scale targets")."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -263,7 +263,7 @@ class TwinHyperParams(PPOHyperParams):
     imitation_learning_rate: float = 1e-3
     """Warm start: Adam step size of the fit [-]."""
     open_loop_base: bool = True
-    """A shared policy gets an open-loop base (docs/control.md, "The open-loop base"): an
+    """A shared policy gets an open-loop base (docs/control-twin.md, "The open-loop base"): an
     offset per agent and decision, started at what the fit left out of the schedule and
     trained by the same gradient, used on the training network only."""
     base_learning_rate: float = 0.1
@@ -337,10 +337,10 @@ def preset(algo: str = "ppo", name: str = "fast") -> TrainingPreset:
 
     ``fast`` PPO was chosen by measuring, on braess-paper and braess-highway, the wall-clock
     time to 90% of the best known improvement over uniform and the final TTT after the
-    default budget (``docs/control.md`` has the sweep): 32 batched environments x 64 steps per
-    update (2048 samples), minibatches of 256, 10 epochs, learning rate 1e-3 decaying linearly
-    to 0 (a constant rate let the last model collapse on braess-highway), observation and
-    reward normalisation (without observation normalisation PPO stops at the minimum headway
+    default budget (``docs/control-training.md`` has the sweep): 32 batched environments x 64
+    steps per update (2048 samples), minibatches of 256, 10 epochs, learning rate 1e-3 decaying
+    linearly to 0 (a constant rate let the last model collapse on braess-highway), observation
+    and reward normalisation (without observation normalisation PPO stops at the minimum headway
     on braess-highway), 300 000 steps.
 
     Raises:

@@ -232,7 +232,7 @@ class _Run:
         with warnings.catch_warnings():
             # SB3's advice when the rollout is not a multiple of the minibatch: the last
             # minibatch of each epoch is smaller. The presets' settings are chosen (and
-            # measured, docs/control.md) as they are; the advice is not a fault to show users.
+            # measured, docs/control-training.md) as they are; not a fault to show users.
             warnings.filterwarnings("ignore", message="You have specified a mini-batch size",
                                     category=UserWarning)
             model = algo_class(self.cfg.algo)("MlpPolicy", env, seed=self.cfg.seed, verbose=0,

@@ -1,4 +1,4 @@
-"""The twin policy gradient (``headway train --algo twin``, docs/control.md "The twin policy
+"""The twin policy gradient (``headway train --algo twin``, docs/control-twin.md "The twin policy
 gradient"): a policy trained by the exact gradient of total travel time (paper eq. 8's TTT
 cost) through the differentiable twin of the dynamics (:mod:`headway.twin`), not by sampled
 returns.
@@ -10,7 +10,7 @@ keeping the observations the policy would see, and the policy's mean action is f
 schedule's actions on them (least squares, full-batch Adam). So the policy gradient starts from
 a policy that plays about the bound's schedule, not from the minimum headway: the open-loop
 optimiser finds where and when headways pay, which one nominal episode per step of the policy
-gradient alone finds slowly (docs/control.md, "The twin policy gradient").
+gradient alone finds slowly (docs/control-twin.md, "The twin policy gradient").
 
 A shared policy then gets an open-loop base (``TwinHyperParams.open_loop_base``,
 :class:`headway.rl.policy.OpenLoopBase`): an offset per agent and decision, started at what the
@@ -18,7 +18,7 @@ fit left out (the schedule's action minus the fitted network's, along the schedu
 so the first policy plays the schedule itself. The base is trained by the same gradient (each
 offset's gradient is ∂TTT/∂action of its agent and decision, exactly: the open-loop
 optimiser's), and acts only on the training network; elsewhere the network alone acts
-(docs/control.md, "The open-loop base").
+(docs/control-twin.md, "The open-loop base").
 
 One gradient step:
 

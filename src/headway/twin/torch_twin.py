@@ -2,9 +2,9 @@
 one step after another, in float64, with autograd's reverse mode through blocks of steps
 recomputed in the backward pass (``torch.utils.checkpoint``) to bound memory.
 
-It exists to measure the two frameworks on the same text (docs/benchmarks.md, "The twin:
-JAX or PyTorch") and for users whose policies are torch modules; :mod:`headway.twin.jax_twin`
-is the default.
+It exists to measure the two frameworks on the same text (docs/benchmarks-training.md,
+"The differentiable twin") and for users whose policies are torch modules;
+:mod:`headway.twin.jax_twin` is the default.
 """
 
 from __future__ import annotations
