@@ -33,7 +33,7 @@ _DERIVED_KEYS = ("observation_size", "agent_features")
 #: Shared policy defaults: at least this many episodes per batch, and this many PPO steps per
 #: row between updates. On siouxfalls (76 agents) one episode x 64 steps reached 59% of the
 #: best constant headway's improvement in 300k decisions, 4 episodes x 32 steps 98%, in a
-#: seventh of the wall time (docs/control-network.md, "Network-scale targets").
+#: seventh of the wall time (docs/control-network.md, "Why 4 episodes × 32 steps per row").
 SHARED_MIN_EPISODES = 4
 SHARED_N_STEPS = 32
 #: Shared policy default: the initial mean action, -1 = the minimum headway on every link
