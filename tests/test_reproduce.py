@@ -156,16 +156,17 @@ def test_the_network_row_reports_the_twin_policy(tmp_path: Path) -> None:
     twin = [r for r in results.values() if r["spec"]["kind"] == "train_twin"]
     assert len(twin) == BUDGETS["quick"].network.twin_seeds * len(NETWORK_SCENARIOS)
     for r in twin:
-        r["ttt_veh_h"] = 97.5 + 0.5 * int(r["spec"]["seed"])  # 97.5 and 98.0
+        r["ttt_veh_h"] = 97.5 + 0.5 * int(r["spec"]["seed"])  # 97.5, 98.0, ...
+    want = [97.5 + 0.5 * s for s in range(BUDGETS["quick"].network.twin_seeds)]
     summary = build_report(BUDGETS["quick"], tmp_path, specs, results, "test", 3.0)
     md = (tmp_path / "report.md").read_text()
     assert "| shared policy (twin) | twin: % of the way to the bound |" in md
     for name in NETWORK_SCENARIOS:
         e = summary["network"][name]
-        assert e["twin"] == [97.5, 98.0] and e["twin_mean"] == pytest.approx(97.75)
+        assert sorted(e["twin"]) == want and e["twin_mean"] == pytest.approx(np.mean(want))
         room = e["minimum"] - e["bound"]
         assert e["twin_way_to_bound_pct"] == pytest.approx(
-            100 * (e["minimum"] - 97.75) / room)
+            100 * (e["minimum"] - np.mean(want)) / room)
         assert f"**{name}, twin policy gradient.** The shared policy" in md
 
 

@@ -174,7 +174,7 @@ BUDGETS: dict[str, Budget] = {
         # at 1,000 evaluations (docs/optimize.md, "Gradient").
         network=NetworkBudget(seeds=2, timesteps=300_000, constant_budget=300,
                               gradient_iterations=60, cma_budget=1000, test_days=10,
-                              twin_seeds=2),
+                              twin_seeds=1),
         notes=("minutes-scale: 100k decisions per Table 1 training run (200k on braess8-paper) "
                "and 30k per sweep run, where the paper trains 4M time steps (Training details)"),
     ),
