@@ -42,8 +42,8 @@ from typing import Any
 import numpy as np
 
 from headway.control.evaluation import evaluate_controllers
-from headway.core.params import make_params
-from headway.core.parse import load_scenario
+from headway.core.arrays.params import make_params
+from headway.core.scenarios.parse import load_scenario
 from headway.rl.specs import controller_from_spec
 
 SPECS = ("uniform", "minimum", "best-global", "best-constant", "feedback")

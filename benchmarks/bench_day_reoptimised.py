@@ -1,6 +1,6 @@
 """The value of feedback on days that differ (issue 24's "gap to a schedule re-optimised for each
 day"), measured in one run: a trained policy (``--run``, a ``headway train`` run folder) on
-held-out test days (seeds 2 000 000 + i, :class:`headway.core.days.DayVariation`'s defaults:
+held-out test days (seeds 2 000 000 + i, :class:`headway.core.arrays.days.DayVariation`'s defaults:
 demand per origin x U(0.8, 1.2), the peak shifted by U(-15, +15) min), beside
 
 - the minimum and uniform headways,
@@ -48,11 +48,11 @@ def main() -> None:
     torch.set_num_threads(1)
     from headway.control.evaluation import evaluate_on_days
     from headway.control.gradient import GradientOptimizer
-    from headway.core.days import TEST_SEED_START, DayVariation
-    from headway.core.dynamics import rollout
-    from headway.core.params import make_params
-    from headway.core.parse import load_scenario
-    from headway.core.schedule import schedule_to_csv
+    from headway.core.arrays.days import TEST_SEED_START, DayVariation
+    from headway.core.arrays.params import make_params
+    from headway.core.scenarios.parse import load_scenario
+    from headway.core.simulation.dynamics import rollout
+    from headway.core.simulation.schedule import schedule_to_csv
     from headway.rl.specs import controller_from_spec
 
     print(f"# x86_64, {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the "

@@ -353,7 +353,7 @@ def bench_networks(args: argparse.Namespace) -> None:
                     ("chicago-sketch, route choice every step", toml, 1, 1, "as fast as possible")]
     if args.siouxfalls:
         toml = (Path(args.siouxfalls) / "scenario.toml" if args.siouxfalls != "builtin"
-                else REPO / "src" / "headway" / "core" / "scenarios" / "siouxfalls.toml")
+                else REPO / "src" / "headway" / "core" / "scenarios" / "builtin" / "siouxfalls.toml")
         configs.append(("siouxfalls, route choice every step", toml, 64, None,
                         f">= {SIOUXFALLS_TARGET_EPISODES_PER_S} episodes/s"))
     srcs = [("new", REPO / "src")]

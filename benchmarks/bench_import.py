@@ -36,9 +36,9 @@ from dataclasses import replace
 from pathlib import Path
 
 import headway
-from headway.core.params import make_params
-from headway.core.parse import parse_scenario
-from headway.core.tables import resolve_tables
+from headway.core.arrays.params import make_params
+from headway.core.scenarios.parse import parse_scenario
+from headway.core.scenarios.tables import resolve_tables
 from headway.networks import (
     ImportOptions,
     ImportResult,
@@ -95,7 +95,7 @@ def collection(folders: list[Path], gmns: bool, scale: float | None = None) -> N
     """One row per network folder (module docstring)."""
     import numpy as np
 
-    from headway.core.trips import gridlock_report
+    from headway.core.simulation.trips import gridlock_report
     from headway.networks.autoscale import with_auto_scale
 
     for folder in folders:

@@ -38,7 +38,7 @@ agreement analysis, one change at a time, each moving the figures of the agreeme
 choice, demand in whole platoons, cells per link, paths per OD), and on UXsim's side the
 features headway does not have, switched off by ``benchmarks/uxsim_variant.py`` (random seed,
 platoon size, no random draws, a platoon's next link drawn once per link).
-headway's trip statistics are those of ``headway.core.trips`` (definitions there and in
+headway's trip statistics are those of ``headway.core.simulation.trips`` (definitions there and in
 ``docs/model.md``); UXsim's come from its analyzer (``uxsim_run.py``).
 """
 
@@ -110,10 +110,10 @@ def headway_worker(folder: Path) -> dict[str, Any]:
     load_avg = os.getloadavg()
     ti = time.perf_counter()
     import headway
-    from headway.core.dynamics import rollout
-    from headway.core.params import make_params
-    from headway.core.parse import load_scenario
-    from headway.core.trips import gridlock_report, trip_statistics
+    from headway.core.arrays.params import make_params
+    from headway.core.scenarios.parse import load_scenario
+    from headway.core.simulation.dynamics import rollout
+    from headway.core.simulation.trips import gridlock_report, trip_statistics
 
     t0, c0 = time.perf_counter(), time.process_time()
     scenario = load_scenario(folder / "scenario.toml")

@@ -1,4 +1,4 @@
-"""Benchmark of the k-shortest-path enumeration (headway.core.paths).
+"""Benchmark of the k-shortest-path enumeration (headway.core.scenarios.paths).
 
 Times, on one core:
 - numba compilation (a fresh cache folder) and loading the compiled cache, each in a new process;
@@ -27,14 +27,14 @@ import networkx as nx
 import numpy as np
 
 from headway.assignment.tntp import read_tntp_network, read_tntp_trips
-from headway.core.paths import k_shortest_paths
+from headway.core.scenarios.paths import k_shortest_paths
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 _FIRST_CALL = """
 import time
 t0 = time.perf_counter()
-from headway.core.paths import k_shortest_paths
+from headway.core.scenarios.paths import k_shortest_paths
 t1 = time.perf_counter()
 k_shortest_paths(3, [0, 1, 0], [1, 2, 2], [1.0, 1.0, 3.0], [0], [2], 2)
 t2 = time.perf_counter()

@@ -43,8 +43,8 @@ from rich.table import Table
 
 from headway.control.evaluation import baselines
 from headway.control.optimize import ScheduleOptimizer
-from headway.core.params import make_params
-from headway.core.parse import load_scenario
+from headway.core.arrays.params import make_params
+from headway.core.scenarios.parse import load_scenario
 from headway.envs.gym_env import HeadwayEnv
 from headway.rl.config import TrainConfig
 from headway.rl.presets import preset

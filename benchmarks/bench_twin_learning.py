@@ -73,10 +73,10 @@ def _one(scenario: str, variant: str, seed: int, workdir: str, n_days: int,
 
     torch.set_num_threads(1)
     from headway.control.evaluation import evaluate_controllers, evaluate_on_days
-    from headway.core.days import DayVariation
-    from headway.core.dynamics import rollout
-    from headway.core.params import make_params
-    from headway.core.parse import load_scenario
+    from headway.core.arrays.days import DayVariation
+    from headway.core.arrays.params import make_params
+    from headway.core.scenarios.parse import load_scenario
+    from headway.core.simulation.dynamics import rollout
     from headway.rl.config import DEFAULT_TEST_SEEDS
     from headway.rl.policy import load_policy
     from headway.rl.run import train

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from headway.core.parse import parse_scenario
+from headway.core.scenarios.parse import parse_scenario
 from headway.viz.viewer import (
     LinkSeries,
     NetworkSeries,

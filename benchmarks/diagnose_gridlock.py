@@ -7,8 +7,8 @@
 Converts the scenario with the benchmark's base options (changed by the flags), simulates it
 (``record_cells=False``) and prints, at the end of the run:
 
-- the gridlocked links (stuck for at least 600 s, ``headway.core.trips.gridlock_report``) and
-  the links at jam density (>= 99%);
+- the gridlocked links (stuck for at least 600 s, ``headway.core.simulation.trips.gridlock_report``)
+  and the links at jam density (>= 99%);
 - cycles: the strongly connected components of the graph "link i -> link j" over the jammed
   or gridlocked links, with j downstream of i (a closed ring of full links cannot drain: each
   waits for the next, the classic spillback gridlock of a FIFO node model);
@@ -37,11 +37,11 @@ sys.path.insert(0, str(HERE))
 from bench_networks import SCENARIOS, base_options  # noqa: E402
 from uxsim_to_headway import convert  # noqa: E402
 
-from headway.core.dynamics import rollout  # noqa: E402
-from headway.core.params import make_params  # noqa: E402
-from headway.core.parse import load_scenario  # noqa: E402
-from headway.core.series import link_vehicles  # noqa: E402
-from headway.core.trips import JAM_FRACTION, gridlock_report, trip_statistics  # noqa: E402
+from headway.core.arrays.params import make_params  # noqa: E402
+from headway.core.scenarios.parse import load_scenario  # noqa: E402
+from headway.core.simulation.dynamics import rollout  # noqa: E402
+from headway.core.simulation.series import link_vehicles  # noqa: E402
+from headway.core.simulation.trips import JAM_FRACTION, gridlock_report, trip_statistics  # noqa: E402
 
 
 def diagnose(folder: Path) -> dict[str, object]:

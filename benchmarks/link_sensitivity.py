@@ -25,9 +25,9 @@ import time
 
 import numpy as np
 
-from headway.core.dynamics import advance, initial_state
-from headway.core.params import Params, make_params
-from headway.core.parse import load_scenario
+from headway.core.arrays.params import Params, make_params
+from headway.core.scenarios.parse import load_scenario
+from headway.core.simulation.dynamics import advance, initial_state
 from headway.envs.agents import AGENT_FEATURES, AgentBatch
 from headway.envs.config import EnvConfig
 

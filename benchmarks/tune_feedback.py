@@ -18,8 +18,8 @@ import numpy as np
 
 from headway.control.controllers import FeedbackController
 from headway.control.evaluation import baselines, improvement_pct, simulate
-from headway.core.params import make_params
-from headway.core.parse import load_scenario
+from headway.core.arrays.params import make_params
+from headway.core.scenarios.parse import load_scenario
 
 GAINS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
 THRESHOLDS = (0.0, 0.25, 0.5, 0.75, 0.9)

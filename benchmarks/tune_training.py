@@ -98,9 +98,9 @@ def config(base: str, scenario: str, seed: int, settings: dict[str, Any],
 def run_one(base: str, scenario: str, seed: int, settings: dict[str, Any], workdir: str,
             eval_freq: int) -> dict[str, Any]:
     """Train one policy; its TTT as the reproduction evaluates it."""
-    from headway.core.dynamics import rollout
-    from headway.core.params import make_params
-    from headway.core.parse import load_scenario
+    from headway.core.arrays.params import make_params
+    from headway.core.scenarios.parse import load_scenario
+    from headway.core.simulation.dynamics import rollout
     from headway.rl.policy import load_policy
     from headway.rl.run import train
 
@@ -123,8 +123,8 @@ def references(scenarios: list[str], kind: str, cma_budget: int,
     """Uniform, minimum and the reference (CMA-ES schedule or best constant) [veh·h]."""
     from headway.control.evaluation import baselines
     from headway.control.optimize import ConstantOptimizer, ScheduleOptimizer
-    from headway.core.params import make_params
-    from headway.core.parse import load_scenario
+    from headway.core.arrays.params import make_params
+    from headway.core.scenarios.parse import load_scenario
 
     out = {}
     for name in scenarios:

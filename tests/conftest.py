@@ -3,12 +3,13 @@
 Strategies (importable as ``from conftest import ...``; pytest puts ``tests/`` on the path):
 
 - :func:`scenario_dicts`: random small *valid* scenario documents (the dict form of a TOML
-  file, for :func:`headway.core.parse.parse_scenario`): 2-5 nodes in a layered DAG, 2-7 links,
-  both link models (CTM cells and ``dt_s`` chosen to satisfy CFL for the free-flow and the
+  file, for :func:`headway.core.scenarios.parse.parse_scenario`): 2-5 nodes in a layered DAG, 2-7
+  links, both link models (CTM cells and ``dt_s`` chosen to satisfy CFL for the free-flow and the
   backward wave speeds), 1-2 OD pairs, random piecewise-linear demand up to rates that saturate
-  every link, initial vehicles up to storage, rationality mu from 0 to 5, degenerate
-  (jam-spacing) minimum AV headways included.
-- :func:`random_scenario`: the same, parsed into a :class:`headway.core.scenario.Scenario`.
+  every link, initial vehicles up to storage, rationality mu from 0 to 5, degenerate (jam-spacing)
+  minimum AV headways included.
+- :func:`random_scenario`: the same, parsed into a
+  :class:`headway.core.scenarios.scenario.Scenario`.
 - :func:`headway_schedule`: a (T, B, L) AV-headway schedule [m] for a scenario, different per
   batch member and per step, with values outside the bounds (which the dynamics clips).
 - :func:`scenario_cases`: a scenario with a batch setup (schedule, demand and vehicle scales).
@@ -28,11 +29,11 @@ import pytest
 from hypothesis import HealthCheck, settings
 from hypothesis import strategies as st
 
-from headway.core.builtins import builtin_path
-from headway.core.parse import parse_scenario
-from headway.core.scenario import Scenario
-from headway.core.spec import CRITICAL_DENSITY_MARGIN
-from headway.core.state import STATE_FIELDS, State
+from headway.core.scenarios.builtins import builtin_path
+from headway.core.scenarios.parse import parse_scenario
+from headway.core.scenarios.scenario import Scenario
+from headway.core.scenarios.spec import CRITICAL_DENSITY_MARGIN
+from headway.core.simulation.state import STATE_FIELDS, State
 
 
 def copy_state(s: State) -> State:
@@ -320,7 +321,7 @@ def minimal_dict() -> dict[str, Any]:
 @pytest.fixture(scope="session")
 def two_route() -> Scenario:
     """The built-in ``two-route`` scenario."""
-    from headway.core.parse import load_scenario
+    from headway.core.scenarios.parse import load_scenario
 
     return load_scenario("two-route")
 
@@ -328,6 +329,6 @@ def two_route() -> Scenario:
 @pytest.fixture(scope="session")
 def braess_paper() -> Scenario:
     """The built-in ``braess-paper`` scenario."""
-    from headway.core.parse import load_scenario
+    from headway.core.scenarios.parse import load_scenario
 
     return load_scenario("braess-paper")

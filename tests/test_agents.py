@@ -20,10 +20,10 @@ from conftest import minimal_scenario_dict, to_toml
 from headway.control.best_global import GlobalHeadwayOptimizer, search_1d
 from headway.control.controllers import ConstantController, FeedbackController
 from headway.control.evaluation import baselines, evaluate_schedules, simulate
-from headway.core.dynamics import initial_state, rollout
-from headway.core.params import make_params
-from headway.core.parse import load_scenario, parse_scenario
-from headway.core.series import link_vehicles
+from headway.core.arrays.params import make_params
+from headway.core.scenarios.parse import load_scenario, parse_scenario
+from headway.core.simulation.dynamics import initial_state, rollout
+from headway.core.simulation.series import link_vehicles
 from headway.envs.agents import AGENT_FEATURES, N_AGENT_FEATURES, AgentBatch, agent_layout
 from headway.envs.batch import HeadwayBatch
 from headway.envs.config import EnvConfig

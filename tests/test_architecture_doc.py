@@ -59,5 +59,5 @@ def test_every_subpackage_has_a_row_in_the_layer_table() -> None:
 
 
 def test_the_check_sees_a_module_the_doc_does_not_name() -> None:
-    assert "core/kernel.py" in _named("`core/kernel.py::simulate_kernel` and `a/b.py`")
-    assert "core/kernel.py" not in _named("core/kernel.py without backticks")
+    assert "core/engine/kernel.py" in _named("`core/engine/kernel.py::simulate_kernel` and `a/b.py`")
+    assert "core/engine/kernel.py" not in _named("core/engine/kernel.py without backticks")

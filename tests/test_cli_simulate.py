@@ -1,5 +1,5 @@
-"""``headway scenarios`` and ``headway simulate`` end to end (typer's CliRunner): the files
-written and their contents, agreement with :func:`headway.core.dynamics.rollout`, and user errors
+"""``headway scenarios`` and ``headway simulate`` end to end (typer's CliRunner): the files written
+and their contents, agreement with :func:`headway.core.simulation.dynamics.rollout`, and user errors
 reported as one ``error: ...`` line on stderr with exit code 2, no traceback, nothing written."""
 
 from __future__ import annotations
@@ -15,12 +15,12 @@ from conftest import minimal_scenario_dict, to_toml
 from typer.testing import CliRunner
 
 from headway.cli.app import app
-from headway.core.builtins import builtin_names
-from headway.core.dynamics import rollout
-from headway.core.params import make_params
-from headway.core.parse import load_scenario
-from headway.core.schedule import read_schedule_csv, schedule_to_csv
-from headway.core.trips import trip_statistics
+from headway.core.arrays.params import make_params
+from headway.core.scenarios.builtins import builtin_names
+from headway.core.scenarios.parse import load_scenario
+from headway.core.simulation.dynamics import rollout
+from headway.core.simulation.schedule import read_schedule_csv, schedule_to_csv
+from headway.core.simulation.trips import trip_statistics
 
 TOTALS_KEYS = {"ttt_veh_h", "density_sum", "vehicles_initial", "vehicles_entered",
                "vehicles_exited", "vehicles_in_network", "vehicles_queued"}
@@ -68,7 +68,7 @@ def test_simulate_two_route_writes_outputs(runner, tmp_path) -> None:
     expect = r.summary(0).as_dict()
     assert {k: summary[k] for k in TOTALS_KEYS} == pytest.approx(expect, rel=1e-12, abs=1e-12)
     assert summary["vehicles_entered"] > 0 and summary["ttt_veh_h"] > 0
-    # Trip statistics: those of headway.core.trips on the same rollout; no gridlock.
+    # Trip statistics: those of headway.core.simulation.trips on the same rollout; no gridlock.
     trips = trip_statistics(r).summary_fields()
     assert {k: summary[k] for k in TRIP_KEYS} == pytest.approx(trips, rel=1e-12)
     assert summary["mean_trip_time_min"] == pytest.approx(summary["mean_trip_time_s"] / 60.0)

@@ -14,18 +14,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from headway.core.dynamics import initial_state, rollout, step
-from headway.core.equations import (
+from headway.core.arrays.params import make_params
+from headway.core.engine.equations import (
     critical_density_link_vpm,
     critical_density_platoon_vpm,
     critical_density_vpm,
     fundamental_flow_vps,
     link_latency_s,
 )
-from headway.core.params import make_params
-from headway.core.parse import parse_scenario
-from headway.core.series import link_vehicles
-from headway.core.spec import CRITICAL_DENSITY_MARGIN
+from headway.core.scenarios.parse import parse_scenario
+from headway.core.scenarios.spec import CRITICAL_DENSITY_MARGIN
+from headway.core.simulation.dynamics import initial_state, rollout, step
+from headway.core.simulation.series import link_vehicles
 
 # ------------------------------------------------------------------- eq. 1: capacity formula
 

@@ -33,10 +33,10 @@ from headway.control.optimize import (
     OptimizeResult,
     ScheduleOptimizer,
 )
-from headway.core.dynamics import initial_state, rollout
-from headway.core.params import Params, make_params
-from headway.core.parse import load_scenario
-from headway.core.schedule import read_schedule_csv, schedule_to_csv
+from headway.core.arrays.params import Params, make_params
+from headway.core.scenarios.parse import load_scenario
+from headway.core.simulation.dynamics import initial_state, rollout
+from headway.core.simulation.schedule import read_schedule_csv, schedule_to_csv
 from headway.rl.policy import LearnedController
 from headway.rl.specs import controller_from_spec
 
@@ -499,7 +499,7 @@ def test_constant_controllers_run_open_loop_with_the_step_by_step_result() -> No
     from headway.control.clipping import ClipMonitor
     from headway.control.controllers import ConstantController, MinimumController
     from headway.control.evaluation import simulate
-    from headway.core.dynamics import rollout
+    from headway.core.simulation.dynamics import rollout
 
     p = headway.make_params(headway.load_scenario("braess-highway"))
     for ctrl in (MinimumController(), ConstantController({"0": 5.0})):

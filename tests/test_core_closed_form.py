@@ -10,10 +10,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from headway.core.dynamics import initial_state, rollout, step
-from headway.core.params import make_params
-from headway.core.parse import load_scenario, parse_scenario
-from headway.core.state import State
+from headway.core.arrays.params import make_params
+from headway.core.scenarios.parse import load_scenario, parse_scenario
+from headway.core.simulation.dynamics import initial_state, rollout, step
+from headway.core.simulation.state import State
 
 V = 20.0  # free-flow speed [m/s]
 

@@ -34,14 +34,14 @@ from conftest import (
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import headway.core.dynamics as dyn
-from headway.core.dynamics import advance, initial_state, rollout, step
-from headway.core.params import Params, demand_table_vps, make_params
-from headway.core.parse import load_scenario, parse_scenario
-from headway.core.scenario import Scenario
-from headway.core.series import link_vehicles
-from headway.core.spec import CRITICAL_DENSITY_MARGIN
-from headway.core.state import STATE_FIELDS, State, StepOutput
+import headway.core.simulation.dynamics as dyn
+from headway.core.arrays.params import Params, demand_table_vps, make_params
+from headway.core.scenarios.parse import load_scenario, parse_scenario
+from headway.core.scenarios.scenario import Scenario
+from headway.core.scenarios.spec import CRITICAL_DENSITY_MARGIN
+from headway.core.simulation.dynamics import advance, initial_state, rollout, step
+from headway.core.simulation.series import link_vehicles
+from headway.core.simulation.state import STATE_FIELDS, State, StepOutput
 
 
 def _every(sc: Scenario, k: int) -> Scenario:
@@ -585,7 +585,7 @@ def test_the_kernel_gets_a_read_only_headway_whatever_the_callers_array(braess_p
     """Headways from a writable array, a read-only one and a held (broadcast) schedule reach
     the kernel with one type: numba compiles a variant per argument type, a minute each on a
     cold cache. The caller's array stays writable."""
-    from headway.core import kernel
+    from headway.core.engine import kernel
 
     p = make_params(braess_paper)
     L = p.network.num_links
@@ -603,9 +603,9 @@ def test_the_kernel_gets_a_read_only_headway_whatever_the_callers_array(braess_p
 
 
 def test_a_changed_inlined_module_drops_the_kernels_cached_code(tmp_path, monkeypatch) -> None:
-    """numba keys the kernel's cache on core/kernel.py alone; kernel_cache deletes the cached
+    """numba keys the kernel's cache on core/engine/kernel.py alone; kernel_cache deletes the cached
     machine code when a module the kernel inlines changed, and only then."""
-    from headway.core import kernel_cache
+    from headway.core.engine import kernel_cache
 
     cached = [tmp_path / "kernel.simulate_kernel-73.py311.nbi",
               tmp_path / "kernel.simulate_kernel-73.py311.1.nbc"]
@@ -624,7 +624,7 @@ def test_a_changed_inlined_module_drops_the_kernels_cached_code(tmp_path, monkey
 
 
 def test_kernel_is_cached_reads_the_cache_folder(tmp_path, braess_paper) -> None:
-    from headway.core import kernel_cache
+    from headway.core.engine import kernel_cache
 
     p = make_params(braess_paper)
     step(initial_state(p, 1), p.network.link_human_headway_m[None], p)  # compiled or loaded

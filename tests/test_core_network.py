@@ -8,11 +8,11 @@ import pytest
 from conftest import random_scenario
 from hypothesis import HealthCheck, given, settings
 
-from headway.core.network import Network
-from headway.core.parse import load_scenario, parse_scenario
-from headway.core.paths import PathTable
-from headway.core.scenario import Scenario
-from headway.core.spec import ScenarioError
+from headway.core.arrays.network import Network
+from headway.core.scenarios.parse import load_scenario, parse_scenario
+from headway.core.scenarios.paths import PathTable
+from headway.core.scenarios.scenario import Scenario
+from headway.core.scenarios.spec import ScenarioError
 
 
 def _table(sc: Scenario, per_od: list[list[tuple[str | int, ...]]]) -> PathTable:

@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from headway.core.node_model import node_model
+from headway.core.engine.node_model import node_model
 
 TOL = 1e-9
 

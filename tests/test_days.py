@@ -1,7 +1,7 @@
-"""Days that differ (headway.core.days) and the honest evaluation on them: the variation off is
-the nominal day bit for bit, a seed is a day, demand totals scale as configured, every
-environment draws its days from its seed, bad values fail with clear messages, and a
-training run chooses its best policy on validation days and reports held-out test days."""
+"""Days that differ (headway.core.arrays.days) and the honest evaluation on them: the variation off
+is the nominal day bit for bit, a seed is a day, demand totals scale as configured, every
+environment draws its days from its seed, bad values fail with clear messages, and a training run
+chooses its best policy on validation days and reports held-out test days."""
 
 from __future__ import annotations
 
@@ -15,10 +15,10 @@ from typer.testing import CliRunner
 import headway
 from headway.cli.app import app
 from headway.control.evaluation import baselines, evaluate_on_days
-from headway.core.days import Day, DayVariation, day_params
-from headway.core.dynamics import rollout
-from headway.core.params import make_params
-from headway.core.parse import load_scenario
+from headway.core.arrays.days import Day, DayVariation, day_params
+from headway.core.arrays.params import make_params
+from headway.core.scenarios.parse import load_scenario
+from headway.core.simulation.dynamics import rollout
 from headway.envs.batch import HeadwayBatch
 from headway.envs.config import EnvConfig
 from headway.envs.registration import ENV_IDS

@@ -21,10 +21,10 @@ from conftest import (
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from headway.core.dynamics import initial_state, rollout, step
-from headway.core.params import Params, make_params
-from headway.core.series import link_vehicles
-from headway.core.state import State, StepOutput
+from headway.core.arrays.params import Params, make_params
+from headway.core.simulation.dynamics import initial_state, rollout, step
+from headway.core.simulation.series import link_vehicles
+from headway.core.simulation.state import State, StepOutput
 
 
 def _assert_outputs_equal(a: StepOutput, b: StepOutput) -> None:
@@ -105,7 +105,7 @@ def test_determinism_bitwise(case: Case) -> None:
 
 @pytest.mark.parametrize("name", ["braess-paper", "braess-highway", "two-route"])
 def test_determinism_builtin(name: str) -> None:
-    from headway.core.parse import load_scenario
+    from headway.core.scenarios.parse import load_scenario
 
     p = make_params(load_scenario(name))
     sched = np.linspace(p.network.link_av_headway_min_m, p.network.link_av_headway_max_m,
@@ -149,7 +149,7 @@ def test_batch_independence_serial(sc, seed) -> None:
 
 def test_batch_independence_large_batch() -> None:
     """In a large batch every member still equals its own single-state step, bitwise."""
-    from headway.core.parse import load_scenario
+    from headway.core.scenarios.parse import load_scenario
 
     rng = np.random.default_rng(3)
     for name, B in (("braess-paper", 300), ("braess-highway", 256)):

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 import headway
-from headway.core import dynamics
-from headway.core.dynamics import initial_state, rollout
-from headway.core.params import make_params
-from headway.core.parse import load_scenario
-from headway.core.state import StepOutput
+from headway.core.arrays.params import make_params
+from headway.core.scenarios.parse import load_scenario
+from headway.core.simulation import dynamics
+from headway.core.simulation.dynamics import initial_state, rollout
+from headway.core.simulation.state import StepOutput
 from headway.envs.batch import HeadwayBatch, _advance_group
 from headway.envs.config import EnvConfig
 from headway.envs.gym_env import HeadwayEnv, make_env
@@ -361,7 +361,8 @@ def test_vec_env_attribute_api() -> None:
 
 
 def _step_loop(state, headway_m, params, n, reward):  # noqa: ANN001 - test helper
-    """Reference: the same interval as ``n`` calls of :func:`headway.core.dynamics.step`."""
+    """Reference: the same interval as ``n`` calls of
+    :func:`headway.core.simulation.dynamics.step`."""
     B = state.batch_size
     cost, ttt, dsum = np.zeros(B), np.zeros(B), np.zeros(B)
     head = np.ascontiguousarray(headway_m, dtype=float)

@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from headway.core.builtins import builtin_names, builtin_path
+from headway.core.arrays.params import make_params
 from headway.core.files import atomic_write_json, atomic_write_text
-from headway.core.params import make_params
-from headway.core.parse import load_scenario
+from headway.core.scenarios.builtins import builtin_names, builtin_path
+from headway.core.scenarios.parse import load_scenario
 from headway.envs.config import EnvConfig
 from headway.envs.gym_env import HeadwayEnv
 from headway.experiments.budgets import BUDGETS, TABLE_SCENARIOS
@@ -119,7 +119,7 @@ def test_env_options_are_converted_once_and_config_is_accepted() -> None:
 def test_paths_are_enumerated_once_per_scenario(monkeypatch: pytest.MonkeyPatch) -> None:
     """Validation enumerates the path sets and the network reuses them (it used to enumerate
     them again)."""
-    import headway.core.validate as validate
+    import headway.core.scenarios.validate as validate
 
     calls = []
     real = validate.scenario_paths
@@ -170,7 +170,7 @@ vn.save({str(tmp_path / "run" / "vecnormalize.pkl")!r})
     pol = load_policy(tmp_path / "run", which="last")
     assert pol.algorithm == "PPO" and pol.normalizer is not None
     params = make_params(load_scenario("two-route"))
-    from headway.core.dynamics import initial_state
+    from headway.core.simulation.dynamics import initial_state
 
     obs = observe(initial_state(params, 1), params, EnvConfig())
     want = np.clip((obs - 0.3) / np.sqrt(4.0 + pol.normalizer.epsilon), -10.0, 10.0)

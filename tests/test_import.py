@@ -161,7 +161,7 @@ def test_siouxfalls_import_simulates_end_to_end(tmp_path: Path) -> None:
 def test_builtin_siouxfalls_is_what_the_generator_writes() -> None:
     from importlib import resources
 
-    path = Path(str(resources.files("headway.core") / "scenarios" / "siouxfalls.toml"))
+    path = Path(str(resources.files("headway.core.scenarios") / "builtin" / "siouxfalls.toml"))
     assert path.read_text(encoding="utf-8") == siouxfalls_toml(DEMAND_SCALE)
     assert "siouxfalls" in headway.builtin_names()
     text = path.read_text(encoding="utf-8")

@@ -40,7 +40,7 @@ _BERLIN = [(1, 3, 999999, 0, 0, 0, 4), (3, 1, 999999, 0, 0, 0, 4),
            (2, 4, 999999, 0, 0, 0, 4), (4, 2, 999999, 0, 0, 0, 4)]
 
 
-def _cap_vph(lk: headway.core.spec.LinkSpec) -> float:
+def _cap_vph(lk: headway.core.scenarios.spec.LinkSpec) -> float:
     return lk.free_flow_speed_mps * lk.lanes / lk.human_headway_m * 3600.0
 
 

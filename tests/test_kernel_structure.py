@@ -12,9 +12,9 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 SRC = REPO / "src" / "headway"
-CORE = SRC / "core"
+ENGINE = SRC / "core" / "engine"
 MAX_FUNCTION_LINES = 100
-_REF = re.compile(r"`core/(\w+)\.py::(\w+)`")
+_REF = re.compile(r"`core/engine/(\w+)\.py::(\w+)`")
 
 
 def _functions(path: Path) -> list[tuple[str, int]]:
@@ -44,17 +44,18 @@ def test_the_function_size_check_sees_a_long_function(tmp_path: Path) -> None:
 
 def _module_names(module: str) -> tuple[dict[str, ast.FunctionDef], dict[str, tuple[str, str]],
                                         dict[str, str]]:
-    """A core module's own functions, the functions it imports from other core modules
-    (name -> (module, name)) and the core modules it imports (alias -> module)."""
-    tree = ast.parse((CORE / f"{module}.py").read_text(encoding="utf-8"))
+    """An engine module's own functions, the functions it imports from other engine modules
+    (name -> (module, name)) and the engine modules it imports (alias -> module)."""
+    tree = ast.parse((ENGINE / f"{module}.py").read_text(encoding="utf-8"))
     defs = {n.name: n for n in tree.body if isinstance(n, ast.FunctionDef)}
     imported: dict[str, tuple[str, str]] = {}
     modules: dict[str, str] = {}
     for node in tree.body:
-        if isinstance(node, ast.ImportFrom) and node.module == "headway.core":
+        if isinstance(node, ast.ImportFrom) and node.module == "headway.core.engine":
             for a in node.names:
                 modules[a.asname or a.name] = a.name
-        elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("headway.core."):
+        elif (isinstance(node, ast.ImportFrom)
+              and (node.module or "").startswith("headway.core.engine.")):
             source = (node.module or "").rsplit(".", 1)[1]
             for a in node.names:
                 imported[a.asname or a.name] = (source, a.name)
@@ -62,13 +63,13 @@ def _module_names(module: str) -> tuple[dict[str, ast.FunctionDef], dict[str, tu
 
 
 def reached_from(module: str, function: str) -> set[tuple[str, str]]:
-    """Every core function (module, name) that ``module.function`` calls, directly or through
+    """Every engine function (module, name) that ``module.function`` calls, directly or through
     the functions it calls, itself included."""
     seen: set[tuple[str, str]] = set()
     todo = [(module, function)]
     while todo:
         mod, name = todo.pop()
-        if (mod, name) in seen or not (CORE / f"{mod}.py").is_file():
+        if (mod, name) in seen or not (ENGINE / f"{mod}.py").is_file():
             continue
         defs, imported, modules = _module_names(mod)
         if name not in defs:
@@ -117,25 +118,26 @@ def test_every_function_in_the_equation_table_exists_and_the_kernel_reaches_it()
         refs = _REF.findall(row)
         assert refs, f"an equation row names no function: {row}"
         for module, name in refs:
-            mod = importlib.import_module(f"headway.core.{module}")
-            assert callable(getattr(mod, name, None)), f"core/{module}.py::{name} does not exist"
-            assert (module, name) in reach, f"the kernel does not reach core/{module}.py::{name}"
+            mod = importlib.import_module(f"headway.core.engine.{module}")
+            where = f"core/engine/{module}.py::{name}"
+            assert callable(getattr(mod, name, None)), f"{where} does not exist"
+            assert (module, name) in reach, f"the kernel does not reach {where}"
 
 
 def test_every_phase_that_the_kernel_docstring_names_is_called() -> None:
-    doc = ast.get_docstring(ast.parse((CORE / "kernel.py").read_text(encoding="utf-8"))) or ""
+    doc = ast.get_docstring(ast.parse((ENGINE / "kernel.py").read_text(encoding="utf-8"))) or ""
     named = {(m, f) for m, f in re.findall(r"``(\w+)\.(\w+)``", doc)
-             if (CORE / f"{m}.py").is_file()}
+             if (ENGINE / f"{m}.py").is_file()}
     assert len(named) >= 10, named
     missing = named - reached_from("kernel", "simulate_kernel")
     assert not missing, missing
 
 
 def test_every_module_the_kernel_reaches_is_in_the_cache_stamp() -> None:
-    """numba keys the kernel's cache on core/kernel.py alone: every module whose functions it
-    compiles in must be hashed by core/kernel_cache.py, or an edit to it would load stale
-    machine code."""
-    from headway.core import kernel_cache
+    """numba keys the kernel's cache on core/engine/kernel.py alone: every module whose
+    functions it compiles in must be hashed by core/engine/kernel_cache.py, or an edit to it
+    would load stale machine code."""
+    from headway.core.engine import kernel_cache
 
     stamped = {m.__name__.rsplit(".", 1)[1] for m in kernel_cache._INLINED}
     reached = {module for module, _ in reached_from("kernel", "simulate_kernel")} - {"kernel"}

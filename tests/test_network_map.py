@@ -17,10 +17,10 @@ from PIL import Image
 from typer.testing import CliRunner
 
 from headway.cli.app import app
-from headway.core.dynamics import rollout
-from headway.core.params import make_params
-from headway.core.parse import load_scenario, parse_scenario
-from headway.core.scenario import Scenario
+from headway.core.arrays.params import make_params
+from headway.core.scenarios.parse import load_scenario, parse_scenario
+from headway.core.scenarios.scenario import Scenario
+from headway.core.simulation.dynamics import rollout
 from headway.viz.network_map import (
     AUTO_LAYOUT_NOTE,
     CMAP,

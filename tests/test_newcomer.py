@@ -24,11 +24,11 @@ from conftest import minimal_scenario_dict, to_toml
 from typer.testing import CliRunner, Result
 
 from headway.cli.app import app
-from headway.core.builtins import builtin_names, builtin_path
-from headway.core.params import make_params
-from headway.core.parse import load_scenario
-from headway.core.spec import ScenarioError
-from headway.core.write import scenario_to_files
+from headway.core.arrays.params import make_params
+from headway.core.scenarios.builtins import builtin_names, builtin_path
+from headway.core.scenarios.parse import load_scenario
+from headway.core.scenarios.spec import ScenarioError
+from headway.core.scenarios.write import scenario_to_files
 from headway.experiments.budgets import BUDGETS, TABLE_SCENARIOS
 from headway.experiments.plan import plan
 from headway.experiments.report import build_report
@@ -137,7 +137,7 @@ def test_a_learned_policy_asking_outside_its_range_is_reported(tiny_run, tmp_pat
 
 
 def test_a_schedule_clipped_at_some_steps_is_reported(tmp_path) -> None:
-    from headway.core.schedule import schedule_to_csv
+    from headway.core.simulation.schedule import schedule_to_csv
 
     p = make_params(load_scenario("braess-paper"))
     sched = np.full((p.horizon_steps, p.network.num_links), 3.0)
@@ -200,7 +200,7 @@ def test_large_tables_of_the_scenario_sit_beside_scenario_toml(tmp_path) -> None
 
 
 def test_run_folder_columns_are_documented_with_their_timing() -> None:
-    from headway.core.series import LINK_COLUMNS, NETWORK_COLUMNS
+    from headway.core.simulation.series import LINK_COLUMNS, NETWORK_COLUMNS
 
     doc = (REPO / "docs" / "viewer.md").read_text()
     for col in (*LINK_COLUMNS, *NETWORK_COLUMNS):
@@ -387,7 +387,7 @@ def test_heat_maps_of_the_paper_networks_show_the_papers_time(tmp_path, monkeypa
 def test_ctm_runs_get_a_per_cell_heat_map(tmp_path) -> None:
     from headway.control.controllers import MinimumController
     from headway.control.evaluation import simulate
-    from headway.core.series import cell_density_ratio, link_density_ratio
+    from headway.core.simulation.series import cell_density_ratio, link_density_ratio
 
     out = tmp_path / "hw"
     res = _run("simulate", "braess-highway", "--out", str(out), "--plot", "--record-every", "50")

@@ -1,4 +1,4 @@
-"""The kernel's lane operations (``headway.core.ops``) against numpy references: scatter and
+"""The kernel's lane operations (``headway.core.engine.ops``) against numpy references: scatter and
 segment reductions exactly, the vectorisable exp and log to within 1 ulp of libm."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from numba import njit
 
-from headway.core import ops
+from headway.core.engine import ops
 
 
 # The kernel inlines these functions and compiles them with fused multiply-adds; check that

@@ -22,8 +22,8 @@ from typing import Any
 
 import pytest
 
-from headway.core.parse import load_scenario
-from headway.core.write import scenario_to_files
+from headway.core.scenarios.parse import load_scenario
+from headway.core.scenarios.write import scenario_to_files
 
 REPO = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "PYTHONPATH": str(REPO / "src")}

@@ -1,4 +1,4 @@
-"""k shortest loopless paths (headway.core.paths) against two independent references.
+"""k shortest loopless paths (headway.core.scenarios.paths) against two independent references.
 
 The order being tested: by cost, then by link indices. Costs are ranked exactly in fixed point
 (``integer_costs``: each link cost rounded to 2**-60 of the network's total), which for the
@@ -32,7 +32,7 @@ from hypothesis import strategies as st
 
 from headway import load_scenario
 from headway.assignment.tntp import read_tntp_network, read_tntp_trips
-from headway.core.paths import PathTable, integer_costs, k_shortest_paths
+from headway.core.scenarios.paths import PathTable, integer_costs, k_shortest_paths
 
 TNTP = Path(__file__).resolve().parent / "data" / "tntp"  # tests/data/tntp/SOURCE.md
 

@@ -20,10 +20,10 @@ from rich.console import Console
 from typer.testing import CliRunner
 
 from headway.cli.app import app
-from headway.core.dynamics import Rollout, initial_state, rollout
-from headway.core.params import make_params
-from headway.core.parse import load_scenario
-from headway.core.state import STATE_FIELDS
+from headway.core.arrays.params import make_params
+from headway.core.scenarios.parse import load_scenario
+from headway.core.simulation.dynamics import Rollout, initial_state, rollout
+from headway.core.simulation.state import STATE_FIELDS
 from headway.viz.text import PIPE_WIDTH, StepProgress
 
 _STATES = ("initial_state", "final_state")

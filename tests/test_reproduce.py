@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from headway.cli.app import main
-from headway.core.parse import load_scenario
+from headway.core.scenarios.parse import load_scenario
 from headway.experiments.budgets import BUDGETS, NETWORK_SCENARIOS, TABLE_SCENARIOS
 from headway.experiments.execute import execute
 from headway.experiments.paradox import (
@@ -238,7 +238,7 @@ def test_simplify_reverts_irrelevant_changes() -> None:
 
 def test_reproduce_smoke_end_to_end_and_resume(tmp_path: Path, capsys: pytest.CaptureFixture,
                                                monkeypatch: pytest.MonkeyPatch) -> None:
-    from headway.core import kernel_cache
+    from headway.core.engine import kernel_cache
 
     out = tmp_path / "rep"
     monkeypatch.setattr(kernel_cache, "kernel_is_cached", lambda: False)  # as on a fresh install

@@ -14,11 +14,11 @@ import pytest
 from conftest import builtin_scenario_dict, minimal_scenario_dict, scenario_dicts, to_toml
 from hypothesis import given, settings
 
-from headway.core.builtins import builtin_descriptions, builtin_names
-from headway.core.dynamics import initial_state, step
-from headway.core.params import make_params
-from headway.core.parse import load_scenario, parse_scenario
-from headway.core.spec import DemandSpec, ScenarioError
+from headway.core.arrays.params import make_params
+from headway.core.scenarios.builtins import builtin_descriptions, builtin_names
+from headway.core.scenarios.parse import load_scenario, parse_scenario
+from headway.core.scenarios.spec import DemandSpec, ScenarioError
+from headway.core.simulation.dynamics import initial_state, step
 
 SRC = "scenarios/bad.toml"
 

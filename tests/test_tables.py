@@ -14,12 +14,12 @@ import pytest
 from conftest import minimal_scenario_dict, scenario_dicts
 from hypothesis import given, settings
 
-from headway.core.builtins import builtin_names
-from headway.core.parse import load_scenario, parse_scenario
-from headway.core.scenario import Scenario
-from headway.core.spec import DemandSpec, ScenarioError
-from headway.core.tables import resolve_tables
-from headway.core.write import scenario_files, scenario_to_files, scenario_to_toml
+from headway.core.scenarios.builtins import builtin_names
+from headway.core.scenarios.parse import load_scenario, parse_scenario
+from headway.core.scenarios.scenario import Scenario
+from headway.core.scenarios.spec import DemandSpec, ScenarioError
+from headway.core.scenarios.tables import resolve_tables
+from headway.core.scenarios.write import scenario_files, scenario_to_files, scenario_to_toml
 
 _HEAD = """name = "tables"
 nodes = { file = "nodes.csv" }

@@ -17,9 +17,9 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from headway.core.dynamics import rollout  # noqa: E402
-from headway.core.params import make_params
-from headway.core.parse import load_scenario  # noqa: E402
+from headway.core.arrays.params import make_params
+from headway.core.scenarios.parse import load_scenario  # noqa: E402
+from headway.core.simulation.dynamics import rollout  # noqa: E402
 from headway.rl.config import TrainConfig, load_run_config
 from headway.rl.policy import load_policy
 from headway.rl.presets import ALGOS, PRESETS, PPOHyperParams, TrainingPreset, preset

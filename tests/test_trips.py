@@ -1,4 +1,4 @@
-"""Trip statistics and gridlock reports (headway.core.trips, docs/model.md "Trips and
+"""Trip statistics and gridlock reports (headway.core.simulation.trips, docs/model.md "Trips and
 gridlock"): closed forms on one link in free flow and behind a bottleneck, demand-weighted
 free-flow times, FIFO per destination with initial vehicles, conservation of counts, and
 gridlock on a jammed paper-model link."""
@@ -11,10 +11,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from headway.core.dynamics import initial_state, rollout
-from headway.core.params import make_params
-from headway.core.parse import load_scenario, parse_scenario
-from headway.core.trips import (
+from headway.core.arrays.params import make_params
+from headway.core.scenarios.parse import load_scenario, parse_scenario
+from headway.core.simulation.dynamics import initial_state, rollout
+from headway.core.simulation.trips import (
     GRIDLOCK_THRESHOLD_S,
     destination_free_flow_time_s,
     gridlock_report,

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import headway
-import headway.core.builtins
+import headway.core.scenarios.builtins
 from headway.control.evaluation import expand_decisions
 from headway.control.gradient import GradientOptimizer, GradientState, decision_gradient
 from headway.twin import make_twin
@@ -116,7 +116,7 @@ def test_gradient_matches_finite_differences(
 
 
 def test_gradient_is_zero_on_links_nobody_controls(tmp_path: object) -> None:
-    text = headway.core.builtins.builtin_path("two-route").read_text(encoding="utf-8")
+    text = headway.core.scenarios.builtins.builtin_path("two-route").read_text(encoding="utf-8")
     marked = text.replace('id = "slow"\n', 'id = "slow"\ncontrollable = false\n', 1)
     assert marked != text
     path = tmp_path / "two-route-fixed.toml"  # type: ignore[operator]

@@ -20,8 +20,8 @@ import pytest
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("jax")
 
-from headway.core.params import Params, make_params  # noqa: E402
-from headway.core.parse import load_scenario  # noqa: E402
+from headway.core.arrays.params import Params, make_params  # noqa: E402
+from headway.core.scenarios.parse import load_scenario  # noqa: E402
 from headway.rl.config import TrainConfig, load_run_config, twin_steps_per_iteration  # noqa: E402
 from headway.rl.policy import OpenLoopBase, load_policy  # noqa: E402
 from headway.rl.presets import TwinHyperParams, preset  # noqa: E402
@@ -133,7 +133,7 @@ def test_the_base_is_in_the_policy_file_and_acts_on_its_own_network_only(
     assert best.base is not None and best.base_on is None
     with pytest.raises(ValueError, match="for_network"):
         best.act(np.zeros((len(best.base.agent_ids), 16), dtype=np.float32))
-    from headway.core.dynamics import rollout
+    from headway.core.simulation.dynamics import rollout
 
     params = _params()
     again = rollout(params, best.controller(params)).summary().ttt_veh_h

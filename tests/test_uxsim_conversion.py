@@ -15,7 +15,7 @@ sys.path.insert(0, str(BENCH))
 import bench_networks  # noqa: E402
 import uxsim_to_headway as ux  # noqa: E402
 
-from headway.core.parse import load_scenario  # noqa: E402
+from headway.core.scenarios.parse import load_scenario  # noqa: E402
 
 
 def test_base_options_follow_the_stated_rule() -> None:

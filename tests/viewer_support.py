@@ -6,9 +6,9 @@ from dataclasses import replace
 from pathlib import Path
 
 from headway.cli.app import main
-from headway.core.parse import load_scenario
-from headway.core.scenario import Scenario
-from headway.core.write import scenario_to_toml
+from headway.core.scenarios.parse import load_scenario
+from headway.core.scenarios.scenario import Scenario
+from headway.core.scenarios.write import scenario_to_toml
 
 
 def make_run(folder: Path, scenario: str | Path = "braess-paper", headway: str = "uniform",

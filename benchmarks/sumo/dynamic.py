@@ -46,10 +46,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import capacity  # noqa: E402  (the benchmark's own folder)
 import sumo_env  # noqa: E402
 
-from headway.core.builtins import builtin_path  # noqa: E402
-from headway.core.dynamics import rollout  # noqa: E402
-from headway.core.params import make_params  # noqa: E402
-from headway.core.parse import parse_scenario  # noqa: E402
+from headway.core.arrays.params import make_params  # noqa: E402
+from headway.core.scenarios.builtins import builtin_path  # noqa: E402
+from headway.core.scenarios.parse import parse_scenario  # noqa: E402
+from headway.core.simulation.dynamics import rollout  # noqa: E402
 
 SCENARIO = "braess-highway"
 LINK = "0"

@@ -7,15 +7,15 @@ light: torch, Stable-Baselines3 and matplotlib load only when a function needs t
 layout of the subpackages is described in docs/architecture.md.
 """
 
-from headway.core.builtins import builtin_names
-from headway.core.dynamics import Rollout, Summary, advance, initial_state, rollout, step
-from headway.core.network import Network
-from headway.core.params import Params, make_params
-from headway.core.parse import load_scenario
-from headway.core.paths import PathTable, k_shortest_paths
-from headway.core.scenario import Scenario
-from headway.core.spec import ScenarioError
-from headway.core.state import IntervalTotals, State, StepOutput
+from headway.core.arrays.network import Network
+from headway.core.arrays.params import Params, make_params
+from headway.core.scenarios.builtins import builtin_names
+from headway.core.scenarios.parse import load_scenario
+from headway.core.scenarios.paths import PathTable, k_shortest_paths
+from headway.core.scenarios.scenario import Scenario
+from headway.core.scenarios.spec import ScenarioError
+from headway.core.simulation.dynamics import Rollout, Summary, advance, initial_state, rollout, step
+from headway.core.simulation.state import IntervalTotals, State, StepOutput
 from headway.envs.gym_env import make_env
 from headway.envs.registration import make_parallel_env, register_envs
 

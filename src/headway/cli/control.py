@@ -25,12 +25,13 @@ from headway.control.evaluation import (
 )
 from headway.control.optimize import HistoryRecord, OptimizeResult, ScheduleOptimizer
 from headway.control.reports import optimize_report
-from headway.core.days import (
+from headway.core.arrays.days import (
     DEFAULT_ORIGIN_SCALE,
     DEFAULT_PEAK_SHIFT_S,
     TEST_SEED_START,
     DayVariation,
 )
+from headway.core.arrays.params import Params
 from headway.core.files import (
     FolderInUseError,
     Interrupted,
@@ -40,9 +41,8 @@ from headway.core.files import (
     json_ready,
     staged_folder,
 )
-from headway.core.params import Params
-from headway.core.scenario import Scenario
-from headway.core.schedule import schedule_to_csv
+from headway.core.scenarios.scenario import Scenario
+from headway.core.simulation.schedule import schedule_to_csv
 from headway.rl.specs import controller_from_spec
 from headway.viz import text
 from headway.viz.plots import plot_convergence

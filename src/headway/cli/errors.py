@@ -16,10 +16,10 @@ from typing import Any
 import typer
 from typer.core import TyperGroup
 
-from headway.core.params import Params, make_params
-from headway.core.parse import load_scenario
-from headway.core.scenario import Scenario
-from headway.core.spec import ScenarioError
+from headway.core.arrays.params import Params, make_params
+from headway.core.scenarios.parse import load_scenario
+from headway.core.scenarios.scenario import Scenario
+from headway.core.scenarios.spec import ScenarioError
 
 __all__ = ["CliError", "ErrorReportingGroup", "command_group", "fail", "load_or_fail",
            "option_message"]

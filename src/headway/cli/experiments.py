@@ -73,7 +73,7 @@ def reproduce(
     a DIR that holds files of anything but a reproduction is refused unless --force."""
     import time
 
-    from headway.core.kernel_cache import kernel_is_cached
+    from headway.core.engine.kernel_cache import kernel_is_cached
     from headway.experiments.execute import execute
     from headway.experiments.plan import Reproduction
     from headway.experiments.report import build_report

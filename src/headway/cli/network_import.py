@@ -19,7 +19,7 @@ import typer
 
 from headway.cli.errors import command_group, fail
 from headway.core.files import FolderInUseError, check_out_folder
-from headway.core.write import DEFAULT_INLINE_LIMIT
+from headway.core.scenarios.write import DEFAULT_INLINE_LIMIT
 from headway.networks import ImportOptions, ImportResult, write_scenario_dir
 from headway.networks.autoscale import COMPLETED, with_auto_scale
 

@@ -22,6 +22,7 @@ from headway.control.evaluation import improvement_pct
 from headway.control.gradient import GRADIENT_STARTS, GradientOptimizer, GradientState
 from headway.control.optimize import HistoryRecord
 from headway.control.reports import gradient_report
+from headway.core.arrays.params import Params
 from headway.core.files import (
     FolderInUseError,
     Interrupted,
@@ -31,9 +32,8 @@ from headway.core.files import (
     json_ready,
     staged_folder,
 )
-from headway.core.params import Params
-from headway.core.scenario import Scenario
-from headway.core.schedule import schedule_to_csv
+from headway.core.scenarios.scenario import Scenario
+from headway.core.simulation.schedule import schedule_to_csv
 from headway.viz import text
 from headway.viz.plots import plot_convergence
 

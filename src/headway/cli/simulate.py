@@ -11,13 +11,13 @@ import typer
 
 from headway.cli.errors import command_group, fail, load_or_fail
 from headway.control.evaluation import simulate_with_clipping
-from headway.core.builtins import builtin_descriptions, builtin_names, builtin_path
-from headway.core.dynamics import Rollout
 from headway.core.files import FolderInUseError, Interrupted, check_out_folder, staged_folder
-from headway.core.parse import unknown_scenario_reason
-from headway.core.scenario import Scenario
-from headway.core.series import run_series
-from headway.core.trips import GRIDLOCK_THRESHOLD_S, gridlock_report, trip_statistics
+from headway.core.scenarios.builtins import builtin_descriptions, builtin_names, builtin_path
+from headway.core.scenarios.parse import unknown_scenario_reason
+from headway.core.scenarios.scenario import Scenario
+from headway.core.simulation.dynamics import Rollout
+from headway.core.simulation.series import run_series
+from headway.core.simulation.trips import GRIDLOCK_THRESHOLD_S, gridlock_report, trip_statistics
 from headway.rl.specs import SPEC_HELP, controller_from_spec
 from headway.viz.network_map import (
     DEFAULT_MAP_TIMES,

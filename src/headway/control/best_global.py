@@ -20,8 +20,8 @@ from headway.control.optimize import (
     OptimizeResult,
     ProgressCallback,
 )
-from headway.core.params import Params, as_params
-from headway.core.scenario import Scenario
+from headway.core.arrays.params import Params, as_params
+from headway.core.scenarios.scenario import Scenario
 
 __all__ = ["GlobalHeadwayOptimizer", "search_1d"]
 

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from headway.control.controllers import Controller
-from headway.core.params import Params
-from headway.core.state import State
+from headway.core.arrays.params import Params
+from headway.core.simulation.state import State
 
 __all__ = ["ClipMonitor", "Clipping", "constant_clipping", "format_m"]
 

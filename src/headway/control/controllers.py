@@ -3,7 +3,7 @@
 Every controller implements ``reset(params, batch_size)`` before an episode, then
 ``headway_m(state, step) -> (B, L)`` AV headways [m] per step. A controller is also callable as
 ``controller(state, step)``, so it is the feedback callable that
-:func:`headway.core.dynamics.rollout` accepts::
+:func:`headway.core.simulation.dynamics.rollout` accepts::
 
     ctrl = MinimumController()
     result = simulate(ctrl, params)          # resets, then rollout(params, ctrl, state)
@@ -25,10 +25,10 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from headway.core.params import Params
-from headway.core.schedule import read_schedule_csv
-from headway.core.series import link_vehicles
-from headway.core.state import State
+from headway.core.arrays.params import Params
+from headway.core.simulation.schedule import read_schedule_csv
+from headway.core.simulation.series import link_vehicles
+from headway.core.simulation.state import State
 
 __all__ = [
     "BaseController",
@@ -207,8 +207,8 @@ class ConstantController(_FixedRowController):
 class ScheduleController(BaseController):
     """An open-loop schedule: a (T, L) array of AV headways per step [m], or a schedule CSV.
 
-    The CSV (``step,link,av_headway_m``, see :mod:`headway.core.schedule`) is read at :meth:`reset`, when the
-    scenario is known. Past the schedule's last row the last row is held.
+    The CSV (``step,link,av_headway_m``, see :mod:`headway.core.simulation.schedule`) is read at
+    :meth:`reset`, when the scenario is known. Past the schedule's last row the last row is held.
 
     Args:
         schedule: (T, L) array [m] with T = the scenario's horizon, or a CSV path.

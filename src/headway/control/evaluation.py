@@ -17,8 +17,11 @@ import numpy as np
 
 from headway.control.clipping import ClipMonitor, Clipping, constant_clipping
 from headway.control.controllers import Controller, MinimumController, UniformController
-from headway.core.days import Day, DayVariation
-from headway.core.dynamics import (
+from headway.core.arrays.days import Day, DayVariation
+from headway.core.arrays.params import Params, as_params
+from headway.core.files import json_ready
+from headway.core.scenarios.scenario import Scenario
+from headway.core.simulation.dynamics import (
     ProgressCallback,
     Rollout,
     Summary,
@@ -26,10 +29,7 @@ from headway.core.dynamics import (
     initial_state,
     rollout,
 )
-from headway.core.files import json_ready
-from headway.core.params import Params, as_params
-from headway.core.scenario import Scenario
-from headway.core.state import IntervalTotals, State
+from headway.core.simulation.state import IntervalTotals, State
 
 __all__ = [
     "BASELINES",
@@ -132,9 +132,10 @@ def simulate(controller: Controller, scenario_or_params: Scenario | Params,
              progress: ProgressCallback | None = None,
              record_paths: bool | None = None) -> Rollout:
     """Reset ``controller`` and simulate the scenario's horizon with it as the feedback callable
-    (``progress``, ``record_cells``, ``record_paths``: :func:`headway.core.dynamics.rollout`).
-    A controller whose headways are constant (``constant_headway_m``) runs as the same
-    open-loop schedule instead: the same result, without one kernel call per step."""
+    (``progress``, ``record_cells``, ``record_paths``:
+    :func:`headway.core.simulation.dynamics.rollout`). A controller whose headways are constant
+    (``constant_headway_m``) runs as the same open-loop schedule instead: the same result, without
+    one kernel call per step."""
     p = as_params(scenario_or_params)
     controller.reset(p, batch_size)
     state = initial_state(p, batch_size)
@@ -179,7 +180,8 @@ def evaluate_schedules(params: Params, schedules_m: np.ndarray) -> tuple[np.ndar
 
     Returns:
         (TTT [veh·h], density sum [veh/m · steps]), each (N,). Each value is summed exactly as
-        :meth:`headway.core.dynamics.Rollout.summary` sums it, so a re-simulation reproduces it.
+        :meth:`headway.core.simulation.dynamics.Rollout.summary` sums it, so a re-simulation
+        reproduces it.
     """
     s = np.asarray(schedules_m, dtype=float)
     T, L = params.horizon_steps, params.network.num_links
@@ -278,7 +280,7 @@ def _row(name: str, s: Summary, base: Baselines, clipping: Clipping | None,
 
 @dataclass(frozen=True)
 class DaysEvaluation:
-    """One controller on N days (:mod:`headway.core.days`): its totals per day and their mean
+    """One controller on N days (:mod:`headway.core.arrays.days`): its totals per day and their mean
     and spread. The improvements are per day (each day's own baselines), then averaged."""
 
     controller: str
@@ -319,7 +321,7 @@ def evaluate_on_days(
     seeds: Sequence[int],
 ) -> tuple[list[DaysEvaluation], list[Day]]:
     """:func:`evaluate_controllers` (with the baselines first) on each day of ``seeds``
-    (:meth:`headway.core.days.DayVariation.seeded` of the nominal ``params``). An open-loop
+    (:meth:`headway.core.arrays.days.DayVariation.seeded` of the nominal ``params``). An open-loop
     controller plays the same schedule every day; a closed-loop one sees each day's state.
 
     Returns:

@@ -22,8 +22,8 @@ import numpy as np
 
 from headway.control.evaluation import evaluate_schedules, expand_decisions
 from headway.control.optimize import ConstantOptimizer, HistoryRecord, OptimizeResult
-from headway.core.params import Params, as_params
-from headway.core.scenario import Scenario
+from headway.core.arrays.params import Params, as_params
+from headway.core.scenarios.scenario import Scenario
 
 __all__ = ["GRADIENT_STARTS", "GradientOptimizer", "GradientState", "decision_gradient"]
 

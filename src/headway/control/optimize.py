@@ -23,8 +23,8 @@ from typing import Any, Literal
 import numpy as np
 
 from headway.control.evaluation import evaluate_schedules, expand_decisions
-from headway.core.params import Params, as_params
-from headway.core.scenario import Scenario
+from headway.core.arrays.params import Params, as_params
+from headway.core.scenarios.scenario import Scenario
 
 __all__ = [
     "OBJECTIVES",

@@ -16,7 +16,7 @@ import numpy as np
 
 from headway.control.evaluation import baselines, improvement_pct
 from headway.control.optimize import OptimizeResult
-from headway.core.params import Params
+from headway.core.arrays.params import Params
 
 __all__ = ["departures_from_minimum", "gradient_report", "optimize_report", "run_counts"]
 

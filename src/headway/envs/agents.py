@@ -50,12 +50,12 @@ from typing import Any
 import numpy as np
 
 from headway.control.evaluation import uniform_episode
-from headway.core.days import Day
-from headway.core.dynamics import step
-from headway.core.network import Network, readonly_array
-from headway.core.params import Params
-from headway.core.series import link_vehicles
-from headway.core.state import State
+from headway.core.arrays.days import Day
+from headway.core.arrays.network import Network, readonly_array
+from headway.core.arrays.params import Params
+from headway.core.simulation.dynamics import step
+from headway.core.simulation.series import link_vehicles
+from headway.core.simulation.state import State
 from headway.envs.batch import HeadwayBatch
 from headway.envs.config import EnvConfig
 from headway.envs.spaces import (
@@ -146,8 +146,8 @@ def _neighbours(net: Network, ctrl: np.ndarray) -> tuple[list[list[int]], list[l
 
 def agent_layout(params: Params, config: EnvConfig) -> AgentLayout:
     """The :class:`AgentLayout` of a scenario and options, kept on the Params (one per
-    EnvConfig: :meth:`headway.core.params.Params.cached`); a day's Params
-    (:mod:`headway.core.days`) has its nominal day's.
+    EnvConfig: :meth:`headway.core.arrays.params.Params.cached`); a day's Params
+    (:mod:`headway.core.arrays.days`) has its nominal day's.
 
     Raises:
         ValueError: the scenario has no controllable link, or ``controlled_links`` is invalid.
@@ -252,7 +252,7 @@ def observe_agents(state: State, params: Params, config: EnvConfig,
     T = params.horizon_steps
     t = np.minimum(state.step, T)
     obs[:, :, 14] = ((T - t) / T)[:, None]
-    # A day's demand is its own (:mod:`headway.core.days`), over the nominal peak.
+    # A day's demand is its own (:mod:`headway.core.arrays.days`), over the nominal peak.
     total = lay.demand_total_vps[t] if params.nominal is None else params.demand_vps[t].sum(axis=1)
     obs[:, :, 15] = (total * state.demand_scale * lay.inv_peak_demand)[:, None]
     np.clip(obs, 0.0, lay.obs_high.astype(float), out=obs)

@@ -2,7 +2,7 @@
 of :class:`headway.envs.gym_env.HeadwayEnv` (B = 1) and
 :class:`headway.envs.vec_env.HeadwayVecEnv` (B = n_envs). One decision (one ``step``) holds the
 chosen AV headways for ``control_interval_steps`` dynamics steps, in one
-:func:`headway.core.dynamics.advance` call.
+:func:`headway.core.simulation.dynamics.advance` call.
 
 Reward (paper eq. 8, restricted to one decision interval and scaled):
 
@@ -23,10 +23,10 @@ from typing import Any
 import numpy as np
 
 from headway.control.evaluation import uniform_episode
-from headway.core.days import Day, day_params
-from headway.core.dynamics import advance, initial_state
-from headway.core.params import Params
-from headway.core.state import STATE_FIELDS, State, StepOutput
+from headway.core.arrays.days import Day, day_params
+from headway.core.arrays.params import Params
+from headway.core.simulation.dynamics import advance, initial_state
+from headway.core.simulation.state import STATE_FIELDS, State, StepOutput
 from headway.envs.config import EnvConfig, RewardKind
 from headway.envs.spaces import action_to_headway, clip_action, layout, observe
 
@@ -119,8 +119,9 @@ def _merge(state: State, parts: list[tuple[np.ndarray, _Advanced]]) -> _Advanced
 def _advance_group(
     state: State, headway_m: np.ndarray, params: Params, n: int, reward: RewardKind
 ) -> tuple[State, np.ndarray, np.ndarray, np.ndarray, StepOutput]:
-    """``n`` dynamics steps with the headway held: one :func:`headway.core.dynamics.advance` call
-    (the step kernel with reused buffers, no per-step Python objects)."""
+    """``n`` dynamics steps with the headway held: one
+    :func:`headway.core.simulation.dynamics.advance` call (the step kernel with reused buffers, no
+    per-step Python objects)."""
     state, totals, last = advance(state, np.ascontiguousarray(headway_m, dtype=float), params, n)
     ttt, dsum = totals.ttt_veh_s, totals.density_sum_vpm
     cost = ttt if reward == "ttt" else dsum
@@ -134,7 +135,7 @@ class HeadwayBatch:
     Holds the batched dynamics state and the per-episode accumulators; draws nothing itself
     (reset takes the members' generators). Every dynamics step is one batched call; with
     ``config.days``, one call per group of members that share a day (each member's day is its
-    own :class:`Params`, :mod:`headway.core.days`).
+    own :class:`Params`, :mod:`headway.core.arrays.days`).
 
     Args:
         params: the scenario's compiled parameters.
@@ -181,9 +182,9 @@ class HeadwayBatch:
             members: indices into the batch.
             rngs: one generator per member; with randomisation on, each draws the demand scale
                 then the initial-vehicles scale (uniform in the configured ranges), then the
-                day (``config.days``: :meth:`headway.core.days.DayVariation.draw`).
+                day (``config.days``: :meth:`headway.core.arrays.days.DayVariation.draw`).
             days: if given, each member's day (its Params and :class:`Day`, from
-                :meth:`headway.core.days.DayVariation.seeded`; ``None`` the nominal day),
+                :meth:`headway.core.arrays.days.DayVariation.seeded`; ``None`` the nominal day),
                 instead of drawing one (evaluation on stated days).
 
         Returns:

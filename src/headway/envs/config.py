@@ -7,7 +7,7 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass, replace
 from typing import Any, Literal
 
-from headway.core.days import DayVariation, day_variation
+from headway.core.arrays.days import DayVariation, day_variation
 from headway.core.files import json_ready
 
 __all__ = ["AGENT_REWARDS", "AgentReward", "EnvConfig", "RewardKind", "env_config"]
@@ -49,7 +49,7 @@ class EnvConfig:
             (:mod:`headway.envs.agents`): ``"global"`` (default: every agent gets the reward
             above) or ``"local"`` (the vehicle-hours on the agent's link and its neighbours,
             scaled). The single-agent environments ignore it.
-        days: if set, every reset draws a day (:class:`headway.core.days.DayVariation`:
+        days: if set, every reset draws a day (:class:`headway.core.arrays.days.DayVariation`:
             demand per origin, the peak shifted) with the episode's seeded generator, after
             the two scales above; ``None`` (default) keeps the nominal day, bit for bit. A
             mapping of its fields is accepted (``{"origin_scale": [0.8, 1.2],

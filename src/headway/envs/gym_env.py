@@ -9,9 +9,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from headway.core.params import make_params
-from headway.core.parse import resolve_scenario
-from headway.core.scenario import Scenario
+from headway.core.arrays.params import make_params
+from headway.core.scenarios.parse import resolve_scenario
+from headway.core.scenarios.scenario import Scenario
 from headway.envs.batch import HeadwayBatch
 from headway.envs.config import EnvConfig, env_config
 from headway.envs.spaces import action_space, observation_space

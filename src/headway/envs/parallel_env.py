@@ -14,9 +14,9 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
-from headway.core.params import make_params
-from headway.core.parse import resolve_scenario
-from headway.core.scenario import Scenario
+from headway.core.arrays.params import make_params
+from headway.core.scenarios.parse import resolve_scenario
+from headway.core.scenarios.scenario import Scenario
 from headway.envs.agents import AGENT_FEATURES, AgentBatch, agent_layout
 from headway.envs.config import AGENT_REWARDS, EnvConfig, env_config
 from headway.envs.spaces import observation_space

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 
-from headway.core.scenario import Scenario
+from headway.core.scenarios.scenario import Scenario
 
 if TYPE_CHECKING:
     from headway.envs.parallel_env import HeadwayParallelEnv

@@ -25,10 +25,10 @@ from dataclasses import dataclass
 import numpy as np
 from gymnasium import spaces
 
-from headway.core.network import Network, readonly_array
-from headway.core.params import Params
-from headway.core.series import link_vehicles
-from headway.core.state import State
+from headway.core.arrays.network import Network, readonly_array
+from headway.core.arrays.params import Params
+from headway.core.simulation.series import link_vehicles
+from headway.core.simulation.state import State
 from headway.envs.config import EnvConfig
 
 __all__ = [
@@ -80,15 +80,16 @@ def controlled_indices(net: Network, config: EnvConfig) -> np.ndarray:
 def demand_high(params: Params, config: EnvConfig) -> float:
     """The upper bound of an observed demand over its nominal peak [-]: the largest demand
     scale (at least 1) times, with ``config.days``, the largest day's ratio
-    (:meth:`headway.core.days.DayVariation.demand_bound`)."""
+    (:meth:`headway.core.arrays.days.DayVariation.demand_bound`)."""
     hi = max(1.0, config.demand_scale_range[1]) if config.demand_scale_range else 1.0
     return hi * config.days.demand_bound(params) if config.days is not None else hi
 
 
 def layout(params: Params, config: EnvConfig) -> _Layout:
     """The observation and action layout of a scenario and options, kept on the Params (one per
-    EnvConfig, which compares by value: :meth:`headway.core.params.Params.cached`); a day's
-    Params (:mod:`headway.core.days`) has its nominal day's (normalised by the nominal demand)."""
+    EnvConfig, which compares by value: :meth:`headway.core.arrays.params.Params.cached`); a day's
+    Params (:mod:`headway.core.arrays.days`) has its nominal day's (normalised by the nominal
+    demand)."""
     nominal = params.nominal if params.nominal is not None else params
     return nominal.cached(("envs.layout", config), lambda: _make_layout(nominal, config))
 

@@ -30,9 +30,9 @@ from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnvStepReturn,
 )
 
-from headway.core.params import make_params
-from headway.core.parse import resolve_scenario
-from headway.core.scenario import Scenario
+from headway.core.arrays.params import make_params
+from headway.core.scenarios.parse import resolve_scenario
+from headway.core.scenarios.scenario import Scenario
 from headway.envs.agents import N_AGENT_FEATURES, AgentBatch
 from headway.envs.batch import HeadwayBatch
 from headway.envs.config import EnvConfig, env_config

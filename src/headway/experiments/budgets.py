@@ -46,7 +46,7 @@ class NetworkBudget:
             (:class:`headway.control.gradient.GradientOptimizer`, from the minimum and the best
             constant; 0: none), the bound the shared policy is measured against.
         cma_budget: evaluations of the CMA-ES schedule (0: none), the other bound.
-        test_days: held-out days that differ (:class:`headway.core.days.DayVariation`'s
+        test_days: held-out days that differ (:class:`headway.core.arrays.days.DayVariation`'s
             defaults, seeds ``TEST_SEED_START + j``) on which the shared policy, the bounds'
             nominal schedules (open-loop) and the baselines are also evaluated (0: none); the
             run results hold them as ``test_days``.

@@ -38,15 +38,15 @@ from headway.control.controllers import (
     ScheduleController,
 )
 from headway.control.evaluation import BASELINES, baselines, evaluate_on_days, simulate
-from headway.core.days import TEST_SEED_START, DayVariation
-from headway.core.dynamics import Rollout, rollout
+from headway.core.arrays.days import TEST_SEED_START, DayVariation
+from headway.core.arrays.params import Params, make_params
 from headway.core.files import atomic_write_text
-from headway.core.params import Params, make_params
-from headway.core.parse import load_scenario
-from headway.core.scenario import Scenario
-from headway.core.schedule import schedule_to_csv
-from headway.core.series import link_density_ratio, run_series
-from headway.core.write import scenario_to_toml
+from headway.core.scenarios.parse import load_scenario
+from headway.core.scenarios.scenario import Scenario
+from headway.core.scenarios.write import scenario_to_toml
+from headway.core.simulation.dynamics import Rollout, rollout
+from headway.core.simulation.schedule import schedule_to_csv
+from headway.core.simulation.series import link_density_ratio, run_series
 from headway.experiments.runner import RunSpec
 from headway.viz.viewer import write_run_folder
 

@@ -31,10 +31,10 @@ import numpy as np
 
 from headway.control.evaluation import baselines, improvement_pct
 from headway.core.files import atomic_write_json, atomic_write_text, csv_text, staged_folder
-from headway.core.parse import load_scenario
-from headway.core.scenario import Scenario
-from headway.core.spec import LinkModel, ScenarioError
-from headway.core.write import scenario_to_toml
+from headway.core.scenarios.parse import load_scenario
+from headway.core.scenarios.scenario import Scenario
+from headway.core.scenarios.spec import LinkModel, ScenarioError
+from headway.core.scenarios.write import scenario_to_toml
 
 
 @dataclass(frozen=True)

@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 
 from headway.control.evaluation import improvement_pct
+from headway.core.arrays.params import make_params
 from headway.core.files import atomic_write_json, atomic_write_text
-from headway.core.params import make_params
-from headway.core.parse import load_scenario
+from headway.core.scenarios.parse import load_scenario
 from headway.experiments.budgets import (
     NETWORK_SCENARIOS,
     PAPER_TABLE1,

@@ -5,14 +5,15 @@ network is congested but not gridlocked under the uniform headway (``docs/networ
 A trip table made for a static assignment often asks more of a network than a dynamic model can
 carry in its horizon (the built-in ``siouxfalls`` runs at 0.38 of its file). The search runs the
 imported scenario with every AV at the human headway (``uniform``) and several demand scales at
-once, one batch member each (``initial_state(..., demand_scale=...)``, a batched rollout), and
-calls a scale *feasible* when the share of the vehicles that entered and arrive within the
-horizon is at least ``completed`` times the share at free flow (scale ``base`` x 1e-3, run as an
-extra batch member of the first rollout: a trip that starts late in the loading window may not
-arrive by the horizon even on empty roads) and no link is gridlocked (:func:`headway.core.trips.gridlock_report`). It brackets
-the largest feasible scale by steps of 4x from the file's demand, then narrows the bracket with
-``batch`` geometric points per rollout until its ends differ by less than ``tolerance``; the
-result is the bracket's feasible end, rounded down to three significant digits.
+once, one batch member each (``initial_state(..., demand_scale=...)``, a batched rollout), and calls
+a scale *feasible* when the share of the vehicles that entered and arrive within the horizon is at
+least ``completed`` times the share at free flow (scale ``base`` x 1e-3, run as an extra batch
+member of the first rollout: a trip that starts late in the loading window may not arrive by the
+horizon even on empty roads) and no link is gridlocked
+(:func:`headway.core.simulation.trips.gridlock_report`). It brackets the largest feasible scale by
+steps of 4x from the file's demand, then narrows the bracket with ``batch`` geometric points per
+rollout until its ends differ by less than ``tolerance``; the result is the bracket's feasible end,
+rounded down to three significant digits.
 """
 
 from __future__ import annotations
@@ -26,10 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from headway.core.dynamics import initial_state, rollout
-from headway.core.params import Params, make_params
-from headway.core.parse import load_scenario
-from headway.core.trips import gridlock_report
+from headway.core.arrays.params import Params, make_params
+from headway.core.scenarios.parse import load_scenario
+from headway.core.simulation.dynamics import initial_state, rollout
+from headway.core.simulation.trips import gridlock_report
 from headway.networks.build import ImportResult, write_scenario_dir
 
 __all__ = ["AutoScale", "ScaleTrial", "find_demand_scale", "with_auto_scale"]

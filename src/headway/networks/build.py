@@ -32,10 +32,10 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import breadth_first_order
 
-from headway.core import spec
 from headway.core.files import atomic_write_folder
-from headway.core.scenario import Scenario
-from headway.core.write import DEFAULT_INLINE_LIMIT, scenario_files
+from headway.core.scenarios import spec
+from headway.core.scenarios.scenario import Scenario
+from headway.core.scenarios.write import DEFAULT_INLINE_LIMIT, scenario_files
 from headway.networks.connectors import suspicious_links
 from headway.networks.options import LENGTH_UNITS_M, ImportOptions
 

@@ -18,7 +18,7 @@ from dataclasses import replace
 from importlib import resources
 from pathlib import Path
 
-from headway.core.write import scenario_files
+from headway.core.scenarios.write import scenario_files
 from headway.networks.build import ImportResult
 from headway.networks.options import ImportOptions
 from headway.networks.tntp_import import tntp_to_scenario
@@ -59,7 +59,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description="Write the built-in siouxfalls scenario.")
     ap.add_argument("--scale", type=float, default=DEMAND_SCALE)
     ap.add_argument("--out", type=Path,
-                    default=Path(str(resources.files("headway.core") / "scenarios" / "siouxfalls.toml")))
+                    default=Path(str(resources.files("headway.core.scenarios") / "builtin" / "siouxfalls.toml")))
     args = ap.parse_args()
     args.out.write_text(siouxfalls_toml(args.scale), encoding="utf-8")
     print(f"wrote {args.out}")

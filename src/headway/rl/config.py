@@ -7,9 +7,9 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Literal
 
-from headway.core.days import TEST_SEED_START
-from headway.core.params import Params, make_params
-from headway.core.parse import resolve_scenario
+from headway.core.arrays.days import TEST_SEED_START
+from headway.core.arrays.params import Params, make_params
+from headway.core.scenarios.parse import resolve_scenario
 from headway.envs.agents import AGENT_FEATURES
 from headway.envs.config import EnvConfig
 from headway.envs.spaces import controlled_indices
@@ -42,7 +42,7 @@ SHARED_N_STEPS = 32
 #: from the minimum on the links where a longer headway costs most (docs/control.md,
 #: "Network-scale targets").
 SHARED_INITIAL_ACTION = -1.0
-#: Day seeds (:mod:`headway.core.days`) of a run with ``env.days``, when none are given: the
+#: Day seeds (:mod:`headway.core.arrays.days`) of a run with ``env.days``, when none are given: the
 #: validation episodes that choose ``best_model.zip`` and the held-out test episodes of
 #: ``evaluation.json``. Far from the training episodes' seeds (``seed + i``, i < the rows of
 #: the vector env), which :func:`headway.rl.run.train` checks.
@@ -111,7 +111,7 @@ class TrainConfig:
             ``hp``. When given (e.g. with ``n_envs`` changed, by :meth:`create`), it must be a
             setting of that algorithm and preset: a config never says one preset and holds
             another's values.
-        validation_seeds: day seeds (:meth:`headway.core.days.DayVariation.seeded` with
+        validation_seeds: day seeds (:meth:`headway.core.arrays.days.DayVariation.seeded` with
             ``env.days``) of the validation episodes: ``best_model.zip`` is the policy of the
             lowest mean TTT over them. Empty (the default without ``env.days``): the nominal
             day, which is then also the episode the run reports.

@@ -10,8 +10,8 @@ from typing import Any
 
 import numpy as np
 
-from headway.core.days import Day
-from headway.core.params import Params
+from headway.core.arrays.days import Day
+from headway.core.arrays.params import Params
 from headway.envs.agents import AgentBatch
 from headway.envs.batch import HeadwayBatch
 from headway.envs.config import EnvConfig
@@ -46,11 +46,11 @@ def evaluate_policy(
     act: Callable[[np.ndarray], np.ndarray], params: Params, config: EnvConfig,
     kind: str = "central", day: tuple[Params, Day] | None = None,
 ) -> EvalResult:
-    """Run ``act`` for one episode of the nominal scenario (no randomisation), or of ``day``
-    (a day of ``config.days``, :meth:`headway.core.days.DayVariation.seeded`), through the same
+    """Run ``act`` for one episode of the nominal scenario (no randomisation), or of ``day`` (a day
+    of ``config.days``, :meth:`headway.core.arrays.days.DayVariation.seeded`), through the same
     batched code path as the environments: observations (1, D) -> actions (1, A) for a central
-    policy, (A, F) agent observations -> (A, 1) actions for a shared one (the return is then
-    the mean over agents). The observation bounds are the training environment's."""
+    policy, (A, F) agent observations -> (A, 1) actions for a shared one (the return is then the
+    mean over agents). The observation bounds are the training environment's."""
     fixed = replace(config, demand_scale_range=None, vehicles_scale_range=None)
     shared = kind == "shared"
     batch = AgentBatch(params, fixed, 1) if shared else HeadwayBatch(params, fixed, 1)

@@ -45,9 +45,9 @@ from typing import Any, Literal
 import numpy as np
 
 from headway.control.controllers import BaseController
+from headway.core.arrays.params import Params
 from headway.core.files import atomic_write_bytes, atomic_write_json
-from headway.core.params import Params
-from headway.core.state import State
+from headway.core.simulation.state import State
 from headway.envs.agents import AGENT_FEATURES, N_AGENT_FEATURES, observe_agents
 from headway.envs.config import EnvConfig
 from headway.envs.spaces import (
@@ -301,8 +301,8 @@ class LearnedPolicy:
 
     ``act(obs)`` maps (B, D) observations (as :func:`headway.envs.spaces.observe` makes them) to
     (B, A) actions in [-1, 1]; ``controller(params)`` gives a feedback controller for
-    :func:`headway.core.dynamics.rollout`. A policy with an open-loop base acts only once told
-    its network, :meth:`for_network` (the controller does that).
+    :func:`headway.core.simulation.dynamics.rollout`. A policy with an open-loop base acts only once
+    told its network, :meth:`for_network` (the controller does that).
     """
 
     model: Any

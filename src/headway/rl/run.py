@@ -36,10 +36,10 @@ from typing import Any
 import numpy as np
 
 from headway.control.evaluation import baselines, improvement_pct
-from headway.core.days import Day
+from headway.core.arrays.days import Day
+from headway.core.arrays.params import Params, make_params
 from headway.core.files import atomic_write_json, atomic_write_text, csv_text
-from headway.core.params import Params, make_params
-from headway.core.parse import resolve_scenario
+from headway.core.scenarios.parse import resolve_scenario
 from headway.envs.agents import AGENT_FEATURES, N_AGENT_FEATURES
 from headway.envs.spaces import observation_space
 from headway.rl.checkpoints import read_latest, restore_learner, snapshot_learner, write_checkpoint

@@ -13,8 +13,8 @@ from headway.control.controllers import (
     ScheduleController,
     UniformController,
 )
-from headway.core.params import Params, as_params
-from headway.core.scenario import Scenario
+from headway.core.arrays.params import Params, as_params
+from headway.core.scenarios.scenario import Scenario
 from headway.rl.policy import LearnedController, run_model_file
 
 __all__ = ["SPEC_HELP", "controller_from_spec"]

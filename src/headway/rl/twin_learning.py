@@ -57,7 +57,7 @@ import numpy as np
 from headway.control.evaluation import expand_decisions
 from headway.control.gradient import decision_gradient
 from headway.core.files import atomic_write_text
-from headway.core.schedule import schedule_to_csv
+from headway.core.simulation.schedule import schedule_to_csv
 from headway.envs.spaces import headway_to_action, layout
 from headway.rl.episodes import EvalResult, evaluate_policy
 from headway.viz import text

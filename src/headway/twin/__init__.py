@@ -12,8 +12,8 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from headway.core.params import Params, as_params
-from headway.core.scenario import Scenario
+from headway.core.arrays.params import Params, as_params
+from headway.core.scenarios.scenario import Scenario
 
 __all__ = ["make_twin"]
 

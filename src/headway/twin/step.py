@@ -1,15 +1,14 @@
 """One step of the dynamics as array expressions, for the differentiable twin (docs/model.md,
 "One step, in order" and "The differentiable twin").
 
-The same phases as the compiled kernel (:mod:`headway.core.kernel`), each a function of arrays
-with a leading batch axis B, written against a small backend (:class:`Ops`: gathers,
-scatter-adds, selections), so that one text serves JAX (:mod:`headway.twin.jax_twin`) and
-PyTorch (:mod:`headway.twin.torch_twin`). Every ``min``/``max`` of the kernel is a selection
-here with the kernel's comparison (``b if b < a else a``): at a kink the derivative is the one
-of the branch the kernel takes, except the headway clip (eq. 1's input), whose derivative at a
-bound is the interior one (1), so that a projected gradient step can leave the bound.
-Divisions guarded by a selection divide by a safe value in the branch not taken, so that no
-``inf × 0`` reaches a gradient.
+The same phases as the compiled kernel (:mod:`headway.core.engine.kernel`), each a function of
+arrays with a leading batch axis B, written against a small backend (:class:`Ops`: gathers,
+scatter-adds, selections), so that one text serves JAX (:mod:`headway.twin.jax_twin`) and PyTorch
+(:mod:`headway.twin.torch_twin`). Every ``min``/``max`` of the kernel is a selection here with the
+kernel's comparison (``b if b < a else a``): at a kink the derivative is the one of the branch the
+kernel takes, except the headway clip (eq. 1's input), whose derivative at a bound is the interior
+one (1), so that a projected gradient step can leave the bound. Divisions guarded by a selection
+divide by a safe value in the branch not taken, so that no ``inf × 0`` reaches a gradient.
 """
 
 from __future__ import annotations
@@ -173,7 +172,7 @@ def fifo_diverge(o: Ops, t: Any, turn_flow: Array, receive: Array, num_legs: int
 def merge_nodes(o: Ops, t: Any, leg_send: Array, leg_prio: Array, turn_flow: Array,
                 receive: Array, passes: int) -> Array:
     """Step 5 at merge nodes: the Tampère et al. (2011) node model
-    (:func:`headway.core.node_model.node_model_lanes`), every merge node at once. Returns the
+    (:func:`headway.core.engine.node_model.node_model_lanes`), every merge node at once. Returns the
     acceptance (B, legs of merge nodes)."""
     S = o.take(leg_send, t.merge_leg)
     prio = o.take(leg_prio, t.merge_leg)

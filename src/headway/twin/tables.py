@@ -1,6 +1,6 @@
-"""The constants of the differentiable twin, read from :class:`headway.core.params.Params` with
-numpy only: the same per-cell, per-link and per-OD numbers as the compiled kernel, and the index
-maps that turn the kernel's loops into gathers and scatter-adds (docs/model.md, "The
+"""The constants of the differentiable twin, read from :class:`headway.core.arrays.params.Params`
+with numpy only: the same per-cell, per-link and per-OD numbers as the compiled kernel, and the
+index maps that turn the kernel's loops into gathers and scatter-adds (docs/model.md, "The
 differentiable twin").
 
 Everything here is SI: metres, seconds, vehicles. No JAX or torch is imported: the backends
@@ -14,10 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from headway.core import layout as lay
-from headway.core.network import Network
-from headway.core.params import Params
-from headway.core.spec import CRITICAL_DENSITY_MARGIN
+from headway.core.arrays.network import Network
+from headway.core.arrays.params import Params
+from headway.core.engine import layout as lay
+from headway.core.scenarios.spec import CRITICAL_DENSITY_MARGIN
 
 __all__ = ["TwinTables", "twin_tables"]
 
@@ -25,7 +25,7 @@ __all__ = ["TwinTables", "twin_tables"]
 @dataclass(frozen=True, eq=False)
 class TwinTables:
     """Per-episode constants and index maps of the twin (sizes as in
-    :class:`headway.core.network.Network`: K cells, L links, M slots, E origin entries,
+    :class:`headway.core.arrays.network.Network`: K cells, L links, M slots, E origin entries,
     O origin legs, Λ = L + O legs, T turns, TE turn entries, W OD pairs, P paths,
     R destinations)."""
 

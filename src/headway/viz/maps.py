@@ -7,9 +7,9 @@ from typing import Any
 
 import numpy as np
 
-from headway.core.network import Network
-from headway.core.params import Params
-from headway.core.scenario import Scenario
+from headway.core.arrays.network import Network
+from headway.core.arrays.params import Params
+from headway.core.scenarios.scenario import Scenario
 from headway.viz.network_map import node_layout
 from headway.viz.plots import pyplot, save_gif, save_png
 

@@ -29,9 +29,9 @@ from typing import Any
 
 import numpy as np
 
-from headway.core.dynamics import Rollout
-from headway.core.scenario import Scenario
-from headway.core.series import cell_vehicles_around_steps
+from headway.core.scenarios.scenario import Scenario
+from headway.core.simulation.dynamics import Rollout
+from headway.core.simulation.series import cell_vehicles_around_steps
 from headway.viz.plots import gif_palette, pyplot, save_gif, save_png
 
 __all__ = [

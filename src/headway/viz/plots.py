@@ -15,10 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from headway.core.dynamics import Rollout
+from headway.core.arrays.params import Params
 from headway.core.files import atomic_write_bytes
-from headway.core.params import Params
-from headway.core.series import cell_density_ratio, link_density_ratio
+from headway.core.simulation.dynamics import Rollout
+from headway.core.simulation.series import cell_density_ratio, link_density_ratio
 
 #: Rows of a heat map that get a label each; beyond, every n-th row is labelled and the rows
 #: get thinner, so that a large network's figure stays a page high.

@@ -52,10 +52,10 @@ class StepProgress:
     after the progress line whenever it changed.
 
     Call it as ``progress(done, total)`` (e.g. the ``progress`` callback of
-    :func:`headway.core.dynamics.rollout`); use it as a context manager so that the bar is
-    closed. The expected duration and the time left are projected from the rate since the
-    first report, which leaves out the start-up of the first chunk (loading the compiled
-    kernel, or compiling it on the first run after an install).
+    :func:`headway.core.simulation.dynamics.rollout`); use it as a context manager so that the bar
+    is closed. The expected duration and the time left are projected from the rate since the first
+    report, which leaves out the start-up of the first chunk (loading the compiled kernel, or
+    compiling it on the first run after an install).
 
     Args:
         label: what is running (``"simulate"``).

@@ -6,10 +6,10 @@ A run folder holds (``docs/viewer.md``):
 - ``scenario.toml`` (with its CSV tables, if any): exactly the scenario that was simulated.
 - ``links.csv`` or ``links.parquet``: one row per recorded step and cell, columns
   :data:`LINK_COLUMNS` (vehicles at the end of the step; flows during it; timing of every
-  column: :mod:`headway.core.series`). Large runs may record every n-th step only.
+  column: :mod:`headway.core.simulation.series`). Large runs may record every n-th step only.
 - ``network.csv``: one row per step, columns :data:`NETWORK_COLUMNS`.
 
-The series come from a rollout through :func:`headway.core.series.run_series`.
+The series come from a rollout through :func:`headway.core.simulation.series.run_series`.
 
 All quantities are SI (m, s, veh), except TTT in veh·h as its column name says.
 """
@@ -28,11 +28,11 @@ from typing import Any
 import numpy as np
 
 from headway.core.files import atomic_write_bytes, atomic_write_json, atomic_write_text
-from headway.core.parse import load_scenario
-from headway.core.scenario import Scenario
-from headway.core.series import LINK_COLUMNS, NETWORK_COLUMNS, LinkSeries, NetworkSeries
-from headway.core.spec import ScenarioError
-from headway.core.write import DEFAULT_INLINE_LIMIT, scenario_to_files
+from headway.core.scenarios.parse import load_scenario
+from headway.core.scenarios.scenario import Scenario
+from headway.core.scenarios.spec import ScenarioError
+from headway.core.scenarios.write import DEFAULT_INLINE_LIMIT, scenario_to_files
+from headway.core.simulation.series import LINK_COLUMNS, NETWORK_COLUMNS, LinkSeries, NetworkSeries
 
 __all__ = [
     "CSV_MAX_ROWS",
@@ -331,7 +331,7 @@ def write_run_folder(
     files written.
 
     ``scenario.toml`` keeps tables of more than 200 rows as CSV beside it
-    (``scenario-links.csv``, ...; :func:`headway.core.write.scenario_to_files`).
+    (``scenario-links.csv``, ...; :func:`headway.core.scenarios.write.scenario_to_files`).
 
     Args:
         links_format: ``"csv"`` (``links.csv``), ``"parquet"`` (``links.parquet``, needs

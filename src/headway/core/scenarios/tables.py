@@ -11,9 +11,9 @@ folder). The schema is in ``docs/scenarios.md`` ("External tables"):
   piecewise linear), or constant ``rate_vps`` without a profile.
 
 :func:`resolve_tables` turns such a document into the inline form that
-:func:`headway.core.parse.parse_scenario` reads, and :func:`locate_row_error` reports an error
-of a row as ``links.csv: line 12: lanes: <reason>``. :func:`headway.core.write.scenario_files`
-writes the reverse.
+:func:`headway.core.scenarios.parse.parse_scenario` reads, and :func:`locate_row_error` reports an
+error of a row as ``links.csv: line 12: lanes: <reason>``.
+:func:`headway.core.scenarios.write.scenario_files` writes the reverse.
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from headway.core.fields import read_number
-from headway.core.spec import ScenarioError, unknown_name_reason
+from headway.core.scenarios.fields import read_number
+from headway.core.scenarios.spec import ScenarioError, unknown_name_reason
 
 __all__ = ["LINK_VALUE_FIELDS", "TableOrigins", "locate_row_error", "resolve_tables"]
 
@@ -76,7 +76,8 @@ def resolve_tables(
 
     Rows are typed as TOML would type them (numbers, booleans; an empty cell leaves the key out);
     ``[demand_profiles]`` with the ``rate_vps``/``profile`` demand columns become each OD's
-    ``times_s``/``rates_vps``. The result is what :func:`headway.core.parse.parse_scenario` reads.
+    ``times_s``/``rates_vps``. The result is what
+    :func:`headway.core.scenarios.parse.parse_scenario` reads.
 
     Raises:
         ScenarioError: naming the CSV file, the line and the column, or ``source`` and the field

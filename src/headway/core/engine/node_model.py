@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from headway.core import layout as lay
-from headway.core.ops import fill_lanes, maximum, minimum
+from headway.core.engine import layout as lay
+from headway.core.engine.ops import fill_lanes, maximum, minimum
 
 __all__ = ["node_acceptance_lanes", "node_model", "node_model_lanes"]
 
@@ -20,7 +20,7 @@ def node_acceptance_lanes(ix, cell_f, L, wk, n):
     (links, then origin legs from row L: all the origin entries that feed one first link, with
     that link's capacity as priority, so entries into the same link share its acceptance),
     from the legs' sending and ratios and the turns' sending of step 4 and the receiving flows
-    of step 2 (``ix``, ``wk``: the kernel's :class:`headway.core.step_parts.Index` and
+    of step 2 (``ix``, ``wk``: the kernel's :class:`headway.core.engine.phases.Index` and
     ``Work``). At a node where no outgoing link has two legs the model reduces to the FIFO
     diverge (:func:`fifo_diverge_lanes`); elsewhere :func:`merge_nodes_lanes`. The nodes do
     not interact (each writes its own legs' rows), so the two kinds run one after the

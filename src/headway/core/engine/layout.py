@@ -1,5 +1,5 @@
-"""The array layout of the compiled kernel (:mod:`headway.core.kernel`): the rows of its packed
-parameter and output tables, the order of its packed index arrays, and the width of its lane
+"""The array layout of the compiled kernel (:mod:`headway.core.engine.kernel`): the rows of its
+packed parameter and output tables, the order of its packed index arrays, and the width of its lane
 blocks (docs/benchmarks.md)."""
 
 from __future__ import annotations
@@ -68,10 +68,10 @@ def block_lanes(M: int, E: int, P: int, TE: int, K: int, L: int, n_olegs: int, T
     return min(LANES, max(MIN_LANES, BLOCK_BYTES // (8 * rows)))
 
 
-#: The kernel's work arrays (blocks cut from its workspace, ``step_parts.work_arrays``), and the elements left after each
-#: (one cache line): blocks whose sizes are multiples of a large power of two would otherwise all
-#: start at the same offset modulo the page size, and their rows, read and written together,
-#: would compete for the same cache sets.
+#: The kernel's work arrays (blocks cut from its workspace, ``phases.work_arrays``), and the
+#: elements left after each (one cache line): blocks whose sizes are multiples of a large power of
+#: two would otherwise all start at the same offset modulo the page size, and their rows, read and
+#: written together, would compete for the same cache sets.
 WORK_BLOCKS = 37
 CARVE_PAD = 8
 
@@ -79,7 +79,7 @@ CARVE_PAD = 8
 def work_size(lanes: int, M: int, E: int, P: int, TE: int, K: int, L: int, n_olegs: int, T: int,
               W: int, R: int, max_in: int, max_out: int, max_t: int) -> int:
     """Elements of the kernel's flat workspace for lane blocks of ``lanes`` states: the rows of
-    the work arrays it cuts from it (in :func:`headway.core.kernel.simulate_kernel`), times
+    the work arrays it cuts from it (in :func:`headway.core.engine.kernel.simulate_kernel`), times
     ``lanes``."""
     Lg = L + n_olegs
     rows = (4 * M + 4 * E + 11 * P + max(P, W) + 2 * TE + 12 * K + 4 * Lg + 4 * L + T + 4 * W

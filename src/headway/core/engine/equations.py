@@ -7,8 +7,8 @@ from __future__ import annotations
 
 from numba import njit
 
-from headway.core import layout as lay
-from headway.core.ops import maximum, minimum
+from headway.core.engine import layout as lay
+from headway.core.engine.ops import maximum, minimum
 
 __all__ = ["cell_flows_lanes", "critical_density_link_vpm", "critical_density_platoon_vpm",
            "critical_density_vpm", "fundamental_flow_vps", "latency_given_flow_s",

@@ -13,16 +13,16 @@ size or the state's position in it.
 One step, in order (paper equations in brackets; where each phase is):
 
 1. AV headway per link: controllable links clipped to their bounds, the others human
-   (``step_parts.clip_headways``).
+   (``phases.clip_headways``).
 2. Per cell, from the vehicles at the start of the step: AV fraction, critical density [eq. 1]
    clamped below jam, the fundamental diagram [eq. 3], latency [eq. 4], sending and receiving
    (``equations.cell_flows_lanes``).
 3. New demand joins the origin queues: OD w, class c, into entry (w, first link j) in
-   proportion to ``Σ_{p of w starting with j} share[c, p]`` (``step_parts.demand_into_queues``).
+   proportion to ``Σ_{p of w starting with j} share[c, p]`` (``phases.demand_into_queues``).
 4. Turn sending at every node: a link's sending S_l is split over its next links in proportion
    to its vehicles bound for each of them, ``Σ_d x[c, (l, d)] split[c, (l, d) -> j]``; the
    vehicles whose link ends at their destination go to the (unlimited) sink
-   (``step_parts.leg_sending``, ``step_parts.turn_sending``).
+   (``phases.leg_sending``, ``phases.turn_sending``).
 5. Node model [Tampère et al. 2011] at every node: acceptance a_i per incoming leg (links and
    origin legs; an origin leg is all the origin entries that feed one first link, with that
    link's capacity as priority, so entries into the same link share its acceptance). At a node
@@ -32,8 +32,8 @@ One step, in order (paper equations in brackets; where each phase is):
 6. Vehicles move [eq. 2]: every slot of leg i sends ``x (S_i / N_i) a_i`` per class, split over
    its turn entries by its class's split ratios, except the slots at their destination, which
    send ``x S_i / N_i`` to the sink (the sink is not behind the turns' FIFO); origin entries
-   send ``queue × a`` (``step_parts.link_outflows``, ``link_inflows``, ``origin_inflows``).
-   Then the stuck time and the end-of-step sums (``step_parts.stuck_time``, ``step_totals``).
+   send ``queue × a`` (``phases.link_outflows``, ``link_inflows``, ``origin_inflows``).
+   Then the stuck time and the end-of-step sums (``phases.stuck_time``, ``step_totals``).
 7. Route choice [eqs. 5-7], at the end of every ``update_every``-th step: path latency = sum
    of its links' latencies (each the sum of its cells'), and per OD and class
    ``log x_p <- log x_p - k mu l_p - logsumexp``, with k = ``update_every`` (the exponent of
@@ -59,10 +59,10 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from headway.core import layout as lay
-from headway.core.equations import cell_flows_lanes
-from headway.core.node_model import node_acceptance_lanes
-from headway.core.ops import (
+from headway.core.engine import layout as lay
+from headway.core.engine.equations import cell_flows_lanes
+from headway.core.engine.node_model import node_acceptance_lanes
+from headway.core.engine.ops import (
     copy_lanes,
     fill_lanes,
     load_lanes,
@@ -71,8 +71,7 @@ from headway.core.ops import (
     store_lanes,
     unowned,
 )
-from headway.core.route_choice import route_choice_step, route_weights, same_classes
-from headway.core.step_parts import (
+from headway.core.engine.phases import (
     clip_headways,
     demand_into_queues,
     index_arrays,
@@ -87,6 +86,7 @@ from headway.core.step_parts import (
     unpack_constants,
     work_arrays,
 )
+from headway.core.engine.route_choice import route_choice_step, route_weights, same_classes
 
 __all__ = ["simulate_kernel"]
 
@@ -114,10 +114,10 @@ def simulate_kernel(
     its own; a batch axis of 1 applies it to every state. The length of the tuple
     ``lanes_tag`` selects a compiled variant: 1 for one state (B = 1: every lane loop runs
     once, known at compile time; work arrays cut from the flat workspace ``work``, size
-    :func:`headway.core.layout.work_size`, which the call overwrites: one per thread), 2 for
-    lane blocks of up to ``max_lanes`` states (:func:`headway.core.layout.block_lanes`; work
+    :func:`headway.core.engine.layout.work_size`, which the call overwrites: one per thread), 2 for
+    lane blocks of up to ``max_lanes`` states (:func:`headway.core.engine.layout.block_lanes`; work
     arrays allocated by the call). ``fpar`` and ``ipar``: the scenario's constants
-    (:func:`headway.core.step_parts.unpack_constants`).
+    (:func:`headway.core.engine.phases.unpack_constants`).
 
     Outputs: the final state; ``totals`` (6, B), ``dest_totals`` (2, R, B) summed over the steps
     (or (6, 0), (2, 0, 0): not computed); ``metrics`` (Rm, 6, B), ``dest_metrics`` (Rm, 2, R, B),

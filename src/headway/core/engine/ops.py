@@ -1,6 +1,6 @@
 """The index operations and vector maths of the dynamics kernel.
 
-The compiled kernel in :mod:`headway.core.kernel` works on *lane blocks*: 2-D arrays of shape
+The compiled kernel in :mod:`headway.core.engine.kernel` works on *lane blocks*: 2-D arrays of shape
 ``(rows, lanes)`` whose rows are network elements (cells, slots, paths) and whose columns are
 independent states of the batch. The operations on whole blocks that its phases share are here,
 each an inner loop over the lanes that the compiler turns into SIMD instructions: filling,

@@ -1,10 +1,10 @@
 """Keep numba's cached machine code of the kernel in step with the modules it inlines.
 
-numba keys the on-disk cache of :func:`headway.core.kernel.simulate_kernel` on the source of
-``core/kernel.py`` alone. The kernel also compiles in the code of the modules it inlines and the
-constants it reads, so after an edit to one of those (or an upgrade that changed only them), the
-old machine code would be loaded. A hash of those modules' sources is kept beside the cache; when
-it differs, the kernel's cache files are deleted and the kernel is compiled again on first use.
+numba keys the on-disk cache of :func:`headway.core.engine.kernel.simulate_kernel` on the source of
+``core/engine/kernel.py`` alone. The kernel also compiles in the code of the modules it inlines and
+the constants it reads, so after an edit to one of those (or an upgrade that changed only them), the
+old machine code would be loaded. A hash of those modules' sources is kept beside the cache; when it
+differs, the kernel's cache files are deleted and the kernel is compiled again on first use.
 """
 
 from __future__ import annotations
@@ -12,11 +12,11 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
-from headway.core import equations, kernel, layout, node_model, ops, route_choice, step_parts
+from headway.core.engine import equations, kernel, layout, node_model, ops, phases, route_choice
 
 __all__ = ["drop_stale_kernel_cache", "kernel_is_cached"]
 
-_INLINED = (equations, layout, node_model, ops, route_choice, step_parts)
+_INLINED = (equations, layout, node_model, ops, phases, route_choice)
 _STAMP = "kernel.inlined-sources.sha256"
 
 

@@ -1,6 +1,6 @@
 """Per-link and per-cell quantities: the vehicles on each link of a batched state
 (:func:`link_vehicles`, what the controllers and the per-link agents read), and the series
-computed from a :class:`headway.core.dynamics.Rollout`: the run-folder tables of
+computed from a :class:`headway.core.simulation.dynamics.Rollout`: the run-folder tables of
 ``headway simulate --out`` (:func:`run_series`: ``links.csv`` / ``links.parquet`` and
 ``network.csv``, ``docs/viewer.md``) and the density ratios of the heat maps.
 
@@ -18,9 +18,9 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from headway.core.dynamics import Rollout
-from headway.core.params import Params
-from headway.core.state import State
+from headway.core.arrays.params import Params
+from headway.core.simulation.dynamics import Rollout
+from headway.core.simulation.state import State
 
 __all__ = [
     "LINK_COLUMNS",

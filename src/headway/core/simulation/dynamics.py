@@ -3,7 +3,7 @@
 ``step(state, headway_m, params) -> (state, output)`` advances B independent states by one time
 step of ``params.dt_s`` seconds; ``advance`` takes n steps with the headway held, ``rollout`` a
 whole horizon. Inputs are never mutated. Everything is SI: metres, seconds, vehicles. All three
-run one compiled kernel (:func:`headway.core.kernel.simulate_kernel`; what one step does
+run one compiled kernel (:func:`headway.core.engine.kernel.simulate_kernel`; what one step does
 is in that module's docstring), with the states on the innermost axis (SIMD across states).
 """
 
@@ -16,12 +16,12 @@ from typing import Any
 
 import numpy as np
 
-from headway.core import kernel as kn
-from headway.core import layout as lay
-from headway.core.kernel_cache import drop_stale_kernel_cache
-from headway.core.params import Params, as_params
-from headway.core.scenario import Scenario
-from headway.core.state import (
+from headway.core.arrays.params import Params, as_params
+from headway.core.engine import kernel as kn
+from headway.core.engine import layout as lay
+from headway.core.engine.kernel_cache import drop_stale_kernel_cache
+from headway.core.scenarios.scenario import Scenario
+from headway.core.simulation.state import (
     FloatRecord,
     IntervalTotals,
     Outputs,
@@ -108,7 +108,7 @@ class _KernelConstants:
     ipar: np.ndarray
     demand: np.ndarray
     lanes: int
-    """The widest lane block (:func:`headway.core.layout.block_lanes`)."""
+    """The widest lane block (:func:`headway.core.engine.layout.block_lanes`)."""
     sizes: tuple[int, ...]
     """(M, E, P, TE, K, L, olegs, T, W, R, max_in, max_out, max_t) for layout.work_size."""
     all_classes: bool
@@ -332,7 +332,7 @@ def step(state: State, headway_m: np.ndarray, params: Params) -> tuple[State, St
 
     Returns:
         The new state and the step's outputs (sequence within the step: see
-        :mod:`headway.core.kernel`). Inputs are not modified; every output array is new,
+        :mod:`headway.core.engine.kernel`). Inputs are not modified; every output array is new,
         except ``demand_scale``, an episode constant that the new state shares with the old.
         Batched arrays are batch-first views of batch-last storage.
     """

@@ -1,10 +1,10 @@
-"""The phases of one step of the kernel (:func:`headway.core.kernel.simulate_kernel`, docs/model.md
-"One step, in order"), inlined into it, on lane blocks as there: the headways (1), the new demand
-(3), the legs' and turns' sending (4), the vehicles' moves (6: the links' outflows, then the
-inflows of cells, turns and exits, then the origins'), the stuck time and the end-of-step sums.
+"""The phases of one step of the kernel (:func:`headway.core.engine.kernel.simulate_kernel`,
+docs/model.md "One step, in order"), inlined into it, on lane blocks as there: the headways (1), the
+new demand (3), the legs' and turns' sending (4), the vehicles' moves (6: the links' outflows, then
+the inflows of cells, turns and exits, then the origins'), the stuck time and the end-of-step sums.
 Also the kernel's constants, index arrays and work arrays as named tuples. The cells (2) are in
-:mod:`headway.core.equations`, the node model (5) in :mod:`headway.core.node_model`, route choice
-(7) in :mod:`headway.core.route_choice`.
+:mod:`headway.core.engine.equations`, the node model (5) in :mod:`headway.core.engine.node_model`,
+route choice (7) in :mod:`headway.core.engine.route_choice`.
 
 Every phase writes its results into the work arrays of :class:`Work` (rows, lanes) for the
 ``n`` lanes of the block; ``both`` says whether both classes are present, else ``c1`` is the
@@ -18,8 +18,8 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from headway.core import layout as lay
-from headway.core.ops import carve, fill_lanes, index_array, maximum, minimum, row_sum_lanes
+from headway.core.engine import layout as lay
+from headway.core.engine.ops import carve, fill_lanes, index_array, maximum, minimum, row_sum_lanes
 
 __all__ = [
     "Constants", "Index", "Work", "clip_headways", "demand_into_queues", "index_arrays",
@@ -42,8 +42,8 @@ per-OD, per-cell and per-link tables (``layout.F_*``, ``C_*``, ``L_*`` rows), th
 flags, and the packed index arrays."""
 
 Index = lay.KernelIndex
-"""The kernel's index arrays, named as :data:`headway.core.layout.INDEX_NAMES` (the
-:class:`headway.core.network.Network` attributes they are built from, docs/model.md)."""
+"""The kernel's index arrays, named as :data:`headway.core.engine.layout.INDEX_NAMES` (the
+:class:`headway.core.arrays.network.Network` attributes they are built from, docs/model.md)."""
 
 Work = namedtuple("Work", [
     "hw", "agg", "cell_o", "send", "receive", "inv_veh", "move", "qb", "stk", "split",

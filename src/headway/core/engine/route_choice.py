@@ -1,14 +1,14 @@
 """Route choice in the kernel's lane blocks (paper eqs. 5-7, docs/model.md): path latencies, the
 per-OD log-space share update, and the origin entry shares and node split ratios that follow
-from the shares. Inlined into :func:`headway.core.kernel.simulate_kernel`."""
+from the shares. Inlined into :func:`headway.core.engine.kernel.simulate_kernel`."""
 
 from __future__ import annotations
 
 from numba import njit
 
-from headway.core import layout as lay
-from headway.core import ops
-from headway.core.ops import (
+from headway.core.engine import layout as lay
+from headway.core.engine import ops
+from headway.core.engine.ops import (
     carve,
     copy_lanes,
     fill_lanes,

@@ -25,7 +25,8 @@ State layout. Vehicles are stored per *slot* = (cell, destination) and class, no
   leave to the node's sink, which is unlimited.
 
 Everything is built with vectorised numpy from a scenario and a path table, so that the path
-enumerator is independent of it (:class:`headway.core.paths.PathTable`). All arrays are read-only.
+enumerator is independent of it (:class:`headway.core.scenarios.paths.PathTable`). All arrays are
+read-only.
 """
 
 from __future__ import annotations
@@ -35,9 +36,9 @@ from typing import Any, overload
 
 import numpy as np
 
-from headway.core.paths import PathTable
-from headway.core.scenario import Scenario
-from headway.core.spec import ScenarioError
+from headway.core.scenarios.paths import PathTable
+from headway.core.scenarios.scenario import Scenario
+from headway.core.scenarios.spec import ScenarioError
 
 IntArray = np.ndarray
 FloatArray = np.ndarray

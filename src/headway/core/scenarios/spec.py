@@ -2,8 +2,8 @@
 demand; and :class:`ScenarioError`, the one error a bad scenario raises.
 
 All quantities are SI: metres, seconds, vehicles. The file schema is in ``docs/scenarios.md``;
-:mod:`headway.core.parse` reads it, :mod:`headway.core.validate` checks the physics,
-:class:`headway.core.scenario.Scenario` holds a validated whole.
+:mod:`headway.core.scenarios.parse` reads it, :mod:`headway.core.scenarios.validate` checks the
+physics, :class:`headway.core.scenarios.scenario.Scenario` holds a validated whole.
 """
 
 from __future__ import annotations
@@ -195,7 +195,7 @@ class DemandSpec:
 
 class ScenarioFields(Protocol):
     """What validation and path enumeration read from a scenario (a
-    :class:`headway.core.scenario.Scenario` has these fields)."""
+    :class:`headway.core.scenarios.scenario.Scenario` has these fields)."""
 
     @property
     def source(self) -> str: ...

@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from headway.core.paths import PathTable, scenario_paths
-from headway.core.spec import (
+from headway.core.scenarios.paths import PathTable, scenario_paths
+from headway.core.scenarios.spec import (
     CRITICAL_DENSITY_MARGIN,
     LinkSpec,
     ScenarioError,

@@ -1,4 +1,5 @@
-"""Compiled search behind :func:`headway.core.paths.k_shortest_paths` (numba, ``cache=True``).
+"""Compiled search behind :func:`headway.core.scenarios.paths.k_shortest_paths` (numba,
+``cache=True``).
 
 Algorithm: Yen's deviation method (Yen 1971) with Lawler's rule (an accepted path is only
 deviated from its own deviation node on), kept as a partition of the paths not yet accepted
@@ -14,7 +15,7 @@ cell is left pending, with that value and the root plus that first link as a low
 least path's (cost, link sequence), and solved only if the bound becomes the smallest
 candidate: A* with ``dist`` as potential, then the lexicographically smallest loopless path
 inside the subgraph of shortest paths. Cells whose bound exceeds the k-th best cost found so
-far are dropped. Costs are integers (:func:`headway.core.paths.integer_costs`).
+far are dropped. Costs are integers (:func:`headway.core.scenarios.paths.integer_costs`).
 """
 
 from __future__ import annotations

@@ -17,7 +17,7 @@ the network and eqs. 1-8 are untouched; docs/control.md, "Days that differ"):
   denser window.
 
 The arrays derived from the demand are rebuilt from the day's demand exactly as
-:func:`headway.core.params.make_params` builds them: the split weights ω (the OD's demand of
+:func:`headway.core.arrays.params.make_params` builds them: the split weights ω (the OD's demand of
 each class over the horizon, plus δ), the packed OD table, which classes exist, and the split
 of any initial vehicles over destinations. The day's :class:`Params` keeps the nominal one in
 ``nominal``, so that observations are normalised and rewards scaled by the nominal day.
@@ -36,8 +36,8 @@ from typing import Any
 
 import numpy as np
 
-from headway.core.network import readonly_array
-from headway.core.params import SPLIT_WEIGHT_FLOOR_VEH, Params, initial_vehicles_by_weight
+from headway.core.arrays.network import readonly_array
+from headway.core.arrays.params import SPLIT_WEIGHT_FLOOR_VEH, Params, initial_vehicles_by_weight
 
 __all__ = [
     "DEFAULT_ORIGIN_SCALE",

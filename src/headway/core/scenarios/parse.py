@@ -12,10 +12,10 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from headway.core.builtins import builtin_names, builtin_path
-from headway.core.fields import read_ident, read_int, read_number, read_table
-from headway.core.scenario import Scenario
-from headway.core.spec import (
+from headway.core.scenarios.builtins import builtin_names, builtin_path
+from headway.core.scenarios.fields import read_ident, read_int, read_number, read_table
+from headway.core.scenarios.scenario import Scenario
+from headway.core.scenarios.spec import (
     CAPACITY_MODELS,
     DemandSpec,
     LinkSpec,
@@ -24,7 +24,7 @@ from headway.core.spec import (
     ScenarioError,
     SimulationSpec,
 )
-from headway.core.tables import locate_row_error, resolve_tables
+from headway.core.scenarios.tables import locate_row_error, resolve_tables
 
 __all__ = ["LINK_FIELDS", "load_scenario", "parse_scenario", "resolve_scenario"]
 

@@ -70,10 +70,10 @@ from typing import Literal
 
 import numpy as np
 
-from headway.core.dynamics import Rollout
-from headway.core.params import Params
-from headway.core.series import link_vehicles
-from headway.core.state import FloatRecord
+from headway.core.arrays.params import Params
+from headway.core.simulation.dynamics import Rollout
+from headway.core.simulation.series import link_vehicles
+from headway.core.simulation.state import FloatRecord
 
 __all__ = [
     "GRIDLOCK_THRESHOLD_S", "JAM_FRACTION", "GridlockLink", "GridlockReport", "TripStatistics",

@@ -1,10 +1,10 @@
 """Path sets: the routes drivers of each OD pair choose among (paper eqs. 5-7).
 
-:func:`scenario_paths` runs once per scenario, when the :class:`headway.core.scenario.Scenario`
-is built and validated; the scenario keeps the result (``Scenario.paths``) for the network.
-Explicit ``paths`` of a demand entry are used as given; ``paths = "auto"`` takes the
-``route_choice.max_paths_per_od`` shortest loopless paths by free-flow time
-(:func:`k_shortest_paths`; all of them when there are fewer, which on small networks is every
+:func:`scenario_paths` runs once per scenario, when the
+:class:`headway.core.scenarios.scenario.Scenario` is built and validated; the scenario keeps the
+result (``Scenario.paths``) for the network. Explicit ``paths`` of a demand entry are used as given;
+``paths = "auto"`` takes the ``route_choice.max_paths_per_od`` shortest loopless paths by free-flow
+time (:func:`k_shortest_paths`; all of them when there are fewer, which on small networks is every
 simple path). Zone nodes (``through = false``) start or end paths but are never passed through.
 
 :func:`k_shortest_paths` finds, for many OD pairs at once, the ``k`` loopless paths of least
@@ -18,7 +18,7 @@ equal link costs tie exactly and are then ordered by link indices. Only paths wh
 differ by less than that resolution can rank differently than by float sums. Reported costs
 are float sums of the link costs, left to right. The search (Yen's deviations with Lawler's
 rule and the Martins-Pascoal-Santos shortcut on one reverse shortest-path tree per destination)
-is compiled, in :mod:`headway.core.paths_kernels`.
+is compiled, in :mod:`headway.core.scenarios.paths_kernels`.
 """
 
 from __future__ import annotations
@@ -29,8 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from headway.core.paths_kernels import solve
-from headway.core.spec import ScenarioFields
+from headway.core.scenarios.paths_kernels import solve
+from headway.core.scenarios.spec import ScenarioFields
 
 __all__ = ["PathTable", "integer_costs", "k_shortest_paths", "scenario_paths"]
 

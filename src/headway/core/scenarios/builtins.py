@@ -1,4 +1,5 @@
-"""The built-in scenarios: TOML files shipped in ``headway/core/scenarios`` (docs/scenarios.md)."""
+"""The built-in scenarios: TOML files shipped in ``headway/core/scenarios/builtin``
+(docs/scenarios.md)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from pathlib import Path
 
 __all__ = ["builtin_descriptions", "builtin_names", "builtin_path"]
 
-_FOLDER = "scenarios"
+_FOLDER = "builtin"
 
 
 def builtin_names() -> list[str]:

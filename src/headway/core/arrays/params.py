@@ -27,10 +27,10 @@ from typing import Any, Literal, TypeVar, cast
 import numpy as np
 from numba import njit
 
-from headway.core import layout as lay
-from headway.core.network import Network, readonly_array
-from headway.core.scenario import Scenario
-from headway.core.spec import CRITICAL_DENSITY_MARGIN
+from headway.core.arrays.network import Network, readonly_array
+from headway.core.engine import layout as lay
+from headway.core.scenarios.scenario import Scenario
+from headway.core.scenarios.spec import CRITICAL_DENSITY_MARGIN
 
 __all__ = [
     "SPLIT_WEIGHT_FLOOR_VEH", "Params", "as_params", "demand_table_vps", "initial_vehicles_by_weight",
@@ -89,14 +89,14 @@ class Params:
     """(4, W) class shares (AV, human), split weights ω (AV, human)."""
     index_flat: np.ndarray
     """The network's index arrays of ``layout.INDEX_NAMES``, concatenated (int64); the kernel
-    reads them as the fields of ``step_parts.Index``."""
+    reads them as the fields of ``phases.Index``."""
     index_offsets: np.ndarray
     """(len(INDEX_NAMES) + 1,) where each index array starts in ``index_flat``."""
     sizes: np.ndarray
     """(4,) destinations; most legs, outgoing links and turns at one node."""
     nominal: Params | None = None
-    """For a day's Params (:mod:`headway.core.days`), the nominal Params it was drawn from (its
-    observations are normalised and its rewards scaled by the nominal day); ``None`` for the
+    """For a day's Params (:mod:`headway.core.arrays.days`), the nominal Params it was drawn from
+    (its observations are normalised and its rewards scaled by the nominal day); ``None`` for the
     nominal Params that :func:`make_params` builds."""
 
     def cached(self, key: Hashable, make: Callable[[], _T]) -> _T:

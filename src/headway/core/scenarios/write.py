@@ -1,6 +1,6 @@
 """Scenario -> files in the schema of ``docs/scenarios.md``: one TOML file, with its large tables
 (nodes, links, demand) as CSV beside it when asked; the files load back to an equal scenario
-(:func:`headway.core.parse.load_scenario`)."""
+(:func:`headway.core.scenarios.parse.load_scenario`)."""
 
 from __future__ import annotations
 
@@ -12,9 +12,9 @@ from pathlib import Path
 from typing import Any
 
 from headway.core.files import atomic_write_text
-from headway.core.scenario import Scenario
-from headway.core.spec import DemandSpec, LinkSpec, NodeSpec
-from headway.core.tables import LINK_VALUE_FIELDS
+from headway.core.scenarios.scenario import Scenario
+from headway.core.scenarios.spec import DemandSpec, LinkSpec, NodeSpec
+from headway.core.scenarios.tables import LINK_VALUE_FIELDS
 
 __all__ = ["DEFAULT_INLINE_LIMIT", "scenario_files", "scenario_to_files", "scenario_to_toml"]
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from headway.core.spec import ScenarioError, unknown_name_reason
+from headway.core.scenarios.spec import ScenarioError, unknown_name_reason
 
 __all__ = ["read_ident", "read_int", "read_number", "read_table"]
 

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from headway.core.arrays.params import Params
 from headway.core.files import csv_text
-from headway.core.params import Params
 
 __all__ = ["SCHEDULE_HEADER", "ScheduleError", "read_schedule_csv", "schedule_to_csv"]
 

@@ -78,9 +78,9 @@ class State:
 
 @dataclass(slots=True, eq=False)
 class Outputs:
-    """The quantities a simulation step produces: per-state metrics of shape (B,), per-cell
-    (B, K), per-link (B, L), per-destination (B, R), per-path (B, P). A :class:`StepOutput`
-    holds one step's; a :class:`headway.core.dynamics.Rollout` the series of every step, with a
+    """The quantities a simulation step produces: per-state metrics of shape (B,), per-cell (B, K),
+    per-link (B, L), per-destination (B, R), per-path (B, P). A :class:`StepOutput` holds one
+    step's; a :class:`headway.core.simulation.dynamics.Rollout` the series of every step, with a
     leading (T,) axis.
 
     Vehicles, densities and the metrics ``vehicles_in_network``, ``vehicles_queued`` and

@@ -1,5 +1,5 @@
-"""A complete scenario: the parts of :mod:`headway.core.spec`, validated on construction, with
-the path set of every OD pair (enumerated once, by the validation).
+"""A complete scenario: the parts of :mod:`headway.core.scenarios.spec`, validated on construction,
+with the path set of every OD pair (enumerated once, by the validation).
 """
 
 from __future__ import annotations
@@ -7,9 +7,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from headway.core.paths import PathTable
-from headway.core.spec import DemandSpec, LinkSpec, NodeSpec, RouteChoiceSpec, SimulationSpec
-from headway.core.validate import validate
+from headway.core.scenarios.paths import PathTable
+from headway.core.scenarios.spec import (
+    DemandSpec,
+    LinkSpec,
+    NodeSpec,
+    RouteChoiceSpec,
+    SimulationSpec,
+)
+from headway.core.scenarios.validate import validate
 
 __all__ = ["Scenario"]
 
@@ -17,7 +23,7 @@ __all__ = ["Scenario"]
 @dataclass(frozen=True)
 class Scenario:
     """A complete, validated scenario. Build it with :func:`headway.load_scenario` or
-    :func:`headway.core.parse.parse_scenario`; constructing one directly validates it too.
+    :func:`headway.core.scenarios.parse.parse_scenario`; constructing one directly validates it too.
 
     Raises:
         ScenarioError: from the constructor, naming ``source``, the field and the reason.
