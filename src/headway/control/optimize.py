@@ -86,7 +86,7 @@ class OptimizeResult:
         initial: for ``cma-es`` started from a best-constant search, that search's result.
         cma_diagnostics: how often ``cma`` warned that its evolution path left the range it
             expects of a normal sample ("elements of z2[k] are larger than 55"): counted here,
-            not shown (docs/optimize.md, "Bounds").
+            not shown (docs/optimize.md, "Best schedule", its "Bounds").
         common_headway_m: for ``method="global"``
             (:class:`headway.control.best_global.GlobalHeadwayOptimizer`), the single headway
             searched over [m] (``decisions_m`` holds what each link applies: it clipped to the
@@ -311,7 +311,7 @@ class _Search:
 def _is_path_diagnostic(w: warnings.WarningMessage) -> bool:
     """cma's note that an element of its evolution path is beyond 7 (as a normal sample would
     not be): it grows on the coordinates the search keeps pushing into a bound
-    (docs/optimize.md, "Bounds")."""
+    (docs/optimize.md, "Best schedule", its "Bounds")."""
     return issubclass(w.category, UserWarning) and "elements of z2[k] are larger than" in str(
         w.message)
 

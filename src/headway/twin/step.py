@@ -21,6 +21,9 @@ Array = Any
 
 _TINY_VEH = 1e-12  # the kernel's _TINY: a cell with fewer vehicles counts as empty
 _TINY_FLOW_VPS = 1e-300
+#: Below this a denominator's square underflows (d(a/b)/db = -a/b² is then 0/0 or inf): a
+#: ratio with a smaller denominator is held constant in the gradient, its value unchanged.
+_TINY_DIVISOR = 1e-150
 _LOG_SHARE_ZERO = -300.0
 _SHARE_FLOOR = 5.148200222412013e-131  # exp(-300)
 _STUCK_MIN_VEH = 0.5
@@ -98,6 +101,15 @@ def _safe(o: Ops, ok: Array, a: Array) -> Array:
     return o.where(ok, a, o.ones_like(a))
 
 
+def _ratio(o: Ops, num: Array, den: Array, ok: Array) -> Array:
+    """``num / den`` where ``ok`` (else ``num / 1``, for the branch of a selection not taken),
+    the value of ``num / _safe(o, ok, den)``; where ``den`` is below :data:`_TINY_DIVISOR`
+    the ratio passes no gradient (-num / den² would underflow to 0/0: issue 23's NaN on
+    Anaheim)."""
+    big = ok & (den > _TINY_DIVISOR)
+    return o.where(big, num / _safe(o, big, den), o.stop(num / _safe(o, ok, den)))
+
+
 def clip_headway(o: Ops, t: Any, headway_m: Array) -> Array:
     """Step 1: the AV headway per link [m], (B, L): controllable links clipped to their
     bounds, the others the human headway. The derivative at a bound is 1 (module docstring)."""
@@ -135,8 +147,12 @@ def cells(o: Ops, t: Any, agg: Array, headway_link_m: Array, dt: float, is_ctm: 
     # jam density f -> 0 and the derivative of N / f would reach the gradient as inf x 0).
     safe_flow = _max(o, flow, _TINY_FLOW_VPS + 0.0 * flow)
     capped = veh >= t.cell_max_latency_s * safe_flow
+    # Divide only where the quotient is used (congested and below the cap, so the flow is far
+    # above _TINY_FLOW_VPS): at an empty cell the flow is 0, safe_flow 1e-300, and -N / f² of
+    # the unused branch would be 0/0, which the selection's derivative multiplies by 0: NaN.
+    divide = (density > crit) & (veh < t.cell_max_latency_s * safe_flow)
     congested = o.where(capped, t.cell_max_latency_s + 0.0 * veh,
-                        veh / o.where(capped, o.ones_like(safe_flow), safe_flow))
+                        veh / o.where(divide, safe_flow, o.ones_like(safe_flow)))
     latency = o.where(density <= crit, length / v + 0.0 * veh, congested)
     send = _min(o, flow * dt, veh)
     receive = room * length
@@ -162,8 +178,10 @@ def fifo_diverge(o: Ops, t: Any, turn_flow: Array, receive: Array, num_legs: int
     """Step 5 at nodes where no outgoing link has two legs: ``a_i = min(1, min_j R_j / S_ij)``
     per leg, (B, Λ) (merge nodes' turns are left out: their legs get 1 here)."""
     r = o.take(receive, t.turn_out_cell)
-    pos = turn_flow > 0.0
-    lim = o.where(pos, r / _safe(o, pos, turn_flow), o.ones_like(r))
+    # min(1, R / S) per turn: below 1 only where S > R (>= 0); elsewhere 1 without a division
+    # (the same acceptance as min(1, min_j R_j / S_ij)).
+    below = turn_flow > r
+    lim = o.where(below, _ratio(o, r, turn_flow, below), o.ones_like(r))
     lim = o.where(t.turn_is_merge, o.ones_like(lim), lim)
     acc = o.seg_min(lim, t.turn_leg, num_legs)
     return _min(o, o.ones_like(acc), acc)
@@ -183,16 +201,15 @@ def merge_nodes(o: Ops, t: Any, leg_send: Array, leg_prio: Array, turn_flow: Arr
     short = o.seg_max(o.where(demand_o > left, o.ones_like(left), 0.0 * left),
                       t.merge_out_node, n_nodes)
     s_pos = S > 0.0
-    s_safe = _safe(o, s_pos, S)
     s_t = o.take(S, t.merge_turn_leg)
-    cij = o.where(s_t > 0.0, o.take(prio, t.merge_turn_leg) * (turn / _safe(o, s_t > 0.0, s_t)),
+    cij = o.where(s_t > 0.0, o.take(prio, t.merge_turn_leg) * _ratio(o, turn, s_t, s_t > 0.0),
                   0.0 * turn)
     active = o.where(s_pos, o.ones_like(S), 0.0 * S)
     accept = o.ones_like(S)
     for _ in range(passes):
         den = o.seg_sum(o.take(active, t.merge_turn_leg) * cij, t.merge_turn_out, n_outs)
         d_pos = den > 0.0
-        factor = o.where(d_pos, left / _safe(o, d_pos, den), o.inf + 0.0 * den)
+        factor = o.where(d_pos, _ratio(o, left, den, d_pos), o.inf + 0.0 * den)
         hat = o.seg_min(factor, t.merge_out_node, n_nodes)  # (B, nodes)
         hat_leg = o.take(hat, t.merge_leg_node)
         act = active > 0.0
@@ -203,7 +220,8 @@ def merge_nodes(o: Ops, t: Any, leg_send: Array, leg_prio: Array, turn_flow: Arr
         fix = o.where(o.take(any_dc, t.merge_leg_node) > 0.0, dc, act & (uses > 0.0))
         finite = hat_leg < o.inf
         hat_safe = _safe(o, finite, hat_leg)
-        supply = _min(o, _max(o, hat_safe * prio / s_safe, 0.0 * S), o.ones_like(S))
+        supply = _min(o, _max(o, _ratio(o, hat_safe * prio, S, s_pos), 0.0 * S),
+                      o.ones_like(S))
         supply = o.where(finite, supply, o.ones_like(S))
         a = o.where(dc, o.ones_like(S), supply)
         accept = o.where(fix, a, accept)
